@@ -1,0 +1,4 @@
+fn main() {
+    println!("cargo::rustc-check-cfg=cfg(embree)");
+    println!("cargo::rustc-check-cfg=cfg(embree4)");
+}

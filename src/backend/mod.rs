@@ -1,0 +1,140 @@
+//! Ray-query backends. A backend answers "what does this ray hit before `t_max`" and nothing
+//! else: it never sees ρ, patches or threads (those belong to `model` and `bake`).
+//!
+//! One query is required ([`Backend::closest`]); occlusion and the packet forms have default
+//! loops that a backend overrides where it is faster. Every query takes `t_max` explicitly:
+//! obscurance rays pass `L_max`, shadow rays the distance to the light.
+//!
+//! May use: `scene` (the mesh it is built from). Nothing else.
+
+pub mod bvh;
+#[cfg(embree)]
+pub mod embree;
+#[cfg(not(embree))]
+#[path = "embree_absent.rs"]
+pub mod embree;
+
+use crate::error::Error;
+use crate::scene::Mesh;
+use glam::Vec3;
+
+/// A ray in the re-centred f32 frame of a [`Mesh`]. `dir` need not be unit length: `t` is in
+/// units of `dir` (shadow rays use `dir = light − origin` and `t_max` just below 1).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Ray {
+    pub origin: Vec3,
+    pub dir: Vec3,
+}
+
+/// The closest hit along a ray.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Hit {
+    /// Ray parameter of the hit, in units of the ray's `dir`.
+    pub t: f32,
+    /// Index of the triangle hit, into [`Mesh::indices`].
+    pub prim: u32,
+}
+
+/// The widths Embree's packet API offers, and that `bench` reports.
+pub const PACKET_WIDTHS: [usize; 3] = [4, 8, 16];
+
+/// A ray-query engine built over one mesh.
+///
+/// Implementations must be `Send + Sync`: the bake shares one backend across threads.
+pub trait Backend: Send + Sync {
+    /// Short name for reports: `bvh` or `embree`.
+    fn name(&self) -> &'static str;
+
+    /// The closest hit with `0 < t < t_max`, if any.
+    fn closest(&self, ray: &Ray, t_max: f32) -> Option<Hit>;
+
+    /// Whether anything is hit with `0 < t < t_max`. Backends override this with an any-hit
+    /// traversal that stops at the first hit.
+    fn occluded(&self, ray: &Ray, t_max: f32) -> bool {
+        self.closest(ray, t_max).is_some()
+    }
+
+    /// Closest hits for a batch of rays sharing one `t_max`. `out.len()` must equal
+    /// `rays.len()`. Backends with packet kernels override this.
+    fn closest_batch(&self, rays: &[Ray], t_max: f32, out: &mut [Option<Hit>]) {
+        debug_assert_eq!(rays.len(), out.len());
+        for (ray, o) in rays.iter().zip(out.iter_mut()) {
+            *o = self.closest(ray, t_max);
+        }
+    }
+
+    /// Occlusion for a batch of rays sharing one `t_max`.
+    fn occluded_batch(&self, rays: &[Ray], t_max: f32, out: &mut [bool]) {
+        debug_assert_eq!(rays.len(), out.len());
+        for (ray, o) in rays.iter().zip(out.iter_mut()) {
+            *o = self.occluded(ray, t_max);
+        }
+    }
+
+    /// The packet width the batch methods use internally (1 where they loop over single rays).
+    fn packet_width(&self) -> usize {
+        1
+    }
+
+    /// A one-line description for logs, e.g. the library version.
+    fn describe(&self) -> String {
+        self.name().to_string()
+    }
+}
+
+/// Which backend to build. `Auto` is Embree when this build has it, else the BVH.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BackendKind {
+    #[default]
+    Auto,
+    Bvh,
+    Embree,
+}
+
+impl BackendKind {
+    /// Parse `auto`, `bvh` or `embree`.
+    pub fn parse(s: &str) -> Result<Self, Error> {
+        match s {
+            "auto" => Ok(Self::Auto),
+            "bvh" => Ok(Self::Bvh),
+            "embree" => Ok(Self::Embree),
+            other => Err(Error::InvalidArgument(format!(
+                "unknown backend '{other}' (expected auto, bvh or embree)"
+            ))),
+        }
+    }
+
+    /// The concrete backend `Auto` resolves to in this build.
+    pub fn resolve(self) -> Self {
+        match self {
+            Self::Auto if embree::AVAILABLE => Self::Embree,
+            Self::Auto => Self::Bvh,
+            k => k,
+        }
+    }
+}
+
+/// Build the chosen backend over `mesh`.
+pub fn build(kind: BackendKind, mesh: &Mesh) -> Result<Box<dyn Backend>, Error> {
+    match kind.resolve() {
+        BackendKind::Embree => Ok(Box::new(embree::EmbreeBackend::new(mesh)?)),
+        _ => Ok(Box::new(bvh::Bvh::build(mesh))),
+    }
+}
+
+/// Move a point off its surface along the normal, far enough that a ray leaving it does not
+/// re-hit the surface it lies on through rounding, yet scaled to the coordinates so the result
+/// is the same for a scene translated or scaled (Wächter & Binder, Ray Tracing Gems ch. 6, with
+/// the absolute floor taken relative to the scene instead of a fixed epsilon).
+///
+/// `scale` is the magnitude of the coordinates the surface was computed from: the mesh's
+/// bounding radius is a safe choice (the scene is re-centred, so it bounds every vertex).
+pub fn offset_origin(p: Vec3, n: Vec3, scale: f32) -> Vec3 {
+    // The plane of a triangle with vertices of magnitude ≤ m is known to ~2 ulps of m, and a
+    // point on it to half an ulp of |p|. 2^-20 relative (8 ulps of f32) clears both with margin
+    // and biases w by about 1e-6·scale/L_max, far below the estimator's noise.
+    const REL: f32 = 1.0 / 1_048_576.0;
+    let m = p.abs().max_element().max(scale);
+    p + n * (m * REL)
+}

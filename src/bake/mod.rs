@@ -1,0 +1,182 @@
+//! The bake: the only module that knows threads. It orders patches into spatially coherent
+//! tiles (Morton order), runs the tiles on a rayon pool, feeds each patch's rays to the backend
+//! in batches, and returns plain arrays keyed by patch id, so the result is identical for any
+//! thread count or tile size.
+//!
+//! May use: `backend`, `model`, `sampling`, `patch`, `scene`.
+
+mod params;
+
+pub use params::{BakeParams, DEFAULT_LMAX_FRACTION};
+
+use crate::backend::{offset_origin, Backend, Hit, Ray};
+use crate::error::{Error, Result};
+use crate::model::{Accumulator, Estimate};
+use crate::patch::{morton, Patch};
+use crate::sampling::{Frame, REPLICATES};
+use crate::scene::Mesh;
+use rayon::prelude::*;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::Instant;
+
+/// Rays handed to the backend per call: a multiple of every packet width.
+const BATCH: usize = 64;
+
+/// Counts a bake reports.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct TraceStats {
+    pub patches: u64,
+    pub rays_traced: u64,
+    pub trace_seconds: f64,
+}
+
+impl TraceStats {
+    pub fn mrays_per_s(&self) -> f64 {
+        if self.trace_seconds > 0.0 {
+            self.rays_traced as f64 / self.trace_seconds / 1e6
+        } else {
+            0.0
+        }
+    }
+}
+
+/// The result of tracing a set of patches.
+#[derive(Clone, Debug)]
+pub struct TraceOutput {
+    /// One estimate per patch, by patch id.
+    pub estimates: Vec<Estimate>,
+    pub stats: TraceStats,
+}
+
+/// Progress reporting and cancellation, shared with the caller (CLI progress bar, Ctrl-C).
+#[derive(Default)]
+pub struct Control {
+    /// Set to stop the bake at the next tile; the bake then returns [`Error::Cancelled`].
+    pub cancel: AtomicBool,
+    /// Patches finished so far.
+    pub patches_done: AtomicU64,
+    /// Rays traced so far.
+    pub rays_done: AtomicU64,
+}
+
+/// Evaluate w at every patch. `mesh` gives the scale for origin offsets; `backend` must have been
+/// built over the same mesh.
+pub fn trace_patches(
+    backend: &dyn Backend,
+    mesh: &Mesh,
+    patches: &[Patch],
+    params: &BakeParams,
+    control: &Control,
+) -> Result<TraceOutput> {
+    params.validate()?;
+    let lmax = params.lmax_for(mesh);
+    let start = Instant::now();
+    let order = tile_order(mesh, patches);
+    let tile = params.tile_size.max(1);
+    let ctx = PatchCtx {
+        backend,
+        params,
+        lmax,
+        scale: mesh.radius(),
+    };
+    let run = || -> Vec<Option<Vec<(u32, Estimate, u64)>>> {
+        order
+            .par_chunks(tile)
+            .map(|ids| {
+                if control.cancel.load(Ordering::Relaxed) {
+                    return None;
+                }
+                let mut out = Vec::with_capacity(ids.len());
+                let mut rays = 0u64;
+                for &id in ids {
+                    let (e, r) = ctx.evaluate(u64::from(id), &patches[id as usize]);
+                    rays += r;
+                    out.push((id, e, r));
+                }
+                control.patches_done.fetch_add(ids.len() as u64, Ordering::Relaxed);
+                control.rays_done.fetch_add(rays, Ordering::Relaxed);
+                Some(out)
+            })
+            .collect()
+    };
+    let tiles = if params.threads == 0 {
+        run()
+    } else {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(params.threads)
+            .build()
+            .map_err(|e| Error::InvalidArgument(format!("cannot start {} threads: {e}", params.threads)))?
+            .install(run)
+    };
+    let mut estimates = vec![Estimate::default(); patches.len()];
+    let mut stats = TraceStats {
+        patches: patches.len() as u64,
+        ..TraceStats::default()
+    };
+    for t in tiles {
+        let Some(t) = t else { return Err(Error::Cancelled) };
+        for (id, e, r) in t {
+            estimates[id as usize] = e;
+            stats.rays_traced += r;
+        }
+    }
+    stats.trace_seconds = start.elapsed().as_secs_f64();
+    Ok(TraceOutput { estimates, stats })
+}
+
+/// Patch ids in Morton order of their positions (ties by id, so the order is total).
+fn tile_order(mesh: &Mesh, patches: &[Patch]) -> Vec<u32> {
+    let mut keyed: Vec<(u32, u32)> = patches
+        .iter()
+        .enumerate()
+        .map(|(i, p)| (morton(p.position, mesh.bounds_min, mesh.bounds_max), i as u32))
+        .collect();
+    keyed.sort_unstable();
+    keyed.into_iter().map(|(_, i)| i).collect()
+}
+
+struct PatchCtx<'a> {
+    backend: &'a dyn Backend,
+    params: &'a BakeParams,
+    lmax: f64,
+    scale: f32,
+}
+
+impl PatchCtx<'_> {
+    /// w at one patch, and the rays it took.
+    fn evaluate(&self, id: u64, patch: &Patch) -> (Estimate, u64) {
+        let p = self.params;
+        let frame = Frame::new(patch.normal);
+        let origin = offset_origin(patch.position, patch.normal, self.scale);
+        let lmax32 = self.lmax as f32;
+        let mut acc = Accumulator::new(if p.sampler.is_iid() { 1 } else { REPLICATES as usize });
+        let mut rays = [Ray {
+            origin,
+            dir: patch.normal,
+        }; BATCH];
+        let mut hits: [Option<Hit>; BATCH] = [None; BATCH];
+        let mut occ = [false; BATCH];
+        let n = p.samples;
+        let mut i = 0u32;
+        while i < n {
+            let m = ((n - i) as usize).min(BATCH);
+            for (k, r) in rays[..m].iter_mut().enumerate() {
+                r.dir = frame.to_world(p.sampler.local_direction(id, i + k as u32, p.seed));
+            }
+            if p.rho.needs_distance() {
+                self.backend.closest_batch(&rays[..m], lmax32, &mut hits[..m]);
+                for (k, h) in hits[..m].iter().enumerate() {
+                    let l = h.map_or(f64::INFINITY, |h| f64::from(h.t));
+                    acc.add(i + k as u32, p.rho.eval(l, self.lmax));
+                }
+            } else {
+                self.backend.occluded_batch(&rays[..m], lmax32, &mut occ[..m]);
+                for (k, &o) in occ[..m].iter().enumerate() {
+                    acc.add(i + k as u32, if o { 0.0 } else { 1.0 });
+                }
+            }
+            i += m as u32;
+        }
+        (acc.estimate(p.sampler.is_iid()), u64::from(n))
+    }
+}

@@ -1,0 +1,32 @@
+//! # obscurance
+//!
+//! Bakes ambient *obscurances* (Zhukov, Iones, Kronin 1998): for a surface point P with normal
+//! n, `w(P) = (1/π) ∫ ρ(L(P,x)) cos α dx` over the hemisphere, where L is the distance to the
+//! first hit capped at L_max and ρ maps it to the light arriving from that direction.
+//!
+//! Data flows one way: [`scene`] (load, validate, re-centre) → [`patch`] (points to evaluate)
+//! → [`bake`] (tiles on threads; [`sampling`] gives directions, a [`backend`] traces them,
+//! [`model`] turns distances into w) → [`output`] (files, written atomically).
+//!
+//! ```no_run
+//! use obscurance::{backend, bake, scene::Mesh, patch::read_points_csv};
+//! # fn main() -> Result<(), obscurance::Error> {
+//! let mesh = Mesh::load("scenes/cornell-box.obj".as_ref())?;
+//! let points = read_points_csv("points.csv".as_ref(), &mesh)?;
+//! let tracer = backend::build(backend::BackendKind::Auto, &mesh)?;
+//! let params = bake::BakeParams::preview();
+//! let out = bake::trace_patches(tracer.as_ref(), &mesh, &points, &params, &Default::default())?;
+//! println!("w at the first point: {}", out.estimates[0].w);
+//! # Ok(()) }
+//! ```
+
+pub mod backend;
+pub mod bake;
+pub mod error;
+pub mod model;
+pub mod output;
+pub mod patch;
+pub mod sampling;
+pub mod scene;
+
+pub use error::{Error, Result};

@@ -1,0 +1,39 @@
+//! Patches: the surface points at which w is evaluated. Each has a global id (its index), a
+//! position in the mesh's re-centred frame, a unit outward normal and, where known, the
+//! triangle it lies on. The id keys every random sequence, so a patch's result never depends on
+//! threads, tiles or backends.
+//!
+//! May use: `scene`, `error`.
+
+mod points;
+
+pub use points::read_points_csv;
+
+use glam::Vec3;
+
+/// One point to evaluate.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Patch {
+    /// Position in the mesh's re-centred f32 frame.
+    pub position: Vec3,
+    /// Unit outward normal.
+    pub normal: Vec3,
+    /// The triangle the point lies on, if known.
+    pub tri: Option<u32>,
+}
+
+/// 30-bit Morton code (10 bits per axis) of `p` inside the box `[lo, hi]`: the tile order that
+/// keeps nearby patches (and so coherent rays) together.
+pub fn morton(p: Vec3, lo: Vec3, hi: Vec3) -> u32 {
+    let ext = (hi - lo).max(Vec3::splat(f32::MIN_POSITIVE));
+    let q = ((p - lo) / ext).clamp(Vec3::ZERO, Vec3::ONE) * 1023.0;
+    fn spread(mut x: u32) -> u32 {
+        x &= 0x3ff;
+        x = (x | (x << 16)) & 0x0300_00ff;
+        x = (x | (x << 8)) & 0x0300_f00f;
+        x = (x | (x << 4)) & 0x030c_30c3;
+        x = (x | (x << 2)) & 0x0924_9249;
+        x
+    }
+    spread(q.x as u32) | (spread(q.y as u32) << 1) | (spread(q.z as u32) << 2)
+}

@@ -1,0 +1,169 @@
+//! Sample directions: (patch id, sample index, seed) → a cosine-weighted direction in the
+//! patch's tangent frame. Nothing here depends on threads, tiles or backends, which is what makes
+//! every bake reproducible for any thread count.
+//!
+//! May use: nothing else in the crate.
+
+use glam::Vec3;
+
+/// Number of independent scrambles a QMC sequence is split into, so its standard error can be
+/// estimated honestly (randomised QMC): sample `i` belongs to replicate `i % REPLICATES` and
+/// is point `i / REPLICATES` of that replicate's own Owen-scrambled Sobol sequence.
+pub const REPLICATES: u32 = 8;
+
+/// The largest sample count a patch may take (Sobol index limit × replicates).
+pub const MAX_SAMPLES: u32 = 65536 * REPLICATES;
+
+/// How the unit square is sampled before the cosine mapping.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Sampler {
+    /// Owen-scrambled Sobol (Burley 2020), in [`REPLICATES`] independent scrambles.
+    #[default]
+    Sobol,
+    /// Hash-based pseudo-random numbers: the baseline for convergence benchmarks.
+    Random,
+}
+
+impl Sampler {
+    pub fn parse(s: &str) -> Option<Sampler> {
+        match s {
+            "sobol" => Some(Sampler::Sobol),
+            "random" => Some(Sampler::Random),
+            _ => None,
+        }
+    }
+
+    pub fn name(&self) -> &'static str {
+        match self {
+            Sampler::Sobol => "sobol",
+            Sampler::Random => "random",
+        }
+    }
+
+    /// Whether samples are i.i.d. (so the per-sample variance formula is honest).
+    pub fn is_iid(&self) -> bool {
+        matches!(self, Sampler::Random)
+    }
+
+    /// The point of the unit square for sample `index` of patch `patch`.
+    #[inline]
+    pub fn unit_square(&self, patch: u64, index: u32, seed: u64) -> [f32; 2] {
+        match self {
+            Sampler::Sobol => {
+                let rep = index % REPLICATES;
+                let k = index / REPLICATES;
+                let s = hash3(patch, u64::from(rep), seed) as u32;
+                [sobol_burley::sample(k, 0, s), sobol_burley::sample(k, 1, s)]
+            }
+            Sampler::Random => {
+                let h = hash3(patch, u64::from(index), seed ^ 0x9e37_79b9_7f4a_7c15);
+                [to_unit(h as u32), to_unit((h >> 32) as u32)]
+            }
+        }
+    }
+
+    /// A cosine-weighted direction about +z for sample `index` of patch `patch`.
+    #[inline]
+    pub fn local_direction(&self, patch: u64, index: u32, seed: u64) -> Vec3 {
+        cosine_hemisphere(self.unit_square(patch, index, seed))
+    }
+}
+
+#[inline]
+fn to_unit(x: u32) -> f32 {
+    // 24 bits: exact in f32 and strictly below 1.
+    (x >> 8) as f32 * (1.0 / 16_777_216.0)
+}
+
+/// SplitMix64 finaliser over three keys: a stateless hash, so any sample can be drawn in any
+/// order on any thread.
+#[inline]
+pub fn hash3(a: u64, b: u64, c: u64) -> u64 {
+    let mut z = a
+        .wrapping_mul(0x9e37_79b9_7f4a_7c15)
+        .wrapping_add(b.wrapping_mul(0xc2b2_ae3d_27d4_eb4f))
+        .wrapping_add(c.wrapping_mul(0x1656_67b1_9e37_79f9))
+        .wrapping_add(0x2545_f491_4f6c_dd1d);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// Concentric (Shirley–Chiu) map to the disk, lifted to the hemisphere: pdf = cos θ / π. The
+/// concentric map keeps the stratification of low-discrepancy points.
+#[inline]
+pub fn cosine_hemisphere(u: [f32; 2]) -> Vec3 {
+    let a = 2.0 * u[0] - 1.0;
+    let b = 2.0 * u[1] - 1.0;
+    let (r, phi) = if a == 0.0 && b == 0.0 {
+        (0.0, 0.0)
+    } else if a * a > b * b {
+        (a, std::f32::consts::FRAC_PI_4 * (b / a))
+    } else {
+        (b, std::f32::consts::FRAC_PI_2 - std::f32::consts::FRAC_PI_4 * (a / b))
+    };
+    let (s, c) = phi.sin_cos();
+    let x = r * c;
+    let y = r * s;
+    let z = (1.0 - x * x - y * y).max(0.0).sqrt();
+    Vec3::new(x, y, z)
+}
+
+/// An orthonormal frame with `n` as its z axis (Duff et al. 2017, branchless).
+#[derive(Clone, Copy, Debug)]
+pub struct Frame {
+    pub t: Vec3,
+    pub b: Vec3,
+    pub n: Vec3,
+}
+
+impl Frame {
+    pub fn new(n: Vec3) -> Frame {
+        let sign = 1.0f32.copysign(n.z);
+        let a = -1.0 / (sign + n.z);
+        let b = n.x * n.y * a;
+        Frame {
+            t: Vec3::new(1.0 + sign * n.x * n.x * a, sign * b, -sign * n.x),
+            b: Vec3::new(b, sign + n.y * n.y * a, -n.y),
+            n,
+        }
+    }
+
+    #[inline]
+    pub fn to_world(&self, v: Vec3) -> Vec3 {
+        self.t * v.x + self.b * v.y + self.n * v.z
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frame_is_orthonormal() {
+        for n in [Vec3::Z, -Vec3::Z, Vec3::X, Vec3::new(0.3, -0.5, 0.2).normalize(), Vec3::new(0.0, 0.0, -1.0)] {
+            let f = Frame::new(n);
+            assert!((f.t.length() - 1.0).abs() < 1e-5 && (f.b.length() - 1.0).abs() < 1e-5);
+            assert!(f.t.dot(f.b).abs() < 1e-5 && f.t.dot(n).abs() < 1e-5 && f.b.dot(n).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn cosine_directions_have_mean_cos_two_thirds() {
+        for s in [Sampler::Sobol, Sampler::Random] {
+            let n = 4096;
+            let mean: f64 = (0..n).map(|i| f64::from(s.local_direction(7, i, 1).z)).sum::<f64>() / f64::from(n);
+            // E[cos θ] under pdf cos θ/π is 2/3.
+            assert!((mean - 2.0 / 3.0).abs() < 0.01, "{s:?}: {mean}");
+        }
+    }
+
+    #[test]
+    fn samples_depend_only_on_keys() {
+        let a = Sampler::Sobol.unit_square(42, 17, 3);
+        let _ = Sampler::Sobol.unit_square(1, 2, 3);
+        assert_eq!(a, Sampler::Sobol.unit_square(42, 17, 3));
+        assert_ne!(a, Sampler::Sobol.unit_square(43, 17, 3));
+    }
+}

@@ -1,0 +1,267 @@
+//! Scene loading and validation. Owns files and geometry; knows nothing of rays.
+//!
+//! Loaders read positions in f64 into a [`RawMesh`]; [`Mesh::from_raw`] validates it, drops
+//! degenerate triangles (counted, never fatal), re-centres in f64 on the bounds centre and only
+//! then rounds to f32. Every query point goes through the same shift ([`Mesh::to_local`]), so a
+//! scene far from the origin loses no precision.
+//!
+//! May use: `error`. Nothing else in the crate.
+
+mod gltf;
+mod obj;
+
+use crate::error::{Error, Result};
+use glam::{DVec3, Vec3};
+use std::path::{Path, PathBuf};
+
+/// Geometry as a loader produced it, in the file's own (f64) coordinates.
+#[derive(Clone, Debug, Default)]
+pub struct RawMesh {
+    pub positions: Vec<DVec3>,
+    /// Per-vertex normals from the file, if every vertex has one.
+    pub normals: Option<Vec<DVec3>>,
+    /// Per-vertex UV sets (set 0 first). Each set has one entry per vertex.
+    pub uv_sets: Vec<Vec<[f32; 2]>>,
+    pub triangles: Vec<[u32; 3]>,
+    /// Per triangle, the index into `sources` of the object / primitive it came from.
+    pub tri_source: Vec<u32>,
+    pub sources: Vec<String>,
+    /// For OBJ: the 1-based line of each vertex's `v` statement, for error messages.
+    pub vertex_lines: Option<Vec<usize>>,
+}
+
+/// What loading found and dropped.
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct LoadStats {
+    /// Triangles in the file after triangulation.
+    pub triangles_read: usize,
+    /// Zero-area triangles or triangles with a repeated vertex, dropped.
+    pub degenerate_dropped: usize,
+}
+
+/// One immutable, validated, re-centred triangle mesh.
+#[derive(Clone, Debug)]
+pub struct Mesh {
+    /// Where it was loaded from (empty for meshes built in memory).
+    pub path: PathBuf,
+    /// Positions in f32, re-centred: `local = (file − shift) as f32`. The storage holds one
+    /// extra zero vertex after the last so that Embree may read 16 bytes at the last float3.
+    pos_storage: Vec<[f32; 3]>,
+    /// Vertex normals from the file (unit length, local frame is a pure translation so they are
+    /// unchanged), if present.
+    pub normals: Option<Vec<Vec3>>,
+    /// UV sets, one entry per vertex each.
+    pub uv_sets: Vec<Vec<[f32; 2]>>,
+    /// Non-degenerate triangles.
+    pub indices: Vec<[u32; 3]>,
+    /// Per triangle, which source object / primitive it came from (index into `sources`).
+    pub tri_source: Vec<u32>,
+    pub sources: Vec<String>,
+    /// The f64 shift subtracted from file coordinates.
+    pub shift: DVec3,
+    /// Bounds of the re-centred positions.
+    pub bounds_min: Vec3,
+    pub bounds_max: Vec3,
+    pub stats: LoadStats,
+    /// FNV-1a hash of the file bytes (0 for in-memory meshes): the cache checks it.
+    pub file_hash: u64,
+}
+
+impl Mesh {
+    /// Load an OBJ, glTF or GLB file. The extension decides the format.
+    pub fn load(path: &Path) -> Result<Mesh> {
+        let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+        if meta.is_dir() {
+            return Err(Error::parse(path, None, "is a directory, expected a scene file"));
+        }
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let ext = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(|e| e.to_ascii_lowercase())
+            .unwrap_or_default();
+        let raw = match ext.as_str() {
+            "obj" => obj::load(path, &bytes)?,
+            "gltf" | "glb" => gltf::load(path, &bytes)?,
+            other => {
+                return Err(Error::parse(
+                    path,
+                    None,
+                    format!(
+                        "unsupported scene format '{}' (expected .obj, .gltf or .glb)",
+                        if other.is_empty() { "<none>" } else { other }
+                    ),
+                ));
+            }
+        };
+        let mut mesh = Mesh::from_raw(path, raw)?;
+        mesh.file_hash = fnv1a(&bytes);
+        Ok(mesh)
+    }
+
+    /// Validate, drop degenerate triangles, re-centre and round to f32.
+    pub fn from_raw(path: &Path, raw: RawMesh) -> Result<Mesh> {
+        let RawMesh {
+            positions,
+            normals,
+            uv_sets,
+            triangles,
+            tri_source,
+            sources,
+            vertex_lines,
+        } = raw;
+        let line_of = |v: usize| vertex_lines.as_ref().and_then(|l| l.get(v).copied());
+        if positions.is_empty() || triangles.is_empty() {
+            return Err(Error::parse(path, None, "the scene has no triangles"));
+        }
+        for (i, p) in positions.iter().enumerate() {
+            if !p.is_finite() {
+                return Err(Error::parse(
+                    path,
+                    line_of(i),
+                    format!("vertex {} has a non-finite coordinate ({}, {}, {})", i + 1, p.x, p.y, p.z),
+                ));
+            }
+        }
+        let nv = positions.len() as u64;
+        let mut kept = Vec::with_capacity(triangles.len());
+        let mut kept_src = Vec::with_capacity(triangles.len());
+        let mut degenerate = 0usize;
+        for (t, tri) in triangles.iter().enumerate() {
+            if let Some(&bad) = tri.iter().find(|&&i| u64::from(i) >= nv) {
+                return Err(Error::parse(
+                    path,
+                    None,
+                    format!(
+                        "triangle {} refers to vertex {} but the scene has {} vertices",
+                        t + 1,
+                        u64::from(bad) + 1,
+                        nv
+                    ),
+                ));
+            }
+            let [a, b, c] = tri.map(|i| positions[i as usize]);
+            let area2 = (b - a).cross(c - a).length_squared();
+            if tri[0] == tri[1] || tri[1] == tri[2] || tri[0] == tri[2] || area2 == 0.0 || !area2.is_finite() {
+                degenerate += 1;
+                continue;
+            }
+            kept.push(*tri);
+            kept_src.push(tri_source.get(t).copied().unwrap_or(0));
+        }
+        if kept.is_empty() {
+            return Err(Error::parse(
+                path,
+                None,
+                format!("the scene has no triangles with non-zero area ({degenerate} degenerate dropped)"),
+            ));
+        }
+        // Bounds over the vertices the kept triangles use, in f64.
+        let mut lo = DVec3::splat(f64::INFINITY);
+        let mut hi = DVec3::splat(f64::NEG_INFINITY);
+        for tri in &kept {
+            for &i in tri {
+                lo = lo.min(positions[i as usize]);
+                hi = hi.max(positions[i as usize]);
+            }
+        }
+        let shift = (lo + hi) * 0.5;
+        let mut pos_storage: Vec<[f32; 3]> = Vec::with_capacity(positions.len() + 1);
+        pos_storage.extend(positions.iter().map(|p| (*p - shift).as_vec3().to_array()));
+        pos_storage.push([0.0; 3]);
+        let normals = normals
+            .filter(|n| n.len() == positions.len())
+            .map(|n| n.iter().map(|v| v.normalize_or_zero().as_vec3()).collect());
+        let uv_sets = uv_sets.into_iter().filter(|s| s.len() == positions.len()).collect();
+        Ok(Mesh {
+            path: path.to_path_buf(),
+            pos_storage,
+            normals,
+            uv_sets,
+            tri_source: kept_src,
+            sources,
+            shift,
+            bounds_min: (lo - shift).as_vec3(),
+            bounds_max: (hi - shift).as_vec3(),
+            stats: LoadStats {
+                triangles_read: triangles.len(),
+                degenerate_dropped: degenerate,
+            },
+            indices: kept,
+            file_hash: 0,
+        })
+    }
+
+    /// Build a mesh in memory from f64 positions and triangles (tests, procedural scenes).
+    pub fn from_triangles(positions: Vec<DVec3>, triangles: Vec<[u32; 3]>) -> Result<Mesh> {
+        let n = triangles.len();
+        Mesh::from_raw(
+            Path::new("<memory>"),
+            RawMesh {
+                positions,
+                triangles,
+                tri_source: vec![0; n],
+                sources: vec!["mesh".into()],
+                ..RawMesh::default()
+            },
+        )
+    }
+
+    /// Re-centred f32 positions, one per vertex.
+    pub fn positions(&self) -> &[[f32; 3]] {
+        &self.pos_storage[..self.pos_storage.len() - 1]
+    }
+
+    /// The positions followed by one zero vertex (Embree's shared-buffer padding rule).
+    pub fn positions_padded(&self) -> &[[f32; 3]] {
+        &self.pos_storage
+    }
+
+    pub fn vertex(&self, i: u32) -> Vec3 {
+        Vec3::from_array(self.pos_storage[i as usize])
+    }
+
+    /// The three corners of triangle `t`, re-centred.
+    pub fn triangle(&self, t: usize) -> [Vec3; 3] {
+        self.indices[t].map(|i| self.vertex(i))
+    }
+
+    pub fn triangle_count(&self) -> usize {
+        self.indices.len()
+    }
+
+    pub fn vertex_count(&self) -> usize {
+        self.pos_storage.len() - 1
+    }
+
+    /// Half the bounding-box diagonal: every re-centred vertex lies within this distance of the
+    /// origin, so it bounds the magnitude of any coordinate rounding error.
+    pub fn radius(&self) -> f32 {
+        (self.bounds_max - self.bounds_min).length() * 0.5
+    }
+
+    /// Bounding-box diagonal, in scene units.
+    pub fn diagonal(&self) -> f64 {
+        f64::from((self.bounds_max - self.bounds_min).length())
+    }
+
+    /// A point in file coordinates to the re-centred f32 frame (shift in f64 first).
+    pub fn to_local(&self, p: DVec3) -> Vec3 {
+        (p - self.shift).as_vec3()
+    }
+
+    /// A re-centred point back to file coordinates.
+    pub fn to_file(&self, p: Vec3) -> DVec3 {
+        p.as_dvec3() + self.shift
+    }
+}
+
+/// FNV-1a, 64 bit: a dependency-free content hash for the cache's scene check.
+pub fn fnv1a(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in bytes {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
