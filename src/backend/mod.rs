@@ -31,7 +31,7 @@ pub struct Ray {
 pub struct Hit {
     /// Ray parameter of the hit, in units of the ray's `dir`.
     pub t: f32,
-    /// Index of the triangle hit, into [`Mesh::indices`].
+    /// Index of the triangle hit, into [`Mesh::indices()`](crate::scene::Mesh::indices).
     pub prim: u32,
 }
 

@@ -13,6 +13,7 @@ mod obj;
 use crate::error::{Error, Result};
 use glam::{DVec3, Vec3};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 /// Geometry as a loader produced it, in the file's own (f64) coordinates.
 #[derive(Clone, Debug, Default)]
@@ -46,14 +47,16 @@ pub struct Mesh {
     pub path: PathBuf,
     /// Positions in f32, re-centred: `local = (file − shift) as f32`. The storage holds one
     /// extra zero vertex after the last so that Embree may read 16 bytes at the last float3.
-    pos_storage: Vec<[f32; 3]>,
+    /// Shared (`Arc`) so a backend can keep the buffers alive without copying them.
+    pos_storage: Arc<[[f32; 3]]>,
     /// Vertex normals from the file (unit length, local frame is a pure translation so they are
     /// unchanged), if present.
     pub normals: Option<Vec<Vec3>>,
-    /// UV sets, one entry per vertex each.
+    /// UV sets, one entry per vertex each, in glTF's convention: (0,0) is the image's top-left
+    /// corner (OBJ's `vt` are flipped on load).
     pub uv_sets: Vec<Vec<[f32; 2]>>,
     /// Non-degenerate triangles.
-    pub indices: Vec<[u32; 3]>,
+    indices: Arc<[[u32; 3]]>,
     /// Per triangle, which source object / primitive it came from (index into `sources`).
     pub tri_source: Vec<u32>,
     pub sources: Vec<String>,
@@ -175,7 +178,7 @@ impl Mesh {
         let uv_sets = uv_sets.into_iter().filter(|s| s.len() == positions.len()).collect();
         Ok(Mesh {
             path: path.to_path_buf(),
-            pos_storage,
+            pos_storage: pos_storage.into(),
             normals,
             uv_sets,
             tri_source: kept_src,
@@ -187,7 +190,7 @@ impl Mesh {
                 triangles_read: triangles.len(),
                 degenerate_dropped: degenerate,
             },
-            indices: kept,
+            indices: kept.into(),
             file_hash: 0,
         })
     }
@@ -215,6 +218,17 @@ impl Mesh {
     /// The positions followed by one zero vertex (Embree's shared-buffer padding rule).
     pub fn positions_padded(&self) -> &[[f32; 3]] {
         &self.pos_storage
+    }
+
+    /// The triangles (vertex indices), degenerate ones already dropped.
+    pub fn indices(&self) -> &[[u32; 3]] {
+        &self.indices
+    }
+
+    /// Shared handles to the padded position buffer and the index buffer, for backends that
+    /// reference them instead of copying (Embree's shared buffers).
+    pub fn shared_buffers(&self) -> (Arc<[[f32; 3]]>, Arc<[[u32; 3]]>) {
+        (self.pos_storage.clone(), self.indices.clone())
     }
 
     pub fn vertex(&self, i: u32) -> Vec3 {

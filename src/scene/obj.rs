@@ -39,7 +39,8 @@ pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
             normals.extend(m.normals.chunks_exact(3).map(|n| DVec3::new(n[0], n[1], n[2])));
         }
         if all_have_uvs && m.texcoords.len() / 2 == nv {
-            uvs.extend(m.texcoords.chunks_exact(2).map(|t| [t[0] as f32, t[1] as f32]));
+            // OBJ's v runs up from the image's bottom; ours (glTF's) runs down from the top.
+            uvs.extend(m.texcoords.chunks_exact(2).map(|t| [t[0] as f32, 1.0 - t[1] as f32]));
         }
         for tri in m.indices.chunks_exact(3) {
             raw.triangles.push([base + tri[0], base + tri[1], base + tri[2]]);
