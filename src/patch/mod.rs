@@ -6,8 +6,12 @@
 //! May use: `scene`, `error`.
 
 mod points;
+mod texel;
+mod vertex;
 
 pub use points::read_points_csv;
+pub use texel::{default_uv_set, texel_patches, TexelPatches};
+pub use vertex::{vertex_normals, vertex_patches};
 
 use glam::Vec3;
 

@@ -1,0 +1,316 @@
+//! Lightmap texels as patches: every triangle is rasterised into UV space with conservative
+//! coverage (any overlap of the triangle with a texel's square counts, so thin triangles still
+//! get texels). The coverage of each (texel, triangle) pair is the exact area of the triangle
+//! clipped to the texel square; a texel claimed by several triangles takes the one covering most.
+//!
+//! The patch sits on the surface: at the texel centre's barycentric position when the centre is
+//! inside the triangle, else at the centroid of the clipped part (inside the triangle by
+//! construction), never at a texel centre off the surface.
+
+use super::Patch;
+use crate::error::{Error, Result};
+use crate::scene::Mesh;
+use glam::{DVec2, DVec3, Vec3};
+
+/// The lightmap's patches and how they map to texels.
+#[derive(Clone, Debug)]
+pub struct TexelPatches {
+    pub width: u32,
+    pub height: u32,
+    pub uv_set: usize,
+    /// Patches in texel order (row-major, row 0 at v = 0).
+    pub patches: Vec<Patch>,
+    /// Texel index (`y * width + x`) of each patch.
+    pub texel: Vec<u32>,
+    /// Texels claimed by several triangles that overlap in UV space at different 3D positions.
+    pub overlapping_texels: usize,
+    /// Triangles with zero area in UV space (they get no texels).
+    pub uv_degenerate_triangles: usize,
+}
+
+/// Which UV set a lightmap uses by default: the second (glTF TEXCOORD_1, conventionally the
+/// lightmap set) when present, else the first.
+pub fn default_uv_set(mesh: &Mesh) -> Option<usize> {
+    match mesh.uv_sets.len() {
+        0 => None,
+        1 => Some(0),
+        _ => Some(1),
+    }
+}
+
+/// Rasterise `mesh` into a `width × height` lightmap using UV set `uv_set`.
+pub fn texel_patches(mesh: &Mesh, uv_set: usize, width: u32, height: u32) -> Result<TexelPatches> {
+    let Some(uvs) = mesh.uv_sets.get(uv_set) else {
+        return Err(if mesh.uv_sets.is_empty() {
+            Error::parse(
+                &mesh.path,
+                None,
+                "the scene has no UV coordinates, so it cannot be baked to a lightmap; use --per-vertex",
+            )
+        } else {
+            Error::InvalidArgument(format!(
+                "--uv-set {uv_set}: {} has only {} UV set(s) (0-based)",
+                mesh.path.display(),
+                mesh.uv_sets.len()
+            ))
+        });
+    };
+    if width == 0 || height == 0 || u64::from(width) * u64::from(height) > (1 << 28) {
+        return Err(Error::InvalidArgument(format!(
+            "lightmap size {width}x{height} must be positive and at most 16384x16384"
+        )));
+    }
+    let (w, h) = (width as usize, height as usize);
+    let n_tex = w * h;
+    // Per texel: best (coverage, triangle, sample point in texel units) and total coverage.
+    let mut best_cov = vec![0f32; n_tex];
+    let mut best_tri = vec![u32::MAX; n_tex];
+    let mut best_pt = vec![DVec2::ZERO; n_tex];
+    let mut sum_cov = vec![0f32; n_tex];
+    let mut overlap = vec![false; n_tex];
+    let mut uv_degenerate = 0usize;
+    let radius = f64::from(mesh.radius());
+
+    for (t, tri) in mesh.indices().iter().enumerate() {
+        let q = tri.map(|i| {
+            let uv = uvs[i as usize];
+            DVec2::new(f64::from(uv[0]) * w as f64, f64::from(uv[1]) * h as f64)
+        });
+        let area = cross2(q[1] - q[0], q[2] - q[0]) * 0.5;
+        if !(area.abs() > 0.0) || !area.is_finite() {
+            uv_degenerate += 1;
+            continue;
+        }
+        let lo = q[0].min(q[1]).min(q[2]);
+        let hi = q[0].max(q[1]).max(q[2]);
+        let x0 = (lo.x.floor().max(0.0)) as usize;
+        let y0 = (lo.y.floor().max(0.0)) as usize;
+        let x1 = (hi.x.ceil().min(w as f64)) as usize;
+        let y1 = (hi.y.ceil().min(h as f64)) as usize;
+        for y in y0..y1 {
+            for x in x0..x1 {
+                let (cov_area, centroid) = clip_to_square(&q, x as f64, y as f64);
+                // Conservative: any positive overlap counts, however small.
+                if !(cov_area > 0.0) {
+                    continue;
+                }
+                let k = y * w + x;
+                let centre = DVec2::new(x as f64 + 0.5, y as f64 + 0.5);
+                let pt = if inside(&q, area, centre) { centre } else { centroid };
+                let cov = cov_area as f32;
+                if best_tri[k] != u32::MAX && sum_cov[k] + cov > 1.0 + 1e-3 && !overlap[k] {
+                    // Two triangles overlap inside this texel; a real overlap only if they put the
+                    // texel at different places on the surface.
+                    let a = surface_point(mesh, best_tri[k] as usize, uvs, best_pt[k], w, h);
+                    let b = surface_point(mesh, t, uvs, pt, w, h);
+                    if a.distance(b) > 1e-4 * radius {
+                        overlap[k] = true;
+                    }
+                }
+                sum_cov[k] += cov;
+                if cov > best_cov[k] {
+                    best_cov[k] = cov;
+                    best_tri[k] = t as u32;
+                    best_pt[k] = pt;
+                }
+            }
+        }
+    }
+
+    let mut patches = Vec::new();
+    let mut texel = Vec::new();
+    for k in 0..n_tex {
+        let t = best_tri[k];
+        if t == u32::MAX {
+            continue;
+        }
+        let (position, normal) = surface_point_normal(mesh, t as usize, uvs, best_pt[k], w, h);
+        patches.push(Patch {
+            position: position.as_vec3(),
+            normal,
+            tri: Some(t),
+        });
+        texel.push(k as u32);
+    }
+    Ok(TexelPatches {
+        width,
+        height,
+        uv_set,
+        patches,
+        texel,
+        overlapping_texels: overlap.iter().filter(|&&o| o).count(),
+        uv_degenerate_triangles: uv_degenerate,
+    })
+}
+
+fn cross2(a: DVec2, b: DVec2) -> f64 {
+    a.x * b.y - a.y * b.x
+}
+
+/// Barycentric coordinates of `p` in the UV triangle `q` (signed area `area`).
+fn barycentric(q: &[DVec2; 3], area: f64, p: DVec2) -> [f64; 3] {
+    let b0 = cross2(q[1] - p, q[2] - p) * 0.5 / area;
+    let b1 = cross2(q[2] - p, q[0] - p) * 0.5 / area;
+    [b0, b1, 1.0 - b0 - b1]
+}
+
+fn inside(q: &[DVec2; 3], area: f64, p: DVec2) -> bool {
+    barycentric(q, area, p).iter().all(|&b| b >= 0.0)
+}
+
+fn uv_triangle(mesh: &Mesh, t: usize, uvs: &[[f32; 2]], w: usize, h: usize) -> [DVec2; 3] {
+    mesh.indices()[t].map(|i| {
+        let uv = uvs[i as usize];
+        DVec2::new(f64::from(uv[0]) * w as f64, f64::from(uv[1]) * h as f64)
+    })
+}
+
+fn surface_point(mesh: &Mesh, t: usize, uvs: &[[f32; 2]], pt: DVec2, w: usize, h: usize) -> DVec3 {
+    surface_point_normal(mesh, t, uvs, pt, w, h).0
+}
+
+/// The 3D point (re-centred frame, f64) and unit normal at UV point `pt` of triangle `t`. The
+/// barycentrics are clamped into the triangle so the point is always on its surface.
+fn surface_point_normal(mesh: &Mesh, t: usize, uvs: &[[f32; 2]], pt: DVec2, w: usize, h: usize) -> (DVec3, Vec3) {
+    let q = uv_triangle(mesh, t, uvs, w, h);
+    let area = cross2(q[1] - q[0], q[2] - q[0]) * 0.5;
+    let mut b = barycentric(&q, area, pt).map(|x| x.max(0.0));
+    let s: f64 = b.iter().sum();
+    b = b.map(|x| x / s);
+    let v = mesh.triangle(t).map(|p| p.as_dvec3());
+    let p = v[0] * b[0] + v[1] * b[1] + v[2] * b[2];
+    let face = (v[1] - v[0]).cross(v[2] - v[0]).normalize_or_zero();
+    let normal = match &mesh.normals {
+        Some(ns) => {
+            let idx = mesh.indices()[t];
+            let n = idx.iter().zip(b).fold(DVec3::ZERO, |acc, (&i, bi)| acc + ns[i as usize].as_dvec3() * bi);
+            let n = n.normalize_or_zero();
+            // Interpolated normals may cancel out or disagree with the winding; fall back to
+            // the face normal, oriented like the file's normals.
+            let face = if face.dot(n) < 0.0 { -face } else { face };
+            if n == DVec3::ZERO || n.dot(face) < 0.1 { face } else { n }
+        }
+        None => face,
+    };
+    (p, normal.as_vec3())
+}
+
+/// Area and centroid of triangle `q` clipped to the unit square at (x, y) (Sutherland–Hodgman).
+fn clip_to_square(q: &[DVec2; 3], x: f64, y: f64) -> (f64, DVec2) {
+    let mut poly: Vec<DVec2> = q.to_vec();
+    let mut next = Vec::with_capacity(8);
+    // Each edge of the square as (axis, bound, keep-if-greater).
+    for (axis, bound, greater) in [(0, x, true), (0, x + 1.0, false), (1, y, true), (1, y + 1.0, false)] {
+        next.clear();
+        let inside = |p: DVec2| if greater { p[axis] >= bound } else { p[axis] <= bound };
+        for i in 0..poly.len() {
+            let a = poly[i];
+            let b = poly[(i + 1) % poly.len()];
+            let (ia, ib) = (inside(a), inside(b));
+            if ia {
+                next.push(a);
+            }
+            if ia != ib {
+                let s = (bound - a[axis]) / (b[axis] - a[axis]);
+                next.push(a + (b - a) * s);
+            }
+        }
+        std::mem::swap(&mut poly, &mut next);
+        if poly.is_empty() {
+            return (0.0, DVec2::ZERO);
+        }
+    }
+    // Shoelace area and centroid.
+    let mut a2 = 0.0;
+    let mut c = DVec2::ZERO;
+    for i in 0..poly.len() {
+        let p = poly[i];
+        let q = poly[(i + 1) % poly.len()];
+        let cr = cross2(p, q);
+        a2 += cr;
+        c += (p + q) * cr;
+    }
+    if a2 == 0.0 {
+        // Touches the texel along an edge or at a corner only: no coverage.
+        return (0.0, DVec2::ZERO);
+    }
+    (a2.abs() * 0.5, c / (3.0 * a2))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::RawMesh;
+    use std::path::Path;
+
+    fn quad_mesh(uv_scale: f32) -> Mesh {
+        let raw = RawMesh {
+            positions: vec![
+                DVec3::new(0.0, 0.0, 0.0),
+                DVec3::new(1.0, 0.0, 0.0),
+                DVec3::new(1.0, 1.0, 0.0),
+                DVec3::new(0.0, 1.0, 0.0),
+            ],
+            uv_sets: vec![vec![[0.0, 0.0], [uv_scale, 0.0], [uv_scale, uv_scale], [0.0, uv_scale]]],
+            triangles: vec![[0, 1, 2], [0, 2, 3]],
+            tri_source: vec![0, 0],
+            sources: vec!["q".into()],
+            ..RawMesh::default()
+        };
+        Mesh::from_raw(Path::new("q.obj"), raw).unwrap()
+    }
+
+    #[test]
+    fn full_quad_covers_every_texel_once_without_overlap() {
+        let m = quad_mesh(1.0);
+        let tp = texel_patches(&m, 0, 8, 8).unwrap();
+        assert_eq!(tp.patches.len(), 64);
+        assert_eq!(tp.overlapping_texels, 0);
+        for p in &tp.patches {
+            assert!(p.position.z.abs() < 1e-6 && p.normal.z.abs() > 0.999);
+        }
+    }
+
+    #[test]
+    fn thin_triangle_still_gets_texels() {
+        let raw = RawMesh {
+            positions: vec![DVec3::ZERO, DVec3::new(1.0, 0.0, 0.0), DVec3::new(0.0, 1.0, 0.0)],
+            uv_sets: vec![vec![[0.1, 0.5], [0.9, 0.5], [0.1, 0.5001]]],
+            triangles: vec![[0, 1, 2]],
+            tri_source: vec![0],
+            sources: vec!["t".into()],
+            ..RawMesh::default()
+        };
+        let m = Mesh::from_raw(Path::new("t.obj"), raw).unwrap();
+        let tp = texel_patches(&m, 0, 16, 16).unwrap();
+        assert!(tp.patches.len() >= 12, "{}", tp.patches.len());
+    }
+
+    #[test]
+    fn stacked_uvs_are_reported_as_overlap() {
+        // Two quads at different heights sharing the same UVs.
+        let mut raw = RawMesh::default();
+        for z in [0.0, 1.0] {
+            let b = raw.positions.len() as u32;
+            raw.positions.extend([
+                DVec3::new(0.0, 0.0, z),
+                DVec3::new(1.0, 0.0, z),
+                DVec3::new(1.0, 1.0, z),
+                DVec3::new(0.0, 1.0, z),
+            ]);
+            raw.triangles.extend([[b, b + 1, b + 2], [b, b + 2, b + 3]]);
+        }
+        raw.uv_sets = vec![[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]].repeat(2)];
+        raw.tri_source = vec![0; 4];
+        let m = Mesh::from_raw(Path::new("s.obj"), raw).unwrap();
+        let tp = texel_patches(&m, 0, 4, 4).unwrap();
+        assert_eq!(tp.overlapping_texels, 16);
+    }
+
+    #[test]
+    fn no_uvs_is_a_clear_error() {
+        let m = Mesh::from_triangles(vec![DVec3::ZERO, DVec3::X, DVec3::Y], vec![[0, 1, 2]]).unwrap();
+        let e = texel_patches(&m, 0, 8, 8).unwrap_err().to_string();
+        assert!(e.contains("--per-vertex"), "{e}");
+    }
+}
