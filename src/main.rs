@@ -5,6 +5,7 @@ use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use obscurance::backend::{self, BackendKind};
 use obscurance::bake::{self, BakeParams, Control, DEFAULT_LMAX_FRACTION};
+use obscurance::model::light::Lights;
 use obscurance::model::Rho;
 use obscurance::patch::read_points_csv;
 use obscurance::sampling::Sampler;
@@ -24,6 +25,33 @@ struct Cli {
 enum Command {
     /// Evaluate w at given surface points; CSV on stdout, one row per point, in input order.
     Probe(ProbeArgs),
+    /// Bake scenes into lightmaps (EXR) or per-vertex values (CSV, PLY), plus a GLB, previews,
+    /// an obscurance cache and report.json.
+    Bake(BakeArgs),
+    /// Recompute the lit result for new lights from a bake's obscurance cache: only shadow rays
+    /// are traced. Writes the same files as `bake --lights`.
+    Relight(RelightArgs),
+}
+
+#[derive(Args)]
+struct RelightArgs {
+    /// obscurance.cache written by `bake`
+    cache: PathBuf,
+    /// Lights (TOML: ambient, beta, [[light]] position + intensity)
+    #[arg(long, value_name = "FILE")]
+    lights: PathBuf,
+    /// Output directory (created if missing)
+    #[arg(short = 'o', long = "out", value_name = "OUT_DIR")]
+    out: PathBuf,
+    /// Worker threads; 0 uses every core
+    #[arg(long, default_value_t = 0, value_name = "T")]
+    threads: usize,
+    /// Ray backend for shadow rays: auto, bvh or embree
+    #[arg(long, default_value = "auto", value_name = "NAME")]
+    backend: String,
+    /// Skip the PNG previews
+    #[arg(long)]
+    no_preview: bool,
 }
 
 /// Options that decide the obscurance numbers, shared by every command that traces.
@@ -83,6 +111,44 @@ struct ProbeArgs {
     /// CSV of points with header x,y,z,nx,ny,nz (scene coordinates; the normal points outward)
     #[arg(long, value_name = "POINTS.csv")]
     points: PathBuf,
+    /// Lights (TOML); adds the lit result I(P) of eq. (5) as columns r,g,b
+    #[arg(long, value_name = "FILE")]
+    lights: Option<PathBuf>,
+    #[command(flatten)]
+    model: ModelArgs,
+}
+
+#[derive(Args)]
+struct BakeArgs {
+    /// Scene files (.obj, .gltf, .glb) or directories of them. Several scenes bake each into
+    /// its own subfolder of OUT_DIR; one scene file bakes into OUT_DIR itself.
+    #[arg(required = true, value_name = "SCENE")]
+    scenes: Vec<PathBuf>,
+    /// Output directory (created if missing)
+    #[arg(short = 'o', long = "out", value_name = "OUT_DIR")]
+    out: PathBuf,
+    /// Bake a square lightmap of RES × RES texels [default when the scene has UVs: 512]
+    #[arg(long, value_name = "RES", conflicts_with = "per_vertex")]
+    lightmap: Option<u32>,
+    /// Bake one value per vertex [default when the scene has no UVs]
+    #[arg(long)]
+    per_vertex: bool,
+    /// UV set for the lightmap, 0-based [default: TEXCOORD_1 if present, else TEXCOORD_0 / OBJ vt]
+    #[arg(long, value_name = "N")]
+    uv_set: Option<usize>,
+    /// Texels of padding grown around lightmap charts, so bilinear filtering at chart seams
+    /// does not bleed the empty background
+    #[arg(long, default_value_t = obscurance::output::lightmap::DEFAULT_DILATE, value_name = "N")]
+    dilate: u32,
+    /// No progress bar (it is also off when stderr is not a terminal)
+    #[arg(long, short)]
+    quiet: bool,
+    /// Skip lightmap.png and render.png
+    #[arg(long)]
+    no_preview: bool,
+    /// Lights (TOML); also writes the lit result I(P) of eq. (5)
+    #[arg(long, value_name = "FILE")]
+    lights: Option<PathBuf>,
     #[command(flatten)]
     model: ModelArgs,
 }
@@ -91,6 +157,8 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Probe(a) => probe(a),
+        Command::Bake(a) => bake_cmd(a),
+        Command::Relight(a) => relight_cmd(a),
     };
     match result {
         Ok(code) => code,
@@ -104,6 +172,7 @@ fn main() -> ExitCode {
 fn probe(a: ProbeArgs) -> Result<ExitCode> {
     // Options first: a bad option must fail before any work.
     let (params, kind) = a.model.params()?;
+    let lights = a.lights.as_deref().map(Lights::load).transpose()?;
     let mesh = Mesh::load(&a.scene)?;
     let points = read_points_csv(&a.points, &mesh)?;
     let tracer = backend::build(kind, &mesh)?;
@@ -117,12 +186,24 @@ fn probe(a: ProbeArgs) -> Result<ExitCode> {
         params.rho.name(),
         params.samples,
     );
-    let out = bake::trace_patches(tracer.as_ref(), &mesh, &points, &params, &Control::default())?;
+    let control = Control::default();
+    let out = bake::trace_patches(tracer.as_ref(), &mesh, &points, &params, &control)?;
+    let rgb = match &lights {
+        Some(l) => {
+            let w: Vec<f32> = out.estimates.iter().map(|e| e.w as f32).collect();
+            Some(bake::light_patches(tracer.as_ref(), &mesh, &points, &w, l, &params, &control)?.0)
+        }
+        None => None,
+    };
     // Build the whole CSV before printing so an error never leaves partial output on stdout.
-    let mut csv = String::with_capacity(32 * points.len() + 32);
-    csv.push_str("index,w,w_stderr,samples\n");
+    let mut csv = String::with_capacity(48 * points.len() + 32);
+    csv.push_str(if rgb.is_some() { "index,w,w_stderr,samples,r,g,b\n" } else { "index,w,w_stderr,samples\n" });
     for (i, e) in out.estimates.iter().enumerate() {
-        csv.push_str(&format!("{i},{},{},{}\n", e.w, e.stderr, e.samples));
+        csv.push_str(&format!("{i},{},{},{}", e.w, e.stderr, e.samples));
+        if let Some(c) = &rgb {
+            csv.push_str(&format!(",{},{},{}", c[i][0], c[i][1], c[i][2]));
+        }
+        csv.push('\n');
     }
     let mut stdout = std::io::stdout().lock();
     stdout.write_all(csv.as_bytes()).context("writing to stdout")?;
@@ -135,4 +216,193 @@ fn probe(a: ProbeArgs) -> Result<ExitCode> {
         out.stats.mrays_per_s()
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// Scene files named on the command line: files as given, directories expanded to the scene
+/// files directly inside them (sorted, so batch order is stable).
+fn expand_scenes(args: &[PathBuf]) -> Result<(Vec<PathBuf>, bool)> {
+    let mut out = Vec::new();
+    let mut any_dir = false;
+    for a in args {
+        if a.is_dir() {
+            any_dir = true;
+            let mut found: Vec<PathBuf> = std::fs::read_dir(a)
+                .with_context(|| format!("{}: cannot list directory", a.display()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| {
+                    p.is_file()
+                        && p.extension()
+                            .and_then(|e| e.to_str())
+                            .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "obj" | "gltf" | "glb"))
+                })
+                .collect();
+            found.sort();
+            if found.is_empty() {
+                anyhow::bail!("{}: no .obj, .gltf or .glb files in this directory", a.display());
+            }
+            out.extend(found);
+        } else {
+            out.push(a.clone());
+        }
+    }
+    Ok((out, any_dir))
+}
+
+fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
+    use std::io::IsTerminal;
+    use std::sync::atomic::Ordering;
+    use std::sync::Arc;
+
+    let (params, kind) = a.model.params()?;
+    let target = match (a.lightmap, a.per_vertex) {
+        (Some(0), _) => anyhow::bail!("--lightmap must be at least 1 texel"),
+        (Some(r), _) => bake::Target::Lightmap { resolution: r },
+        (None, true) => bake::Target::Vertex,
+        (None, false) => bake::Target::Auto,
+    };
+    let lights = a.lights.as_deref().map(Lights::load).transpose()?;
+    let opts = bake::BakeOptions {
+        params,
+        target,
+        uv_set: a.uv_set,
+        dilate: a.dilate,
+        preview: !a.no_preview,
+        backend: kind,
+        lights,
+    };
+    if kind == BackendKind::Embree && !obscurance::backend::embree::AVAILABLE {
+        anyhow::bail!("{}", obscurance::backend::embree::HOW_TO_GET);
+    }
+    let (scenes, any_dir) = expand_scenes(&a.scenes)?;
+    let batch = any_dir || scenes.len() > 1;
+    // Fail on an unwritable OUT_DIR before any scene is loaded or traced.
+    bake::check_output_dir(&a.out)?;
+
+    let control = Arc::new(Control::default());
+    {
+        let c = control.clone();
+        // A second Ctrl-C while finishing up is ignored: outputs are written atomically anyway.
+        let _ = ctrlc::set_handler(move || c.cancel.store(true, Ordering::Relaxed));
+    }
+    let show_progress = !a.quiet && std::io::stderr().is_terminal();
+    let mut used = std::collections::HashSet::new();
+    let mut rows = Vec::new();
+    let mut failed = 0usize;
+    for scene in &scenes {
+        let out_dir = if batch {
+            let stem = scene.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "scene".into());
+            let mut name = stem.clone();
+            let mut k = 2;
+            while !used.insert(name.clone()) {
+                name = format!("{stem}-{k}");
+                k += 1;
+            }
+            a.out.join(name)
+        } else {
+            a.out.clone()
+        };
+        control.reset_counters();
+        let progress = show_progress.then(|| spawn_progress(control.clone()));
+        let result = bake::bake_scene(scene, &out_dir, &opts, &control);
+        if let Some((stop, handle)) = progress {
+            stop.store(true, Ordering::Relaxed);
+            let _ = handle.join();
+        }
+        match result {
+            Ok(r) => {
+                for w in &r.warnings {
+                    eprintln!("warning: {}: {w}", scene.display());
+                }
+                eprintln!(
+                    "obscurance: {} -> {}: {} patches ({}), {} rays, {:.2} s, {:.2} Mrays/s, backend {}",
+                    scene.display(),
+                    out_dir.display(),
+                    r.patches,
+                    r.mode,
+                    r.rays_traced,
+                    r.timings.total,
+                    r.mrays_per_s,
+                    r.backend.description
+                );
+                rows.push((scene.display().to_string(), format!("ok ({})", r.mode), r.patches, r.rays_traced, r.timings.total));
+            }
+            Err(obscurance::Error::Cancelled) => {
+                eprintln!("obscurance: cancelled; no output written for {}", scene.display());
+                return Ok(ExitCode::from(130));
+            }
+            Err(e) => {
+                failed += 1;
+                eprintln!("error: {e}");
+                rows.push((scene.display().to_string(), format!("FAILED: {e}"), 0, 0, 0.0));
+            }
+        }
+    }
+    if batch {
+        eprintln!("\n{:<40} {:>10} {:>14} {:>9}  status", "scene", "patches", "rays", "seconds");
+        for (s, status, p, r, t) in &rows {
+            eprintln!("{s:<40} {p:>10} {r:>14} {t:>9.2}  {status}");
+        }
+        eprintln!("{} of {} scenes baked", rows.len() - failed, rows.len());
+    }
+    Ok(if failed > 0 { ExitCode::FAILURE } else { ExitCode::SUCCESS })
+}
+
+/// A progress bar on stderr fed from the bake's counters; returns its stop flag and thread.
+fn spawn_progress(
+    control: std::sync::Arc<Control>,
+) -> (std::sync::Arc<std::sync::atomic::AtomicBool>, std::thread::JoinHandle<()>) {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let stop = std::sync::Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    let handle = std::thread::spawn(move || {
+        let bar = indicatif::ProgressBar::new(0);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} patches  {msg}  ETA {eta}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        let start = std::time::Instant::now();
+        while !s.load(Ordering::Relaxed) {
+            bar.set_length(control.patches_total.load(Ordering::Relaxed));
+            bar.set_position(control.patches_done.load(Ordering::Relaxed));
+            let rays = control.rays_done.load(Ordering::Relaxed) as f64;
+            bar.set_message(format!("{:.2} Mrays/s", rays / start.elapsed().as_secs_f64().max(1e-9) / 1e6));
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+        bar.finish_and_clear();
+    });
+    (stop, handle)
+}
+
+fn relight_cmd(a: RelightArgs) -> Result<ExitCode> {
+    let kind = BackendKind::parse(&a.backend)?;
+    let lights = Lights::load(&a.lights)?;
+    let mut opts = bake::BakeOptions::production();
+    opts.backend = kind;
+    opts.preview = !a.no_preview;
+    opts.params.threads = a.threads;
+    let control = std::sync::Arc::new(Control::default());
+    {
+        let c = control.clone();
+        let _ = ctrlc::set_handler(move || c.cancel.store(true, std::sync::atomic::Ordering::Relaxed));
+    }
+    match bake::relight(&a.cache, &lights, &a.out, &opts, &control) {
+        Ok(r) => {
+            let s = r.shadow.clone().unwrap_or_default();
+            eprintln!(
+                "obscurance: relit {} patches from {} -> {}: {} shadow rays ({} skipped), {:.3} s",
+                r.patches,
+                a.cache.display(),
+                a.out.display(),
+                s.shadow_rays,
+                s.rays_skipped(),
+                r.timings.total
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Err(obscurance::Error::Cancelled) => {
+            eprintln!("obscurance: cancelled; no output written");
+            Ok(ExitCode::from(130))
+        }
+        Err(e) => Err(e.into()),
+    }
 }

@@ -5,9 +5,18 @@
 //!
 //! May use: `backend`, `model`, `sampling`, `patch`, `scene`.
 
+mod job;
 mod params;
+pub mod render;
+mod shadow;
 
+pub use job::{
+    bake_scene, check_output_dir, light, lightmap_image, make_cache, prepare, relight, write_outputs, BakeOptions, Layout, Lit, Prepared,
+    Target,
+    DEFAULT_LIGHTMAP_RESOLUTION, RENDER_SIZE,
+};
 pub use params::{BakeParams, DEFAULT_LMAX_FRACTION};
+pub use shadow::{light_patches, ShadowStats};
 
 use crate::backend::{offset_origin, Backend, Hit, Ray};
 use crate::error::{Error, Result};
@@ -15,6 +24,7 @@ use crate::model::{Accumulator, Estimate};
 use crate::patch::{morton, Patch};
 use crate::sampling::{Frame, REPLICATES};
 use crate::scene::Mesh;
+use glam::Vec3;
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Instant;
@@ -27,6 +37,8 @@ const BATCH: usize = 64;
 pub struct TraceStats {
     pub patches: u64,
     pub rays_traced: u64,
+    /// Patches with no normal (a vertex no triangle uses): w = 1, no rays.
+    pub patches_skipped_no_normal: u64,
     pub trace_seconds: f64,
 }
 
@@ -57,6 +69,17 @@ pub struct Control {
     pub patches_done: AtomicU64,
     /// Rays traced so far.
     pub rays_done: AtomicU64,
+    /// Patches in the current trace (set when it starts).
+    pub patches_total: AtomicU64,
+}
+
+impl Control {
+    /// Zero the counters for the next trace (cancellation stays as it is).
+    pub fn reset_counters(&self) {
+        self.patches_done.store(0, Ordering::Relaxed);
+        self.rays_done.store(0, Ordering::Relaxed);
+        self.patches_total.store(0, Ordering::Relaxed);
+    }
 }
 
 /// Evaluate w at every patch. `mesh` gives the scale for origin offsets; `backend` must have been
@@ -71,6 +94,7 @@ pub fn trace_patches(
     params.validate()?;
     let lmax = params.lmax_for(mesh);
     let start = Instant::now();
+    control.patches_total.store(patches.len() as u64, Ordering::Relaxed);
     let order = tile_order(mesh, patches);
     let tile = params.tile_size.max(1);
     let ctx = PatchCtx {
@@ -79,7 +103,7 @@ pub fn trace_patches(
         lmax,
         scale: mesh.radius(),
     };
-    let run = || -> Vec<Option<Vec<(u32, Estimate, u64)>>> {
+    let run = || -> Vec<Option<Vec<(u32, Estimate)>>> {
         order
             .par_chunks(tile)
             .map(|ids| {
@@ -89,9 +113,9 @@ pub fn trace_patches(
                 let mut out = Vec::with_capacity(ids.len());
                 let mut rays = 0u64;
                 for &id in ids {
-                    let (e, r) = ctx.evaluate(u64::from(id), &patches[id as usize]);
-                    rays += r;
-                    out.push((id, e, r));
+                    let e = ctx.evaluate(u64::from(id), &patches[id as usize]);
+                    rays += u64::from(e.samples);
+                    out.push((id, e));
                 }
                 control.patches_done.fetch_add(ids.len() as u64, Ordering::Relaxed);
                 control.rays_done.fetch_add(rays, Ordering::Relaxed);
@@ -99,15 +123,7 @@ pub fn trace_patches(
             })
             .collect()
     };
-    let tiles = if params.threads == 0 {
-        run()
-    } else {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(params.threads)
-            .build()
-            .map_err(|e| Error::InvalidArgument(format!("cannot start {} threads: {e}", params.threads)))?
-            .install(run)
-    };
+    let tiles = with_pool(params.threads, run)?;
     let mut estimates = vec![Estimate::default(); patches.len()];
     let mut stats = TraceStats {
         patches: patches.len() as u64,
@@ -115,17 +131,32 @@ pub fn trace_patches(
     };
     for t in tiles {
         let Some(t) = t else { return Err(Error::Cancelled) };
-        for (id, e, r) in t {
+        for (id, e) in t {
+            if e.samples == 0 {
+                stats.patches_skipped_no_normal += 1;
+            }
             estimates[id as usize] = e;
-            stats.rays_traced += r;
+            stats.rays_traced += u64::from(e.samples);
         }
     }
     stats.trace_seconds = start.elapsed().as_secs_f64();
     Ok(TraceOutput { estimates, stats })
 }
 
+/// Run `f` on a pool of `threads` workers (0: rayon's global pool, one per core).
+pub(crate) fn with_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> Result<T> {
+    if threads == 0 {
+        return Ok(f());
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| Error::InvalidArgument(format!("cannot start {threads} threads: {e}")))?;
+    Ok(pool.install(f))
+}
+
 /// Patch ids in Morton order of their positions (ties by id, so the order is total).
-fn tile_order(mesh: &Mesh, patches: &[Patch]) -> Vec<u32> {
+pub(crate) fn tile_order(mesh: &Mesh, patches: &[Patch]) -> Vec<u32> {
     let mut keyed: Vec<(u32, u32)> = patches
         .iter()
         .enumerate()
@@ -143,9 +174,12 @@ struct PatchCtx<'a> {
 }
 
 impl PatchCtx<'_> {
-    /// w at one patch, and the rays it took.
-    fn evaluate(&self, id: u64, patch: &Patch) -> (Estimate, u64) {
+    /// w at one patch; `samples` is also the number of rays it took.
+    fn evaluate(&self, id: u64, patch: &Patch) -> Estimate {
         let p = self.params;
+        if patch.normal == Vec3::ZERO {
+            return Estimate { w: 1.0, stderr: 0.0, samples: 0 };
+        }
         let frame = Frame::new(patch.normal);
         let origin = offset_origin(patch.position, patch.normal, self.scale);
         let lmax32 = self.lmax as f32;
@@ -177,6 +211,6 @@ impl PatchCtx<'_> {
             }
             i += m as u32;
         }
-        (acc.estimate(p.sampler.is_iid()), u64::from(n))
+        acc.estimate(p.sampler.is_iid())
     }
 }

@@ -7,6 +7,8 @@
 //!
 //! May use: nothing else in the crate but `error`.
 
+pub mod light;
+
 use crate::error::{Error, Result};
 
 /// The empirical mapping from the distance of the first hit to the energy arriving from that

@@ -5,9 +5,10 @@
 //! then rounds to f32. Every query point goes through the same shift ([`Mesh::to_local`]), so a
 //! scene far from the origin loses no precision.
 //!
-//! May use: `error`. Nothing else in the crate.
+//! May use: `error`, and `model`'s plain light types (which `lights` parses into).
 
 mod gltf;
+pub mod lights;
 mod obj;
 
 use crate::error::{Error, Result};

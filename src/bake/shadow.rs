@@ -1,0 +1,177 @@
+//! Lighting patches with eq. (5)–(6): shadow rays from each patch to each light, run over the
+//! same Morton-ordered tiles as the obscurance trace. Shadow rays are not capped at L_max: a
+//! point light's ray is `dir = light − origin` with `t_max` just below 1, so it stops just short
+//! of the light; a directional light's ray is unbounded.
+//!
+//! Skips, each counted: no lights → nothing; β = 1 → visibility cannot matter, no rays; a light
+//! behind every patch of a tile → that tile is skipped for that light; a light behind one patch
+//! → no ray for it.
+
+use super::{tile_order, with_pool, BakeParams, Control};
+use crate::backend::{offset_origin, Backend, Ray};
+use crate::error::{Error, Result};
+use crate::model::light::{illuminate, unshadowed, Light, LightKind, Lights};
+use crate::patch::Patch;
+use crate::scene::Mesh;
+use rayon::prelude::*;
+use std::sync::atomic::Ordering;
+
+/// Shadow rays end this fraction of the way short of a point light.
+const SHORT_OF_LIGHT: f32 = 1.0 / 16384.0;
+
+/// What lighting traced and skipped.
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct ShadowStats {
+    pub lights: u64,
+    pub shadow_rays: u64,
+    /// (patch, light) pairs with the light behind the patch: contributes 0, no ray.
+    pub skipped_behind: u64,
+    /// (tile, light) pairs skipped whole because the light is behind every patch of the tile.
+    pub tiles_skipped: u64,
+    /// Rays not needed because β = 1 makes visibility irrelevant.
+    pub skipped_beta_one: u64,
+}
+
+impl ShadowStats {
+    fn add(&mut self, o: &ShadowStats) {
+        self.shadow_rays += o.shadow_rays;
+        self.skipped_behind += o.skipped_behind;
+        self.tiles_skipped += o.tiles_skipped;
+        self.skipped_beta_one += o.skipped_beta_one;
+    }
+
+    /// Every shadow ray that was not traced, for report.json.
+    pub fn rays_skipped(&self) -> u64 {
+        self.skipped_behind + self.skipped_beta_one
+    }
+}
+
+/// I(P) for every patch, from its obscurance `w` (by patch id). `w` is taken as stored (f32)
+/// so that relighting from the cache gives exactly what the bake gave.
+pub fn light_patches(
+    backend: &dyn Backend,
+    mesh: &Mesh,
+    patches: &[Patch],
+    w: &[f32],
+    lights: &Lights,
+    params: &BakeParams,
+    control: &Control,
+) -> Result<(Vec<[f32; 3]>, ShadowStats)> {
+    if w.len() != patches.len() {
+        return Err(Error::InvalidArgument(format!("{} values of w for {} patches", w.len(), patches.len())));
+    }
+    // Lights in the mesh's re-centred frame, in f64.
+    let local: Vec<Light> = lights
+        .lights
+        .iter()
+        .map(|l| Light {
+            kind: match l.kind {
+                LightKind::Point(p) => LightKind::Point(p - mesh.shift),
+                d => d,
+            },
+            intensity: l.intensity,
+        })
+        .collect();
+    let order = tile_order(mesh, patches);
+    let scale = mesh.radius();
+    let tiles: Vec<Option<(Vec<(u32, [f32; 3])>, ShadowStats)>> = with_pool(params.threads, || {
+        order
+            .par_chunks(params.tile_size.max(1))
+            .map(|ids| {
+                if control.cancel.load(Ordering::Relaxed) {
+                    return None;
+                }
+                Some(light_tile(backend, patches, w, lights, &local, ids, scale))
+            })
+            .collect()
+    })?;
+    let mut rgb = vec![[0f32; 3]; patches.len()];
+    let mut stats = ShadowStats {
+        lights: lights.lights.len() as u64,
+        ..ShadowStats::default()
+    };
+    for t in tiles {
+        let Some((vals, s)) = t else { return Err(Error::Cancelled) };
+        stats.add(&s);
+        for (id, c) in vals {
+            rgb[id as usize] = c;
+        }
+    }
+    Ok((rgb, stats))
+}
+
+fn light_tile(
+    backend: &dyn Backend,
+    patches: &[Patch],
+    w: &[f32],
+    lights: &Lights,
+    local: &[Light],
+    ids: &[u32],
+    scale: f32,
+) -> (Vec<(u32, [f32; 3])>, ShadowStats) {
+    let mut stats = ShadowStats::default();
+    let mut i_s = vec![[0f64; 3]; ids.len()];
+    let mut rays = Vec::with_capacity(ids.len());
+    let mut slots = Vec::with_capacity(ids.len());
+    let mut terms = Vec::with_capacity(ids.len());
+    let mut occ = Vec::with_capacity(ids.len());
+    for l in local {
+        rays.clear();
+        slots.clear();
+        terms.clear();
+        for (k, &id) in ids.iter().enumerate() {
+            let p = &patches[id as usize];
+            if let Some((term, to_light)) = unshadowed(l, p.position.as_dvec3(), p.normal.as_dvec3()) {
+                slots.push(k);
+                terms.push(term);
+                let origin = offset_origin(p.position, p.normal, scale);
+                let dir = match l.kind {
+                    LightKind::Point(pos) => (pos - origin.as_dvec3()).as_vec3(),
+                    LightKind::Directional(_) => to_light.as_vec3(),
+                };
+                rays.push(Ray { origin, dir });
+            }
+        }
+        let behind = (ids.len() - slots.len()) as u64;
+        if slots.is_empty() {
+            // The light is behind every patch of this tile.
+            stats.tiles_skipped += 1;
+        }
+        stats.skipped_behind += behind;
+        if slots.is_empty() {
+            continue;
+        }
+        if lights.beta >= 1.0 {
+            stats.skipped_beta_one += slots.len() as u64;
+            for (&k, t) in slots.iter().zip(&terms) {
+                for c in 0..3 {
+                    i_s[k][c] += t[c];
+                }
+            }
+            continue;
+        }
+        let t_max = match l.kind {
+            LightKind::Point(_) => 1.0 - SHORT_OF_LIGHT,
+            LightKind::Directional(_) => f32::INFINITY,
+        };
+        occ.clear();
+        occ.resize(rays.len(), false);
+        backend.occluded_batch(&rays, t_max, &mut occ);
+        stats.shadow_rays += rays.len() as u64;
+        for ((&k, t), &o) in slots.iter().zip(&terms).zip(&occ) {
+            let delta = if o { lights.beta } else { 1.0 };
+            for c in 0..3 {
+                i_s[k][c] += delta * t[c];
+            }
+        }
+    }
+    let out = ids
+        .iter()
+        .zip(&i_s)
+        .map(|(&id, is)| {
+            let c = illuminate(f64::from(w[id as usize]), lights.ambient, *is);
+            (id, c.map(|x| x as f32))
+        })
+        .collect();
+    (out, stats)
+}

@@ -1,0 +1,100 @@
+//! `report.json`: what a bake did, for people and for tools. Fields are only ever added.
+
+use crate::error::Result;
+use serde::Serialize;
+use std::path::Path;
+
+/// The whole report of one scene's bake.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Report {
+    pub obscurance_version: String,
+    pub scene: String,
+    /// FNV-1a 64 of the scene file, hex.
+    pub scene_hash: String,
+    pub triangles: usize,
+    pub triangles_read: usize,
+    pub degenerate_triangles_dropped: usize,
+    pub vertices: usize,
+    /// `lightmap` or `vertex`.
+    pub mode: String,
+    pub lightmap: Option<LightmapReport>,
+    pub params: serde_json::Value,
+    pub backend: BackendReport,
+    pub patches: u64,
+    /// Obscurance rays traced.
+    pub rays_traced: u64,
+    /// Shadow rays, when lights were given.
+    pub shadow: Option<crate::bake::ShadowStats>,
+    pub skipped: SkipReport,
+    pub samples_per_patch: SampleReport,
+    /// Seconds per phase.
+    pub timings: Timings,
+    /// Trace-phase throughput.
+    pub mrays_per_s: f64,
+    /// Files written, relative to the output directory.
+    pub outputs: Vec<String>,
+    pub warnings: Vec<String>,
+    /// The cache this report's lighting was recomputed from (`relight`), if any.
+    pub relit_from: Option<String>,
+}
+
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct LightmapReport {
+    pub width: u32,
+    pub height: u32,
+    pub uv_set: usize,
+    pub covered_texels: usize,
+    pub overlapping_texels: usize,
+    pub uv_degenerate_triangles: usize,
+    pub dilate: u32,
+}
+
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct BackendReport {
+    pub name: String,
+    pub description: String,
+    pub packet_width: usize,
+}
+
+/// What was not traced, and why.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct SkipReport {
+    /// Patches without a normal (vertices no triangle uses): w = 1, no rays.
+    pub patches_no_normal: u64,
+    /// Patches with no geometry within L_max that could occlude them: w = 1, no rays.
+    pub patches_open: u64,
+    /// Rays those open patches would have taken at the fixed sample count.
+    pub rays_skipped_open: u64,
+    /// Shadow rays not traced: β = 1, or the light behind the patch (or its whole tile).
+    pub shadow_rays_skipped: u64,
+    /// (tile, light) pairs skipped whole: the light is behind every patch of the tile.
+    pub shadow_tiles_skipped: u64,
+}
+
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct SampleReport {
+    pub mean: f64,
+    pub min: u32,
+    pub max: u32,
+}
+
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Timings {
+    pub load: f64,
+    pub build: f64,
+    pub patches: f64,
+    pub trace: f64,
+    /// Shadow rays and eq. (5).
+    pub light: f64,
+    pub write: f64,
+    pub total: f64,
+}
+
+impl Report {
+    /// Write as pretty JSON, atomically.
+    pub fn write(&self, path: &Path) -> Result<()> {
+        let mut text = serde_json::to_string_pretty(self).unwrap_or_else(|_| "{}".into());
+        text.push('\n');
+        super::write_atomic(path, text.as_bytes())
+    }
+}
