@@ -3,6 +3,13 @@
 //!
 //! May use: `error`, and the plain arrays `bake` produces.
 
+pub mod cache;
+pub mod exr;
+pub mod glb;
+pub mod lightmap;
+pub mod png;
+pub mod vertices;
+
 use crate::error::{Error, Result};
 use std::io::Write;
 use std::path::{Path, PathBuf};

@@ -1,0 +1,287 @@
+//! The input geometry with the bake attached, as one binary glTF 2.0 file (GLB) that engines
+//! and DCC tools load directly.
+//!
+//! Layout of what is written:
+//! - one scene, one node, one mesh with one triangle primitive (u32 indices);
+//! - POSITION holds the re-centred f32 positions and the node's `translation` holds the f64
+//!   `mesh.shift`, so geometry far from the origin keeps its precision;
+//! - NORMAL (unit length; see [`unit_normals`]) when the mesh has normals or the bake gives them,
+//!   and every UV set as `TEXCOORD_n`;
+//! - [`GlbBake::Lightmap`]: the obscurance as a PNG embedded in the binary chunk, referenced by
+//!   the material's `occlusionTexture` with `texCoord = uv_set`. glTF reads occlusion linearly
+//!   from the R channel, so w is quantised linearly to 8-bit grey (see
+//!   [`super::png::encode_occlusion`]); the sampler filters linearly and clamps to the edge;
+//! - [`GlbBake::Vertex`]: `COLOR_0` (float VEC3), the grey w or the lit rgb, clamped to [0, 1]
+//!   (glTF vertex colours multiply the base colour, which is white here).
+//!
+//! The JSON is built with `serde_json` directly. Chunks and buffer views are 4-byte aligned.
+//!
+//! May use: `error`, `scene::Mesh`, `output::lightmap`, `output::png`, `output::write_atomic`.
+
+use super::lightmap::Lightmap;
+use crate::error::{Error, Result};
+use crate::scene::Mesh;
+use glam::Vec3;
+use serde_json::{Value, json};
+use std::path::Path;
+
+/// What to attach to the geometry.
+#[derive(Clone, Copy, Debug)]
+pub enum GlbBake<'a> {
+    /// A (dilated) lightmap laid out in UV set `uv_set` of the mesh.
+    Lightmap { map: &'a Lightmap, uv_set: usize },
+    /// Per-vertex results: w, the normals the bake used, and the lit rgb when lights were given.
+    Vertex {
+        w: &'a [f32],
+        normals: &'a [Vec3],
+        rgb: Option<&'a [[f32; 3]]>,
+    },
+}
+
+// glTF enums.
+const FLOAT: u32 = 5126;
+const UNSIGNED_INT: u32 = 5125;
+const ARRAY_BUFFER: u32 = 34962;
+const ELEMENT_ARRAY_BUFFER: u32 = 34963;
+const LINEAR: u32 = 9729;
+const CLAMP_TO_EDGE: u32 = 33071;
+const TRIANGLES: u32 = 4;
+
+/// Write `mesh` with `bake` attached to `path` as GLB (atomically).
+pub fn write_glb(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<()> {
+    let bytes = encode_glb(path, mesh, bake)?;
+    super::write_atomic(path, &bytes)
+}
+
+/// The GLB bytes [`write_glb`] writes; `path` only names the output in errors.
+pub fn encode_glb(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<Vec<u8>> {
+    let invalid = |msg: String| Error::InvalidArgument(format!("{}: {msg}", path.display()));
+    let nv = mesh.vertex_count();
+    let positions = mesh.positions();
+    if positions.iter().flatten().any(|c| !c.is_finite()) {
+        return Err(invalid("a re-centred position is not finite in f32".into()));
+    }
+    for (s, set) in mesh.uv_sets.iter().enumerate() {
+        if set.iter().flatten().any(|c| !c.is_finite()) {
+            return Err(invalid(format!("UV set {s} has a non-finite coordinate")));
+        }
+    }
+
+    let mut bin = Bin::default();
+    let mut accessors: Vec<Value> = Vec::new();
+    let mut attributes = serde_json::Map::new();
+
+    // POSITION, with the exact f32 bounds the validator checks.
+    let mut lo = [f32::INFINITY; 3];
+    let mut hi = [f32::NEG_INFINITY; 3];
+    for p in positions {
+        for c in 0..3 {
+            lo[c] = lo[c].min(p[c]);
+            hi[c] = hi[c].max(p[c]);
+        }
+    }
+    let view = bin.push(&f32_bytes(positions.iter().flatten().copied()), Some(ARRAY_BUFFER));
+    attributes.insert("POSITION".into(), json!(accessors.len()));
+    accessors.push(json!({
+        "bufferView": view, "componentType": FLOAT, "count": nv, "type": "VEC3",
+        "min": lo, "max": hi,
+    }));
+
+    // NORMAL.
+    let given = match bake {
+        GlbBake::Vertex { normals, .. } => Some(*normals),
+        GlbBake::Lightmap { .. } => None,
+    };
+    if let Some(n) = given
+        && n.len() != nv
+    {
+        return Err(invalid(format!("{} normals for a mesh of {nv} vertices", n.len())));
+    }
+    if let Some(normals) = unit_normals(mesh, given) {
+        let view = bin.push(&f32_bytes(normals.iter().flatten().copied()), Some(ARRAY_BUFFER));
+        attributes.insert("NORMAL".into(), json!(accessors.len()));
+        accessors.push(json!({"bufferView": view, "componentType": FLOAT, "count": nv, "type": "VEC3"}));
+    }
+
+    // TEXCOORD_n, every set.
+    for (s, set) in mesh.uv_sets.iter().enumerate() {
+        let view = bin.push(&f32_bytes(set.iter().flatten().copied()), Some(ARRAY_BUFFER));
+        attributes.insert(format!("TEXCOORD_{s}"), json!(accessors.len()));
+        accessors.push(json!({"bufferView": view, "componentType": FLOAT, "count": nv, "type": "VEC2"}));
+    }
+
+    let mut material = json!({
+        "name": "obscurance",
+        "pbrMetallicRoughness": {
+            "baseColorFactor": [1.0, 1.0, 1.0, 1.0],
+            "metallicFactor": 0.0,
+            "roughnessFactor": 1.0,
+        },
+    });
+    let mut root = serde_json::Map::new();
+    match bake {
+        GlbBake::Lightmap { map, uv_set } => {
+            if *uv_set >= mesh.uv_sets.len() {
+                return Err(invalid(format!(
+                    "the lightmap uses UV set {uv_set} but the mesh has {} UV set(s)",
+                    mesh.uv_sets.len()
+                )));
+            }
+            let png = super::png::encode_occlusion(map).map_err(|e| invalid(e.to_string()))?;
+            let view = bin.push(&png, None);
+            material["occlusionTexture"] = json!({"index": 0, "texCoord": uv_set});
+            root.insert("images".into(), json!([{"name": "obscurance", "bufferView": view, "mimeType": "image/png"}]));
+            root.insert(
+                "samplers".into(),
+                json!([{"magFilter": LINEAR, "minFilter": LINEAR, "wrapS": CLAMP_TO_EDGE, "wrapT": CLAMP_TO_EDGE}]),
+            );
+            root.insert("textures".into(), json!([{"sampler": 0, "source": 0}]));
+        }
+        GlbBake::Vertex { w, rgb, .. } => {
+            if w.len() != nv {
+                return Err(invalid(format!("{} w values for a mesh of {nv} vertices", w.len())));
+            }
+            let colours: Vec<f32> = match rgb {
+                Some(rgb) if rgb.len() != nv => {
+                    return Err(invalid(format!("{} rgb values for a mesh of {nv} vertices", rgb.len())));
+                }
+                Some(rgb) => rgb.iter().flat_map(|c| c.map(unit)).collect(),
+                None => w.iter().flat_map(|&w| [unit(w); 3]).collect(),
+            };
+            let view = bin.push(&f32_bytes(colours.into_iter()), Some(ARRAY_BUFFER));
+            attributes.insert("COLOR_0".into(), json!(accessors.len()));
+            accessors.push(json!({"bufferView": view, "componentType": FLOAT, "count": nv, "type": "VEC3"}));
+        }
+    }
+
+    // Indices.
+    let tris = mesh.indices();
+    let mut idx = Vec::with_capacity(tris.len() * 12);
+    for i in tris.iter().flatten() {
+        idx.extend_from_slice(&i.to_le_bytes());
+    }
+    let view = bin.push(&idx, Some(ELEMENT_ARRAY_BUFFER));
+    let indices = accessors.len();
+    accessors.push(json!({"bufferView": view, "componentType": UNSIGNED_INT, "count": tris.len() * 3, "type": "SCALAR"}));
+
+    let name = mesh
+        .path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .filter(|s| !s.is_empty() && !s.starts_with('<'))
+        .unwrap_or_else(|| "obscurance".into());
+    bin.pad();
+    root.insert(
+        "asset".into(),
+        json!({"version": "2.0", "generator": concat!("obscurance ", env!("CARGO_PKG_VERSION"))}),
+    );
+    root.insert("scene".into(), json!(0));
+    root.insert("scenes".into(), json!([{"nodes": [0]}]));
+    root.insert(
+        "nodes".into(),
+        json!([{"name": name, "mesh": 0, "translation": [mesh.shift.x, mesh.shift.y, mesh.shift.z]}]),
+    );
+    root.insert(
+        "meshes".into(),
+        json!([{"name": name, "primitives": [{"attributes": attributes, "indices": indices, "material": 0, "mode": TRIANGLES}]}]),
+    );
+    root.insert("materials".into(), json!([material]));
+    root.insert("accessors".into(), Value::Array(accessors));
+    root.insert("bufferViews".into(), Value::Array(bin.views));
+    root.insert("buffers".into(), json!([{"byteLength": bin.data.len()}]));
+
+    let mut json_bytes = serde_json::to_vec(&Value::Object(root))
+        .map_err(|e| invalid(format!("could not serialize the glTF JSON: {e}")))?;
+    while json_bytes.len() % 4 != 0 {
+        json_bytes.push(b' ');
+    }
+    let total = 12 + 8 + json_bytes.len() + 8 + bin.data.len();
+    let total32 = u32::try_from(total).map_err(|_| invalid(format!("{total} bytes exceed GLB's 4 GiB limit")))?;
+    let mut out = Vec::with_capacity(total);
+    out.extend_from_slice(b"glTF");
+    out.extend_from_slice(&2u32.to_le_bytes());
+    out.extend_from_slice(&total32.to_le_bytes());
+    // Both lengths are below `total`, which fits in u32.
+    out.extend_from_slice(&(json_bytes.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"JSON");
+    out.extend_from_slice(&json_bytes);
+    out.extend_from_slice(&(bin.data.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"BIN\0");
+    out.extend_from_slice(&bin.data);
+    Ok(out)
+}
+
+/// Unit-length normals for NORMAL: `given`, else the mesh's own, else none (glTF clients then
+/// compute flat normals). A zero or non-finite normal is replaced by the area-weighted average
+/// of the adjacent face normals, or +Z for a vertex no triangle uses, because the validator
+/// rejects non-unit normals.
+pub fn unit_normals(mesh: &Mesh, given: Option<&[Vec3]>) -> Option<Vec<[f32; 3]>> {
+    let src: &[Vec3] = match given {
+        Some(g) => g,
+        None => mesh.normals.as_deref()?,
+    };
+    let mut face_avg: Option<Vec<Vec3>> = None;
+    let out = src
+        .iter()
+        .enumerate()
+        .map(|(i, n)| {
+            let u = n.normalize_or_zero();
+            if u != Vec3::ZERO && u.is_finite() {
+                return u.to_array();
+            }
+            let avg = face_avg.get_or_insert_with(|| area_weighted_normals(mesh));
+            let a = avg[i].normalize_or_zero();
+            if a == Vec3::ZERO { Vec3::Z } else { a }.to_array()
+        })
+        .collect();
+    Some(out)
+}
+
+fn area_weighted_normals(mesh: &Mesh) -> Vec<Vec3> {
+    let mut acc = vec![Vec3::ZERO; mesh.vertex_count()];
+    for (t, tri) in mesh.indices().iter().enumerate() {
+        let [a, b, c] = mesh.triangle(t);
+        let n = (b - a).cross(c - a); // length = 2 × area
+        for &i in tri {
+            acc[i as usize] += n;
+        }
+    }
+    acc
+}
+
+/// Clamp to [0, 1] for a vertex colour; NaN → 0.
+fn unit(v: f32) -> f32 {
+    if v.is_nan() { 0.0 } else { v.clamp(0.0, 1.0) }
+}
+
+/// Little-endian bytes of a run of f32s.
+fn f32_bytes(values: impl Iterator<Item = f32>) -> Vec<u8> {
+    values.flat_map(f32::to_le_bytes).collect()
+}
+
+/// The binary chunk under construction and its buffer views.
+#[derive(Default)]
+struct Bin {
+    data: Vec<u8>,
+    views: Vec<Value>,
+}
+
+impl Bin {
+    /// Append `bytes` as a new buffer view starting on a 4-byte boundary; returns its index.
+    fn push(&mut self, bytes: &[u8], target: Option<u32>) -> usize {
+        self.pad();
+        let mut view = json!({"buffer": 0, "byteOffset": self.data.len(), "byteLength": bytes.len()});
+        if let Some(t) = target {
+            view["target"] = json!(t);
+        }
+        self.data.extend_from_slice(bytes);
+        self.views.push(view);
+        self.views.len() - 1
+    }
+
+    fn pad(&mut self) {
+        while self.data.len() % 4 != 0 {
+            self.data.push(0);
+        }
+    }
+}
