@@ -22,7 +22,7 @@ use std::time::Instant;
 /// `--lightmap` default resolution (square), when a scene with UVs is baked without one.
 pub const DEFAULT_LIGHTMAP_RESOLUTION: u32 = 512;
 /// Size of `render.png`.
-pub const RENDER_SIZE: (u32, u32) = (640, 480);
+pub const RENDER_SIZE: (u32, u32) = (960, 720);
 
 /// What to bake the scene into.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]

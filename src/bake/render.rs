@@ -5,6 +5,7 @@
 //! so a closed room shows its inside (a cut-away) instead of its outer walls.
 
 use crate::backend::{Backend, Ray};
+use crate::output::png::srgb_encode;
 use crate::scene::Mesh;
 use glam::Vec3;
 use rayon::prelude::*;
@@ -21,13 +22,25 @@ pub fn render(backend: &dyn Backend, mesh: &Mesh, shade: &dyn Shade, width: u32,
     let radius = mesh.radius().max(f32::MIN_POSITIVE);
     let view = Vec3::new(0.55, 0.5, 1.0).normalize();
     let fov = 40f32.to_radians();
-    let dist = radius / (fov * 0.5).sin() * 1.05;
-    let eye = centre + view * dist;
     let fwd = -view;
     let right = fwd.cross(Vec3::Y).normalize();
     let up = right.cross(fwd);
     let aspect = width as f32 / height as f32;
     let tan = (fov * 0.5).tan();
+    // The nearest eye distance that keeps all eight corners of the bounds in the frame.
+    let mut dist = 0.0f32;
+    for k in 0..8 {
+        let c = Vec3::new(
+            if k & 1 == 0 { mesh.bounds_min.x } else { mesh.bounds_max.x },
+            if k & 2 == 0 { mesh.bounds_min.y } else { mesh.bounds_max.y },
+            if k & 4 == 0 { mesh.bounds_min.z } else { mesh.bounds_max.z },
+        ) - centre;
+        let along = c.dot(view);
+        let need = (c.dot(right).abs() / (tan * aspect)).max(c.dot(up).abs() / tan);
+        dist = dist.max(along + need * 1.04);
+    }
+    let dist = dist.max(radius * 0.1);
+    let eye = centre + view * dist;
     let t_max = 2.0 * dist + 4.0 * radius;
     let mut px = vec![0u8; (width * height * 3) as usize];
     px.par_chunks_mut((width * 3) as usize).enumerate().for_each(|(y, row)| {
@@ -37,7 +50,7 @@ pub fn render(backend: &dyn Backend, mesh: &Mesh, shade: &dyn Shade, width: u32,
             let dir = (fwd + right * sx + up * sy).normalize();
             let c = trace_front(backend, mesh, shade, eye, dir, t_max).unwrap_or([0.08, 0.09, 0.12]);
             for k in 0..3 {
-                row[3 * x + k] = srgb8(c[k]);
+                row[3 * x + k] = srgb_encode(c[k]);
             }
         }
     });
@@ -78,11 +91,4 @@ fn barycentric(a: Vec3, b: Vec3, c: Vec3, p: Vec3) -> [f32; 3] {
     let v = ((d11 * d20 - d01 * d21) / den).clamp(0.0, 1.0);
     let w = ((d00 * d21 - d01 * d20) / den).clamp(0.0, 1.0 - v);
     [1.0 - v - w, v, w]
-}
-
-/// Linear [0,1] to 8-bit sRGB.
-pub fn srgb8(x: f32) -> u8 {
-    let x = x.clamp(0.0, 1.0);
-    let s = if x <= 0.003_130_8 { 12.92 * x } else { 1.055 * x.powf(1.0 / 2.4) - 0.055 };
-    (s * 255.0 + 0.5) as u8
 }

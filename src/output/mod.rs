@@ -8,6 +8,7 @@ pub mod exr;
 pub mod glb;
 pub mod lightmap;
 pub mod png;
+pub mod report;
 pub mod vertices;
 
 use crate::error::{Error, Result};
