@@ -83,6 +83,16 @@ struct ModelArgs {
     /// Ray backend: auto (Embree when built with it, else bvh), bvh or embree
     #[arg(long, default_value = "auto", value_name = "NAME")]
     backend: String,
+    /// Adaptive sampling: sample each point in doubling rounds until the standard error of w
+    /// is at most E (absolute), with --samples as the cap
+    #[arg(long, value_name = "E")]
+    error: Option<f64>,
+    /// First round of adaptive sampling
+    #[arg(long, default_value_t = 64, value_name = "N")]
+    min_samples: u32,
+    /// Trace every point, even those an exact test proves open (w = 1) within L_max
+    #[arg(long)]
+    no_skip: bool,
 }
 
 impl ModelArgs {
@@ -97,6 +107,9 @@ impl ModelArgs {
             seed: self.seed,
             sampler,
             threads: self.threads,
+            error: self.error,
+            min_samples: self.min_samples,
+            skip_open: !self.no_skip,
             ..BakeParams::production()
         };
         params.validate()?;

@@ -447,6 +447,8 @@ pub fn write_outputs(
         shadow: lit.map(|l| l.stats.clone()),
         skipped: SkipReport {
             patches_no_normal: stats.patches_skipped_no_normal,
+            patches_open: stats.patches_skipped_open,
+            rays_skipped_open: stats.rays_skipped_open,
             shadow_rays_skipped: lit.map_or(0, |l| l.stats.rays_skipped()),
             shadow_tiles_skipped: lit.map_or(0, |l| l.stats.tiles_skipped),
             ..SkipReport::default()

@@ -9,6 +9,7 @@ mod job;
 mod params;
 pub mod render;
 mod shadow;
+mod skip;
 
 pub use job::{
     bake_scene, check_output_dir, light, lightmap_image, make_cache, prepare, relight, write_outputs, BakeOptions, Layout, Lit, Prepared,
@@ -39,6 +40,10 @@ pub struct TraceStats {
     pub rays_traced: u64,
     /// Patches with no normal (a vertex no triangle uses): w = 1, no rays.
     pub patches_skipped_no_normal: u64,
+    /// Patches with no geometry above their plane within L_max: w = 1 exactly, no rays.
+    pub patches_skipped_open: u64,
+    /// Rays the open patches would have taken at the fixed sample count.
+    pub rays_skipped_open: u64,
     pub trace_seconds: f64,
 }
 
@@ -97,13 +102,14 @@ pub fn trace_patches(
     control.patches_total.store(patches.len() as u64, Ordering::Relaxed);
     let order = tile_order(mesh, patches);
     let tile = params.tile_size.max(1);
+    let prox = params.skip_open.then(|| skip::Proximity::build(mesh));
     let ctx = PatchCtx {
         backend,
         params,
         lmax,
         scale: mesh.radius(),
     };
-    let run = || -> Vec<Option<Vec<(u32, Estimate)>>> {
+    let run = || -> Vec<Option<(Vec<(u32, Estimate)>, u64)>> {
         order
             .par_chunks(tile)
             .map(|ids| {
@@ -112,14 +118,21 @@ pub fn trace_patches(
                 }
                 let mut out = Vec::with_capacity(ids.len());
                 let mut rays = 0u64;
+                let mut n_open = 0u64;
                 for &id in ids {
-                    let e = ctx.evaluate(u64::from(id), &patches[id as usize]);
+                    let p = &patches[id as usize];
+                    let e = if prox.as_ref().is_some_and(|prox| prox.is_open(mesh, p, lmax)) {
+                        n_open += 1;
+                        Estimate { w: 1.0, stderr: 0.0, samples: 0 }
+                    } else {
+                        ctx.evaluate(u64::from(id), p)
+                    };
                     rays += u64::from(e.samples);
                     out.push((id, e));
                 }
                 control.patches_done.fetch_add(ids.len() as u64, Ordering::Relaxed);
                 control.rays_done.fetch_add(rays, Ordering::Relaxed);
-                Some(out)
+                Some((out, n_open))
             })
             .collect()
     };
@@ -130,15 +143,17 @@ pub fn trace_patches(
         ..TraceStats::default()
     };
     for t in tiles {
-        let Some(t) = t else { return Err(Error::Cancelled) };
+        let Some((t, n_open)) = t else { return Err(Error::Cancelled) };
+        stats.patches_skipped_open += n_open;
         for (id, e) in t {
-            if e.samples == 0 {
+            if e.samples == 0 && patches[id as usize].normal == Vec3::ZERO {
                 stats.patches_skipped_no_normal += 1;
             }
             estimates[id as usize] = e;
             stats.rays_traced += u64::from(e.samples);
         }
     }
+    stats.rays_skipped_open = stats.patches_skipped_open * u64::from(params.samples);
     stats.trace_seconds = start.elapsed().as_secs_f64();
     Ok(TraceOutput { estimates, stats })
 }
@@ -174,7 +189,9 @@ struct PatchCtx<'a> {
 }
 
 impl PatchCtx<'_> {
-    /// w at one patch; `samples` is also the number of rays it took.
+    /// w at one patch; `samples` is also the number of rays it took. With a target error,
+    /// samples come in doubling rounds (`min_samples`, then ×2 …) until the estimated standard
+    /// error is at most the target or `samples`, the cap, is reached.
     fn evaluate(&self, id: u64, patch: &Patch) -> Estimate {
         let p = self.params;
         if patch.normal == Vec3::ZERO {
@@ -182,18 +199,36 @@ impl PatchCtx<'_> {
         }
         let frame = Frame::new(patch.normal);
         let origin = offset_origin(patch.position, patch.normal, self.scale);
+        let iid = p.sampler.is_iid();
+        let mut acc = Accumulator::new(if iid { 1 } else { REPLICATES as usize });
+        let mut done = 0u32;
+        let mut round_end = match p.error {
+            Some(_) => p.min_samples.clamp(1, p.samples),
+            None => p.samples,
+        };
+        loop {
+            self.sample_range(&frame, origin, id, done, round_end, &mut acc);
+            done = round_end;
+            let e = acc.estimate(iid);
+            match p.error {
+                Some(target) if done < p.samples && e.stderr > target => {
+                    round_end = done.saturating_mul(2).min(p.samples);
+                }
+                _ => return e,
+            }
+        }
+    }
+
+    /// Trace samples `from..to` of one patch into `acc`, in batches of [`BATCH`] rays.
+    fn sample_range(&self, frame: &Frame, origin: Vec3, id: u64, from: u32, to: u32, acc: &mut Accumulator) {
+        let p = self.params;
         let lmax32 = self.lmax as f32;
-        let mut acc = Accumulator::new(if p.sampler.is_iid() { 1 } else { REPLICATES as usize });
-        let mut rays = [Ray {
-            origin,
-            dir: patch.normal,
-        }; BATCH];
+        let mut rays = [Ray { origin, dir: frame.n }; BATCH];
         let mut hits: [Option<Hit>; BATCH] = [None; BATCH];
         let mut occ = [false; BATCH];
-        let n = p.samples;
-        let mut i = 0u32;
-        while i < n {
-            let m = ((n - i) as usize).min(BATCH);
+        let mut i = from;
+        while i < to {
+            let m = ((to - i) as usize).min(BATCH);
             for (k, r) in rays[..m].iter_mut().enumerate() {
                 r.dir = frame.to_world(p.sampler.local_direction(id, i + k as u32, p.seed));
             }
@@ -211,6 +246,5 @@ impl PatchCtx<'_> {
             }
             i += m as u32;
         }
-        acc.estimate(p.sampler.is_iid())
     }
 }

@@ -28,6 +28,25 @@ pub struct BakeParams {
     pub threads: usize,
     /// Patches per scheduling tile. Changes speed, never results.
     pub tile_size: usize,
+    /// Adaptive sampling: the standard error of w each patch should reach, sampling in doubling
+    /// rounds from `min_samples` up to `samples`. `None`: exactly `samples` per patch.
+    #[serde(default)]
+    pub error: Option<f64>,
+    /// The first round of adaptive sampling (a multiple of the QMC replicates works best).
+    #[serde(default = "default_min_samples")]
+    pub min_samples: u32,
+    /// Give w = 1 with no rays to patches that provably see no geometry above their plane
+    /// within L_max (an exact test). Never changes a result, only the rays spent.
+    #[serde(default = "default_true")]
+    pub skip_open: bool,
+}
+
+fn default_min_samples() -> u32 {
+    64
+}
+
+fn default_true() -> bool {
+    true
 }
 
 impl Default for BakeParams {
@@ -47,6 +66,9 @@ impl BakeParams {
             sampler: Sampler::Sobol,
             threads: 0,
             tile_size: 64,
+            error: None,
+            min_samples: default_min_samples(),
+            skip_open: true,
         }
     }
 
@@ -70,6 +92,14 @@ impl BakeParams {
                 "--samples must be between 1 and {MAX_SAMPLES}, got {}",
                 self.samples
             )));
+        }
+        if let Some(e) = self.error {
+            if !(e.is_finite() && e > 0.0) {
+                return Err(Error::InvalidArgument(format!("--error must be a finite standard error > 0, got {e}")));
+            }
+        }
+        if self.min_samples == 0 {
+            return Err(Error::InvalidArgument("--min-samples must be at least 1".into()));
         }
         if let Rho::Exp { tau } = self.rho {
             if !(tau.is_finite() && tau > 0.0) {

@@ -100,10 +100,10 @@ fn prescan(path: &Path, text: &str) -> Result<()> {
                         if part.is_empty() {
                             continue;
                         }
-                        let (count, seen, what) = match k {
-                            0 => (nv, seen_v, "vertex"),
-                            1 => (nvt, seen_vt, "texture coordinate"),
-                            _ => (nvn, seen_vn, "normal"),
+                        let (count, seen, what, plural) = match k {
+                            0 => (nv, seen_v, "vertex", "vertices"),
+                            1 => (nvt, seen_vt, "texture coordinate", "texture coordinates"),
+                            _ => (nvn, seen_vn, "normal", "normals"),
                         };
                         let idx: i64 = part.parse().map_err(|_| {
                             Error::parse(path, lineno, format!("face index '{part}' is not an integer"))
@@ -114,7 +114,7 @@ fn prescan(path: &Path, text: &str) -> Result<()> {
                             return Err(Error::parse(
                                 path,
                                 lineno,
-                                format!("face {what} index {idx} is out of range (the file has {count} {what}s)"),
+                                format!("face {what} index {idx} is out of range (the file has {count} {plural})"),
                             ));
                         }
                     }
