@@ -99,8 +99,14 @@ struct Header {
 #[derive(Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "lowercase")]
 enum LayoutHeader {
-    Vertex { vertices: u32 },
-    Lightmap { width: u32, height: u32, uv_set: u32 },
+    Vertex {
+        vertices: u32,
+    },
+    Lightmap {
+        width: u32,
+        height: u32,
+        uv_set: u32,
+    },
 }
 
 /// Bytes before the header: magic, version, header length.
@@ -136,17 +142,29 @@ fn check_layout(layout: &CacheLayout, n: usize) -> std::result::Result<(), Strin
     match layout {
         CacheLayout::Vertex { vertices } => {
             if *vertices as usize != n {
-                return Err(format!("vertex layout of {vertices} vertices but {n} patches"));
+                return Err(format!(
+                    "vertex layout of {vertices} vertices but {n} patches"
+                ));
             }
         }
         CacheLayout::Lightmap {
-            width, height, texel, ..
+            width,
+            height,
+            texel,
+            ..
         } => {
             if texel.len() != n {
-                return Err(format!("lightmap layout has {} texel indices but {n} patches", texel.len()));
+                return Err(format!(
+                    "lightmap layout has {} texel indices but {n} patches",
+                    texel.len()
+                ));
             }
             let texels = u64::from(*width) * u64::from(*height);
-            if let Some((i, t)) = texel.iter().enumerate().find(|&(_, &t)| u64::from(t) >= texels) {
+            if let Some((i, t)) = texel
+                .iter()
+                .enumerate()
+                .find(|&(_, &t)| u64::from(t) >= texels)
+            {
                 return Err(format!(
                     "patch {i} maps to texel {t}, outside the {width}x{height} lightmap"
                 ));
@@ -158,7 +176,8 @@ fn check_layout(layout: &CacheLayout, n: usize) -> std::result::Result<(), Strin
 
 /// Write `cache` to `path` atomically.
 pub fn write(path: &Path, cache: &Cache) -> Result<()> {
-    let bytes = encode(cache).map_err(|m| Error::InvalidArgument(format!("{}: {m}", path.display())))?;
+    let bytes =
+        encode(cache).map_err(|m| Error::InvalidArgument(format!("{}: {m}", path.display())))?;
     super::write_atomic(path, &bytes)
 }
 
@@ -173,9 +192,14 @@ pub fn encode(cache: &Cache) -> std::result::Result<Vec<u8>, String> {
         shift: cache.shift,
         params: cache.params.clone(),
         layout: match &cache.layout {
-            CacheLayout::Vertex { vertices } => LayoutHeader::Vertex { vertices: *vertices },
+            CacheLayout::Vertex { vertices } => LayoutHeader::Vertex {
+                vertices: *vertices,
+            },
             CacheLayout::Lightmap {
-                width, height, uv_set, ..
+                width,
+                height,
+                uv_set,
+                ..
             } => LayoutHeader::Lightmap {
                 width: *width,
                 height: *height,
@@ -183,10 +207,15 @@ pub fn encode(cache: &Cache) -> std::result::Result<Vec<u8>, String> {
             },
         },
         patches: n as u64,
-        arrays: ARRAYS[..if lightmap { 7 } else { 6 }].iter().map(|s| s.to_string()).collect(),
+        arrays: ARRAYS[..if lightmap { 7 } else { 6 }]
+            .iter()
+            .map(|s| s.to_string())
+            .collect(),
     };
-    let json = serde_json::to_vec(&header).map_err(|e| format!("could not serialize the cache header: {e}"))?;
-    let json_len = u32::try_from(json.len()).map_err(|_| "cache header exceeds 4 GiB".to_string())?;
+    let json = serde_json::to_vec(&header)
+        .map_err(|e| format!("could not serialize the cache header: {e}"))?;
+    let json_len =
+        u32::try_from(json.len()).map_err(|_| "cache header exceeds 4 GiB".to_string())?;
     let mut b = Vec::with_capacity(PREFIX + json.len() + 8 + n * per_patch(lightmap) + CHECKSUM);
     b.extend_from_slice(&MAGIC);
     b.extend_from_slice(&VERSION.to_le_bytes());
@@ -255,12 +284,15 @@ pub fn decode(bytes: &[u8]) -> std::result::Result<Cache, String> {
         ));
     }
     let header: std::result::Result<Header, String> =
-        serde_json::from_slice(&bytes[PREFIX..PREFIX + header_len]).map_err(|e| format!("bad cache header: {e}"));
+        serde_json::from_slice(&bytes[PREFIX..PREFIX + header_len])
+            .map_err(|e| format!("bad cache header: {e}"));
     let arrays_at = (PREFIX + header_len).next_multiple_of(8);
     if let Ok(h) = &header {
         let lightmap = matches!(h.layout, LayoutHeader::Lightmap { .. });
         // u128: a corrupt patch count cannot overflow, and nothing is allocated from it.
-        let expected = arrays_at as u128 + u128::from(h.patches) * per_patch(lightmap) as u128 + CHECKSUM as u128;
+        let expected = arrays_at as u128
+            + u128::from(h.patches) * per_patch(lightmap) as u128
+            + CHECKSUM as u128;
         if expected != len as u128 {
             return Err(format!(
                 "truncated or corrupt cache: the header describes {} patches ({expected} bytes) but the file has {len} bytes",
@@ -309,7 +341,11 @@ pub fn decode(bytes: &[u8]) -> std::result::Result<Cache, String> {
     let samples = u32s(take(4));
     let layout = match h.layout {
         LayoutHeader::Vertex { vertices } => CacheLayout::Vertex { vertices },
-        LayoutHeader::Lightmap { width, height, uv_set } => CacheLayout::Lightmap {
+        LayoutHeader::Lightmap {
+            width,
+            height,
+            uv_set,
+        } => CacheLayout::Lightmap {
             width,
             height,
             uv_set,
@@ -329,7 +365,9 @@ pub fn decode(bytes: &[u8]) -> std::result::Result<Cache, String> {
         stderr,
         samples,
     };
-    cache.check().map_err(|m| format!("inconsistent cache: {m}"))?;
+    cache
+        .check()
+        .map_err(|m| format!("inconsistent cache: {m}"))?;
     Ok(cache)
 }
 

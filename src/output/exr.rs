@@ -24,12 +24,22 @@ pub fn write_lightmap(path: &Path, map: &Lightmap) -> Result<()> {
     channels.push(AnyChannel::new("A", FlatSamples::F32(map.coverage.clone())));
     if let Some(rgb) = &map.rgb {
         for (c, name) in ["R", "G", "B"].into_iter().enumerate() {
-            channels.push(AnyChannel::new(name, FlatSamples::F32(rgb.iter().map(|p| p[c]).collect())));
+            channels.push(AnyChannel::new(
+                name,
+                FlatSamples::F32(rgb.iter().map(|p| p[c]).collect()),
+            ));
         }
     }
-    let mut attributes = LayerAttributes::default();
-    attributes.software_name = Some(Text::from(concat!("obscurance ", env!("CARGO_PKG_VERSION"))));
-    attributes.comments = Some(Text::from("Y = obscurance w (linear), A = coverage (1 = baked texel)"));
+    let attributes = LayerAttributes {
+        software_name: Some(Text::from(concat!(
+            "obscurance ",
+            env!("CARGO_PKG_VERSION")
+        ))),
+        comments: Some(Text::from(
+            "Y = obscurance w (linear), A = coverage (1 = baked texel)",
+        )),
+        ..LayerAttributes::default()
+    };
     let layer = Layer::new(
         (map.width as usize, map.height as usize),
         attributes,
@@ -38,10 +48,9 @@ pub fn write_lightmap(path: &Path, map: &Lightmap) -> Result<()> {
     );
     let image = Image::from_layer(layer);
     let mut bytes = Cursor::new(Vec::new());
-    image
-        .write()
-        .to_buffered(&mut bytes)
-        .map_err(|e| Error::InvalidArgument(format!("{}: could not encode EXR: {e}", path.display())))?;
+    image.write().to_buffered(&mut bytes).map_err(|e| {
+        Error::InvalidArgument(format!("{}: could not encode EXR: {e}", path.display()))
+    })?;
     super::write_atomic(path, bytes.get_ref())
 }
 
@@ -61,31 +70,51 @@ pub fn read_lightmap(path: &Path) -> Result<Lightmap> {
     let (width, height) = (layer.size.width(), layer.size.height());
     let n = width * height;
     let (Ok(w32), Ok(h32)) = (u32::try_from(width), u32::try_from(height)) else {
-        return Err(Error::parse(path, None, format!("EXR size {width}x{height} is too large")));
+        return Err(Error::parse(
+            path,
+            None,
+            format!("EXR size {width}x{height} is too large"),
+        ));
     };
     let channel = |name: &str| -> Option<Vec<f32>> {
         layer
             .channel_data
             .list
             .iter()
-            .find(|c| c.name == Text::from(name))
+            .find(|c| c.name == *name)
             .map(|c| c.sample_data.values_as_f32().collect())
     };
     let w = channel("Y").ok_or_else(|| {
-        let names: Vec<String> = layer.channel_data.list.iter().map(|c| c.name.to_string()).collect();
+        let names: Vec<String> = layer
+            .channel_data
+            .list
+            .iter()
+            .map(|c| c.name.to_string())
+            .collect();
         Error::parse(
             path,
             None,
-            format!("EXR has no 'Y' (obscurance) channel; channels: {}", names.join(", ")),
+            format!(
+                "EXR has no 'Y' (obscurance) channel; channels: {}",
+                names.join(", ")
+            ),
         )
     })?;
     let coverage = channel("A").unwrap_or_else(|| vec![1.0; n]);
     let rgb = match (channel("R"), channel("G"), channel("B")) {
-        (Some(r), Some(g), Some(b)) if r.len() == n && g.len() == n && b.len() == n => {
-            Some(r.iter().zip(&g).zip(&b).map(|((&r, &g), &b)| [r, g, b]).collect())
-        }
+        (Some(r), Some(g), Some(b)) if r.len() == n && g.len() == n && b.len() == n => Some(
+            r.iter()
+                .zip(&g)
+                .zip(&b)
+                .map(|((&r, &g), &b)| [r, g, b])
+                .collect(),
+        ),
         (Some(_), Some(_), Some(_)) => {
-            return Err(Error::parse(path, None, "EXR R/G/B channels do not match the image size"));
+            return Err(Error::parse(
+                path,
+                None,
+                "EXR R/G/B channels do not match the image size",
+            ));
         }
         _ => None,
     };

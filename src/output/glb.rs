@@ -80,7 +80,10 @@ pub fn encode_glb(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<Vec<u8>> {
             hi[c] = hi[c].max(p[c]);
         }
     }
-    let view = bin.push(&f32_bytes(positions.iter().flatten().copied()), Some(ARRAY_BUFFER));
+    let view = bin.push(
+        &f32_bytes(positions.iter().flatten().copied()),
+        Some(ARRAY_BUFFER),
+    );
     attributes.insert("POSITION".into(), json!(accessors.len()));
     accessors.push(json!({
         "bufferView": view, "componentType": FLOAT, "count": nv, "type": "VEC3",
@@ -95,19 +98,30 @@ pub fn encode_glb(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<Vec<u8>> {
     if let Some(n) = given
         && n.len() != nv
     {
-        return Err(invalid(format!("{} normals for a mesh of {nv} vertices", n.len())));
+        return Err(invalid(format!(
+            "{} normals for a mesh of {nv} vertices",
+            n.len()
+        )));
     }
     if let Some(normals) = unit_normals(mesh, given) {
-        let view = bin.push(&f32_bytes(normals.iter().flatten().copied()), Some(ARRAY_BUFFER));
+        let view = bin.push(
+            &f32_bytes(normals.iter().flatten().copied()),
+            Some(ARRAY_BUFFER),
+        );
         attributes.insert("NORMAL".into(), json!(accessors.len()));
-        accessors.push(json!({"bufferView": view, "componentType": FLOAT, "count": nv, "type": "VEC3"}));
+        accessors
+            .push(json!({"bufferView": view, "componentType": FLOAT, "count": nv, "type": "VEC3"}));
     }
 
     // TEXCOORD_n, every set.
     for (s, set) in mesh.uv_sets.iter().enumerate() {
-        let view = bin.push(&f32_bytes(set.iter().flatten().copied()), Some(ARRAY_BUFFER));
+        let view = bin.push(
+            &f32_bytes(set.iter().flatten().copied()),
+            Some(ARRAY_BUFFER),
+        );
         attributes.insert(format!("TEXCOORD_{s}"), json!(accessors.len()));
-        accessors.push(json!({"bufferView": view, "componentType": FLOAT, "count": nv, "type": "VEC2"}));
+        accessors
+            .push(json!({"bufferView": view, "componentType": FLOAT, "count": nv, "type": "VEC2"}));
     }
 
     let mut material = json!({
@@ -130,7 +144,10 @@ pub fn encode_glb(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<Vec<u8>> {
             let png = super::png::encode_occlusion(map).map_err(|e| invalid(e.to_string()))?;
             let view = bin.push(&png, None);
             material["occlusionTexture"] = json!({"index": 0, "texCoord": uv_set});
-            root.insert("images".into(), json!([{"name": "obscurance", "bufferView": view, "mimeType": "image/png"}]));
+            root.insert(
+                "images".into(),
+                json!([{"name": "obscurance", "bufferView": view, "mimeType": "image/png"}]),
+            );
             root.insert(
                 "samplers".into(),
                 json!([{"magFilter": LINEAR, "minFilter": LINEAR, "wrapS": CLAMP_TO_EDGE, "wrapT": CLAMP_TO_EDGE}]),
@@ -139,18 +156,26 @@ pub fn encode_glb(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<Vec<u8>> {
         }
         GlbBake::Vertex { w, rgb, .. } => {
             if w.len() != nv {
-                return Err(invalid(format!("{} w values for a mesh of {nv} vertices", w.len())));
+                return Err(invalid(format!(
+                    "{} w values for a mesh of {nv} vertices",
+                    w.len()
+                )));
             }
             let colours: Vec<f32> = match rgb {
                 Some(rgb) if rgb.len() != nv => {
-                    return Err(invalid(format!("{} rgb values for a mesh of {nv} vertices", rgb.len())));
+                    return Err(invalid(format!(
+                        "{} rgb values for a mesh of {nv} vertices",
+                        rgb.len()
+                    )));
                 }
                 Some(rgb) => rgb.iter().flat_map(|c| c.map(unit)).collect(),
                 None => w.iter().flat_map(|&w| [unit(w); 3]).collect(),
             };
             let view = bin.push(&f32_bytes(colours.into_iter()), Some(ARRAY_BUFFER));
             attributes.insert("COLOR_0".into(), json!(accessors.len()));
-            accessors.push(json!({"bufferView": view, "componentType": FLOAT, "count": nv, "type": "VEC3"}));
+            accessors.push(
+                json!({"bufferView": view, "componentType": FLOAT, "count": nv, "type": "VEC3"}),
+            );
         }
     }
 
@@ -196,7 +221,8 @@ pub fn encode_glb(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<Vec<u8>> {
         json_bytes.push(b' ');
     }
     let total = 12 + 8 + json_bytes.len() + 8 + bin.data.len();
-    let total32 = u32::try_from(total).map_err(|_| invalid(format!("{total} bytes exceed GLB's 4 GiB limit")))?;
+    let total32 = u32::try_from(total)
+        .map_err(|_| invalid(format!("{total} bytes exceed GLB's 4 GiB limit")))?;
     let mut out = Vec::with_capacity(total);
     out.extend_from_slice(b"glTF");
     out.extend_from_slice(&2u32.to_le_bytes());
@@ -270,7 +296,8 @@ impl Bin {
     /// Append `bytes` as a new buffer view starting on a 4-byte boundary; returns its index.
     fn push(&mut self, bytes: &[u8], target: Option<u32>) -> usize {
         self.pad();
-        let mut view = json!({"buffer": 0, "byteOffset": self.data.len(), "byteLength": bytes.len()});
+        let mut view =
+            json!({"buffer": 0, "byteOffset": self.data.len(), "byteLength": bytes.len()});
         if let Some(t) = target {
             view["target"] = json!(t);
         }

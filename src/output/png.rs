@@ -18,7 +18,11 @@ pub const BACKGROUND: [u8; 3] = [64, 0, 64];
 /// The sRGB OETF: linear [0, 1] to an 8-bit code value, rounded to nearest. Values outside
 /// [0, 1] are clamped; NaN maps to 0.
 pub fn srgb_encode(linear: f32) -> u8 {
-    let c = if linear.is_nan() { 0.0 } else { linear.clamp(0.0, 1.0) };
+    let c = if linear.is_nan() {
+        0.0
+    } else {
+        linear.clamp(0.0, 1.0)
+    };
     let e = if c <= 0.003_130_8 {
         12.92 * c
     } else {
@@ -99,7 +103,14 @@ pub fn write_lit_preview_exposed(path: &Path, map: &Lightmap, stops: f32) -> Res
 pub fn encode_occlusion(map: &Lightmap) -> Result<Vec<u8>> {
     map.validate("occlusion texture")?;
     let px: Vec<u8> = map.w.iter().map(|&w| linear_encode(w)).collect();
-    encode(Path::new("occlusion texture"), map.width, map.height, &px, ::png::ColorType::Grayscale, false)
+    encode(
+        Path::new("occlusion texture"),
+        map.width,
+        map.height,
+        &px,
+        ::png::ColorType::Grayscale,
+        false,
+    )
 }
 
 /// Encode 8-bit pixels of `color` (Rgb or Grayscale) to PNG bytes.
@@ -128,7 +139,9 @@ fn encode(
             pixels.len()
         )));
     }
-    let fail = |e: ::png::EncodingError| Error::InvalidArgument(format!("{}: PNG encoding failed: {e}", path.display()));
+    let fail = |e: ::png::EncodingError| {
+        Error::InvalidArgument(format!("{}: PNG encoding failed: {e}", path.display()))
+    };
     let mut out = Vec::new();
     {
         let mut enc = ::png::Encoder::new(&mut out, width, height);

@@ -20,7 +20,13 @@ pub const CSV_HEADER: &str = "index,x,y,z,nx,ny,nz,w";
 /// Write one row per mesh vertex: `index,x,y,z,nx,ny,nz,w[,r,g,b]`, positions in file
 /// coordinates (f64), every number printed with the shortest text that reads back to the same
 /// value (Rust's `{}` for floats), so nothing is lost.
-pub fn write_csv(path: &Path, mesh: &Mesh, normals: &[Vec3], w: &[f32], rgb: Option<&[[f32; 3]]>) -> Result<()> {
+pub fn write_csv(
+    path: &Path,
+    mesh: &Mesh,
+    normals: &[Vec3],
+    w: &[f32],
+    rgb: Option<&[[f32; 3]]>,
+) -> Result<()> {
     check_lengths(path, mesh, normals, w, rgb)?;
     let mut s = String::with_capacity(mesh.vertex_count() * 96 + 64);
     s.push_str(CSV_HEADER);
@@ -32,7 +38,11 @@ pub fn write_csv(path: &Path, mesh: &Mesh, normals: &[Vec3], w: &[f32], rgb: Opt
         let f = mesh.to_file(Vec3::from_array(*p));
         let n = normals[i];
         // Writing to a String cannot fail.
-        let _ = write!(s, "{i},{},{},{},{},{},{},{}", f.x, f.y, f.z, n.x, n.y, n.z, w[i]);
+        let _ = write!(
+            s,
+            "{i},{},{},{},{},{},{},{}",
+            f.x, f.y, f.z, n.x, n.y, n.z, w[i]
+        );
         if let Some(rgb) = rgb {
             let c = rgb[i];
             let _ = write!(s, ",{},{},{}", c[0], c[1], c[2]);
@@ -46,7 +56,13 @@ pub fn write_csv(path: &Path, mesh: &Mesh, normals: &[Vec3], w: &[f32], rgb: Opt
 /// nx,ny,nz`, `uchar red,green,blue` (the sRGB-encoded grey of w, or the sRGB-encoded lit rgb
 /// clamped to [0, 1] when given) and `float w`; then the faces as `list uchar uint
 /// vertex_indices`.
-pub fn write_ply(path: &Path, mesh: &Mesh, normals: &[Vec3], w: &[f32], rgb: Option<&[[f32; 3]]>) -> Result<()> {
+pub fn write_ply(
+    path: &Path,
+    mesh: &Mesh,
+    normals: &[Vec3],
+    w: &[f32],
+    rgb: Option<&[[f32; 3]]>,
+) -> Result<()> {
     check_lengths(path, mesh, normals, w, rgb)?;
     let nv = mesh.vertex_count();
     let nf = mesh.triangle_count();
@@ -98,7 +114,13 @@ pub fn write_ply(path: &Path, mesh: &Mesh, normals: &[Vec3], w: &[f32], rgb: Opt
 /// Bytes per PLY vertex record: 3 doubles, 3 floats, 3 uchars, 1 float.
 const VERTEX_BYTES: usize = 3 * 8 + 3 * 4 + 3 + 4;
 
-fn check_lengths(path: &Path, mesh: &Mesh, normals: &[Vec3], w: &[f32], rgb: Option<&[[f32; 3]]>) -> Result<()> {
+fn check_lengths(
+    path: &Path,
+    mesh: &Mesh,
+    normals: &[Vec3],
+    w: &[f32],
+    rgb: Option<&[[f32; 3]]>,
+) -> Result<()> {
     let nv = mesh.vertex_count();
     let bad = |what: &str, len: usize| {
         Err(Error::InvalidArgument(format!(

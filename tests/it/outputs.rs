@@ -28,7 +28,7 @@ fn l_mesh(offset: DVec3, with_normals: bool) -> Mesh {
         [0.0, 0.0, 1.0],
     ];
     let n = [[0.0, 0.0, 1.0]; 4].into_iter().chain([[1.0, 0.0, 0.0]; 4]);
-    let uv0 = vec![[0.0, 1.0], [1.0, 1.0], [1.0, 0.0], [0.0, 0.0]].repeat(2);
+    let uv0 = [[0.0, 1.0], [1.0, 1.0], [1.0, 0.0], [0.0, 0.0]].repeat(2);
     let uv1 = vec![
         [0.05, 0.95],
         [0.45, 0.95],
@@ -68,7 +68,11 @@ fn patterned_map(width: u32, height: u32, rgb: bool) -> Lightmap {
                 m.coverage[i] = 1.0;
                 m.w[i] = (i as f32 * 0.137).fract();
             }
-            lit.push(if covered { [m.w[i] * 2.0, m.w[i], i as f32 / 1000.0] } else { [0.0; 3] });
+            lit.push(if covered {
+                [m.w[i] * 2.0, m.w[i], i as f32 / 1000.0]
+            } else {
+                [0.0; 3]
+            });
         }
     }
     if rgb {
@@ -77,7 +81,13 @@ fn patterned_map(width: u32, height: u32, rgb: bool) -> Lightmap {
     m
 }
 
-fn decode_png(path: &Path) -> (::png::OutputInfo, Vec<u8>, Option<::png::SrgbRenderingIntent>) {
+fn decode_png(
+    path: &Path,
+) -> (
+    ::png::OutputInfo,
+    Vec<u8>,
+    Option<::png::SrgbRenderingIntent>,
+) {
     let bytes = std::fs::read(path).expect("read png");
     let dec = ::png::Decoder::new(std::io::Cursor::new(bytes));
     let mut reader = dec.read_info().expect("png header");
@@ -114,7 +124,10 @@ fn dilate_one_texel_grows_a_5x5_block_in_two_rings() {
                 assert_eq!(rgb[i], [0.25, 0.5, 0.75], "rgb at ({x},{y})");
                 assert!(m.is_filled(i));
             } else {
-                assert_eq!(m.w[i], 0.0, "({x},{y}) is beyond ring 2 and must stay empty");
+                assert_eq!(
+                    m.w[i], 0.0,
+                    "({x},{y}) is beyond ring 2 and must stay empty"
+                );
                 assert_eq!(rgb[i], [0.0; 3]);
                 assert!(!m.is_filled(i));
             }
@@ -162,7 +175,8 @@ fn dilate_averages_filled_neighbours() {
 fn dilate_ring_k_is_exactly_chebyshev_distance_k() {
     // An irregular covered set; brute-force Chebyshev distances are the reference.
     let (wd, ht) = (23u32, 17u32);
-    let covered: Vec<(u32, u32)> = vec![(3, 3), (4, 3), (10, 8), (11, 9), (20, 2), (0, 16), (15, 15)];
+    let covered: Vec<(u32, u32)> =
+        vec![(3, 3), (4, 3), (10, 8), (11, 9), (20, 2), (0, 16), (15, 15)];
     let dist = |x: u32, y: u32| {
         covered
             .iter()
@@ -182,7 +196,11 @@ fn dilate_ring_k_is_exactly_chebyshev_distance_k() {
             for x in 0..wd {
                 let i = m.index(x, y);
                 let d = dist(x, y);
-                assert_eq!(m.is_filled(i), d <= rings, "({x},{y}) at distance {d} after {rings} rings");
+                assert_eq!(
+                    m.is_filled(i),
+                    d <= rings,
+                    "({x},{y}) at distance {d} after {rings} rings"
+                );
                 assert_eq!(m.coverage[i] > 0.0, d == 0);
             }
         }
@@ -231,12 +249,18 @@ fn exr_round_trip_with_and_without_rgb() {
             .iter()
             .map(|c| c.name.to_string())
             .collect();
-        let want: Vec<&str> = if rgb { vec!["A", "B", "G", "R", "Y"] } else { vec!["A", "Y"] };
+        let want: Vec<&str> = if rgb {
+            vec!["A", "B", "G", "R", "Y"]
+        } else {
+            vec!["A", "Y"]
+        };
         assert_eq!(names, want);
         assert!(
-            !std::fs::read_dir(dir.path())
+            !std::fs::read_dir(dir.path()).unwrap().any(|e| e
                 .unwrap()
-                .any(|e| e.unwrap().file_name().to_string_lossy().ends_with(".tmp")),
+                .file_name()
+                .to_string_lossy()
+                .ends_with(".tmp")),
             "no temp file left behind"
         );
     }
@@ -279,7 +303,11 @@ fn srgb_oetf_known_values() {
     assert_eq!(opng::srgb_encode(7.0), 255);
     assert_eq!(opng::srgb_encode(f32::NAN), 0);
     for c in 0..=255u8 {
-        assert_eq!(opng::srgb_encode(opng::srgb_decode(c)), c, "decode/encode round trip of {c}");
+        assert_eq!(
+            opng::srgb_encode(opng::srgb_decode(c)),
+            c,
+            "decode/encode round trip of {c}"
+        );
     }
 }
 
@@ -287,7 +315,13 @@ fn srgb_oetf_known_values() {
 fn png_preview_decodes_with_srgb_grey_and_background() {
     let dir = tmp();
     let mut m = Lightmap::new(6, 4);
-    let vals = [(0, 0, 0.5f32), (1, 0, 0.18), (2, 0, 1.0), (3, 0, 0.0), (4, 0, 0.001)];
+    let vals = [
+        (0, 0, 0.5f32),
+        (1, 0, 0.18),
+        (2, 0, 1.0),
+        (3, 0, 0.0),
+        (4, 0, 0.001),
+    ];
     for &(x, y, w) in &vals {
         let i = m.index(x, y);
         m.coverage[i] = 1.0;
@@ -301,7 +335,13 @@ fn png_preview_decodes_with_srgb_grey_and_background() {
     assert_eq!(info.color_type, ::png::ColorType::Rgb);
     assert_eq!(info.bit_depth, ::png::BitDepth::Eight);
     assert!(srgb.is_some(), "preview is tagged sRGB");
-    let at = |x: usize, y: usize| [px[(y * 6 + x) * 3], px[(y * 6 + x) * 3 + 1], px[(y * 6 + x) * 3 + 2]];
+    let at = |x: usize, y: usize| {
+        [
+            px[(y * 6 + x) * 3],
+            px[(y * 6 + x) * 3 + 1],
+            px[(y * 6 + x) * 3 + 2],
+        ]
+    };
     assert_eq!(at(0, 0), [188; 3]);
     assert_eq!(at(1, 0), [118; 3]);
     assert_eq!(at(2, 0), [255; 3]);
@@ -315,7 +355,11 @@ fn png_preview_decodes_with_srgb_grey_and_background() {
         assert_eq!(at(x, 2), opng::BACKGROUND, "({x},2) is empty");
         assert_eq!(at(x, 3), opng::BACKGROUND);
     }
-    assert_ne!(opng::BACKGROUND[0], opng::BACKGROUND[1], "background is not a grey");
+    assert_ne!(
+        opng::BACKGROUND[0],
+        opng::BACKGROUND[1],
+        "background is not a grey"
+    );
 }
 
 #[test]
@@ -396,7 +440,10 @@ fn csv_header_rows_and_file_coordinates_far_from_origin() {
         assert_eq!(f[0], i as f64);
         let want = DVec3::from_array(ref_pos[i]) + offset;
         assert_eq!(DVec3::new(f[1], f[2], f[3]), want, "row {i}");
-        assert_eq!([f[4] as f32, f[5] as f32, f[6] as f32], normals[i].to_array());
+        assert_eq!(
+            [f[4] as f32, f[5] as f32, f[6] as f32],
+            normals[i].to_array()
+        );
         assert_eq!(f[7] as f32, w[i]);
     }
 
@@ -443,7 +490,11 @@ struct Ply {
 
 fn read_ply(bytes: &[u8]) -> Ply {
     let end = b"end_header\n";
-    let hlen = bytes.windows(end.len()).position(|w| w == end).expect("end_header") + end.len();
+    let hlen = bytes
+        .windows(end.len())
+        .position(|w| w == end)
+        .expect("end_header")
+        + end.len();
     let header = std::str::from_utf8(&bytes[..hlen]).unwrap();
     let mut lines = header.lines();
     assert_eq!(lines.next(), Some("ply"));
@@ -493,7 +544,11 @@ fn read_ply(bytes: &[u8]) -> Ply {
     let mut faces = Vec::new();
     for _ in 0..nf {
         let k = take(1)[0] as usize;
-        faces.push((0..k).map(|_| u32::from_le_bytes(take(4).try_into().unwrap())).collect());
+        faces.push(
+            (0..k)
+                .map(|_| u32::from_le_bytes(take(4).try_into().unwrap()))
+                .collect(),
+        );
     }
     assert_eq!(at, bytes.len(), "no trailing bytes");
     Ply {
@@ -514,7 +569,10 @@ fn ply_parses_back_with_counts_positions_colours() {
         vertices::write_ply(&path, &mesh, &normals, &w, lit.then_some(rgb.as_slice())).unwrap();
         let ply = read_ply(&std::fs::read(&path).unwrap());
         let names: Vec<&str> = ply.vertex_props.iter().map(|(_, n)| n.as_str()).collect();
-        assert_eq!(names, ["x", "y", "z", "nx", "ny", "nz", "red", "green", "blue", "w"]);
+        assert_eq!(
+            names,
+            ["x", "y", "z", "nx", "ny", "nz", "red", "green", "blue", "w"]
+        );
         assert_eq!(ply.vertex_props[0].0, "double");
         assert_eq!(ply.vertices.len(), mesh.vertex_count());
         assert_eq!(ply.faces.len(), mesh.triangle_count());
@@ -525,8 +583,15 @@ fn ply_parses_back_with_counts_positions_colours() {
             let file = mesh.to_file(Vec3::from_array(mesh.positions()[i]));
             assert_eq!([v[0], v[1], v[2]], file.to_array());
             assert!((file - offset).abs().max_element() <= 1.0 + 1e-9);
-            assert_eq!([v[3] as f32, v[4] as f32, v[5] as f32], normals[i].to_array());
-            let want = if lit { rgb[i].map(opng::srgb_encode) } else { [opng::srgb_encode(w[i]); 3] };
+            assert_eq!(
+                [v[3] as f32, v[4] as f32, v[5] as f32],
+                normals[i].to_array()
+            );
+            let want = if lit {
+                rgb[i].map(opng::srgb_encode)
+            } else {
+                [opng::srgb_encode(w[i]); 3]
+            };
             assert_eq!([v[6] as u8, v[7] as u8, v[8] as u8], want);
             assert_eq!(v[9] as f32, w[i]);
         }
@@ -539,7 +604,10 @@ fn ply_parses_back_with_counts_positions_colours() {
 fn glb_json(bytes: &[u8]) -> serde_json::Value {
     assert_eq!(&bytes[0..4], b"glTF");
     assert_eq!(u32::from_le_bytes(bytes[4..8].try_into().unwrap()), 2);
-    assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()) as usize, bytes.len());
+    assert_eq!(
+        u32::from_le_bytes(bytes[8..12].try_into().unwrap()) as usize,
+        bytes.len()
+    );
     let jlen = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
     assert_eq!(&bytes[16..20], b"JSON");
     assert_eq!(jlen % 4, 0, "JSON chunk is 4-byte aligned");
@@ -558,9 +626,18 @@ fn khronos_validate(path: &Path) {
     let dir = std::env::var_os("OBSCURANCE_GLTF_VALIDATOR_DIR")
         .map(PathBuf::from)
         .unwrap_or_else(|| repo.join("target/gltf-validator"));
-    let dir = if dir.is_absolute() { dir } else { repo.join(dir) };
-    let has_pkg = dir.join("node_modules/gltf-validator/package.json").exists();
-    let has_node = Command::new("node").arg("--version").output().is_ok_and(|o| o.status.success());
+    let dir = if dir.is_absolute() {
+        dir
+    } else {
+        repo.join(dir)
+    };
+    let has_pkg = dir
+        .join("node_modules/gltf-validator/package.json")
+        .exists();
+    let has_node = Command::new("node")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success());
     if !(has_pkg && has_node) {
         let why = if has_node {
             format!("no {}", dir.join("node_modules/gltf-validator").display())
@@ -568,7 +645,9 @@ fn khronos_validate(path: &Path) {
             "node not found".to_string()
         };
         if std::env::var("OBSCURANCE_REQUIRE_GLTF_VALIDATOR").as_deref() == Ok("1") {
-            panic!("glTF validator required (OBSCURANCE_REQUIRE_GLTF_VALIDATOR=1) but not installed: {why}");
+            panic!(
+                "glTF validator required (OBSCURANCE_REQUIRE_GLTF_VALIDATOR=1) but not installed: {why}"
+            );
         }
         eprintln!(
             "skipped: validator not installed ({why}); \
@@ -584,10 +663,18 @@ fn khronos_validate(path: &Path) {
         .expect("run node");
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "validator failed on {}:\n{stdout}\n{stderr}", path.display());
+    assert!(
+        out.status.success(),
+        "validator failed on {}:\n{stdout}\n{stderr}",
+        path.display()
+    );
     let report: serde_json::Value = serde_json::from_str(&stdout).expect("report JSON");
     assert_eq!(report["issues"]["numErrors"], 0, "{stdout}");
-    for m in report["issues"]["messages"].as_array().into_iter().flatten() {
+    for m in report["issues"]["messages"]
+        .as_array()
+        .into_iter()
+        .flatten()
+    {
         eprintln!(
             "validator {} (severity {}): {} at {}",
             m["code"], m["severity"], m["message"], m["pointer"]
@@ -603,7 +690,15 @@ fn glb_lightmap_parses_and_validates() {
     let mut map = patterned_map(16, 8, false);
     dilate(&mut map, DEFAULT_DILATE);
     let path = dir.path().join("lm.glb");
-    write_glb(&path, &mesh, &GlbBake::Lightmap { map: &map, uv_set: 1 }).unwrap();
+    write_glb(
+        &path,
+        &mesh,
+        &GlbBake::Lightmap {
+            map: &map,
+            uv_set: 1,
+        },
+    )
+    .unwrap();
     let bytes = std::fs::read(&path).unwrap();
 
     // Node translation = shift, in f64 as written.
@@ -626,7 +721,10 @@ fn glb_lightmap_parses_and_validates() {
     let gltf = gltf::Gltf::from_slice(&bytes).expect("gltf crate accepts it");
     let blob = gltf.blob.clone().expect("binary chunk");
     let prim = gltf.meshes().next().unwrap().primitives().next().unwrap();
-    let occ = prim.material().occlusion_texture().expect("occlusionTexture");
+    let occ = prim
+        .material()
+        .occlusion_texture()
+        .expect("occlusionTexture");
     assert_eq!(occ.tex_coord(), 1);
     assert_eq!(occ.texture().index(), 0);
     let reader = prim.reader(|_| Some(&blob[..]));
@@ -635,11 +733,18 @@ fn glb_lightmap_parses_and_validates() {
     let nrm: Vec<[f32; 3]> = reader.read_normals().unwrap().collect();
     assert_eq!(nrm.len(), mesh.vertex_count());
     for (s, set) in mesh.uv_sets.iter().enumerate() {
-        let uv: Vec<[f32; 2]> = reader.read_tex_coords(s as u32).unwrap().into_f32().collect();
+        let uv: Vec<[f32; 2]> = reader
+            .read_tex_coords(s as u32)
+            .unwrap()
+            .into_f32()
+            .collect();
         assert_eq!(&uv, set);
     }
     let idx: Vec<u32> = reader.read_indices().unwrap().into_u32().collect();
-    assert_eq!(idx, mesh.indices().iter().flatten().copied().collect::<Vec<_>>());
+    assert_eq!(
+        idx,
+        mesh.indices().iter().flatten().copied().collect::<Vec<_>>()
+    );
     let acc = prim.get(&gltf::Semantic::Positions).unwrap();
     assert!(acc.min().is_some() && acc.max().is_some());
 
@@ -650,8 +755,13 @@ fn glb_lightmap_parses_and_validates() {
     };
     assert_eq!(mime_type, "image/png");
     let png_bytes = &blob[view.offset()..view.offset() + view.length()];
-    let mut reader = ::png::Decoder::new(std::io::Cursor::new(png_bytes)).read_info().unwrap();
-    assert!(reader.info().srgb.is_none(), "occlusion data is linear, no sRGB tag");
+    let mut reader = ::png::Decoder::new(std::io::Cursor::new(png_bytes))
+        .read_info()
+        .unwrap();
+    assert!(
+        reader.info().srgb.is_none(),
+        "occlusion data is linear, no sRGB tag"
+    );
     let mut px = vec![0; reader.output_buffer_size().unwrap()];
     let info = reader.next_frame(&mut px).unwrap();
     assert_eq!((info.width, info.height), (16, 8));
@@ -665,14 +775,34 @@ fn glb_lightmap_parses_and_validates() {
     // Without normals in the mesh: NORMAL is omitted (clients compute flat normals).
     let bare = l_mesh(offset, false);
     let path2 = dir.path().join("lm-bare.glb");
-    write_glb(&path2, &bare, &GlbBake::Lightmap { map: &map, uv_set: 0 }).unwrap();
+    write_glb(
+        &path2,
+        &bare,
+        &GlbBake::Lightmap {
+            map: &map,
+            uv_set: 0,
+        },
+    )
+    .unwrap();
     let json = glb_json(&std::fs::read(&path2).unwrap());
-    assert!(json["meshes"][0]["primitives"][0]["attributes"].get("NORMAL").is_none());
+    assert!(
+        json["meshes"][0]["primitives"][0]["attributes"]
+            .get("NORMAL")
+            .is_none()
+    );
     assert_eq!(json["materials"][0]["occlusionTexture"]["texCoord"], 0);
     khronos_validate(&path2);
 
     // A UV set the mesh does not have is refused.
-    let e = write_glb(&dir.path().join("x.glb"), &mesh, &GlbBake::Lightmap { map: &map, uv_set: 2 }).unwrap_err();
+    let e = write_glb(
+        &dir.path().join("x.glb"),
+        &mesh,
+        &GlbBake::Lightmap {
+            map: &map,
+            uv_set: 2,
+        },
+    )
+    .unwrap_err();
     assert!(matches!(e, Error::InvalidArgument(_)), "{e}");
 }
 
@@ -708,14 +838,26 @@ fn glb_vertex_colours_parse_and_validate() {
         let prim = gltf.meshes().next().unwrap().primitives().next().unwrap();
         assert!(prim.material().occlusion_texture().is_none());
         let reader = prim.reader(|_| Some(&blob[..]));
-        let colours: Vec<[f32; 3]> = reader.read_colors(0).expect("COLOR_0").into_rgb_f32().collect();
+        let colours: Vec<[f32; 3]> = reader
+            .read_colors(0)
+            .expect("COLOR_0")
+            .into_rgb_f32()
+            .collect();
         for (i, c) in colours.iter().enumerate() {
-            let want = if lit { rgb[i].map(|v| v.clamp(0.0, 1.0)) } else { [w[i].min(1.0); 3] };
+            let want = if lit {
+                rgb[i].map(|v| v.clamp(0.0, 1.0))
+            } else {
+                [w[i].min(1.0); 3]
+            };
             assert_eq!(*c, want, "vertex {i}");
         }
         let nrm: Vec<[f32; 3]> = reader.read_normals().unwrap().collect();
         assert_eq!(nrm[0], [0.0, 0.0, 1.0]);
-        assert_eq!(nrm[3], [0.0, 0.0, 1.0], "zero normal replaced by its face normal");
+        assert_eq!(
+            nrm[3],
+            [0.0, 0.0, 1.0],
+            "zero normal replaced by its face normal"
+        );
         assert_eq!(nrm[5], [1.0, 0.0, 0.0], "renormalised");
         khronos_validate(&path);
     }
@@ -752,9 +894,15 @@ fn sample_cache(lightmap: bool) -> Cache {
         shift: [1e6 + 1.0 / 3.0, 0.1 + 0.2, -2.5e-300],
         params: serde_json::json!({"l_max": 0.1 + 0.2, "rho": "exp", "tau": 1.0 / 3.0, "samples": 256, "seed": u64::MAX}),
         layout,
-        positions: (0..n).map(|i| [i as f32 / 3.0, -(i as f32).sqrt(), 1e-30 * i as f32]).collect(),
-        normals: (0..n).map(|i| [(i as f32).sin(), (i as f32).cos(), 0.0]).collect(),
-        tris: (0..n as u32).map(|i| if i % 5 == 0 { u32::MAX } else { i * 3 }).collect(),
+        positions: (0..n)
+            .map(|i| [i as f32 / 3.0, -(i as f32).sqrt(), 1e-30 * i as f32])
+            .collect(),
+        normals: (0..n)
+            .map(|i| [(i as f32).sin(), (i as f32).cos(), 0.0])
+            .collect(),
+        tris: (0..n as u32)
+            .map(|i| if i % 5 == 0 { u32::MAX } else { i * 3 })
+            .collect(),
         w: (0..n).map(|i| (i as f32 * 0.618).fract()).collect(),
         stderr: (0..n).map(|i| 1.0 / (i as f32 + 1.0)).collect(),
         samples: (0..n as u32).map(|i| 64 << (i % 4)).collect(),
@@ -773,7 +921,10 @@ fn cache_round_trips_exactly() {
         assert_eq!(back.shift.map(f64::to_bits), c.shift.map(f64::to_bits));
         let bytes = std::fs::read(&path).unwrap();
         assert_eq!(&bytes[..8], &cache::MAGIC);
-        assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), cache::VERSION);
+        assert_eq!(
+            u32::from_le_bytes(bytes[8..12].try_into().unwrap()),
+            cache::VERSION
+        );
     }
     // Empty bakes are legal.
     let mut c = sample_cache(false);
@@ -794,7 +945,10 @@ fn expect_parse_error(path: &Path, needle: &str) {
     match cache::read(path) {
         Err(e @ Error::Parse { .. }) => {
             let s = e.to_string();
-            assert!(s.contains(&path.display().to_string()), "error names the file: {s}");
+            assert!(
+                s.contains(&path.display().to_string()),
+                "error names the file: {s}"
+            );
             assert!(s.contains(needle), "expected '{needle}' in: {s}");
         }
         other => panic!("expected a parse error containing '{needle}', got {other:?}"),
@@ -818,7 +972,14 @@ fn cache_corruption_is_a_clear_error() {
     let hlen = u32::from_le_bytes(good[12..16].try_into().unwrap()) as usize;
 
     // Truncated anywhere: at the end, in the arrays, in the header, inside the prefix, empty.
-    for cut in [good.len() - 1, good.len() - 9, good.len() / 2, 16 + hlen / 2, 10, 0] {
+    for cut in [
+        good.len() - 1,
+        good.len() - 9,
+        good.len() / 2,
+        16 + hlen / 2,
+        10,
+        0,
+    ] {
         std::fs::write(&path, &good[..cut]).unwrap();
         expect_parse_error(&path, "truncated");
     }
@@ -875,7 +1036,14 @@ fn cache_inconsistent_lengths_are_errors_without_allocating() {
         b
     };
     let header = |patches: u64, layout: serde_json::Value, lightmap: bool| {
-        let mut arrays = vec!["positions:f32x3", "normals:f32x3", "tris:u32", "w:f32", "stderr:f32", "samples:u32"];
+        let mut arrays = vec![
+            "positions:f32x3",
+            "normals:f32x3",
+            "tris:u32",
+            "w:f32",
+            "stderr:f32",
+            "samples:u32",
+        ];
         if lightmap {
             arrays.push("texel:u32");
         }
@@ -885,11 +1053,25 @@ fn cache_inconsistent_lengths_are_errors_without_allocating() {
         })
     };
     // A huge patch count: rejected by the size check, nothing allocated from it.
-    let b = build(header(u64::MAX / 2, serde_json::json!({"kind": "vertex", "vertices": 1}), false), &[0; 40]);
+    let b = build(
+        header(
+            u64::MAX / 2,
+            serde_json::json!({"kind": "vertex", "vertices": 1}),
+            false,
+        ),
+        &[0; 40],
+    );
     std::fs::write(&path, &b).unwrap();
     expect_parse_error(&path, "describes");
     // Two patches of payload but the vertex layout claims 3 vertices.
-    let b = build(header(2, serde_json::json!({"kind": "vertex", "vertices": 3}), false), &[0; 80]);
+    let b = build(
+        header(
+            2,
+            serde_json::json!({"kind": "vertex", "vertices": 3}),
+            false,
+        ),
+        &[0; 80],
+    );
     std::fs::write(&path, &b).unwrap();
     expect_parse_error(&path, "inconsistent");
     // A texel outside the lightmap.
