@@ -619,9 +619,10 @@ fn glb_json(bytes: &[u8]) -> serde_json::Value {
     serde_json::from_slice(&bytes[20..20 + jlen]).unwrap()
 }
 
-/// Run scripts/validate-gltf.mjs on `path`; skip (or fail under
-/// OBSCURANCE_REQUIRE_GLTF_VALIDATOR=1) when the validator is not installed.
-fn khronos_validate(path: &Path) {
+/// Run scripts/validate-gltf.mjs on `path`: `Some((exit success, report JSON))`, or `None`
+/// after printing "skipped" when the validator is not installed (a failure instead under
+/// OBSCURANCE_REQUIRE_GLTF_VALIDATOR=1, as CI sets it).
+fn run_validator(path: &Path) -> Option<(bool, serde_json::Value)> {
     let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
     let dir = std::env::var_os("OBSCURANCE_GLTF_VALIDATOR_DIR")
         .map(PathBuf::from)
@@ -653,7 +654,7 @@ fn khronos_validate(path: &Path) {
             "skipped: validator not installed ({why}); \
              npm install --prefix target/gltf-validator gltf-validator@2.0.0-dev.3.10"
         );
-        return;
+        return None;
     }
     let out = Command::new("node")
         .arg(repo.join("scripts/validate-gltf.mjs"))
@@ -663,13 +664,18 @@ fn khronos_validate(path: &Path) {
         .expect("run node");
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        out.status.success(),
-        "validator failed on {}:\n{stdout}\n{stderr}",
-        path.display()
-    );
-    let report: serde_json::Value = serde_json::from_str(&stdout).expect("report JSON");
-    assert_eq!(report["issues"]["numErrors"], 0, "{stdout}");
+    let report: serde_json::Value = serde_json::from_str(&stdout)
+        .unwrap_or_else(|e| panic!("no report JSON from the validator ({e}):\n{stdout}\n{stderr}"));
+    Some((out.status.success(), report))
+}
+
+/// The Khronos validator reports no errors on `path` (warnings and infos are printed).
+fn khronos_validate(path: &Path) {
+    let Some((ok, report)) = run_validator(path) else {
+        return;
+    };
+    assert!(ok, "validator failed on {}:\n{report:#}", path.display());
+    assert_eq!(report["issues"]["numErrors"], 0, "{report:#}");
     for m in report["issues"]["messages"]
         .as_array()
         .into_iter()
@@ -680,6 +686,52 @@ fn khronos_validate(path: &Path) {
             m["code"], m["severity"], m["message"], m["pointer"]
         );
     }
+}
+
+#[test]
+fn validator_script_rejects_a_broken_glb() {
+    // Proves the check above is live: a GLB whose POSITION min is wrong must fail.
+    let dir = tmp();
+    let mesh = l_mesh(DVec3::ZERO, true);
+    let (normals, w, _) = vertex_results(&mesh);
+    let bytes = obscurance::output::glb::encode_glb(
+        Path::new("x.glb"),
+        &mesh,
+        &GlbBake::Vertex {
+            w: &w,
+            normals: &normals,
+            rgb: None,
+        },
+    )
+    .unwrap();
+    let mut json = glb_json(&bytes);
+    json["accessors"][0]["min"][0] = serde_json::json!(-5.0);
+    let mut j = serde_json::to_vec(&json).unwrap();
+    j.resize(j.len().next_multiple_of(4), b' ');
+    let jlen = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+    let bin = &bytes[20 + jlen..];
+    let mut out = Vec::new();
+    out.extend_from_slice(b"glTF");
+    out.extend_from_slice(&2u32.to_le_bytes());
+    out.extend_from_slice(&((12 + 8 + j.len() + bin.len()) as u32).to_le_bytes());
+    out.extend_from_slice(&(j.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"JSON");
+    out.extend_from_slice(&j);
+    out.extend_from_slice(bin);
+    let path = dir.path().join("broken.glb");
+    std::fs::write(&path, &out).unwrap();
+    let Some((ok, report)) = run_validator(&path) else {
+        return;
+    };
+    assert!(!ok, "the script must exit non-zero on errors");
+    let codes: Vec<&str> = report["issues"]["messages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|m| m["severity"] == 0)
+        .map(|m| m["code"].as_str().unwrap())
+        .collect();
+    assert_eq!(codes, ["ACCESSOR_MIN_MISMATCH"]);
 }
 
 #[test]
