@@ -1,4 +1,5 @@
 //! The integration tests: one binary, a module per concern. Each runs on every backend this
 //! build has (`common::backends()`), through the library and through the real CLI.
 
+mod analytic;
 mod common;
