@@ -881,10 +881,14 @@ impl Checks {
 
     pub fn finish(self, test: &str) {
         // Shown with `--nocapture`: the figures a reviewer asks for.
-        eprintln!(
-            "{test}: {} checks, worst passing |diff| {:.2e} ({})",
-            self.count, self.worst.0, self.worst.1
-        );
+        if self.worst.1.is_empty() {
+            eprintln!("{test}: {} checks", self.count);
+        } else {
+            eprintln!(
+                "{test}: {} checks, worst passing |diff| {:.2e} ({})",
+                self.count, self.worst.0, self.worst.1
+            );
+        }
         assert!(
             self.failures.is_empty(),
             "{test}: {} of {} checks failed:\n  {}",
