@@ -3,7 +3,6 @@
 //! real CLI; and a glTF scene whose instanced, transformed copies must form the ceiling.
 
 use crate::common::*;
-use base64::Engine as _;
 use glam::DVec3;
 use obscurance::scene::Mesh;
 
@@ -138,57 +137,20 @@ fn open_plane_has_no_self_hits() {
     checks.finish("open_plane_has_no_self_hits");
 }
 
-/// A .gltf (base64 data-URI buffer) with one unit-square mesh instanced three times: once
-/// scaled into the floor, twice (a matrix node and a TRS node with a rotation) as the two halves
-/// of a ceiling, under a parent node whose translation alone lifts them to height h.
+/// A .gltf with one unit-square mesh instanced three times: once scaled into the floor, twice
+/// (a matrix node and a TRS node with a rotation) as the two halves of a ceiling, under a parent
+/// node whose translation alone lifts them to height h.
 fn write_instanced_gltf(path: &std::path::Path, h: f64) {
-    let mut bytes = Vec::new();
-    for p in [
-        [0f32, 0.0, 0.0],
-        [1.0, 0.0, 0.0],
-        [1.0, 1.0, 0.0],
-        [0.0, 1.0, 0.0],
-    ] {
-        for c in p {
-            bytes.extend_from_slice(&c.to_le_bytes());
-        }
-    }
-    for i in [0u32, 1, 2, 0, 2, 3] {
-        bytes.extend_from_slice(&i.to_le_bytes());
-    }
-    let uri = format!(
-        "data:application/octet-stream;base64,{}",
-        base64::engine::general_purpose::STANDARD.encode(&bytes)
-    );
-    let doc = serde_json::json!({
-        "asset": {"version": "2.0"},
-        "scene": 0,
-        "scenes": [{"nodes": [0, 1]}],
-        "nodes": [
-            {"name": "floor", "mesh": 0, "scale": [4.0, 4.0, 1.0], "translation": [-2.0, -2.0, 0.0]},
-            {"name": "ceiling", "translation": [0.0, 0.0, h], "children": [2, 3]},
-            {"name": "west half", "mesh": 0,
-             "matrix": [3.0, 0.0, 0.0, 0.0,  0.0, 6.0, 0.0, 0.0,  0.0, 0.0, 1.0, 0.0,  -3.0, -3.0, 0.0, 1.0]},
-            {"name": "east half", "mesh": 0, "rotation": [0.0, 0.0, 1.0, 0.0],
-             "scale": [3.0, 6.0, 1.0], "translation": [3.0, 3.0, 0.0]}
-        ],
-        "meshes": [{"name": "square", "primitives": [{"attributes": {"POSITION": 0}, "indices": 1, "mode": 4}]}],
-        "accessors": [
-            {"bufferView": 0, "componentType": 5126, "count": 4, "type": "VEC3",
-             "min": [0.0, 0.0, 0.0], "max": [1.0, 1.0, 0.0]},
-            {"bufferView": 1, "componentType": 5125, "count": 6, "type": "SCALAR"}
-        ],
-        "bufferViews": [
-            {"buffer": 0, "byteOffset": 0, "byteLength": 48, "target": 34962},
-            {"buffer": 0, "byteOffset": 48, "byteLength": 24, "target": 34963}
-        ],
-        "buffers": [{"byteLength": bytes.len(), "uri": uri}]
-    });
-    std::fs::write(
-        path,
-        serde_json::to_string_pretty(&doc).expect("JSON serialises"),
-    )
-    .unwrap_or_else(|e| panic!("writing {}: {e}", path.display()));
+    let nodes = serde_json::json!([
+        {"name": "floor", "mesh": 0, "scale": [4.0, 4.0, 1.0], "translation": [-2.0, -2.0, 0.0]},
+        {"name": "ceiling", "translation": [0.0, 0.0, h], "children": [2, 3]},
+        {"name": "west half", "mesh": 0,
+         "matrix": [3.0, 0.0, 0.0, 0.0,  0.0, 6.0, 0.0, 0.0,  0.0, 0.0, 1.0, 0.0,  -3.0, -3.0, 0.0, 1.0]},
+        {"name": "east half", "mesh": 0, "rotation": [0.0, 0.0, 1.0, 0.0],
+         "scale": [3.0, 6.0, 1.0], "translation": [3.0, 3.0, 0.0]}
+    ]);
+    let text = gltf_json(&UNIT_SQUARE, &[0, 1, 2, 0, 2, 3], nodes, &[0, 1]);
+    std::fs::write(path, text).unwrap_or_else(|e| panic!("writing {}: {e}", path.display()));
 }
 
 #[test]

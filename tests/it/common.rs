@@ -947,3 +947,56 @@ pub fn unit_hash(a: u64, b: u64) -> f64 {
     z ^= z >> 31;
     (z >> 11) as f64 / (1u64 << 53) as f64
 }
+
+// ---------------------------------------------------------------------------------------------
+// glTF
+// ---------------------------------------------------------------------------------------------
+
+/// The unit square [0, 1]² at z = 0, as glTF positions.
+pub const UNIT_SQUARE: [[f32; 3]; 4] = [
+    [0.0, 0.0, 0.0],
+    [1.0, 0.0, 0.0],
+    [1.0, 1.0, 0.0],
+    [0.0, 1.0, 0.0],
+];
+
+/// A .gltf document with one mesh (`positions`, u32 `indices`, triangles) in a base64 data-URI
+/// buffer, the given `nodes` (which refer to mesh 0) and scene roots.
+pub fn gltf_json(
+    positions: &[[f32; 3]],
+    indices: &[u32],
+    nodes: serde_json::Value,
+    roots: &[usize],
+) -> String {
+    use base64::Engine as _;
+    let mut bytes = Vec::new();
+    for c in positions.iter().flatten() {
+        bytes.extend_from_slice(&c.to_le_bytes());
+    }
+    let pos_len = bytes.len();
+    for i in indices {
+        bytes.extend_from_slice(&i.to_le_bytes());
+    }
+    let uri = format!(
+        "data:application/octet-stream;base64,{}",
+        base64::engine::general_purpose::STANDARD.encode(&bytes)
+    );
+    let doc = serde_json::json!({
+        "asset": {"version": "2.0"},
+        "scene": 0,
+        "scenes": [{"nodes": roots}],
+        "nodes": nodes,
+        "meshes": [{"name": "square", "primitives": [{"attributes": {"POSITION": 0}, "indices": 1, "mode": 4}]}],
+        "accessors": [
+            {"bufferView": 0, "componentType": 5126, "count": positions.len(), "type": "VEC3",
+             "min": [0.0, 0.0, 0.0], "max": [1.0, 1.0, 0.0]},
+            {"bufferView": 1, "componentType": 5125, "count": indices.len(), "type": "SCALAR"}
+        ],
+        "bufferViews": [
+            {"buffer": 0, "byteOffset": 0, "byteLength": pos_len, "target": 34962},
+            {"buffer": 0, "byteOffset": pos_len, "byteLength": bytes.len() - pos_len, "target": 34963}
+        ],
+        "buffers": [{"byteLength": bytes.len(), "uri": uri}]
+    });
+    serde_json::to_string_pretty(&doc).unwrap_or_else(|e| panic!("serialising glTF JSON: {e}"))
+}

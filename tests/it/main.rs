@@ -2,5 +2,6 @@
 //! build has (`common::backends()`), through the library and through the real CLI.
 
 mod analytic;
+mod cli;
 mod common;
 mod stability;
