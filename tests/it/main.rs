@@ -4,4 +4,5 @@
 mod analytic;
 mod cli;
 mod common;
+mod determinism;
 mod stability;
