@@ -49,6 +49,23 @@ fn references_agree_with_closed_forms() {
         1.0,
     );
     checks.close(|| "wall at d=L_max, step".into(), 1.0, far[0], 1e-9);
+    // The wall, corner and box references are converged: halving the grid moves them little.
+    for c in known_cases().iter().filter(|c| !c.rects.is_empty()) {
+        for p in &c.probes {
+            let coarse = rects_quadrature(p.p, p.n, &c.rects, c.lmax, 400, 800);
+            for k in RHOS {
+                let what = || {
+                    format!(
+                        "{} [{}] rho {}: 400×800 vs 800×1600 quadrature",
+                        c.name,
+                        p.label,
+                        k.name()
+                    )
+                };
+                checks.close(what, p.expected[k.index()], coarse[k.index()], 5e-4);
+            }
+        }
+    }
     checks.finish("references_agree_with_closed_forms");
 }
 

@@ -12,6 +12,7 @@ use obscurance::model::{Estimate, Rho};
 use obscurance::patch::Patch;
 use obscurance::sampling::Sampler;
 use obscurance::scene::Mesh;
+use rayon::prelude::*;
 use std::ffi::OsString;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -376,15 +377,14 @@ pub fn hemisphere_quadrature(
     let (t, b) = n.any_orthonormal_pair();
     let dt = std::f64::consts::FRAC_PI_2 / nt as f64;
     let dp = std::f64::consts::TAU / np as f64;
+    let phis: Vec<(f64, f64)> = (0..np).map(|j| ((j as f64 + 0.5) * dp).sin_cos()).collect();
     let mut acc = [0.0; 4];
     let mut wsum = 0.0;
     for i in 0..nt {
         let th = (i as f64 + 0.5) * dt;
         let (st, ct) = th.sin_cos();
         let w = st * ct;
-        for j in 0..np {
-            let ph = (j as f64 + 0.5) * dp;
-            let (sp, cp) = ph.sin_cos();
+        for &(sp, cp) in &phis {
             let d = t * (st * cp) + b * (st * sp) + n * ct;
             let v = f(d);
             for k in 0..4 {
@@ -400,7 +400,19 @@ pub fn hemisphere_quadrature(
 /// 2-D quadrature (800 × 1600 midpoints: a step in ρ along a line of constant θ, the worst
 /// case for midpoints, then costs at most ~1e-3).
 pub fn rects_reference(p: DVec3, n: DVec3, rects: &[Rect], lmax: f64) -> [f64; 4] {
-    hemisphere_quadrature(n, 800, 1600, |d| {
+    rects_quadrature(p, n, rects, lmax, 800, 1600)
+}
+
+/// [`rects_reference`] on an `nt × np` grid.
+pub fn rects_quadrature(
+    p: DVec3,
+    n: DVec3,
+    rects: &[Rect],
+    lmax: f64,
+    nt: usize,
+    np: usize,
+) -> [f64; 4] {
+    hemisphere_quadrature(n, nt, np, |d| {
         let l = rects
             .iter()
             .filter_map(|r| r.hit(p, d))
@@ -452,6 +464,8 @@ pub struct Case {
     pub mesh: MeshBuilder,
     pub lmax: f64,
     pub probes: Vec<Probe>,
+    /// The rectangles the quadrature reference was computed over (empty for closed forms).
+    pub rects: Vec<Rect>,
 }
 
 impl Case {
@@ -507,8 +521,9 @@ fn rect_case(
         mesh.rect(r, cells);
     }
     let all: Vec<Rect> = rects.iter().map(|(r, _)| *r).collect();
+    // The quadratures are the slow part of setting up: one probe per core.
     let probes = points
-        .iter()
+        .par_iter()
         .map(|&(label, x, y)| {
             let p = DVec3::new(x, y, 0.0);
             Probe {
@@ -524,6 +539,7 @@ fn rect_case(
         mesh,
         lmax,
         probes,
+        rects: all,
     }
 }
 
@@ -539,6 +555,7 @@ pub fn ceiling_case(a: f64) -> Case {
         mesh,
         lmax,
         probes: floor_probes(|_| RHOS.map(|k| ceiling_reference(k, a))),
+        rects: Vec::new(),
     }
 }
 
@@ -559,6 +576,7 @@ pub fn dome_case(r: f64, centre: (&'static str, f64, f64)) -> Case {
             n: DVec3::Z,
             expected: RHOS.map(|k| k.reference(r / lmax)),
         }],
+        rects: Vec::new(),
     }
 }
 
