@@ -193,7 +193,7 @@ fn bad_scenes() -> Vec<BadScene> {
         b(
             "bad-index.obj",
             text("# 3 vertices\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n"),
-            vec!["bad-index.obj:5:"],
+            vec!["bad-index.obj:5:", "9", "3 vertices"],
         ),
         b(
             "zero-index.obj",
