@@ -1,7 +1,8 @@
 //! Writing results in users' formats. Every file is written to a temporary sibling and renamed
 //! into place, so a failed or cancelled run never leaves a partial file.
 //!
-//! May use: `error`, and the plain arrays `bake` produces.
+//! May use: `error`, `scene` (the mesh the outputs describe), and the plain arrays `bake`
+//! produces.
 
 pub mod cache;
 pub mod exr;
