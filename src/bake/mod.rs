@@ -120,6 +120,10 @@ pub fn trace_patches(
                 let mut rays = 0u64;
                 let mut n_open = 0u64;
                 for &id in ids {
+                    // Checked per patch too: a tile at high sample counts can take seconds.
+                    if control.cancel.load(Ordering::Relaxed) {
+                        return None;
+                    }
                     let p = &patches[id as usize];
                     let e = if prox.as_ref().is_some_and(|prox| prox.is_open(mesh, p, lmax)) {
                         n_open += 1;

@@ -736,6 +736,8 @@ pub fn probe_cli(scene: &Path, points: &Path, kind: BackendKind, extra: &[String
 pub struct ProbeCsv {
     pub w: Vec<f64>,
     pub stderr: Vec<f64>,
+    /// The lit result I(P), when the probe ran with `--lights` (columns r,g,b).
+    pub rgb: Option<Vec<[f64; 3]>>,
 }
 
 pub fn parse_probe_csv(stdout: &[u8]) -> Result<ProbeCsv, String> {
@@ -754,9 +756,14 @@ pub fn parse_probe_csv(stdout: &[u8]) -> Result<ProbeCsv, String> {
             .ok_or_else(|| format!("no column '{name}' in header {header:?}"))
     };
     let (cw, cs) = (col("w")?, col("w_stderr")?);
+    let crgb = match (col("r"), col("g"), col("b")) {
+        (Ok(r), Ok(g), Ok(b)) => Some([r, g, b]),
+        _ => None,
+    };
     let mut out = ProbeCsv {
         w: Vec::new(),
         stderr: Vec::new(),
+        rgb: crgb.map(|_| Vec::new()),
     };
     for (i, line) in lines.enumerate() {
         let f: Vec<&str> = line.split(',').map(str::trim).collect();
@@ -774,6 +781,9 @@ pub fn parse_probe_csv(stdout: &[u8]) -> Result<ProbeCsv, String> {
         };
         out.w.push(num(cw)?);
         out.stderr.push(num(cs)?);
+        if let (Some(cols), Some(rgb)) = (crgb, out.rgb.as_mut()) {
+            rgb.push([num(cols[0])?, num(cols[1])?, num(cols[2])?]);
+        }
     }
     Ok(out)
 }
@@ -1017,4 +1027,77 @@ pub fn gltf_json(
         "buffers": [{"byteLength": bytes.len(), "uri": uri}]
     });
     serde_json::to_string_pretty(&doc).unwrap_or_else(|e| panic!("serialising glTF JSON: {e}"))
+}
+
+// ---------------------------------------------------------------------------------------------
+// The Khronos glTF validator
+// ---------------------------------------------------------------------------------------------
+
+/// Run scripts/validate-gltf.mjs on `path`: `Some((exit success, report JSON))`, or `None`
+/// after printing "skipped" when the validator is not installed (a failure instead under
+/// OBSCURANCE_REQUIRE_GLTF_VALIDATOR=1, as CI sets it).
+pub fn run_validator(path: &Path) -> Option<(bool, serde_json::Value)> {
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = std::env::var_os("OBSCURANCE_GLTF_VALIDATOR_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo.join("target/gltf-validator"));
+    let dir = if dir.is_absolute() {
+        dir
+    } else {
+        repo.join(dir)
+    };
+    let has_pkg = dir
+        .join("node_modules/gltf-validator/package.json")
+        .exists();
+    let has_node = Command::new("node")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !(has_pkg && has_node) {
+        let why = if has_node {
+            format!("no {}", dir.join("node_modules/gltf-validator").display())
+        } else {
+            "node not found".to_string()
+        };
+        if std::env::var("OBSCURANCE_REQUIRE_GLTF_VALIDATOR").as_deref() == Ok("1") {
+            panic!(
+                "glTF validator required (OBSCURANCE_REQUIRE_GLTF_VALIDATOR=1) but not installed: {why}"
+            );
+        }
+        eprintln!(
+            "skipped: validator not installed ({why}); \
+             npm install --prefix target/gltf-validator gltf-validator@2.0.0-dev.3.10"
+        );
+        return None;
+    }
+    let out = Command::new("node")
+        .arg(repo.join("scripts/validate-gltf.mjs"))
+        .arg(path)
+        .env("OBSCURANCE_GLTF_VALIDATOR_DIR", &dir)
+        .output()
+        .expect("run node");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let report: serde_json::Value = serde_json::from_str(&stdout)
+        .unwrap_or_else(|e| panic!("no report JSON from the validator ({e}):\n{stdout}\n{stderr}"));
+    Some((out.status.success(), report))
+}
+
+/// The Khronos validator reports no errors on `path` (warnings and infos are printed).
+pub fn khronos_validate(path: &Path) {
+    let Some((ok, report)) = run_validator(path) else {
+        return;
+    };
+    assert!(ok, "validator failed on {}:\n{report:#}", path.display());
+    assert_eq!(report["issues"]["numErrors"], 0, "{report:#}");
+    for m in report["issues"]["messages"]
+        .as_array()
+        .into_iter()
+        .flatten()
+    {
+        eprintln!(
+            "validator {} (severity {}): {} at {}",
+            m["code"], m["severity"], m["message"], m["pointer"]
+        );
+    }
 }

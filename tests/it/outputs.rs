@@ -8,8 +8,8 @@ use obscurance::output::glb::{GlbBake, write_glb};
 use obscurance::output::lightmap::{DEFAULT_DILATE, Lightmap, dilate};
 use obscurance::output::{exr, png as opng, vertices};
 use obscurance::scene::{Mesh, RawMesh, fnv1a};
-use std::path::{Path, PathBuf};
-use std::process::Command;
+use crate::common::{khronos_validate, run_validator};
+use std::path::Path;
 
 // ---------------------------------------------------------------- helpers
 
@@ -619,74 +619,6 @@ fn glb_json(bytes: &[u8]) -> serde_json::Value {
     serde_json::from_slice(&bytes[20..20 + jlen]).unwrap()
 }
 
-/// Run scripts/validate-gltf.mjs on `path`: `Some((exit success, report JSON))`, or `None`
-/// after printing "skipped" when the validator is not installed (a failure instead under
-/// OBSCURANCE_REQUIRE_GLTF_VALIDATOR=1, as CI sets it).
-fn run_validator(path: &Path) -> Option<(bool, serde_json::Value)> {
-    let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let dir = std::env::var_os("OBSCURANCE_GLTF_VALIDATOR_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| repo.join("target/gltf-validator"));
-    let dir = if dir.is_absolute() {
-        dir
-    } else {
-        repo.join(dir)
-    };
-    let has_pkg = dir
-        .join("node_modules/gltf-validator/package.json")
-        .exists();
-    let has_node = Command::new("node")
-        .arg("--version")
-        .output()
-        .is_ok_and(|o| o.status.success());
-    if !(has_pkg && has_node) {
-        let why = if has_node {
-            format!("no {}", dir.join("node_modules/gltf-validator").display())
-        } else {
-            "node not found".to_string()
-        };
-        if std::env::var("OBSCURANCE_REQUIRE_GLTF_VALIDATOR").as_deref() == Ok("1") {
-            panic!(
-                "glTF validator required (OBSCURANCE_REQUIRE_GLTF_VALIDATOR=1) but not installed: {why}"
-            );
-        }
-        eprintln!(
-            "skipped: validator not installed ({why}); \
-             npm install --prefix target/gltf-validator gltf-validator@2.0.0-dev.3.10"
-        );
-        return None;
-    }
-    let out = Command::new("node")
-        .arg(repo.join("scripts/validate-gltf.mjs"))
-        .arg(path)
-        .env("OBSCURANCE_GLTF_VALIDATOR_DIR", &dir)
-        .output()
-        .expect("run node");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    let report: serde_json::Value = serde_json::from_str(&stdout)
-        .unwrap_or_else(|e| panic!("no report JSON from the validator ({e}):\n{stdout}\n{stderr}"));
-    Some((out.status.success(), report))
-}
-
-/// The Khronos validator reports no errors on `path` (warnings and infos are printed).
-fn khronos_validate(path: &Path) {
-    let Some((ok, report)) = run_validator(path) else {
-        return;
-    };
-    assert!(ok, "validator failed on {}:\n{report:#}", path.display());
-    assert_eq!(report["issues"]["numErrors"], 0, "{report:#}");
-    for m in report["issues"]["messages"]
-        .as_array()
-        .into_iter()
-        .flatten()
-    {
-        eprintln!(
-            "validator {} (severity {}): {} at {}",
-            m["code"], m["severity"], m["message"], m["pointer"]
-        );
-    }
-}
 
 #[test]
 fn validator_script_rejects_a_broken_glb() {
