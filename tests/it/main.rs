@@ -7,3 +7,4 @@ mod common;
 mod determinism;
 mod outputs;
 mod stability;
+mod lights;
