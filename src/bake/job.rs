@@ -271,7 +271,7 @@ pub fn relight(cache_path: &Path, lights: &Lights, out_dir: &Path, opts: &BakeOp
     let tracer = backend::build(opts.backend, &mesh)?;
     let t_build = t.elapsed().as_secs_f64();
     let t = Instant::now();
-    let params = BakeParams { threads: opts.params.threads, ..params };
+    let params = BakeParams { threads: opts.params.threads, tile_size: opts.params.tile_size, ..params };
     let lit = light(tracer.as_ref(), &mesh, &prepared, &estimates, lights, &params, control)?;
     let t_light = t.elapsed().as_secs_f64();
     let t = Instant::now();
@@ -406,7 +406,7 @@ pub fn write_outputs(
             }
         }
     }
-    let mut params = serde_json::json!({ "bake": serde_json::to_value(&opts.params).unwrap_or_default() });
+    let mut params = serde_json::json!({ "bake": serde_json::to_value(opts.params.result_defining()).unwrap_or_default() });
     if let Some(obj) = params.as_object_mut() {
         obj.insert("dilate".into(), opts.dilate.into());
         if let Layout::Lightmap { overlapping_texels, uv_degenerate_triangles, .. } = &prepared.layout {
@@ -422,6 +422,9 @@ pub fn write_outputs(
     let lmax = opts.params.lmax_for(mesh);
     if let Some(obj) = params.as_object_mut() {
         obj.insert("lmax_used".into(), lmax.into());
+        // What ran, besides what decides the numbers.
+        obj.insert("threads".into(), opts.params.threads.into());
+        obj.insert("tile_size".into(), opts.params.tile_size.into());
     }
     Ok(Report {
         obscurance_version: env!("CARGO_PKG_VERSION").into(),

@@ -109,6 +109,16 @@ impl BakeParams {
         Ok(())
     }
 
+    /// The parameters that decide the numbers: threads and tile size never change a result,
+    /// so they are zeroed here. Caches and shard manifests record this form.
+    pub fn result_defining(&self) -> BakeParams {
+        BakeParams {
+            threads: 0,
+            tile_size: 0,
+            ..self.clone()
+        }
+    }
+
     /// L_max for this mesh.
     pub fn lmax_for(&self, mesh: &Mesh) -> f64 {
         self.lmax.unwrap_or_else(|| DEFAULT_LMAX_FRACTION * mesh.diagonal())

@@ -8,3 +8,4 @@ mod determinism;
 mod outputs;
 mod stability;
 mod lights;
+mod bake;
