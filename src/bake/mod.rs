@@ -23,7 +23,7 @@ use crate::backend::{offset_origin, Backend, Hit, Ray};
 use crate::error::{Error, Result};
 use crate::model::{Accumulator, Estimate};
 use crate::patch::{morton, Patch};
-use crate::sampling::{Frame, REPLICATES};
+use crate::sampling::{Frame, REPLICATES, SUBNETS};
 use crate::scene::Mesh;
 use glam::Vec3;
 use rayon::prelude::*;
@@ -194,7 +194,7 @@ struct PatchCtx<'a> {
 
 impl PatchCtx<'_> {
     /// w at one patch; `samples` is also the number of rays it took. With a target error,
-    /// samples come in doubling rounds (`min_samples`, then ×2 …) until the estimated standard
+    /// samples come in rounds growing by √2 (from `min_samples`) until the estimated standard
     /// error is at most the target or `samples`, the cap, is reached.
     fn evaluate(&self, id: u64, patch: &Patch) -> Estimate {
         let p = self.params;
@@ -204,7 +204,7 @@ impl PatchCtx<'_> {
         let frame = Frame::new(patch.normal);
         let origin = offset_origin(patch.position, patch.normal, self.scale);
         let iid = p.sampler.is_iid();
-        let mut acc = Accumulator::new(if iid { 1 } else { REPLICATES as usize });
+        let mut acc = if iid { Accumulator::new(1, 1) } else { Accumulator::new(REPLICATES as usize, SUBNETS as usize) };
         let mut done = 0u32;
         let mut round_end = match p.error {
             Some(_) => p.min_samples.clamp(1, p.samples),
@@ -216,7 +216,11 @@ impl PatchCtx<'_> {
             let e = acc.estimate(iid);
             match p.error {
                 Some(target) if done < p.samples && e.stderr > target => {
-                    round_end = done.saturating_mul(2).min(p.samples);
+                    // Grow by √2, in whole blocks of the error estimator: doubling would
+                    // overshoot the samples a patch needs by 1.4× on average.
+                    let unit = REPLICATES * SUBNETS;
+                    let next = ((f64::from(done) * std::f64::consts::SQRT_2 / f64::from(unit)).ceil() as u32).max(1) * unit;
+                    round_end = next.max(done + unit).min(p.samples);
                 }
                 _ => return e,
             }
@@ -238,14 +242,14 @@ impl PatchCtx<'_> {
             }
             if p.rho.needs_distance() {
                 self.backend.closest_batch(&rays[..m], lmax32, &mut hits[..m]);
-                for (k, h) in hits[..m].iter().enumerate() {
+                for h in &hits[..m] {
                     let l = h.map_or(f64::INFINITY, |h| f64::from(h.t));
-                    acc.add(i + k as u32, p.rho.eval(l, self.lmax));
+                    acc.push(p.rho.eval(l, self.lmax));
                 }
             } else {
                 self.backend.occluded_batch(&rays[..m], lmax32, &mut occ[..m]);
-                for (k, &o) in occ[..m].iter().enumerate() {
-                    acc.add(i + k as u32, if o { 0.0 } else { 1.0 });
+                for &o in &occ[..m] {
+                    acc.push(if o { 0.0 } else { 1.0 });
                 }
             }
             i += m as u32;

@@ -93,68 +93,76 @@ pub struct Estimate {
     pub samples: u32,
 }
 
-/// Running sums of ρ for one patch, split into `R` independent replicates.
+/// The ρ values of one patch's samples, and the estimate they give.
 ///
-/// For scrambled QMC the i.i.d. variance formula does not describe the error, so the error is
-/// taken from the spread of the replicate means (randomised QMC). For plain random sampling,
-/// replicates are i.i.d. too and the same formula holds, but the per-sample variance is more
-/// stable, so [`Accumulator::estimate`] uses it there.
+/// For i.i.d. (pseudo-random) samples the error is the usual per-sample formula. For scrambled
+/// QMC that formula does not describe the error, so it comes from replication instead
+/// (randomised QMC): sample `i` belongs to independent scramble `i % R`, and within a scramble
+/// the points split into `S` aligned sub-nets of consecutive indices. The spread of those
+/// `R·S` block means gives the error. Blocks of one scramble are not independent, but their
+/// spread over-estimates the error of their union in expectation (a scrambled net's variance
+/// falls at least as fast as 1/n as it grows, so blocks are negatively correlated): honest,
+/// slightly conservative, and with `R·S − 1` degrees of freedom instead of `R − 1`.
 #[derive(Clone, Debug)]
 pub struct Accumulator {
-    sum: Vec<f64>,
-    count: Vec<u32>,
-    sum_sq: f64,
-    n: u32,
+    values: Vec<f64>,
+    replicates: usize,
+    subnets: usize,
 }
 
 impl Accumulator {
-    pub fn new(replicates: usize) -> Self {
+    /// An accumulator for `replicates` independent scrambles of `subnets` blocks each (1, 1 for
+    /// i.i.d. samples).
+    pub fn new(replicates: usize, subnets: usize) -> Self {
         Accumulator {
-            sum: vec![0.0; replicates.max(1)],
-            count: vec![0; replicates.max(1)],
-            sum_sq: 0.0,
-            n: 0,
+            values: Vec::new(),
+            replicates: replicates.max(1),
+            subnets: subnets.max(1),
         }
     }
 
-    /// Add the value ρ of sample `index` (which replicate it feeds is `index % R`).
+    /// Record ρ of the next sample (samples arrive in index order).
     #[inline]
-    pub fn add(&mut self, index: u32, rho: f64) {
-        let r = index as usize % self.sum.len();
-        self.sum[r] += rho;
-        self.count[r] += 1;
-        self.sum_sq += rho * rho;
-        self.n += 1;
+    pub fn push(&mut self, rho: f64) {
+        self.values.push(rho);
     }
 
     pub fn samples(&self) -> u32 {
-        self.n
+        self.values.len() as u32
     }
 
     /// The estimate. `iid` selects the i.i.d. per-sample formula for the error; otherwise the
-    /// error comes from the replicate means.
+    /// error comes from the block means described above.
     pub fn estimate(&self, iid: bool) -> Estimate {
-        if self.n == 0 {
+        let n = self.values.len();
+        if n == 0 {
             return Estimate::default();
         }
-        let n = f64::from(self.n);
-        let total: f64 = self.sum.iter().sum();
-        let w = total / n;
-        let stderr = if iid || self.sum.len() < 2 {
-            if self.n < 2 {
+        let nf = n as f64;
+        let total: f64 = self.values.iter().sum();
+        let w = total / nf;
+        let stderr = if iid {
+            if n < 2 {
                 0.0
             } else {
-                let var = ((self.sum_sq - total * total / n) / (n - 1.0)).max(0.0);
-                (var / n).sqrt()
+                let var = self.values.iter().map(|v| (v - w) * (v - w)).sum::<f64>() / (nf - 1.0);
+                (var / nf).sqrt()
             }
         } else {
-            let means: Vec<f64> = self
-                .sum
-                .iter()
-                .zip(&self.count)
-                .filter(|(_, c)| **c > 0)
-                .map(|(s, c)| s / f64::from(*c))
-                .collect();
+            let r = self.replicates;
+            let per = n / r;
+            // Blocks need at least one sample each; fewer samples use fewer sub-nets.
+            let s = self.subnets.min(per.max(1));
+            let block = per / s;
+            let mut means = Vec::with_capacity(r * s);
+            if block > 0 {
+                for rep in 0..r {
+                    for j in 0..s {
+                        let sum: f64 = (j * block..(j + 1) * block).map(|k| self.values[k * r + rep]).sum();
+                        means.push(sum / block as f64);
+                    }
+                }
+            }
             let k = means.len() as f64;
             if k < 2.0 {
                 0.0
@@ -167,7 +175,7 @@ impl Accumulator {
         Estimate {
             w: w.clamp(0.0, 1.0),
             stderr,
-            samples: self.n,
+            samples: n as u32,
         }
     }
 }
@@ -196,9 +204,9 @@ mod tests {
 
     #[test]
     fn estimate_of_constant_has_zero_error() {
-        let mut a = Accumulator::new(8);
-        for i in 0..64 {
-            a.add(i, 0.5);
+        let mut a = Accumulator::new(2, 4);
+        for _ in 0..64 {
+            a.push(0.5);
         }
         let e = a.estimate(false);
         assert!((e.w - 0.5).abs() < 1e-12 && e.stderr < 1e-12 && e.samples == 64);

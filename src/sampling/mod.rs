@@ -6,10 +6,15 @@
 
 use glam::Vec3;
 
-/// Number of independent scrambles a QMC sequence is split into, so its standard error can be
-/// estimated honestly (randomised QMC): sample `i` belongs to replicate `i % REPLICATES` and
-/// is point `i / REPLICATES` of that replicate's own Owen-scrambled Sobol sequence.
-pub const REPLICATES: u32 = 8;
+/// Number of independent Owen scrambles a patch's Sobol samples are split into: sample `i`
+/// belongs to scramble `i % REPLICATES` and is point `i / REPLICATES` of that scramble's
+/// sequence. Independent scrambles make the error estimable (randomised QMC); each costs
+/// accuracy (for AO-like integrands the error of R scrambles of N/R points is about R^0.25 times
+/// that of one scramble of N), so we use two, each split into [`SUBNETS`] blocks for the error.
+pub const REPLICATES: u32 = 2;
+
+/// Aligned sub-nets per scramble used to estimate the error (see `model::Accumulator`).
+pub const SUBNETS: u32 = 4;
 
 /// The largest sample count a patch may take (Sobol index limit × replicates).
 pub const MAX_SAMPLES: u32 = 65536 * REPLICATES;

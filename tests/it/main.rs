@@ -9,3 +9,4 @@ mod outputs;
 mod stability;
 mod lights;
 mod bake;
+mod convergence;

@@ -1,7 +1,11 @@
 //! Watertight ray/triangle intersection (Woop, Benthin, Wald, JCGT 2013), as in pbrt-v4:
 //! vertices are sheared into the ray's frame so the edge tests are exact in sign, with an f64
-//! fallback when an edge function rounds to zero, and a conservative rejection of hits whose
-//! distance is within rounding error of zero.
+//! fallback when an edge function rounds to zero.
+//!
+//! pbrt-v4 also rejects hits closer than a bound on the distance's rounding error. That bound
+//! grows with the triangle's extent, so on long slivers (a 235-unit table plank) it threw away
+//! genuine hits 0.2–0.4 units away; self-intersection is prevented by offsetting ray origins
+//! instead (`backend::offset_origin`), so only t > 0 is required here.
 
 use super::Ray;
 use glam::Vec3;
@@ -97,20 +101,6 @@ impl Tri {
         let inv_det = 1.0 / det;
         let t = t_scaled * inv_det;
         if !(t < t_max) {
-            return None;
-        }
-        // Reject hits whose distance is not provably positive (pbrt-v4 §6.8.4).
-        let max_zt = p0z.abs().max(p1z.abs()).max(p2z.abs());
-        let delta_z = gamma(3) * max_zt;
-        let max_xt = p0x.abs().max(p1x.abs()).max(p2x.abs());
-        let max_yt = p0y.abs().max(p1y.abs()).max(p2y.abs());
-        let delta_x = gamma(5) * (max_xt + max_zt);
-        let delta_y = gamma(5) * (max_yt + max_zt);
-        let delta_e = 2.0 * (gamma(2) * max_xt * max_yt + delta_y * max_xt + delta_x * max_yt);
-        let max_e = e0.abs().max(e1.abs()).max(e2.abs());
-        let delta_t =
-            3.0 * (gamma(3) * max_e * max_zt + delta_e * max_zt + delta_z * max_e) * inv_det.abs();
-        if t <= delta_t {
             return None;
         }
         Some(t)
