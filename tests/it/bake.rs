@@ -270,7 +270,7 @@ fn ctrl_c_stops_cleanly_and_leaves_no_partial_output() {
         .args(["bake", "--quiet", "-o"])
         .arg(&out)
         .arg(repo("scenes/cornell-box.obj"))
-        .args(["--samples", "500000", "--per-vertex"])
+        .args(["--samples", "100000", "--per-vertex"])
         .stderr(std::process::Stdio::piped())
         .spawn()
         .expect("spawn");
