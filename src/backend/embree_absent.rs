@@ -5,6 +5,11 @@ use crate::backend::{Backend, Hit, Ray};
 use crate::error::Error;
 use crate::scene::Mesh;
 
+// The options are plain data: one definition, shared with the real module.
+#[path = "embree/options.rs"]
+mod options;
+pub use options::{BuildQuality, DEFAULT_PACKET_WIDTH, EmbreeOptions};
+
 /// Whether this build has the Embree backend.
 pub const AVAILABLE: bool = false;
 
@@ -19,6 +24,10 @@ pub enum EmbreeBackend {}
 
 impl EmbreeBackend {
     pub fn new(_mesh: &Mesh) -> Result<EmbreeBackend, Error> {
+        Err(Error::Embree(HOW_TO_GET.to_string()))
+    }
+
+    pub fn with_options(_mesh: &Mesh, _opts: &EmbreeOptions) -> Result<EmbreeBackend, Error> {
         Err(Error::Embree(HOW_TO_GET.to_string()))
     }
 }

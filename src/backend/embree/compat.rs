@@ -1,0 +1,148 @@
+//! The one place that knows Embree 3 and Embree 4 differ. Everything else in the wrapper calls
+//! these functions and never writes `#[cfg(embree4)]`.
+//!
+//! - Embree 3 queries take an `RTCIntersectContext`, initialised by the header's inline
+//!   `rtcInitIntersectContext` (which bindgen cannot bind, so it is re-done here), and its
+//!   packet calls are `rtcIntersect16(valid, scene, context, rayhit)`.
+//! - Embree 4 dropped that context for an optional trailing `RTCIntersectArguments*` /
+//!   `RTCOccludedArguments*`: `rtcIntersect16(valid, scene, rayhit, args)`. Passing null means
+//!   "defaults" (the library then initialises its own arguments and ray-query context).
+//! - A geometry's default mask is `0xFFFF_FFFF` in Embree 3 but `0x1` in Embree 4: rays carry
+//!   [`RAY_MASK`] = all ones, which passes both.
+
+use super::packet::{Aligned, ValidMask};
+use super::sys;
+
+/// `RTC_INVALID_GEOMETRY_ID` (`(unsigned)-1`, a cast bindgen does not translate).
+pub(super) const INVALID_ID: u32 = u32::MAX;
+
+/// Ray mask that every geometry mask matches, in Embree 3 and 4 alike.
+pub(super) const RAY_MASK: u32 = u32::MAX;
+
+/// What `rtcInitIntersectContext` does: no flags (incoherent), no filter, empty instance
+/// stack. Zeroing first also covers the fields that only exist in some configurations
+/// (`instStackSize`, `minWidthDistanceFactor`).
+#[cfg(not(embree4))]
+#[inline(always)]
+fn context() -> sys::RTCIntersectContext {
+    let mut ctx = sys::RTCIntersectContext::default();
+    ctx.instID = [INVALID_ID; sys::RTC_MAX_INSTANCE_LEVEL_COUNT as usize];
+    ctx
+}
+
+/// `rtcIntersect1` over one ray/hit.
+///
+/// # Safety
+/// `scene` must be a live, committed scene handle whose buffers are alive.
+#[inline(always)]
+pub(super) unsafe fn intersect1(scene: sys::RTCScene, rh: &mut sys::RTCRayHit) {
+    #[cfg(not(embree4))]
+    {
+        let mut ctx = context();
+        // SAFETY: the caller guarantees `scene`; `ctx` and `rh` are valid, exclusive, and
+        // `RTCRayHit` carries the 16-byte alignment bindgen took from the header.
+        unsafe { sys::rtcIntersect1(scene, &mut ctx, rh) }
+    }
+    #[cfg(embree4)]
+    {
+        // SAFETY: as above; a null `args` asks for the default arguments.
+        unsafe { sys::rtcIntersect1(scene, rh, std::ptr::null_mut()) }
+    }
+}
+
+/// `rtcOccluded1` over one ray; sets `tfar` to −∞ when something is hit.
+///
+/// # Safety
+/// `scene` must be a live, committed scene handle whose buffers are alive.
+#[inline(always)]
+pub(super) unsafe fn occluded1(scene: sys::RTCScene, ray: &mut sys::RTCRay) {
+    #[cfg(not(embree4))]
+    {
+        let mut ctx = context();
+        // SAFETY: the caller guarantees `scene`; `ctx` and `ray` are valid and exclusive.
+        unsafe { sys::rtcOccluded1(scene, &mut ctx, ray) }
+    }
+    #[cfg(embree4)]
+    {
+        // SAFETY: as above; a null `args` asks for the default arguments.
+        unsafe { sys::rtcOccluded1(scene, ray, std::ptr::null_mut()) }
+    }
+}
+
+/// The packet calls of one width. `valid` and the packet are `Aligned` (64 bytes), which
+/// satisfies every width's alignment rule (16, 32, 64 bytes).
+macro_rules! packet_calls {
+    ($intersect:ident, $occluded:ident, $sys_intersect:ident, $sys_occluded:ident, $rayhit:ty, $ray:ty) => {
+        /// # Safety
+        /// `scene` must be a live, committed scene handle whose buffers are alive.
+        #[inline(always)]
+        pub(super) unsafe fn $intersect(
+            valid: &ValidMask,
+            scene: sys::RTCScene,
+            rh: &mut Aligned<$rayhit>,
+        ) {
+            #[cfg(not(embree4))]
+            {
+                let mut ctx = context();
+                // SAFETY: the caller guarantees `scene`; the mask and packet are valid,
+                // 64-byte aligned, and the mask holds at least as many lanes as the packet.
+                unsafe { sys::$sys_intersect(valid.0.as_ptr(), scene, &mut ctx, &mut rh.0) }
+            }
+            #[cfg(embree4)]
+            {
+                // SAFETY: as above; a null `args` asks for the default arguments.
+                unsafe {
+                    sys::$sys_intersect(valid.0.as_ptr(), scene, &mut rh.0, std::ptr::null_mut())
+                }
+            }
+        }
+
+        /// # Safety
+        /// `scene` must be a live, committed scene handle whose buffers are alive.
+        #[inline(always)]
+        pub(super) unsafe fn $occluded(
+            valid: &ValidMask,
+            scene: sys::RTCScene,
+            ray: &mut Aligned<$ray>,
+        ) {
+            #[cfg(not(embree4))]
+            {
+                let mut ctx = context();
+                // SAFETY: as for the intersect call of this width.
+                unsafe { sys::$sys_occluded(valid.0.as_ptr(), scene, &mut ctx, &mut ray.0) }
+            }
+            #[cfg(embree4)]
+            {
+                // SAFETY: as above; a null `args` asks for the default arguments.
+                unsafe {
+                    sys::$sys_occluded(valid.0.as_ptr(), scene, &mut ray.0, std::ptr::null_mut())
+                }
+            }
+        }
+    };
+}
+
+packet_calls!(
+    intersect4,
+    occluded4,
+    rtcIntersect4,
+    rtcOccluded4,
+    sys::RTCRayHit4,
+    sys::RTCRay4
+);
+packet_calls!(
+    intersect8,
+    occluded8,
+    rtcIntersect8,
+    rtcOccluded8,
+    sys::RTCRayHit8,
+    sys::RTCRay8
+);
+packet_calls!(
+    intersect16,
+    occluded16,
+    rtcIntersect16,
+    rtcOccluded16,
+    sys::RTCRayHit16,
+    sys::RTCRay16
+);

@@ -1,0 +1,185 @@
+//! The Embree backend: Intel Embree (3 or 4, whichever `build.rs` found and bound) behind the
+//! [`Backend`] trait, with packet queries of 4, 8 or 16 rays.
+//!
+//! Owns all of the crate's `unsafe` FFI. Layers, bottom up:
+//! - `sys`: bindgen's bindings of the installed headers;
+//! - `compat`: the only place that knows Embree 3 from Embree 4;
+//! - `device`, `scene`, `packet`: RAII handles, the error callback, the type-state that lets
+//!   only a committed scene be queried, and aligned ray packets;
+//! - this file: [`EmbreeBackend`], choosing the packet width.
+//!
+//! May use: `scene` (the mesh), `error`, the `backend` trait and types. The public items here
+//! match `embree_absent.rs` exactly, so callers compile with or without Embree.
+
+mod compat;
+mod device;
+mod options;
+mod packet;
+mod scene;
+mod sys;
+#[cfg(test)]
+mod tests;
+
+pub use options::{BuildQuality, DEFAULT_PACKET_WIDTH, EmbreeOptions};
+
+use crate::backend::{Backend, Hit, Ray};
+use crate::error::Error;
+use crate::scene::Mesh;
+use device::Device;
+use packet::{P4, P8, P16};
+use scene::{CommittedScene, Geometry, SceneBuilder};
+use std::sync::OnceLock;
+
+/// Whether this build has the Embree backend.
+pub const AVAILABLE: bool = true;
+
+/// How to get a build with Embree (this one has it; kept so the API matches the stand-in).
+pub const HOW_TO_GET: &str = "this build of obscurance has the Embree backend (`--backend embree`)";
+
+/// The packet widths a caller may force through [`EmbreeOptions::packet_width`].
+const WIDTHS: [usize; 4] = [1, 4, 8, 16];
+
+/// The Embree library version, e.g. `3.13.5`, or `None` if no device can be created (for
+/// example on a CPU Embree does not support).
+pub fn version() -> Option<String> {
+    static VERSION: OnceLock<Option<String>> = OnceLock::new();
+    VERSION
+        .get_or_init(|| Device::new(None).and_then(|d| d.version()).ok())
+        .clone()
+}
+
+/// A committed Embree scene over one mesh, sharing the mesh's buffers.
+pub struct EmbreeBackend {
+    scene: CommittedScene,
+    width: usize,
+    version: String,
+}
+
+impl EmbreeBackend {
+    /// Build with [`EmbreeOptions::default`].
+    pub fn new(mesh: &Mesh) -> Result<Self, Error> {
+        Self::with_options(mesh, &EmbreeOptions::default())
+    }
+
+    /// Build with explicit options. Fails with `Error::InvalidArgument` for a packet width other
+    /// than 1, 4, 8 or 16, and with `Error::Embree` (Embree's own message) when Embree does.
+    pub fn with_options(mesh: &Mesh, opts: &EmbreeOptions) -> Result<Self, Error> {
+        if let Some(w) = opts.packet_width {
+            if !WIDTHS.contains(&w) {
+                return Err(Error::InvalidArgument(format!(
+                    "embree packet width must be 1, 4, 8 or 16, got {w}"
+                )));
+            }
+        }
+        let device = Device::new(None)?;
+        let version = device.version()?;
+        let native = |p| device.property(p).map(|v| v != 0);
+        let library = [
+            (4, native(sys::RTC_DEVICE_PROPERTY_NATIVE_RAY4_SUPPORTED)?),
+            (8, native(sys::RTC_DEVICE_PROPERTY_NATIVE_RAY8_SUPPORTED)?),
+            (16, native(sys::RTC_DEVICE_PROPERTY_NATIVE_RAY16_SUPPORTED)?),
+        ];
+        let width = opts
+            .packet_width
+            .unwrap_or_else(|| auto_width(cpu_width(), &library));
+
+        let (positions, indices) = mesh.shared_buffers();
+        let mut geometry = Geometry::triangles(&device)?;
+        geometry.share_vertices(&device, 0, positions, mesh.vertex_count())?;
+        geometry.share_indices(&device, indices)?;
+        let mut builder = SceneBuilder::new(device, opts.quality, opts.robust)?;
+        builder.attach(geometry)?;
+        let scene = builder.commit()?;
+        Ok(EmbreeBackend {
+            scene,
+            width,
+            version,
+        })
+    }
+}
+
+/// The widest packet the CPU's vector units fill: 16 lanes with AVX-512, 8 with AVX/AVX2,
+/// 4 with SSE (and on other architectures, whose SIMD Embree maps to 4 lanes).
+fn cpu_width() -> usize {
+    #[cfg(any(target_arch = "x86", target_arch = "x86_64"))]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            16
+        } else if std::arch::is_x86_feature_detected!("avx2")
+            || std::arch::is_x86_feature_detected!("avx")
+        {
+            8
+        } else if std::arch::is_x86_feature_detected!("sse2") {
+            4
+        } else {
+            1
+        }
+    }
+    #[cfg(not(any(target_arch = "x86", target_arch = "x86_64")))]
+    {
+        4
+    }
+}
+
+/// The widest packet both the CPU fills and the library traces natively; single rays if none.
+fn auto_width(cpu: usize, library: &[(usize, bool)]) -> usize {
+    library
+        .iter()
+        .filter(|&&(w, native)| native && w <= cpu)
+        .map(|&(w, _)| w)
+        .max()
+        .unwrap_or(1)
+}
+
+impl Backend for EmbreeBackend {
+    fn name(&self) -> &'static str {
+        "embree"
+    }
+
+    fn closest(&self, ray: &Ray, t_max: f32) -> Option<Hit> {
+        self.scene.intersect1(ray, t_max)
+    }
+
+    fn occluded(&self, ray: &Ray, t_max: f32) -> bool {
+        self.scene.occluded1(ray, t_max)
+    }
+
+    fn closest_batch(&self, rays: &[Ray], t_max: f32, out: &mut [Option<Hit>]) {
+        debug_assert_eq!(rays.len(), out.len());
+        match self.width {
+            16 => self.scene.intersect_packets::<P16>(rays, t_max, out),
+            8 => self.scene.intersect_packets::<P8>(rays, t_max, out),
+            4 => self.scene.intersect_packets::<P4>(rays, t_max, out),
+            _ => {
+                for (ray, o) in rays.iter().zip(out.iter_mut()) {
+                    *o = self.scene.intersect1(ray, t_max);
+                }
+            }
+        }
+    }
+
+    fn occluded_batch(&self, rays: &[Ray], t_max: f32, out: &mut [bool]) {
+        debug_assert_eq!(rays.len(), out.len());
+        match self.width {
+            16 => self.scene.occluded_packets::<P16>(rays, t_max, out),
+            8 => self.scene.occluded_packets::<P8>(rays, t_max, out),
+            4 => self.scene.occluded_packets::<P4>(rays, t_max, out),
+            _ => {
+                for (ray, o) in rays.iter().zip(out.iter_mut()) {
+                    *o = self.scene.occluded1(ray, t_max);
+                }
+            }
+        }
+    }
+
+    fn packet_width(&self) -> usize {
+        self.width
+    }
+
+    fn describe(&self) -> String {
+        match self.width {
+            1 => format!("embree {} (single rays)", self.version),
+            w => format!("embree {} (ray{w} packets)", self.version),
+        }
+    }
+}

@@ -1,0 +1,185 @@
+//! Ray packets of 4, 8 and 16 lanes: filling lanes from our [`Ray`]s, reading hits back, and
+//! the aligned storage Embree requires.
+//!
+//! Embree reads the valid mask and the packet with aligned SIMD loads (16, 32, 64 bytes for
+//! 4, 8, 16 lanes). bindgen's `*const c_int` for the mask says nothing about alignment and an
+//! unaligned mask segfaulted in our trial, so both travel in [`Aligned`] (64 bytes, enough for
+//! every width). Lanes past the end of a batch are switched off in the mask (0), never filled
+//! with made-up rays.
+
+use super::compat::{self, INVALID_ID, RAY_MASK};
+use super::sys;
+use crate::backend::{Hit, Ray};
+use std::os::raw::c_int;
+
+/// A value on a 64-byte boundary.
+#[derive(Clone, Copy, Default)]
+#[repr(C, align(64))]
+pub(super) struct Aligned<T>(pub T);
+
+/// One `int` per lane, `-1` = active, `0` = inactive. Sixteen lanes serve every width.
+pub(super) type ValidMask = Aligned<[c_int; 16]>;
+
+const _: () = assert!(std::mem::align_of::<ValidMask>() == 64);
+const _: () = assert!(std::mem::align_of::<Aligned<sys::RTCRayHit4>>() >= 16);
+const _: () = assert!(std::mem::align_of::<Aligned<sys::RTCRayHit16>>() >= 64);
+const _: () = assert!(std::mem::align_of::<Aligned<sys::RTCRay16>>() >= 64);
+
+/// The mask for a packet whose first `active` lanes hold rays.
+#[inline]
+pub(super) fn mask(active: usize) -> ValidMask {
+    let mut m = Aligned([0; 16]);
+    for v in &mut m.0[..active.min(16)] {
+        *v = -1;
+    }
+    m
+}
+
+/// One packet width: its Embree structs, how lanes are filled and read, and its calls.
+pub(super) trait Packet {
+    const WIDTH: usize;
+    type RayHit: Default;
+    type Ray: Default;
+
+    /// Fill lane `lane` of a closest-hit packet: `tnear = 0`, `tfar = t_max`, no hit yet.
+    fn set_rayhit(p: &mut Self::RayHit, lane: usize, ray: &Ray, t_max: f32);
+    /// The hit of lane `lane` after the query. `t` is Embree's, in units of `ray.dir`.
+    fn hit(p: &Self::RayHit, lane: usize) -> Option<Hit>;
+    /// Fill lane `lane` of an occlusion packet.
+    fn set_ray(p: &mut Self::Ray, lane: usize, ray: &Ray, t_max: f32);
+    /// Whether lane `lane` was found occluded (Embree sets its `tfar` to −∞).
+    fn is_occluded(p: &Self::Ray, lane: usize) -> bool;
+
+    /// # Safety
+    /// `scene` must be a live, committed scene handle whose buffers are alive.
+    unsafe fn intersect(valid: &ValidMask, scene: sys::RTCScene, p: &mut Aligned<Self::RayHit>);
+    /// # Safety
+    /// `scene` must be a live, committed scene handle whose buffers are alive.
+    unsafe fn occluded(valid: &ValidMask, scene: sys::RTCScene, p: &mut Aligned<Self::Ray>);
+}
+
+/// Fill one lane of an SoA `RTCRayN`.
+macro_rules! fill_lane {
+    ($r:expr, $lane:expr, $ray:expr, $t_max:expr) => {{
+        let (r, l, ray) = (&mut $r, $lane, $ray);
+        r.org_x[l] = ray.origin.x;
+        r.org_y[l] = ray.origin.y;
+        r.org_z[l] = ray.origin.z;
+        r.tnear[l] = 0.0;
+        r.dir_x[l] = ray.dir.x;
+        r.dir_y[l] = ray.dir.y;
+        r.dir_z[l] = ray.dir.z;
+        r.time[l] = 0.0;
+        r.tfar[l] = $t_max;
+        r.mask[l] = RAY_MASK;
+        r.id[l] = l as u32;
+        r.flags[l] = 0;
+    }};
+}
+
+macro_rules! packet {
+    ($name:ident, $width:expr, $rayhit:ty, $ray:ty, $intersect:path, $occluded:path) => {
+        pub(super) struct $name;
+
+        impl Packet for $name {
+            const WIDTH: usize = $width;
+            type RayHit = $rayhit;
+            type Ray = $ray;
+
+            #[inline(always)]
+            fn set_rayhit(p: &mut $rayhit, lane: usize, ray: &Ray, t_max: f32) {
+                fill_lane!(p.ray, lane, ray, t_max);
+                p.hit.geomID[lane] = INVALID_ID;
+                for level in p.hit.instID.iter_mut() {
+                    level[lane] = INVALID_ID;
+                }
+            }
+
+            #[inline(always)]
+            fn hit(p: &$rayhit, lane: usize) -> Option<Hit> {
+                (p.hit.geomID[lane] != INVALID_ID).then(|| Hit {
+                    t: p.ray.tfar[lane],
+                    prim: p.hit.primID[lane],
+                })
+            }
+
+            #[inline(always)]
+            fn set_ray(p: &mut $ray, lane: usize, ray: &Ray, t_max: f32) {
+                fill_lane!(*p, lane, ray, t_max);
+            }
+
+            #[inline(always)]
+            fn is_occluded(p: &$ray, lane: usize) -> bool {
+                p.tfar[lane] == f32::NEG_INFINITY
+            }
+
+            #[inline(always)]
+            unsafe fn intersect(valid: &ValidMask, scene: sys::RTCScene, p: &mut Aligned<$rayhit>) {
+                // SAFETY: forwarded from the caller's contract.
+                unsafe { $intersect(valid, scene, p) }
+            }
+
+            #[inline(always)]
+            unsafe fn occluded(valid: &ValidMask, scene: sys::RTCScene, p: &mut Aligned<$ray>) {
+                // SAFETY: forwarded from the caller's contract.
+                unsafe { $occluded(valid, scene, p) }
+            }
+        }
+
+        const _: () = assert!(<$name as Packet>::WIDTH <= 16);
+    };
+}
+
+packet!(
+    P4,
+    4,
+    sys::RTCRayHit4,
+    sys::RTCRay4,
+    compat::intersect4,
+    compat::occluded4
+);
+packet!(
+    P8,
+    8,
+    sys::RTCRayHit8,
+    sys::RTCRay8,
+    compat::intersect8,
+    compat::occluded8
+);
+packet!(
+    P16,
+    16,
+    sys::RTCRayHit16,
+    sys::RTCRay16,
+    compat::intersect16,
+    compat::occluded16
+);
+
+/// A single ray/hit for `rtcIntersect1`.
+#[inline(always)]
+pub(super) fn rayhit1(ray: &Ray, t_max: f32) -> sys::RTCRayHit {
+    let mut rh = sys::RTCRayHit::default();
+    rh.ray = ray1(ray, t_max);
+    rh.hit.geomID = INVALID_ID;
+    rh.hit.instID = [INVALID_ID; sys::RTC_MAX_INSTANCE_LEVEL_COUNT as usize];
+    rh
+}
+
+/// A single ray for `rtcOccluded1`.
+#[inline(always)]
+pub(super) fn ray1(ray: &Ray, t_max: f32) -> sys::RTCRay {
+    sys::RTCRay {
+        org_x: ray.origin.x,
+        org_y: ray.origin.y,
+        org_z: ray.origin.z,
+        tnear: 0.0,
+        dir_x: ray.dir.x,
+        dir_y: ray.dir.y,
+        dir_z: ray.dir.z,
+        time: 0.0,
+        tfar: t_max,
+        mask: RAY_MASK,
+        id: 0,
+        flags: 0,
+    }
+}
