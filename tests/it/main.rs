@@ -2,3 +2,4 @@
 //! build has (`common::backends()`), through the library and through the real CLI.
 
 mod common;
+mod backends;

@@ -36,6 +36,9 @@ pub const AVAILABLE: bool = true;
 /// How to get a build with Embree (this one has it; kept so the API matches the stand-in).
 pub const HOW_TO_GET: &str = "this build of obscurance has the Embree backend (`--backend embree`)";
 
+/// Embree's valid vertex range (`FLT_LARGE` in its sources, documented for triangle meshes).
+const EMBREE_COORD_LIMIT: f32 = 1.844e18;
+
 /// The packet widths a caller may force through [`EmbreeOptions::packet_width`].
 const WIDTHS: [usize; 4] = [1, 4, 8, 16];
 
@@ -70,6 +73,20 @@ impl EmbreeBackend {
                     "embree packet width must be 1, 4, 8 or 16, got {w}"
                 )));
             }
+        }
+        // Embree treats a triangle with a coordinate outside ±1.844e18 as invalid and skips it
+        // without an error; refuse the mesh rather than silently miss hits.
+        let reach = mesh
+            .bounds_min
+            .abs()
+            .max(mesh.bounds_max.abs())
+            .max_element();
+        if !(reach < EMBREE_COORD_LIMIT) {
+            return Err(Error::Embree(format!(
+                "{}: coordinates reach {reach:e} after re-centring, beyond the ±1.8e18 Embree \
+                 accepts; scale the scene down or use the bvh backend (`--backend bvh`)",
+                mesh.path.display()
+            )));
         }
         let device = Device::new(None)?;
         let version = device.version()?;
