@@ -689,3 +689,112 @@ fn bvh_keeps_genuine_near_hits_on_long_slivers() {
         "the BVH is wrong on {wrong} of 256 rays of table patch 4"
     );
 }
+
+/// A closed UV sphere (shared vertices, poles included), radius 1, off-centre so the local frame
+/// has no symmetry to hide rounding in.
+fn closed_sphere(nu: u32, nv: u32) -> Mesh {
+    let mut pos = vec![glam::DVec3::new(0.0, 0.0, 1.0)];
+    for j in 1..nv {
+        let th = std::f64::consts::PI * f64::from(j) / f64::from(nv);
+        for i in 0..nu {
+            let ph = std::f64::consts::TAU * f64::from(i) / f64::from(nu);
+            pos.push(glam::DVec3::new(
+                th.sin() * ph.cos(),
+                th.sin() * ph.sin(),
+                th.cos(),
+            ));
+        }
+    }
+    pos.push(glam::DVec3::new(0.0, 0.0, -1.0));
+    let south = pos.len() as u32 - 1;
+    let ring = |j: u32, i: u32| 1 + (j - 1) * nu + i % nu;
+    let mut tris = Vec::new();
+    for i in 0..nu {
+        tris.push([0, ring(1, i), ring(1, i + 1)]);
+        tris.push([south, ring(nv - 1, i + 1), ring(nv - 1, i)]);
+    }
+    for j in 1..nv - 1 {
+        for i in 0..nu {
+            tris.push([ring(j, i), ring(j + 1, i), ring(j + 1, i + 1)]);
+            tris.push([ring(j, i), ring(j + 1, i + 1), ring(j, i + 1)]);
+        }
+    }
+    let shift = glam::DVec3::new(3.25, -1.5, 0.75);
+    Mesh::from_triangles(pos.into_iter().map(|p| p + shift).collect(), tris).unwrap()
+}
+
+/// Rays aimed exactly at shared edges and at shared vertices of a closed mesh must hit. The
+/// BVH is watertight at both. Robust Embree is watertight at edges; at vertices it lets a few
+/// through (measured: 36 of 9024 on this sphere, 0.4%, every packet width alike), which the
+/// parity tests' edge excuse covers. Non-robust Embree's counts are printed: the measurement
+/// behind `EmbreeOptions::default().robust`.
+#[test]
+fn embree_default_is_watertight_on_shared_edges() {
+    let mesh = closed_sphere(96, 48);
+    if !embree_or_explain(&mesh) {
+        return;
+    }
+    let centre = (mesh.bounds_min + mesh.bounds_max) * 0.5;
+    // Per triangle: its first vertex, then its three edge midpoints.
+    let mut rays = Vec::new();
+    for t in 0..mesh.triangle_count() {
+        let [a, b, c] = mesh.triangle(t);
+        for (k, target) in [a, (a + b) * 0.5, (b + c) * 0.5, (c + a) * 0.5]
+            .into_iter()
+            .enumerate()
+        {
+            // From outside, on the target's side, slightly off the radial line.
+            let h = hash3(t as u64, k as u64, 9);
+            let jitter = Vec3::new(unit(h), unit(h >> 8), unit(h >> 16)) - 0.5;
+            let origin = centre + (target - centre) * 3.0 + jitter * 0.5;
+            rays.push(Ray {
+                origin,
+                dir: target - origin,
+            });
+        }
+    }
+    let is_vertex = |i: usize| i % 4 == 0;
+    let n_vertex = rays.len() / 4;
+    let n_edge = rays.len() - n_vertex;
+    // (vertex rays missed, edge rays missed), by closest and by occluded alike.
+    let slips = |b: &dyn Backend| {
+        let closest = batched_closest(b, &rays, 2.0);
+        let occ = batched_occluded(b, &rays, 2.0);
+        let missed = |i: usize| closest[i].is_none() || !occ[i];
+        let v = (0..rays.len())
+            .filter(|&i| is_vertex(i) && missed(i))
+            .count();
+        let e = (0..rays.len())
+            .filter(|&i| !is_vertex(i) && missed(i))
+            .count();
+        (v, e)
+    };
+    let bvh = slips(&Bvh::build(&mesh));
+    assert_eq!(bvh, (0, 0), "the BVH lets (vertex, edge) rays through");
+    for width in [1, 4, 8, 16] {
+        let opts = EmbreeOptions {
+            packet_width: Some(width),
+            ..EmbreeOptions::default()
+        };
+        let (v, e) = slips(&EmbreeBackend::with_options(&mesh, &opts).unwrap());
+        eprintln!(
+            "robust Embree, width {width}: {v} of {n_vertex} vertex rays and {e} of {n_edge} edge rays slip through"
+        );
+        assert_eq!(
+            e, 0,
+            "robust Embree, width {width}: {e} of {n_edge} edge rays slip through"
+        );
+        assert!(
+            v * 100 < n_vertex,
+            "robust Embree, width {width}: {v} of {n_vertex} vertex rays slip through"
+        );
+    }
+    let loose = EmbreeOptions {
+        robust: false,
+        ..EmbreeOptions::default()
+    };
+    let (v, e) = slips(&EmbreeBackend::with_options(&mesh, &loose).unwrap());
+    eprintln!(
+        "non-robust Embree: {v} of {n_vertex} vertex rays and {e} of {n_edge} edge rays slip through"
+    );
+}
