@@ -4,40 +4,47 @@
 /// How much effort Embree spends on the BVH (`RTCBuildQuality`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum BuildQuality {
-    /// Fastest build, slowest traversal (Morton builder).
+    /// Fastest build (Morton codes).
     Low,
-    /// Embree's own default: binned SAH.
-    Medium,
-    /// SAH with spatial splits: slowest build, fastest traversal. A bake traces thousands of
-    /// rays per triangle, so the build is never the bottleneck.
+    /// Binned SAH: Embree's own default, and ours (see [`EmbreeOptions::default`]).
     #[default]
+    Medium,
+    /// SAH with spatial splits: slower build, meant for faster traversal.
     High,
 }
 
 /// How to build and query the Embree scene.
-///
-/// The default was chosen by measurement on this project's reference machine (2-core Xeon,
-/// AVX-512, Debian 12's Embree 3.13.5), `cargo bench --bench kernels` on the chair mesh
-/// (9.6k triangles), cosine rays from surface points with `t_max = L_max`:
-/// see `EmbreeOptions::default` for the figures.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct EmbreeOptions {
     /// BVH build quality.
     pub quality: BuildQuality,
-    /// `RTC_SCENE_FLAG_ROBUST`: avoid optimisations that lose accuracy, so rays through edges
-    /// and vertices do not slip between triangles (the BVH is watertight too).
+    /// `RTC_SCENE_FLAG_ROBUST`: avoid optimisations that lose accuracy, so rays through shared
+    /// edges do not slip between triangles (the BVH backend is watertight too).
     pub robust: bool,
-    /// Packet width of the batch queries: `None` picks it from the CPU and the library, and
-    /// `Some(1 | 4 | 8 | 16)` forces it (1 = single-ray calls). Any other value is an error.
+    /// Packet width of the batch queries: `None` picks the widest that both the CPU
+    /// (AVX-512 → 16, AVX/AVX2 → 8, SSE → 4) and the library (`NATIVE_RAYn_SUPPORTED`) support,
+    /// else single rays; `Some(1 | 4 | 8 | 16)` forces it. Any other value is an error.
     pub packet_width: Option<usize>,
 }
 
 impl Default for EmbreeOptions {
-    /// Measured (one `cargo bench --bench kernels` run, Mrays/s, chair mesh, 1 thread):
-    /// see the figures in the comment on [`DEFAULT_PACKET_WIDTH`].
+    /// Chosen by measurement on the project machine (Xeon with AVX-512, Debian 12's Embree
+    /// 3.13.5, one thread, bake-like rays: 64 cosine directions from each of 256 surface
+    /// points, batches of 64, t_max = L_max; best of 15 interleaved runs, Mrays/s):
+    ///
+    /// - `robust: true`. Rays aimed exactly at shared edges / vertices of a closed sphere
+    ///   slip through 0 / 0.4% of the time robust, 4.7% / 12% without: a leak biases w upward.
+    ///   It costs ~20%: chair closest 8.7 vs 11.3, occluded 18.4 vs 22.5 (width 16).
+    /// - `quality: Medium`. High was never faster, robust closest Medium vs High: chair
+    ///   8.67 vs 8.73 (width 8), oakChair (32k triangles) 5.05 vs 5.03 (width 8), table 7.85
+    ///   vs 7.59 (width 16); builds take 1.6–6 ms either way.
+    /// - `packet_width: None` (auto; 16 here). Occluded: width 16 beats 8 / 4 / 1 by 16% / 58%
+    ///   / 110% on the chair (18.4 / 15.9 / 11.6 / 8.8). Closest is flatter: 8.2 / 8.7 / 8.2 /
+    ///   7.6 for 16 / 8 / 4 / 1 on the chair, within 2% on the other meshes, so one width
+    ///   serves both.
     fn default() -> Self {
         EmbreeOptions {
-            quality: BuildQuality::High,
+            quality: BuildQuality::Medium,
             robust: true,
             packet_width: DEFAULT_PACKET_WIDTH,
         }
