@@ -87,7 +87,7 @@ fn main() {
     if let Err(e) = generate(&install, &bindings) {
         let msg = format!(
             "found Embree {} headers in {} but bindgen could not generate bindings: {e}; \
-             install libclang (`apt-get install libclang-dev`) or pass include paths in \
+             install libclang (`apt-get install libembree-dev libclang-dev`) or pass include paths in \
              BINDGEN_EXTRA_CLANG_ARGS",
             install.major,
             install.header_dir.display()

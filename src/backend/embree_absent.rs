@@ -19,8 +19,14 @@ libclang (Debian 12: `apt-get install libembree-dev libclang-dev`; Debian 13 shi
 the same package name), or point EMBREE_DIR at an Embree install prefix, then rebuild \
 (`cargo build --release`)";
 
-/// Never constructed in this build.
-pub enum EmbreeBackend {}
+/// Never constructed in this build. The uninhabited field is private, so callers' code after
+/// `EmbreeBackend::new(..)?` is not flagged unreachable in this build and compiles the same in
+/// both.
+pub struct EmbreeBackend {
+    never: Never,
+}
+
+enum Never {}
 
 impl EmbreeBackend {
     pub fn new(_mesh: &Mesh) -> Result<EmbreeBackend, Error> {
@@ -34,10 +40,10 @@ impl EmbreeBackend {
 
 impl Backend for EmbreeBackend {
     fn name(&self) -> &'static str {
-        match *self {}
+        match self.never {}
     }
     fn closest(&self, _ray: &Ray, _t_max: f32) -> Option<Hit> {
-        match *self {}
+        match self.never {}
     }
 }
 
