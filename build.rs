@@ -78,7 +78,8 @@ fn main() {
         Err(msg) => fail(&msg),
     };
 
-    // Regenerate when the installed Embree changes (upgrade, 3 → 4).
+    // Regenerate when the installed Embree changes (upgrade, 3 → 4): its config header
+    // carries the version. (Not the whole prefix: EMBREE_DIR=/usr would scan all of /usr.)
     let config = install.header_dir.join("rtcore_config.h");
     println!("cargo::rerun-if-changed={}", config.display());
 
@@ -126,7 +127,6 @@ fn fail(msg: &str) -> ! {
 fn find_install() -> Result<Option<Install>, String> {
     if let Some(prefix) = env::var_os("EMBREE_DIR").filter(|p| !p.is_empty()) {
         let prefix = PathBuf::from(prefix);
-        println!("cargo::rerun-if-changed={}", prefix.display());
         let Some((header_dir, major)) = headers_in(&prefix.join("include")) else {
             return Err(format!(
                 "EMBREE_DIR={} has no include/embree4/rtcore.h or include/embree3/rtcore.h; \

@@ -154,14 +154,11 @@ impl Device {
         Ok(v)
     }
 
-    /// `major.minor.patch`, e.g. `3.13.5`.
+    /// `major.minor.patch`, e.g. `3.13.5`, from `RTC_DEVICE_PROPERTY_VERSION`
+    /// (`10000·major + 100·minor + patch`).
     pub(super) fn version(&self) -> Result<String, Error> {
-        Ok(format!(
-            "{}.{}.{}",
-            self.property(sys::RTC_DEVICE_PROPERTY_VERSION_MAJOR)?,
-            self.property(sys::RTC_DEVICE_PROPERTY_VERSION_MINOR)?,
-            self.property(sys::RTC_DEVICE_PROPERTY_VERSION_PATCH)?
-        ))
+        let v = self.property(sys::RTC_DEVICE_PROPERTY_VERSION)?;
+        Ok(format!("{}.{}.{}", v / 10000, v / 100 % 100, v % 100))
     }
 }
 
