@@ -5,6 +5,11 @@ use crate::backend::{Backend, Hit, Ray};
 use crate::error::Error;
 use crate::scene::Mesh;
 
+// The options are plain data: one definition, shared with the real module.
+#[path = "embree/options.rs"]
+mod options;
+pub use options::{BuildQuality, DEFAULT_PACKET_WIDTH, EmbreeOptions};
+
 /// Whether this build has the Embree backend.
 pub const AVAILABLE: bool = false;
 
@@ -14,21 +19,31 @@ libclang (Debian 12: `apt-get install libembree-dev libclang-dev`; Debian 13 shi
 the same package name), or point EMBREE_DIR at an Embree install prefix, then rebuild \
 (`cargo build --release`)";
 
-/// Never constructed in this build.
-pub enum EmbreeBackend {}
+/// Never constructed in this build. The uninhabited field is private, so callers' code after
+/// `EmbreeBackend::new(..)?` is not flagged unreachable in this build and compiles the same in
+/// both.
+pub struct EmbreeBackend {
+    never: Never,
+}
+
+enum Never {}
 
 impl EmbreeBackend {
     pub fn new(_mesh: &Mesh) -> Result<EmbreeBackend, Error> {
+        Err(Error::Embree(HOW_TO_GET.to_string()))
+    }
+
+    pub fn with_options(_mesh: &Mesh, _opts: &EmbreeOptions) -> Result<EmbreeBackend, Error> {
         Err(Error::Embree(HOW_TO_GET.to_string()))
     }
 }
 
 impl Backend for EmbreeBackend {
     fn name(&self) -> &'static str {
-        match *self {}
+        match self.never {}
     }
     fn closest(&self, _ray: &Ray, _t_max: f32) -> Option<Hit> {
-        match *self {}
+        match self.never {}
     }
 }
 

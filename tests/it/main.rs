@@ -2,11 +2,12 @@
 //! build has (`common::backends()`), through the library and through the real CLI.
 
 mod analytic;
+mod backends;
+mod bake;
 mod cli;
 mod common;
+mod convergence;
 mod determinism;
+mod lights;
 mod outputs;
 mod stability;
-mod lights;
-mod bake;
-mod convergence;
