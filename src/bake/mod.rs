@@ -103,8 +103,10 @@ pub fn trace_patches(
     let order = tile_order(mesh, patches);
     let tile = params.tile_size.max(1);
     let prox = params.skip_open.then(|| skip::Proximity::build(mesh));
+    let tris = resolve_triangles(mesh, patches, prox.as_ref());
     let ctx = PatchCtx {
         backend,
+        mesh,
         params,
         lmax,
         scale: mesh.radius(),
@@ -129,7 +131,7 @@ pub fn trace_patches(
                         n_open += 1;
                         Estimate { w: 1.0, stderr: 0.0, samples: 0 }
                     } else {
-                        ctx.evaluate(u64::from(id), p)
+                        ctx.evaluate(u64::from(id), p, tris[id as usize])
                     };
                     rays += u64::from(e.samples);
                     out.push((id, e));
@@ -162,6 +164,48 @@ pub fn trace_patches(
     Ok(TraceOutput { estimates, stats })
 }
 
+/// Where a patch's rays start: off its surface along the normal (`backend::offset_origin`),
+/// and, when its triangle is known, the same distance toward that triangle's centroid. A patch
+/// on a triangle's edge or corner may lie on another surface too (a floor vertex where a
+/// separate wall stands on the floor's edge): lifting along the normal alone leaves it in the
+/// wall's plane, where rays into the wall would start at t = 0 and backends disagree on such
+/// hits. Stepping into the own triangle puts the origin strictly in front of the wall.
+pub(crate) fn ray_origin(mesh: &Mesh, patch: &Patch, tri: Option<u32>, scale: f32) -> Vec3 {
+    let lifted = offset_origin(patch.position, patch.normal, scale);
+    let Some(t) = tri else { return lifted };
+    let [a, b, c] = mesh.triangle(t as usize);
+    let to_centre = (a + b + c) / 3.0 - patch.position;
+    let len = to_centre.length();
+    if !(len > 0.0) {
+        return lifted;
+    }
+    let step = (lifted - patch.position).length().min(0.25 * len);
+    lifted + to_centre * (step / len)
+}
+
+/// Each patch's triangle: its own, or for points given without one (probe points) the
+/// triangle they lie on, found within a few rounding errors of the surface.
+pub(crate) fn resolve_triangles(mesh: &Mesh, patches: &[Patch], prox: Option<&skip::Proximity>) -> Vec<Option<u32>> {
+    let built;
+    let prox = match prox {
+        Some(p) => Some(p),
+        None if patches.iter().any(|p| p.tri.is_none()) => {
+            built = skip::Proximity::build(mesh);
+            Some(&built)
+        }
+        None => None,
+    };
+    patches
+        .par_iter()
+        .map(|p| {
+            p.tri.or_else(|| {
+                let m = p.position.abs().max_element().max(mesh.radius());
+                prox.and_then(|x| x.triangle_under(mesh, p.position, f64::from(m) / 262_144.0))
+            })
+        })
+        .collect()
+}
+
 /// Run `f` on a pool of `threads` workers (0: rayon's global pool, one per core).
 pub(crate) fn with_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> Result<T> {
     if threads == 0 {
@@ -187,6 +231,7 @@ pub(crate) fn tile_order(mesh: &Mesh, patches: &[Patch]) -> Vec<u32> {
 
 struct PatchCtx<'a> {
     backend: &'a dyn Backend,
+    mesh: &'a Mesh,
     params: &'a BakeParams,
     lmax: f64,
     scale: f32,
@@ -196,13 +241,13 @@ impl PatchCtx<'_> {
     /// w at one patch; `samples` is also the number of rays it took. With a target error,
     /// samples come in rounds growing by √2 (from `min_samples`) until the estimated standard
     /// error is at most the target or `samples`, the cap, is reached.
-    fn evaluate(&self, id: u64, patch: &Patch) -> Estimate {
+    fn evaluate(&self, id: u64, patch: &Patch, tri: Option<u32>) -> Estimate {
         let p = self.params;
         if patch.normal == Vec3::ZERO {
             return Estimate { w: 1.0, stderr: 0.0, samples: 0 };
         }
         let frame = Frame::new(patch.normal);
-        let origin = offset_origin(patch.position, patch.normal, self.scale);
+        let origin = ray_origin(self.mesh, patch, tri, self.scale);
         let iid = p.sampler.is_iid();
         let mut acc = if iid { Accumulator::new(1, 1) } else { Accumulator::new(REPLICATES as usize, SUBNETS as usize) };
         let mut done = 0u32;

@@ -7,8 +7,8 @@
 //! behind every patch of a tile → that tile is skipped for that light; a light behind one patch
 //! → no ray for it.
 
-use super::{tile_order, with_pool, BakeParams, Control};
-use crate::backend::{offset_origin, Backend, Ray};
+use super::{ray_origin, resolve_triangles, tile_order, with_pool, BakeParams, Control};
+use crate::backend::{Backend, Ray};
 use crate::error::{Error, Result};
 use crate::model::light::{illuminate, unshadowed, Light, LightKind, Lights};
 use crate::patch::Patch;
@@ -74,6 +74,7 @@ pub fn light_patches(
         .collect();
     let order = tile_order(mesh, patches);
     let scale = mesh.radius();
+    let tris = if lights.lights.is_empty() { vec![None; patches.len()] } else { resolve_triangles(mesh, patches, None) };
     let tiles: Vec<Option<(Vec<(u32, [f32; 3])>, ShadowStats)>> = with_pool(params.threads, || {
         order
             .par_chunks(params.tile_size.max(1))
@@ -81,7 +82,7 @@ pub fn light_patches(
                 if control.cancel.load(Ordering::Relaxed) {
                     return None;
                 }
-                Some(light_tile(backend, patches, w, lights, &local, ids, scale))
+                Some(light_tile(backend, mesh, patches, &tris, w, lights, &local, ids, scale))
             })
             .collect()
     })?;
@@ -100,9 +101,12 @@ pub fn light_patches(
     Ok((rgb, stats))
 }
 
+#[allow(clippy::too_many_arguments)]
 fn light_tile(
     backend: &dyn Backend,
+    mesh: &Mesh,
     patches: &[Patch],
+    tris: &[Option<u32>],
     w: &[f32],
     lights: &Lights,
     local: &[Light],
@@ -124,7 +128,7 @@ fn light_tile(
             if let Some((term, to_light)) = unshadowed(l, p.position.as_dvec3(), p.normal.as_dvec3()) {
                 slots.push(k);
                 terms.push(term);
-                let origin = offset_origin(p.position, p.normal, scale);
+                let origin = ray_origin(mesh, p, tris[id as usize], scale);
                 let dir = match l.kind {
                     LightKind::Point(pos) => (pos - origin.as_dvec3()).as_vec3(),
                     LightKind::Directional(_) => to_light.as_vec3(),

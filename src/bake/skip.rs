@@ -118,6 +118,41 @@ impl Proximity {
     }
 }
 
+impl Proximity {
+    /// The triangle a point lies on: the nearest triangle within `tol` of `p` (ties go to the
+    /// lower index), if any.
+    pub fn triangle_under(&self, mesh: &Mesh, p: Vec3, tol: f64) -> Option<u32> {
+        let pos = p.as_dvec3();
+        let mut best: Option<(f64, u32)> = None;
+        let top = self.levels.len() - 1;
+        let mut stack = vec![(top, 0usize)];
+        while let Some((level, i)) = stack.pop() {
+            let Some(&(lo, hi)) = self.levels[level].get(i) else { continue };
+            let d = (lo.as_dvec3() - pos).max(pos - hi.as_dvec3()).max(DVec3::ZERO).length();
+            if d > tol || best.is_some_and(|(bd, _)| d > bd) {
+                continue;
+            }
+            if level == 0 {
+                let start = i * LEAF;
+                for &t in &self.order[start..(start + LEAF).min(self.order.len())] {
+                    let dt = closest_distance(pos, mesh.triangle(t as usize).map(|x| x.as_dvec3()));
+                    let better = match best {
+                        None => true,
+                        Some((bd, bt)) => dt < bd || (dt == bd && t < bt),
+                    };
+                    if dt <= tol && better {
+                        best = Some((dt, t));
+                    }
+                }
+            } else {
+                stack.push((level - 1, 2 * i));
+                stack.push((level - 1, 2 * i + 1));
+            }
+        }
+        best.map(|(_, t)| t)
+    }
+}
+
 /// Distance from `p` to triangle `v` (Ericson, Real-Time Collision Detection §5.1.5), in f64.
 fn closest_distance(p: DVec3, v: [DVec3; 3]) -> f64 {
     let [a, b, c] = v;
@@ -195,5 +230,10 @@ mod tests {
         // the wall rises on the other side, so only the wall's lower edge matters.
         let down = Patch { normal: -Vec3::Z, ..near };
         assert!(prox.is_open(&mesh, &down, 2.5));
+        // The floor point at x = 1 lies on floor triangle 0 or 1; it is on the diagonal shared
+        // by both (y = x line? no: (1, 0) is inside triangle 0 of the split (0,1,2)/(0,2,3)).
+        assert_eq!(prox.triangle_under(&mesh, near.position, 1e-6), Some(0));
+        let above = Patch { position: near.position + Vec3::Z * 0.1, ..near };
+        assert_eq!(prox.triangle_under(&mesh, above.position, 1e-6), None);
     }
 }

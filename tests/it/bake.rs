@@ -64,10 +64,20 @@ fn lightmap_texels_equal_probe_at_the_same_points_and_seed() {
         let o = run_cli([&["probe", scene.to_str().expect("utf-8"), "--points", pts.to_str().expect("utf-8")][..], &common].concat());
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         let probe = parse_probe_csv(&o.stdout).expect("probe CSV");
+        // Identical rays give identical values. A texel point on an edge shared by two
+        // triangles may be assigned the other one by probe (which finds the triangle a point
+        // lies on itself, the lower index on a tie): its rays then start a rounding error away,
+        // so its w may differ in the last digits, never more.
+        let mut exact = 0;
         for (i, &k) in texel.iter().enumerate() {
-            assert_eq!(map.w[k as usize], probe.w[i] as f32, "{kind:?}: texel {k} vs probe point {i}");
+            let (a, b) = (map.w[k as usize], probe.w[i] as f32);
+            assert!((a - b).abs() <= 1e-5, "{kind:?}: texel {k} = {a} vs probe point {i} = {b}");
+            exact += usize::from(a == b);
             assert_eq!(c.w[i], map.w[k as usize]);
         }
+        // On this map about one texel in eight sits exactly on a cell diagonal of the floor grid.
+        eprintln!("{kind:?}: {exact} of {} texels bit-identical to probe", texel.len());
+        assert!(exact * 100 >= texel.len() * 80, "{kind:?}: only {exact} of {} texels match probe exactly", texel.len());
     }
 }
 
