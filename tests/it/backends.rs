@@ -217,8 +217,9 @@ impl Tally {
         }
     }
 
-    /// Embree is never wrong, and the excused differences are under 0.5% of the rays.
+    /// Neither backend is wrong, and the excused differences are under 0.5% of the rays.
     fn assert_ok(&self, label: &str) {
+        assert_eq!(self.bvh_wrong, 0, "{label}: the BVH is wrong on {} rays (exact f64 check)", self.bvh_wrong);
         assert!(
             self.disagreements.is_empty(),
             "{label}: Embree wrong on {} rays (exact f64 check), first: {:?}",
@@ -544,6 +545,8 @@ fn bake_gives_the_same_w_on_every_backend() {
                     b.describe(),
                     patches.len()
                 );
+                assert_eq!(bvh_wrong, 0, "{rel}, {rho:?}: the BVH is wrong on {bvh_wrong} rays");
+                assert_eq!(over, 0, "{rel}, {rho:?}: {over} patches differ by more than 0.01");
             }
         }
     }
@@ -657,11 +660,10 @@ fn embree_refuses_coordinates_it_would_silently_ignore() {
     }
 }
 
-/// Repro of the BVH defect the tests above work around (run with `--ignored`): on the table's
-/// 235 × 0.12 slivers the BVH's conservative "t provably > 0" bound (pbrt-v4 §6.8.4) grows with
-/// the far vertices' distance and rejects genuine hits at t ≈ 0.2; Embree and f64 find them.
+/// On the table's 235 × 0.12 slivers the conservative "t provably > 0" bound (pbrt-v4 §6.8.4)
+/// grows with the far vertices' distance: rejecting within it lost genuine hits at t ≈ 0.2,
+/// trusting it gave false hits at t ≈ 1e-6. The BVH now recomputes such distances in f64.
 #[test]
-#[ignore = "known BVH defect, handed to the BVH's owner: near hits on long slivers are rejected"]
 fn bvh_keeps_genuine_near_hits_on_long_slivers() {
     let mesh = load("table-and-chair/table/table.obj");
     let params = BakeParams {

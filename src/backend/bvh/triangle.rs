@@ -4,8 +4,8 @@
 //!
 //! pbrt-v4 also rejects hits closer than a bound on the distance's rounding error. That bound
 //! grows with the triangle's extent, so on long slivers (a 235-unit table plank) it threw away
-//! genuine hits 0.2–0.4 units away; self-intersection is prevented by offsetting ray origins
-//! instead (`backend::offset_origin`), so only t > 0 is required here.
+//! genuine hits 0.2–0.4 units away, while without it such slivers give false hits at t ≈ 1e-6.
+//! So within the bound the distance is recomputed in f64 rather than trusted or rejected.
 
 use super::Ray;
 use glam::Vec3;
@@ -19,6 +19,7 @@ pub(super) const fn gamma(n: i32) -> f32 {
 /// Per-ray constants of the shear transform.
 pub(super) struct RayPre {
     org: Vec3,
+    dir: Vec3,
     kx: usize,
     ky: usize,
     kz: usize,
@@ -37,6 +38,7 @@ impl RayPre {
         let d = ray.dir;
         RayPre {
             org: ray.origin,
+            dir: ray.dir,
             kx,
             ky,
             kz,
@@ -55,6 +57,25 @@ pub(super) struct Tri {
 impl Tri {
     pub(super) fn new(v: [Vec3; 3]) -> Tri {
         Tri { v }
+    }
+
+    /// The distance to this triangle's plane along the ray, in f64, for a ray the watertight
+    /// edge tests already found inside the triangle; `None` unless it is safely in (0, t_max).
+    #[cold]
+    fn distance_f64(&self, r: &RayPre, t_max: f32) -> Option<f32> {
+        let v = self.v.map(|x| x.as_dvec3());
+        let o = r.org.as_dvec3();
+        let d = r.dir.as_dvec3();
+        let n = (v[1] - v[0]).cross(v[2] - v[0]);
+        let denom = d.dot(n);
+        if denom == 0.0 {
+            return None;
+        }
+        let t = (v[0] - o).dot(n) / denom;
+        // f64 rounding of f32 inputs: a few ulps of the largest coordinate difference.
+        let scale = v.iter().map(|x| (*x - o).abs().max_element()).fold(0.0, f64::max);
+        let eps = 64.0 * f64::EPSILON * scale / d.abs().max_element();
+        (t > eps && t < f64::from(t_max)).then_some(t as f32)
     }
 
     /// The hit distance in `(0, t_max)`, if the ray hits this triangle (either side).
@@ -102,6 +123,21 @@ impl Tri {
         let t = t_scaled * inv_det;
         if !(t < t_max) {
             return None;
+        }
+        // Is the distance provably positive (pbrt-v4 §6.8.4)? The bound grows with the
+        // triangle's extent, so on long slivers it covers genuine hits; there the distance is
+        // recomputed in f64 instead of being rejected.
+        let max_zt = p0z.abs().max(p1z.abs()).max(p2z.abs());
+        let delta_z = gamma(3) * max_zt;
+        let max_xt = p0x.abs().max(p1x.abs()).max(p2x.abs());
+        let max_yt = p0y.abs().max(p1y.abs()).max(p2y.abs());
+        let delta_x = gamma(5) * (max_xt + max_zt);
+        let delta_y = gamma(5) * (max_yt + max_zt);
+        let delta_e = 2.0 * (gamma(2) * max_xt * max_yt + delta_y * max_xt + delta_x * max_yt);
+        let max_e = e0.abs().max(e1.abs()).max(e2.abs());
+        let delta_t = 3.0 * (gamma(3) * max_e * max_zt + delta_e * max_zt + delta_z * max_e) * inv_det.abs();
+        if t <= delta_t {
+            return self.distance_f64(r, t_max);
         }
         Some(t)
     }
