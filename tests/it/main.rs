@@ -11,3 +11,4 @@ mod determinism;
 mod lights;
 mod outputs;
 mod stability;
+mod regression;
