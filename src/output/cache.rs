@@ -181,7 +181,7 @@ pub fn write(path: &Path, cache: &Cache) -> Result<()> {
     super::write_atomic(path, &bytes)
 }
 
-/// The bytes [`write`] writes.
+/// The bytes [`write()`] writes.
 pub fn encode(cache: &Cache) -> std::result::Result<Vec<u8>, String> {
     cache.check()?;
     let n = cache.patches();
@@ -249,7 +249,7 @@ fn per_patch(lightmap: bool) -> usize {
     12 + 12 + 4 + 4 + 4 + 4 + if lightmap { 4 } else { 0 }
 }
 
-/// Read a cache written by [`write`].
+/// Read a cache written by [`write()`].
 pub fn read(path: &Path) -> Result<Cache> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     decode(&bytes).map_err(|m| Error::parse(path, None, m))
