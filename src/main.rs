@@ -31,6 +31,26 @@ enum Command {
     /// Recompute the lit result for new lights from a bake's obscurance cache: only shadow rays
     /// are traced. Writes the same files as `bake --lights`.
     Relight(RelightArgs),
+    /// Combine the shards of a cluster bake (`bake --shard I/N`) into the files one bake writes.
+    Merge(MergeArgs),
+}
+
+#[derive(Args)]
+struct MergeArgs {
+    /// Directory holding every shard's shard-I-of-N.json and shard-I-of-N.cache
+    dir: PathBuf,
+    /// Output directory (created if missing)
+    #[arg(short = 'o', long = "out", value_name = "OUT_DIR")]
+    out: PathBuf,
+    /// Worker threads for the previews; 0 uses every core
+    #[arg(long, default_value_t = 0, value_name = "T")]
+    threads: usize,
+    /// Ray backend for the previews [default: the shards' backend]
+    #[arg(long, value_name = "NAME")]
+    backend: Option<String>,
+    /// Skip the PNG previews
+    #[arg(long)]
+    no_preview: bool,
 }
 
 #[derive(Args)]
@@ -162,6 +182,15 @@ struct BakeArgs {
     /// Lights (TOML); also writes the lit result I(P) of eq. (5)
     #[arg(long, value_name = "FILE")]
     lights: Option<PathBuf>,
+    /// Bake only shard I of N (0-based I, e.g. 0/4 … 3/4) into OUT_DIR as shard-I-of-N.cache +
+    /// shard-I-of-N.json, for `obscurance merge`. `auto`: I (and N) from the scheduler:
+    /// SLURM_ARRAY_TASK_ID or JOB_COMPLETION_INDEX, N from --shards or SLURM_ARRAY_TASK_COUNT
+    #[arg(long, value_name = "I/N")]
+    shard: Option<String>,
+    /// Number of shards N, with the index from SLURM_ARRAY_TASK_ID or JOB_COMPLETION_INDEX
+    /// (Kubernetes Indexed Jobs) unless --shard gives it
+    #[arg(long, value_name = "N")]
+    shards: Option<u32>,
     #[command(flatten)]
     model: ModelArgs,
 }
@@ -172,6 +201,7 @@ fn main() -> ExitCode {
         Command::Probe(a) => probe(a),
         Command::Bake(a) => bake_cmd(a),
         Command::Relight(a) => relight_cmd(a),
+        Command::Merge(a) => merge_cmd(a),
     };
     match result {
         Ok(code) => code,
@@ -267,6 +297,9 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
     use std::sync::Arc;
 
     let (params, kind) = a.model.params()?;
+    let shard = (a.shard.is_some() || a.shards.is_some())
+        .then(|| bake::shard::ShardSpec::resolve(a.shard.as_deref(), a.shards, |k| std::env::var(k).ok()))
+        .transpose()?;
     let target = match (a.lightmap, a.per_vertex) {
         (Some(0), _) => anyhow::bail!("--lightmap must be at least 1 texel"),
         (Some(r), _) => bake::Target::Lightmap { resolution: r },
@@ -287,6 +320,9 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
         anyhow::bail!("{}", obscurance::backend::embree::HOW_TO_GET);
     }
     let (scenes, any_dir) = expand_scenes(&a.scenes)?;
+    if let Some(spec) = shard {
+        return shard_cmd(&scenes, any_dir, &a.out, &opts, spec);
+    }
     let batch = any_dir || scenes.len() > 1;
     // Fail on an unwritable OUT_DIR before any scene is loaded or traced.
     bake::check_output_dir(&a.out)?;
@@ -418,4 +454,63 @@ fn relight_cmd(a: RelightArgs) -> Result<ExitCode> {
         }
         Err(e) => Err(e.into()),
     }
+}
+
+/// `bake --shard`: one scene, one shard, no progress bar (schedulers log stderr).
+fn shard_cmd(scenes: &[PathBuf], any_dir: bool, out: &std::path::Path, opts: &bake::BakeOptions, spec: bake::shard::ShardSpec) -> Result<ExitCode> {
+    let [scene] = scenes else { anyhow::bail!("--shard bakes one scene file, got {}", scenes.len()) };
+    if any_dir {
+        anyhow::bail!("--shard bakes one scene file, not a directory");
+    }
+    let control = std::sync::Arc::new(Control::default());
+    {
+        let c = control.clone();
+        let _ = ctrlc::set_handler(move || c.cancel.store(true, std::sync::atomic::Ordering::Relaxed));
+    }
+    match bake::shard::bake_shard(scene, out, opts, spec, &control) {
+        Ok(m) => {
+            let t = &m.timings;
+            eprintln!(
+                "obscurance: {} shard {spec} -> {}: patches {}..{} of {}, {} rays, {:.3} s (load {:.3}, build {:.3}, patches {:.3}, trace {:.3}, write {:.3})",
+                scene.display(),
+                out.join(format!("{}.json", spec.stem())).display(),
+                m.range[0],
+                m.range[1],
+                m.patches_total,
+                m.counts.rays_traced,
+                t.total,
+                t.load,
+                t.build,
+                t.patches + t.order,
+                t.trace,
+                t.write
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Err(obscurance::Error::Cancelled) => {
+            eprintln!("obscurance: cancelled; no output written for shard {spec}");
+            Ok(ExitCode::from(130))
+        }
+        Err(e) => Err(e.into()),
+    }
+}
+
+fn merge_cmd(a: MergeArgs) -> Result<ExitCode> {
+    let mopts = bake::shard::MergeOptions {
+        threads: a.threads,
+        backend: a.backend.as_deref().map(BackendKind::parse).transpose()?,
+        no_preview: a.no_preview,
+    };
+    let control = Control::default();
+    let r = bake::shard::merge(&a.dir, &a.out, &mopts, &control)?;
+    eprintln!(
+        "obscurance: merged {} -> {}: {} patches ({}), {} rays, {:.2} s summed over shards",
+        a.dir.display(),
+        a.out.display(),
+        r.patches,
+        r.mode,
+        r.rays_traced,
+        r.timings.total
+    );
+    Ok(ExitCode::SUCCESS)
 }

@@ -9,6 +9,7 @@ mod job;
 mod params;
 pub mod render;
 mod shadow;
+pub mod shard;
 mod skip;
 
 pub use job::{
@@ -96,7 +97,28 @@ pub fn trace_patches(
     params: &BakeParams,
     control: &Control,
 ) -> Result<TraceOutput> {
+    trace_patch_ids(backend, mesh, patches, None, params, control)
+}
+
+/// [`trace_patches`] for a subset of a larger patch set (a cluster shard): patch `i` here is
+/// patch `ids[i]` of the whole set, and its sample sequence is keyed by that global id, so each
+/// estimate equals the one an unsharded bake computes. `None`: ids are the indices (the same as
+/// [`trace_patches`]). Estimates are returned in the order of `patches`.
+pub fn trace_patch_ids(
+    backend: &dyn Backend,
+    mesh: &Mesh,
+    patches: &[Patch],
+    ids: Option<&[u32]>,
+    params: &BakeParams,
+    control: &Control,
+) -> Result<TraceOutput> {
     params.validate()?;
+    if let Some(g) = ids {
+        if g.len() != patches.len() {
+            return Err(Error::InvalidArgument(format!("{} global ids for {} patches", g.len(), patches.len())));
+        }
+    }
+    let global_ids = ids;
     let lmax = params.lmax_for(mesh);
     let start = Instant::now();
     control.patches_total.store(patches.len() as u64, Ordering::Relaxed);
@@ -131,7 +153,8 @@ pub fn trace_patches(
                         n_open += 1;
                         Estimate { w: 1.0, stderr: 0.0, samples: 0 }
                     } else {
-                        ctx.evaluate(u64::from(id), p, tris[id as usize])
+                        let global = global_ids.map_or(id, |g| g[id as usize]);
+                        ctx.evaluate(u64::from(global), p, tris[id as usize])
                     };
                     rays += u64::from(e.samples);
                     out.push((id, e));
