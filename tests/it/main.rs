@@ -5,6 +5,7 @@ mod analytic;
 mod backends;
 mod bake;
 mod cli;
+mod cluster;
 mod common;
 mod convergence;
 mod determinism;
