@@ -660,7 +660,16 @@ pub fn merge(
     for (path, m) in &shards {
         let part_path = path.with_file_name(&m.partial);
         let name = format!("shard {} ({})", m.shard, part_path.display());
-        let bytes = std::fs::read(&part_path).map_err(|e| Error::io(&part_path, e))?;
+        let bytes = std::fs::read(&part_path).map_err(|e| {
+            Error::parse(
+                &part_path,
+                None,
+                format!(
+                    "cannot read the partial of {name} ({e}); re-run `obscurance bake --shard {}`",
+                    m.shard
+                ),
+            )
+        })?;
         let sum_hex = format!("{:016x}", fnv1a(&bytes));
         if bytes.len() as u64 != m.partial_bytes || sum_hex != m.partial_checksum {
             return Err(Error::parse(

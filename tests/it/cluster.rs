@@ -353,7 +353,10 @@ fn merge_errors_name_the_shard() {
     // A missing partial.
     std::fs::remove_file(&c1).unwrap();
     let e = failure(merge(&dir, &out), "merge with a missing partial");
-    assert!(e.contains("shard-1-of-4.cache"), "{e}");
+    assert!(
+        e.contains("shard-1-of-4.cache") && e.contains("partial of shard 1/4"),
+        "{e}"
+    );
     assert!(
         !out.join("scene.glb").exists(),
         "a failed merge wrote outputs"
