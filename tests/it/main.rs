@@ -11,5 +11,5 @@ mod convergence;
 mod determinism;
 mod lights;
 mod outputs;
-mod stability;
 mod regression;
+mod stability;
