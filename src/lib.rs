@@ -22,6 +22,7 @@
 
 pub mod backend;
 pub mod bake;
+pub mod bench;
 pub mod error;
 pub mod model;
 pub mod output;

@@ -31,6 +31,25 @@ enum Command {
     /// Recompute the lit result for new lights from a bake's obscurance cache: only shadow rays
     /// are traced. Writes the same files as `bake --lights`.
     Relight(RelightArgs),
+    /// Benchmark: kernel Mrays/s per backend and packet width, pipeline overhead, convergence
+    /// against a cached reference, relight vs bake; writes bench.json and convergence.{svg,png}
+    Bench(BenchArgs),
+}
+
+#[derive(Args)]
+struct BenchArgs {
+    /// Smoke run: small ray sets, one convergence scene (under 30 s)
+    #[arg(long)]
+    quick: bool,
+    /// Output directory for bench.json, the plots and the reference cache (.bench-cache/)
+    #[arg(short = 'o', long = "out", default_value = ".", value_name = "DIR")]
+    out: PathBuf,
+    /// Triangles of the procedural scene [default: 1000000, or 50000 with --quick]
+    #[arg(long, value_name = "N")]
+    triangles: Option<usize>,
+    /// The shared scenes folder [default: <repo>/../shared/scenes]
+    #[arg(long, value_name = "DIR")]
+    shared: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -172,6 +191,7 @@ fn main() -> ExitCode {
         Command::Probe(a) => probe(a),
         Command::Bake(a) => bake_cmd(a),
         Command::Relight(a) => relight_cmd(a),
+        Command::Bench(a) => bench_cmd(a),
     };
     match result {
         Ok(code) => code,
@@ -418,4 +438,37 @@ fn relight_cmd(a: RelightArgs) -> Result<ExitCode> {
         }
         Err(e) => Err(e.into()),
     }
+}
+
+fn bench_cmd(a: BenchArgs) -> Result<ExitCode> {
+    // The bundled scenes: the current directory when it is a checkout, else the source tree
+    // this binary was built from.
+    let repo = if std::path::Path::new("scenes/cornell-box.obj").is_file() {
+        PathBuf::from(".")
+    } else {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+    };
+    let opts = obscurance::bench::BenchOptions {
+        quick: a.quick,
+        out: a.out.clone(),
+        triangles: a.triangles,
+        repo,
+        shared: a.shared,
+    };
+    bake::check_output_dir(&a.out)?;
+    let start = std::time::Instant::now();
+    let report = obscurance::bench::run(&opts, &mut |m| eprintln!("bench [{:6.1} s] {m}", start.elapsed().as_secs_f64()))?;
+    let notes = obscurance::bench::write_outputs(&report, &a.out)?;
+    let mut stdout = std::io::stdout().lock();
+    stdout.write_all(obscurance::bench::table(&report).as_bytes()).context("writing to stdout")?;
+    for n in notes {
+        eprintln!("note: {n}");
+    }
+    eprintln!(
+        "obscurance: bench ({}) in {:.1} s -> {}",
+        report.mode,
+        report.seconds,
+        a.out.join("bench.json").display()
+    );
+    Ok(ExitCode::SUCCESS)
 }

@@ -1,0 +1,76 @@
+//! The pipeline end to end: a full bake of the bundled table-and-chair scene (per-vertex
+//! patches, a small sample count so one iteration takes well under a second) and the
+//! acceleration-structure builds (BVH, and Embree when this build has it).
+//!
+//! Compiles and runs without Embree too (`OBSCURANCE_NO_EMBREE=1`): then the Embree cases are
+//! skipped with a note.
+//!
+//! `cargo bench --bench pipeline -- --warm-up-time 1 --measurement-time 5`
+
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use obscurance::backend::embree::{self, EmbreeBackend};
+use obscurance::backend::{self, BackendKind, bvh::Bvh};
+use obscurance::bake::{self, BakeParams, Control};
+use obscurance::patch::{vertex_normals, vertex_patches};
+use obscurance::scene::Mesh;
+use std::hint::black_box;
+
+fn scene() -> Mesh {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/table-and-chair.obj");
+    Mesh::load(path.as_ref()).unwrap_or_else(|e| panic!("the pipeline bench needs {path}: {e}"))
+}
+
+fn bake(c: &mut Criterion) {
+    let mesh = scene();
+    let patches = vertex_patches(&mesh, &vertex_normals(&mesh));
+    let params = BakeParams {
+        samples: 16,
+        ..BakeParams::production()
+    };
+    let mut g = c.benchmark_group("bake-table-and-chair-16spp");
+    g.sample_size(10);
+    g.throughput(Throughput::Elements(patches.len() as u64));
+    let mut kinds = vec![BackendKind::Bvh];
+    if embree::AVAILABLE {
+        kinds.push(BackendKind::Embree);
+    } else {
+        eprintln!("pipeline: this build has no Embree; baking with the BVH only");
+    }
+    for kind in kinds {
+        let tracer =
+            backend::build(kind, &mesh).unwrap_or_else(|e| panic!("building {kind:?}: {e}"));
+        g.bench_function(tracer.name(), |b| {
+            b.iter(|| {
+                let out = bake::trace_patches(
+                    tracer.as_ref(),
+                    &mesh,
+                    &patches,
+                    &params,
+                    &Control::default(),
+                )
+                .unwrap_or_else(|e| panic!("bake: {e}"));
+                black_box(out.stats.rays_traced)
+            })
+        });
+    }
+    g.finish();
+}
+
+fn build(c: &mut Criterion) {
+    let mesh = scene();
+    let mut g = c.benchmark_group("build-table-and-chair");
+    g.sample_size(10);
+    g.throughput(Throughput::Elements(mesh.triangle_count() as u64));
+    g.bench_function("bvh", |b| b.iter(|| black_box(Bvh::build(&mesh))));
+    if embree::AVAILABLE {
+        g.bench_function("embree", |b| {
+            b.iter(|| {
+                black_box(EmbreeBackend::new(&mesh).unwrap_or_else(|e| panic!("embree build: {e}")))
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bake, build);
+criterion_main!(benches);
