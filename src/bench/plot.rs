@@ -87,7 +87,7 @@ fn plot_error(path: &Path, msg: String) -> Error {
     )
 }
 
-/// One curve: its label and (seconds, rmse) points in sample order.
+/// One curve: its label and (seconds, rmse) points in order of samples per patch.
 fn curves(rows: &[ConvergenceRow], scene: &str) -> Vec<(String, Vec<(f64, f64)>)> {
     let mut out: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
     for r in rows

@@ -28,7 +28,7 @@ pub(super) fn collect(
     let shared = opts
         .shared
         .clone()
-        .unwrap_or_else(|| opts.repo.join("../shared/scenes"));
+        .unwrap_or_else(|| default_shared(&opts.repo));
     // (name, path, used for convergence in full mode, in quick mode)
     let mut list: Vec<(String, PathBuf, bool, bool)> = vec![
         (

@@ -4,6 +4,7 @@
 mod analytic;
 mod backends;
 mod bake;
+mod bench;
 mod cli;
 mod common;
 mod convergence;

@@ -1,0 +1,206 @@
+//! `obscurance bench --quick` through the real binary: bench.json has the contract fields other
+//! tools read, with sane values, and the plots are written. No timing is asserted (only that
+//! timings are positive and finite): the machine may be loaded.
+
+use crate::common::{backend_name, backends, bin, tempdir};
+use serde_json::Value;
+use std::collections::BTreeSet;
+
+fn num(v: &Value, key: &str, ctx: &str) -> f64 {
+    v.get(key)
+        .and_then(Value::as_f64)
+        .unwrap_or_else(|| panic!("{ctx}: missing number '{key}' in {v}"))
+}
+
+fn text<'a>(v: &'a Value, key: &str, ctx: &str) -> &'a str {
+    v.get(key)
+        .and_then(Value::as_str)
+        .unwrap_or_else(|| panic!("{ctx}: missing string '{key}' in {v}"))
+}
+
+fn list<'a>(v: &'a Value, key: &str) -> &'a Vec<Value> {
+    v.get(key)
+        .and_then(Value::as_array)
+        .unwrap_or_else(|| panic!("bench.json: missing list '{key}'"))
+}
+
+#[test]
+fn quick_bench_writes_the_contract() {
+    let dir = tempdir();
+    let out = std::process::Command::new(bin())
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(["bench", "--quick", "--triangles", "20000", "-o"])
+        .arg(dir.path())
+        .output()
+        .unwrap_or_else(|e| panic!("running obscurance bench: {e}"));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "bench failed: {stderr}");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("kernels") && stdout.contains("convergence"),
+        "no table on stdout: {stdout}"
+    );
+
+    let path = dir.path().join("bench.json");
+    let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let j: Value = serde_json::from_slice(&bytes).unwrap_or_else(|e| panic!("bench.json: {e}"));
+    assert!(!text(&j, "cpu", "top").is_empty());
+    assert!(
+        j.get("embree_version").is_some(),
+        "bench.json: no embree_version"
+    );
+
+    // Kernels: every backend of this build, both queries, legal widths, both scenes bundled.
+    let kernels = list(&j, "kernels");
+    let mut seen_backends = BTreeSet::new();
+    let mut seen_scenes = BTreeSet::new();
+    for k in kernels {
+        let ctx = "kernels";
+        let scene = text(k, "scene", ctx);
+        seen_scenes.insert(scene.to_string());
+        seen_backends.insert(text(k, "backend", ctx).to_string());
+        let q = text(k, "query", ctx);
+        assert!(q == "closest" || q == "occluded", "query {q}");
+        let w = num(k, "width", ctx) as u64;
+        assert!([1, 4, 8, 16].contains(&w), "width {w}");
+        assert!(num(k, "threads", ctx) >= 1.0);
+        assert!(num(k, "triangles", ctx) > 0.0);
+        assert!(num(k, "rays", ctx) > 0.0);
+        let m = num(k, "mrays_per_s", ctx);
+        assert!(m.is_finite() && m > 0.0, "mrays_per_s {m} in {k}");
+        let h = num(k, "hit_fraction", ctx);
+        assert!((0.0..=1.0).contains(&h), "hit_fraction {h}");
+    }
+    for kind in backends() {
+        assert!(
+            seen_backends.contains(backend_name(kind)),
+            "no kernel rows for {}",
+            backend_name(kind)
+        );
+    }
+    for s in ["cornell-box", "table-and-chair"] {
+        assert!(seen_scenes.contains(s), "no kernel rows for {s}");
+    }
+    // The same rays must hit the same amount whatever backend, width or query traces them
+    // (up to a few grazing rays): the timed work is the same work.
+    for s in &seen_scenes {
+        let hits: Vec<f64> = kernels
+            .iter()
+            .filter(|k| text(k, "scene", "") == s)
+            .map(|k| num(k, "hit_fraction", ""))
+            .collect();
+        let (lo, hi) = hits
+            .iter()
+            .fold((f64::INFINITY, 0.0f64), |(a, b), &h| (a.min(h), b.max(h)));
+        assert!(
+            hi - lo < 2e-3,
+            "{s}: hit fractions differ across kernels: {lo} .. {hi}"
+        );
+        assert!(hi > 0.0, "{s}: no ray hits anything");
+    }
+
+    // Pipeline: one row per scene, same ray count as the kernels.
+    let pipeline = list(&j, "pipeline");
+    assert_eq!(pipeline.len(), seen_scenes.len());
+    for p in pipeline {
+        for key in ["bake_mrays_per_s", "kernel_mrays_per_s"] {
+            let v = num(p, key, "pipeline");
+            assert!(v.is_finite() && v > 0.0, "{key} {v}");
+        }
+        let scene = text(p, "scene", "pipeline");
+        let rays = kernels
+            .iter()
+            .find(|k| text(k, "scene", "") == scene)
+            .map(|k| num(k, "rays", ""))
+            .unwrap_or(0.0);
+        assert_eq!(
+            num(p, "rays", "pipeline"),
+            rays,
+            "{scene}: pipeline and kernels traced different ray sets"
+        );
+    }
+
+    // Convergence: every backend × sampler; Sobol's error falls with samples.
+    let conv = list(&j, "convergence");
+    for c in conv {
+        let ctx = "convergence";
+        text(c, "scene", ctx);
+        text(c, "backend", ctx);
+        let s = text(c, "sampler", ctx);
+        assert!(["random", "sobol", "adaptive"].contains(&s), "sampler {s}");
+        assert!(num(c, "samples", ctx) > 0.0);
+        assert!(num(c, "seconds", ctx) >= 0.0);
+        let (rmse, max) = (num(c, "rmse", ctx), num(c, "max_error", ctx));
+        assert!(
+            rmse.is_finite() && rmse >= 0.0 && max >= rmse,
+            "rmse {rmse} max {max}"
+        );
+    }
+    for kind in backends() {
+        for sampler in ["random", "sobol", "adaptive"] {
+            let mut rows: Vec<(f64, f64)> = conv
+                .iter()
+                .filter(|c| {
+                    text(c, "backend", "") == backend_name(kind)
+                        && text(c, "sampler", "") == sampler
+                })
+                .map(|c| (num(c, "samples", ""), num(c, "rmse", "")))
+                .collect();
+            assert!(
+                rows.len() >= 2,
+                "{} {sampler}: {} convergence rows",
+                backend_name(kind),
+                rows.len()
+            );
+            rows.sort_by(|a, b| a.0.total_cmp(&b.0));
+            if sampler == "sobol" {
+                let (first, last) = (rows[0], rows[rows.len() - 1]);
+                assert!(
+                    last.0 >= 16.0 * first.0,
+                    "sobol: samples {first:?} .. {last:?}"
+                );
+                // At 64× the samples Sobol's error falls far more than 4× (random's 1/√n rate).
+                assert!(last.1 < first.1 / 4.0, "sobol rmse does not fall: {rows:?}");
+                assert!(
+                    last.1 < 0.01,
+                    "sobol rmse at {} samples is {}",
+                    last.0,
+                    last.1
+                );
+            }
+        }
+    }
+
+    // Relight against a full bake.
+    let relight = list(&j, "relight");
+    assert_eq!(relight.len(), 1);
+    for r in relight {
+        assert_eq!(text(r, "scene", "relight"), "table-and-chair");
+        for key in ["bake_seconds", "relight_seconds", "ratio"] {
+            let v = num(r, key, "relight");
+            assert!(v.is_finite() && v > 0.0, "relight {key} {v}");
+        }
+    }
+
+    for name in ["convergence.png", "convergence.svg"] {
+        let p = dir.path().join(name);
+        let meta = std::fs::metadata(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        assert!(meta.len() > 1000, "{name} is only {} bytes", meta.len());
+    }
+    let png = std::fs::read(dir.path().join("convergence.png")).unwrap_or_default();
+    assert_eq!(
+        &png[..8],
+        b"\x89PNG\r\n\x1a\n",
+        "convergence.png is not a PNG"
+    );
+    let svg = std::fs::read_to_string(dir.path().join("convergence.svg")).unwrap_or_default();
+    assert!(
+        svg.contains("<svg") && svg.contains("<polyline"),
+        "convergence.svg has no curves"
+    );
+    // The reference is cached: a second quick run would reuse it.
+    let cache = std::fs::read_dir(dir.path().join(".bench-cache"))
+        .map(|d| d.count())
+        .unwrap_or(0);
+    assert!(cache >= 1, "no reference in .bench-cache");
+}
