@@ -599,7 +599,6 @@ fn convergence(
                 sampler,
                 seed: SEED,
                 error,
-                min_samples: 16,
                 ..BakeParams::production()
             };
             let out = bake::trace_patches(
@@ -640,6 +639,8 @@ fn convergence(
                 n *= 2;
             }
         }
+        // Adaptive runs start from the product's default first round (64): from 16 samples
+        // (8 blocks of 2) the error estimate of a patch is often 0 and it stops far too early.
         for &e in opts.adaptive_errors() {
             rows.push(run(Sampler::Sobol, opts.max_samples(), Some(e))?);
         }
