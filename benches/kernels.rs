@@ -173,5 +173,15 @@ fn kernels(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, kernels);
+/// plotters is built with `ab_glyph` (for `obscurance bench`): criterion's plots need its font
+/// registered, else they are skipped.
+fn config() -> Criterion {
+    if obscurance::bench::plot::font_ready() { Criterion::default() } else { Criterion::default().without_plots() }
+}
+
+criterion_group! {
+    name = benches;
+    config = config();
+    targets = kernels
+}
 criterion_main!(benches);

@@ -72,5 +72,23 @@ fn build(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bake, build);
+/// plotters is built with `ab_glyph` (for `obscurance bench`), so criterion's plots need the
+/// font registered; without it they are skipped rather than panicking.
+fn config() -> Criterion {
+    if obscurance::bench::plot::font_ready() {
+        Criterion::default()
+    } else {
+        eprintln!(
+            "pipeline: {} missing: criterion plots off",
+            obscurance::bench::plot::FONT
+        );
+        Criterion::default().without_plots()
+    }
+}
+
+criterion_group! {
+    name = benches;
+    config = config();
+    targets = bake, build
+}
 criterion_main!(benches);

@@ -18,8 +18,10 @@ pub const FONT: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
 const PANEL_W: u32 = 520;
 const HEIGHT: u32 = 460;
 
-/// Register [`FONT`] with plotters once; whether text can be drawn.
-fn font_ready() -> bool {
+/// Register [`FONT`] with plotters once, as `sans-serif`; whether text can be drawn. plotters
+/// is built with `ab_glyph`, so any plotters text in the process (criterion's plots too) needs
+/// a registered font.
+pub fn font_ready() -> bool {
     static READY: OnceLock<bool> = OnceLock::new();
     *READY.get_or_init(|| {
         let Ok(bytes) = std::fs::read(FONT) else {
