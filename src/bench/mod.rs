@@ -35,7 +35,7 @@ const DIRS: u32 = 64;
 /// Seed of the kernel and convergence sample sequences.
 const SEED: u64 = 1;
 /// Seed of the reference: independent of the runs it judges.
-const REF_SEED: u64 = 0x5eed_0f_2ef;
+const REF_SEED: u64 = 0x5_eed0_f2ef;
 /// Samples per patch of the convergence reference (Sobol).
 pub const REFERENCE_SAMPLES: u32 = 65536;
 
@@ -374,8 +374,7 @@ fn kernels(
 ) -> Result<Vec<KernelRow>> {
     let mesh = &s.mesh;
     let t_max = lmax32(mesh);
-    // (backend name, width, single-ray loop, backend, build seconds)
-    let mut set: Vec<(&'static str, usize, bool, Box<dyn Backend>, f64)> = Vec::new();
+    let mut set: Vec<KernelCase> = Vec::new();
     let t = Instant::now();
     let bvh = Bvh::build(mesh);
     set.push(("bvh", 1, false, Box::new(bvh), t.elapsed().as_secs_f64()));
