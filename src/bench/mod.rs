@@ -365,6 +365,9 @@ fn lmax32(mesh: &Mesh) -> f32 {
     (bake::DEFAULT_LMAX_FRACTION * mesh.diagonal()) as f32
 }
 
+/// (backend name, width, single-ray loop, backend, build seconds)
+type KernelCase = (&'static str, usize, bool, Box<dyn Backend>, f64);
+
 fn kernels(
     s: &BenchScene,
     rays: &[Ray],
