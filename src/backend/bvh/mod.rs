@@ -1,180 +1,318 @@
-//! The pure-Rust backend: a binary BVH from a binned-SAH build, traversed nearest-child first,
-//! with the watertight ray/triangle test of Woop, Benthin and Wald (2013) and conservative box
-//! tests, so rays through shared edges and vertices never slip between triangles.
+//! The pure-Rust backend: an 8-wide BVH collapsed from a binned-SAH binary build (parallel with
+//! rayon), child boxes stored structure-of-arrays and tested eight at a time, leaves of four
+//! triangles tested together with the watertight test of Woop, Benthin and Wald (2013). Rays
+//! through shared edges and vertices never slip between triangles, and hit distances are only
+//! reported when provably > 0 (pbrt-v4's conservative bound).
+//!
+//! Traversal is single-ray, nearest child first (hit children sorted by entry distance), with
+//! `t_max` culling from the root and an early exit for occlusion. The kernels (`simd`) are
+//! chosen at run time: AVX2 where the CPU has it, else a portable scalar path that gives the
+//! same answers bit for bit.
+//!
+//! [`BinaryBvh`] is the first, binary version: the reference the tests compare against and the
+//! benchmark's baseline.
 //!
 //! Always built: it is the embedded default when Embree is absent.
+//!
+//! May use: `scene` (the mesh it is built from), rayon (the build).
 
+mod binary;
+mod builder;
+mod simd;
 mod triangle;
+
+pub use binary::BinaryBvh;
 
 use super::{Backend, Hit, Ray};
 use crate::scene::Mesh;
 use glam::Vec3;
-use triangle::{RayPre, Tri};
+use simd::Kernel;
+use triangle::{RayPre, TriBlock};
 
-/// SAH bins per axis.
-const BINS: usize = 16;
-/// Leaves never hold more than this, unless all centroids coincide.
-const MAX_LEAF: u32 = 8;
-/// Deeper than this, a node becomes a leaf (keeps the fixed traversal stack safe).
-const MAX_DEPTH: u32 = 60;
-const STACK: usize = 64;
+/// Children per node.
+const WIDTH: usize = 8;
+/// Child code flag: the rest is a leaf block index, else a node index.
+const LEAF: u32 = 1 << 31;
+/// Child code of an unused slot (its box is empty, so no ray ever reaches it).
+const EMPTY: u32 = u32::MAX;
+/// Box exits are widened by 2γ₃ (Ize 2013): `(plane − o)·inv` has three roundings, so this
+/// never culls a box the ray touches.
+const WIDEN: f32 = 1.0 + 2.0 * triangle::gamma(3);
+/// Each level pushes at most `WIDTH − 1` entries and the tree is at most `MAX_DEPTH` deep.
+const STACK: usize = (WIDTH - 1) * builder::MAX_DEPTH + 1;
 
-#[derive(Clone, Copy, Debug, Default)]
+/// Eight child boxes, structure of arrays: `b[2a]` holds the minima on axis `a` and `b[2a+1]`
+/// the maxima, one lane per child. Unused lanes hold an inverted (empty) box.
+#[derive(Clone, Copy, Debug)]
 #[repr(C, align(32))]
-struct Node {
-    min: [f32; 3],
-    /// Interior: index of the left child (the right is `left_first + 1`). Leaf: first triangle.
-    left_first: u32,
-    max: [f32; 3],
-    /// Triangles in a leaf; 0 for an interior node.
-    count: u32,
+struct Node8 {
+    b: [[f32; WIDTH]; 6],
+    child: [u32; WIDTH],
 }
 
-/// A binary BVH over one mesh's triangles.
-pub struct Bvh {
-    nodes: Vec<Node>,
-    /// Triangles in leaf order.
-    tris: Vec<Tri>,
-    /// Original triangle index of each entry of `tris`.
-    prim_ids: Vec<u32>,
-}
-
-#[derive(Clone, Copy)]
-struct Aabb {
-    min: Vec3,
-    max: Vec3,
-}
-
-impl Aabb {
-    const EMPTY: Aabb = Aabb {
-        min: Vec3::splat(f32::INFINITY),
-        max: Vec3::splat(f32::NEG_INFINITY),
+impl Node8 {
+    const EMPTY: Node8 = Node8 {
+        b: [
+            [f32::INFINITY; WIDTH],
+            [f32::NEG_INFINITY; WIDTH],
+            [f32::INFINITY; WIDTH],
+            [f32::NEG_INFINITY; WIDTH],
+            [f32::INFINITY; WIDTH],
+            [f32::NEG_INFINITY; WIDTH],
+        ],
+        child: [EMPTY; WIDTH],
     };
-    fn grow(&mut self, p: Vec3) {
-        self.min = self.min.min(p);
-        self.max = self.max.max(p);
-    }
-    fn merge(&mut self, b: &Aabb) {
-        self.min = self.min.min(b.min);
-        self.max = self.max.max(b.max);
-    }
-    fn area(&self) -> f32 {
-        let d = self.max - self.min;
-        if d.x < 0.0 {
-            0.0
-        } else {
-            d.x * d.y + d.y * d.z + d.z * d.x
+}
+
+/// Build quality: more time spent building for faster tracing.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum BuildPreset {
+    /// 8 SAH bins.
+    Fast,
+    /// 32 SAH bins: the default.
+    #[default]
+    Balanced,
+    /// 32 bins at the top, exact sweep SAH in nodes of up to 1024 triangles.
+    Quality,
+}
+
+impl BuildPreset {
+    fn settings(self) -> builder::Settings {
+        match self {
+            BuildPreset::Fast => builder::Settings {
+                bins: 8,
+                sweep_max: 0,
+                trav_cost: 1.0,
+            },
+            BuildPreset::Balanced => builder::Settings {
+                bins: 32,
+                sweep_max: 0,
+                trav_cost: 1.0,
+            },
+            BuildPreset::Quality => builder::Settings {
+                bins: 32,
+                sweep_max: 1024,
+                trav_cost: 1.0,
+            },
         }
     }
+}
+
+/// Which kernels traversal runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Simd {
+    /// Portable code, no SIMD intrinsics.
+    Scalar,
+    /// AVX2 (x86-64).
+    Avx2,
+}
+
+impl Simd {
+    /// The best kernels this CPU supports.
+    pub fn detect() -> Simd {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            return Simd::Avx2;
+        }
+        Simd::Scalar
+    }
+
+    fn supported(self) -> bool {
+        match self {
+            Simd::Scalar => true,
+            #[cfg(target_arch = "x86_64")]
+            Simd::Avx2 => std::arch::is_x86_feature_detected!("avx2"),
+            #[cfg(not(target_arch = "x86_64"))]
+            Simd::Avx2 => false,
+        }
+    }
+}
+
+/// An 8-wide BVH over one mesh's triangles.
+pub struct Bvh {
+    nodes: Vec<Node8>,
+    blocks: Vec<TriBlock>,
+    triangles: usize,
+    preset: BuildPreset,
+    simd: Simd,
 }
 
 impl Bvh {
-    /// Build over `mesh` with a binned SAH.
+    /// Build over `mesh` with the default preset.
     pub fn build(mesh: &Mesh) -> Bvh {
-        let n = mesh.triangle_count();
-        let mut boxes = Vec::with_capacity(n);
-        let mut cent = Vec::with_capacity(n);
-        for t in 0..n {
-            let [a, b, c] = mesh.triangle(t);
-            let mut bb = Aabb::EMPTY;
-            bb.grow(a);
-            bb.grow(b);
-            bb.grow(c);
-            boxes.push(bb);
-            cent.push((bb.min + bb.max) * 0.5);
-        }
-        let mut b = Builder {
-            boxes,
-            cent,
-            prims: (0..n as u32).collect(),
-            nodes: Vec::with_capacity(2 * n.max(1)),
-        };
-        b.nodes.push(Node::default());
-        b.subdivide(0, 0, n as u32, 0);
-        let tris = b.prims.iter().map(|&p| Tri::new(mesh.triangle(p as usize))).collect();
+        Bvh::build_with(mesh, BuildPreset::default())
+    }
+
+    /// Build over `mesh` with the given preset.
+    pub fn build_with(mesh: &Mesh, preset: BuildPreset) -> Bvh {
+        let (nodes, blocks) = builder::build(mesh, preset.settings());
         Bvh {
-            nodes: b.nodes,
-            tris,
-            prim_ids: b.prims,
+            nodes,
+            blocks,
+            triangles: mesh.triangle_count(),
+            preset,
+            simd: Simd::detect(),
         }
     }
 
-    /// Memory held by nodes and triangles, in bytes.
+    /// Use other kernels (for tests and benchmarks). Kernels the CPU lacks are never used:
+    /// returns the kernels actually in effect.
+    pub fn set_simd(&mut self, simd: Simd) -> Simd {
+        self.simd = if simd.supported() {
+            simd
+        } else {
+            Simd::detect()
+        };
+        self.simd
+    }
+
+    /// Memory held by nodes and leaf blocks, in bytes.
     pub fn bytes(&self) -> usize {
-        self.nodes.len() * std::mem::size_of::<Node>()
-            + self.tris.len() * std::mem::size_of::<Tri>()
-            + self.prim_ids.len() * 4
+        self.nodes.len() * std::mem::size_of::<Node8>()
+            + self.blocks.len() * std::mem::size_of::<TriBlock>()
     }
 
     pub fn node_count(&self) -> usize {
         self.nodes.len()
     }
 
-    /// Walk the tree; `leaf` returns true to stop early.
-    #[inline]
-    fn traverse(&self, ray: &Ray, t_max: &mut f32, mut leaf: impl FnMut(&Self, u32, u32, &RayPre, &mut f32) -> bool) {
-        let pre = RayPre::new(ray);
-        // A zero direction component would make 0·∞ = NaN in the slab test at a box face.
-        let inv = Vec3::select(
-            ray.dir.abs().cmplt(Vec3::splat(1e-30)),
-            Vec3::splat(1e30).copysign(ray.dir),
-            ray.dir.recip(),
-        );
-        let org = ray.origin;
-        let mut stack = [0u32; STACK];
-        let mut sp = 0usize;
-        let mut idx = 0u32;
-        let root = &self.nodes[0];
-        if slab(root, org, inv, *t_max).is_none() {
-            return;
-        }
-        loop {
-            let node = &self.nodes[idx as usize];
-            if node.count > 0 {
-                if leaf(self, node.left_first, node.count, &pre, t_max) {
-                    return;
+    /// Leaf blocks of four triangle slots.
+    pub fn block_count(&self) -> usize {
+        self.blocks.len()
+    }
+}
+
+/// Reciprocal direction for the slab test. A zero component would make 0·∞ = NaN at a box
+/// face: it becomes ±1e30 instead (finite, so the products stay ordered).
+#[inline(always)]
+fn inv_dir(d: Vec3) -> Vec3 {
+    Vec3::select(
+        d.abs().cmplt(Vec3::splat(1e-30)),
+        Vec3::splat(1e30).copysign(d),
+        d.recip(),
+    )
+}
+
+/// Single-ray traversal, nearest child first. `ANY`: stop at the first hit (occlusion).
+///
+/// # Safety
+/// The CPU must support `K`'s instruction set.
+#[inline(always)]
+unsafe fn trace<K: Kernel, const ANY: bool>(bvh: &Bvh, ray: &Ray, t_max: f32) -> Option<Hit> {
+    if bvh.nodes.is_empty() {
+        return None;
+    }
+    let pre = RayPre::new(ray);
+    // SAFETY: the caller guarantees K's instruction set (this function's contract).
+    let rb = unsafe { K::ray_box(ray.origin, inv_dir(ray.dir)) };
+    let mut t = t_max;
+    let mut hit: Option<Hit> = None;
+    let mut stack = [(0u32, 0.0f32); STACK];
+    let mut sp = 0usize;
+    let mut cur = 0u32;
+    let mut tn = [0.0f32; WIDTH];
+    let mut tl = [0.0f32; 4];
+    loop {
+        if cur & LEAF == 0 {
+            let node = &bvh.nodes[cur as usize];
+            // SAFETY: as above.
+            let mut m = unsafe { K::node(node, &rb, t, &mut tn) };
+            if m != 0 {
+                if m & (m - 1) == 0 {
+                    cur = node.child[m.trailing_zeros() as usize];
+                    continue;
                 }
-            } else {
-                let l = node.left_first;
-                let tl = slab(&self.nodes[l as usize], org, inv, *t_max);
-                let tr = slab(&self.nodes[l as usize + 1], org, inv, *t_max);
-                match (tl, tr) {
-                    (Some(a), Some(b)) => {
-                        let (near, far) = if a <= b { (l, l + 1) } else { (l + 1, l) };
-                        stack[sp] = far;
-                        sp += 1;
-                        idx = near;
-                        continue;
-                    }
-                    (Some(_), None) => {
-                        idx = l;
-                        continue;
-                    }
-                    (None, Some(_)) => {
-                        idx = l + 1;
-                        continue;
-                    }
-                    (None, None) => {}
+                // Entry distances are ≥ +0, so their bits order like the floats; the low three
+                // bits carry the lane.
+                let mut keys = [0u32; WIDTH];
+                let mut c = 0;
+                while m != 0 {
+                    let i = m.trailing_zeros();
+                    keys[c] = (tn[i as usize].to_bits() & !7) | i;
+                    c += 1;
+                    m &= m - 1;
                 }
+                // Insertion sort, descending: the farthest is pushed first, the nearest taken.
+                for i in 1..c {
+                    let k = keys[i];
+                    let mut j = i;
+                    while j > 0 && keys[j - 1] < k {
+                        keys[j] = keys[j - 1];
+                        j -= 1;
+                    }
+                    keys[j] = k;
+                }
+                for &k in &keys[..c - 1] {
+                    let i = (k & 7) as usize;
+                    stack[sp] = (node.child[i], tn[i]);
+                    sp += 1;
+                }
+                cur = node.child[(keys[c - 1] & 7) as usize];
+                continue;
             }
+        } else {
+            let b = &bvh.blocks[(cur & !LEAF) as usize];
+            // SAFETY: as above.
+            let m = unsafe { K::block(b, &pre, t, &mut tl) };
+            if m != 0 {
+                if ANY {
+                    return Some(Hit {
+                        t: tl[m.trailing_zeros() as usize],
+                        prim: b.prim[m.trailing_zeros() as usize],
+                    });
+                }
+                // The nearest lane; ties to the lowest lane.
+                let mut best = m.trailing_zeros() as usize;
+                let mut mm = m & (m - 1);
+                while mm != 0 {
+                    let i = mm.trailing_zeros() as usize;
+                    if tl[i] < tl[best] {
+                        best = i;
+                    }
+                    mm &= mm - 1;
+                }
+                t = tl[best];
+                hit = Some(Hit {
+                    t,
+                    prim: b.prim[best],
+                });
+            }
+        }
+        // Pop, skipping entries that a closer hit has since put out of reach.
+        let reach = t * WIDEN;
+        loop {
             if sp == 0 {
-                return;
+                return hit;
             }
             sp -= 1;
-            idx = stack[sp];
+            let (c, d) = stack[sp];
+            if d <= reach {
+                cur = c;
+                break;
+            }
         }
     }
 }
 
-/// Entry distance of the ray into the node's box, if it enters before `t_max`. The exit
-/// distance is widened by 2γ₃ (Ize 2013) so rounding can never cull a box the ray touches.
-#[inline(always)]
-fn slab(node: &Node, org: Vec3, inv: Vec3, t_max: f32) -> Option<f32> {
-    let t0 = (Vec3::from_array(node.min) - org) * inv;
-    let t1 = (Vec3::from_array(node.max) - org) * inv;
-    let tnear = t0.min(t1).max_element().max(0.0);
-    let tfar = t0.max(t1).min_element().min(t_max) * (1.0 + 2.0 * triangle::gamma(3));
-    (tnear <= tfar).then_some(tnear)
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn trace_avx2<const ANY: bool>(bvh: &Bvh, ray: &Ray, t_max: f32) -> Option<Hit> {
+    // SAFETY: this function is compiled for AVX2 and only called after `Simd::supported`.
+    unsafe { trace::<simd::Avx2, ANY>(bvh, ray, t_max) }
+}
+
+impl Bvh {
+    #[inline]
+    fn query<const ANY: bool>(&self, ray: &Ray, t_max: f32) -> Option<Hit> {
+        match self.simd {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `self.simd` is Avx2 only if the CPU reported AVX2 (`Simd::detect`,
+            // `set_simd`), which is `trace_avx2`'s target-feature precondition.
+            Simd::Avx2 => unsafe { trace_avx2::<ANY>(self, ray, t_max) },
+            // SAFETY: the scalar kernel has no precondition.
+            _ => unsafe { trace::<simd::Scalar, ANY>(self, ray, t_max) },
+        }
+    }
 }
 
 impl Backend for Bvh {
@@ -183,180 +321,24 @@ impl Backend for Bvh {
     }
 
     fn closest(&self, ray: &Ray, t_max: f32) -> Option<Hit> {
-        let mut best: Option<Hit> = None;
-        let mut t = t_max;
-        self.traverse(ray, &mut t, |bvh, first, count, pre, t| {
-            for i in first..first + count {
-                if let Some(th) = bvh.tris[i as usize].intersect(pre, *t) {
-                    *t = th;
-                    best = Some(Hit {
-                        t: th,
-                        prim: bvh.prim_ids[i as usize],
-                    });
-                }
-            }
-            false
-        });
-        best
+        self.query::<false>(ray, t_max)
     }
 
     fn occluded(&self, ray: &Ray, t_max: f32) -> bool {
-        let mut hit = false;
-        let mut t = t_max;
-        self.traverse(ray, &mut t, |bvh, first, count, pre, t| {
-            hit = (first..first + count).any(|i| bvh.tris[i as usize].intersect(pre, *t).is_some());
-            hit
-        });
-        hit
+        self.query::<true>(ray, t_max).is_some()
     }
 
     fn describe(&self) -> String {
-        format!("bvh (binary, binned SAH, {} nodes)", self.nodes.len())
-    }
-}
-
-struct Builder {
-    boxes: Vec<Aabb>,
-    cent: Vec<Vec3>,
-    prims: Vec<u32>,
-    nodes: Vec<Node>,
-}
-
-impl Builder {
-    fn subdivide(&mut self, ni: usize, first: u32, count: u32, depth: u32) {
-        let range = first as usize..(first + count) as usize;
-        let mut bb = Aabb::EMPTY;
-        let mut cb = Aabb::EMPTY;
-        for &p in &self.prims[range.clone()] {
-            bb.merge(&self.boxes[p as usize]);
-            cb.grow(self.cent[p as usize]);
-        }
-        self.nodes[ni].min = bb.min.to_array();
-        self.nodes[ni].max = bb.max.to_array();
-        let make_leaf = |nodes: &mut Vec<Node>| {
-            nodes[ni].left_first = first;
-            nodes[ni].count = count;
-        };
-        if count <= 2 || depth >= MAX_DEPTH {
-            return make_leaf(&mut self.nodes);
-        }
-        // Best split over all axes by binned SAH.
-        let ext = cb.max - cb.min;
-        let mut best: Option<(usize, usize, f32)> = None; // axis, split bin, cost
-        for axis in 0..3 {
-            if !(ext[axis] > 0.0) {
-                continue;
-            }
-            let scale = BINS as f32 / ext[axis];
-            let mut bins = [(Aabb::EMPTY, 0u32); BINS];
-            for &p in &self.prims[range.clone()] {
-                let b = (((self.cent[p as usize][axis] - cb.min[axis]) * scale) as usize).min(BINS - 1);
-                bins[b].0.merge(&self.boxes[p as usize]);
-                bins[b].1 += 1;
-            }
-            let mut left_area = [0.0f32; BINS - 1];
-            let mut left_count = [0u32; BINS - 1];
-            let mut acc = Aabb::EMPTY;
-            let mut cnt = 0;
-            for i in 0..BINS - 1 {
-                acc.merge(&bins[i].0);
-                cnt += bins[i].1;
-                left_area[i] = acc.area();
-                left_count[i] = cnt;
-            }
-            let mut acc = Aabb::EMPTY;
-            let mut cnt = 0;
-            for i in (1..BINS).rev() {
-                acc.merge(&bins[i].0);
-                cnt += bins[i].1;
-                let lc = left_count[i - 1];
-                if lc == 0 || cnt == 0 {
-                    continue;
-                }
-                let cost = left_area[i - 1] * lc as f32 + acc.area() * cnt as f32;
-                if best.is_none_or(|(_, _, c)| cost < c) {
-                    best = Some((axis, i, cost));
-                }
-            }
-        }
-        let Some((axis, split, cost)) = best else {
-            return make_leaf(&mut self.nodes);
-        };
-        // Traversal of one more level costs about one triangle test per unit of area.
-        let leaf_cost = bb.area() * count as f32;
-        if cost + bb.area() >= leaf_cost && count <= MAX_LEAF {
-            return make_leaf(&mut self.nodes);
-        }
-        let scale = BINS as f32 / ext[axis];
-        let (cmin, cent) = (cb.min[axis], &self.cent);
-        let slice = &mut self.prims[range];
-        let mut i = 0;
-        let mut j = slice.len();
-        while i < j {
-            let b = (((cent[slice[i] as usize][axis] - cmin) * scale) as usize).min(BINS - 1);
-            if b < split {
-                i += 1;
-            } else {
-                j -= 1;
-                slice.swap(i, j);
-            }
-        }
-        let left_count = i as u32;
-        if left_count == 0 || left_count == count {
-            return make_leaf(&mut self.nodes);
-        }
-        let l = self.nodes.len();
-        self.nodes.push(Node::default());
-        self.nodes.push(Node::default());
-        self.nodes[ni].left_first = l as u32;
-        self.nodes[ni].count = 0;
-        self.subdivide(l, first, left_count, depth + 1);
-        self.subdivide(l + 1, first + left_count, count - left_count, depth + 1);
+        format!(
+            "bvh (8-wide, {:?} build, {:?} kernels, {} nodes, {} leaf blocks, {:.1} bytes/triangle)",
+            self.preset,
+            self.simd,
+            self.nodes.len(),
+            self.blocks.len(),
+            self.bytes() as f64 / self.triangles.max(1) as f64
+        )
     }
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use glam::DVec3;
-
-    fn brute(mesh: &Mesh, ray: &Ray, t_max: f32) -> Option<f32> {
-        let pre = RayPre::new(ray);
-        let mut best: Option<f32> = None;
-        for t in 0..mesh.triangle_count() {
-            if let Some(th) = Tri::new(mesh.triangle(t)).intersect(&pre, best.unwrap_or(t_max)) {
-                best = Some(th);
-            }
-        }
-        best
-    }
-
-    #[test]
-    fn matches_brute_force_on_random_soup() {
-        let mut pos = Vec::new();
-        let mut tris = Vec::new();
-        let mut s = 1u64;
-        let mut rnd = || {
-            s = crate::sampling::hash3(s, 1, 2);
-            (s >> 11) as f64 / (1u64 << 53) as f64
-        };
-        for i in 0..500u32 {
-            let c = DVec3::new(rnd(), rnd(), rnd()) * 10.0;
-            for _ in 0..3 {
-                pos.push(c + DVec3::new(rnd(), rnd(), rnd()) - 0.5);
-            }
-            tris.push([3 * i, 3 * i + 1, 3 * i + 2]);
-        }
-        let mesh = Mesh::from_triangles(pos, tris).unwrap();
-        let bvh = Bvh::build(&mesh);
-        for k in 0..2000 {
-            let o = Vec3::new(rnd() as f32, rnd() as f32, rnd() as f32) * 12.0 - 6.0;
-            let d = Vec3::new(rnd() as f32 - 0.5, rnd() as f32 - 0.5, rnd() as f32 - 0.5).normalize();
-            let ray = Ray { origin: o, dir: d };
-            let t_max = if k % 2 == 0 { 3.0 } else { f32::INFINITY };
-            let a = bvh.closest(&ray, t_max).map(|h| h.t);
-            assert_eq!(a, brute(&mesh, &ray, t_max));
-            assert_eq!(bvh.occluded(&ray, t_max), a.is_some());
-        }
-    }
-}
+mod tests;

@@ -14,20 +14,26 @@ pub(super) const fn gamma(n: i32) -> f32 {
 
 /// Per-ray constants of the shear transform.
 pub(super) struct RayPre {
-    org: Vec3,
-    kx: usize,
-    ky: usize,
-    kz: usize,
-    sx: f32,
-    sy: f32,
-    sz: f32,
+    pub(super) org: Vec3,
+    pub(super) kx: usize,
+    pub(super) ky: usize,
+    pub(super) kz: usize,
+    pub(super) sx: f32,
+    pub(super) sy: f32,
+    pub(super) sz: f32,
 }
 
 impl RayPre {
     #[inline]
     pub(super) fn new(ray: &Ray) -> RayPre {
         let a = ray.dir.abs();
-        let kz = if a.x > a.y { if a.x > a.z { 0 } else { 2 } } else if a.y > a.z { 1 } else { 2 };
+        let kz = if a.x > a.y {
+            if a.x > a.z { 0 } else { 2 }
+        } else if a.y > a.z {
+            1
+        } else {
+            2
+        };
         let kx = (kz + 1) % 3;
         let ky = (kx + 1) % 3;
         let d = ray.dir;
@@ -73,8 +79,14 @@ impl Tri {
         let mut e1 = p2x * p0y - p2y * p0x;
         let mut e2 = p0x * p1y - p0y * p1x;
         if e0 == 0.0 || e1 == 0.0 || e2 == 0.0 {
-            let (p0x, p0y, p1x, p1y, p2x, p2y) =
-                (f64::from(p0x), f64::from(p0y), f64::from(p1x), f64::from(p1y), f64::from(p2x), f64::from(p2y));
+            let (p0x, p0y, p1x, p1y, p2x, p2y) = (
+                f64::from(p0x),
+                f64::from(p0y),
+                f64::from(p1x),
+                f64::from(p1y),
+                f64::from(p2x),
+                f64::from(p2y),
+            );
             e0 = (p1x * p2y - p1y * p2x) as f32;
             e1 = (p2x * p0y - p2y * p0x) as f32;
             e2 = (p0x * p1y - p0y * p1x) as f32;
@@ -114,5 +126,58 @@ impl Tri {
             return None;
         }
         Some(t)
+    }
+}
+
+/// Four triangles of one leaf, structure of arrays (`v[vertex][axis][lane]`), so the SIMD test
+/// reads each sheared coordinate of four triangles with one load. Lanes past the leaf's count
+/// repeat its last triangle: a duplicate can only report the same hit again.
+#[derive(Clone, Copy, Debug)]
+#[repr(C, align(16))]
+pub(super) struct TriBlock {
+    pub(super) v: [[[f32; 4]; 3]; 3],
+    /// Original triangle index per lane.
+    pub(super) prim: [u32; 4],
+}
+
+impl TriBlock {
+    /// A block of 1 to 4 triangles.
+    pub(super) fn new(tris: &[([Vec3; 3], u32)]) -> TriBlock {
+        debug_assert!((1..=4).contains(&tris.len()));
+        let mut b = TriBlock {
+            v: [[[0.0; 4]; 3]; 3],
+            prim: [0; 4],
+        };
+        for lane in 0..4 {
+            let (v, prim) = tris[lane.min(tris.len() - 1)];
+            for (j, vj) in v.iter().enumerate() {
+                for k in 0..3 {
+                    b.v[j][k][lane] = vj[k];
+                }
+            }
+            b.prim[lane] = prim;
+        }
+        b
+    }
+
+    /// The triangle in `lane`, for the scalar test.
+    #[inline(always)]
+    pub(super) fn tri(&self, lane: usize) -> Tri {
+        let v = |j: usize| Vec3::new(self.v[j][0][lane], self.v[j][1][lane], self.v[j][2][lane]);
+        Tri::new([v(0), v(1), v(2)])
+    }
+
+    /// The scalar reference for the SIMD block tests: every lane against the same `t_max`.
+    /// Returns the mask of lanes hit and their distances.
+    #[inline]
+    pub(super) fn intersect_scalar(&self, r: &RayPre, t_max: f32, t: &mut [f32; 4]) -> u32 {
+        let mut mask = 0;
+        for (lane, tl) in t.iter_mut().enumerate() {
+            if let Some(th) = self.tri(lane).intersect(r, t_max) {
+                *tl = th;
+                mask |= 1 << lane;
+            }
+        }
+        mask
     }
 }

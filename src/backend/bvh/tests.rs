@@ -1,0 +1,431 @@
+//! The wide BVH against the scalar watertight test (brute force) and the binary BVH, on every
+//! preset and every kernel this CPU has.
+
+use super::triangle::Tri;
+use super::*;
+use glam::DVec3;
+
+const PRESETS: [BuildPreset; 3] = [
+    BuildPreset::Fast,
+    BuildPreset::Balanced,
+    BuildPreset::Quality,
+];
+
+fn kernels() -> Vec<Simd> {
+    [Simd::Scalar, Simd::Avx2]
+        .into_iter()
+        .filter(|s| s.supported())
+        .collect()
+}
+
+/// Every preset × every kernel.
+fn variants(mesh: &Mesh) -> Vec<Bvh> {
+    let mut v = Vec::new();
+    for p in PRESETS {
+        for k in kernels() {
+            let mut b = Bvh::build_with(mesh, p);
+            assert_eq!(b.set_simd(k), k);
+            v.push(b);
+        }
+    }
+    v
+}
+
+struct Rng(u64);
+impl Rng {
+    fn f(&mut self) -> f64 {
+        self.0 = crate::sampling::hash3(self.0, 1, 2);
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+    fn v(&mut self) -> Vec3 {
+        Vec3::new(self.f() as f32, self.f() as f32, self.f() as f32)
+    }
+    fn dir(&mut self) -> Vec3 {
+        loop {
+            let d = self.v() * 2.0 - 1.0;
+            if d.length_squared() > 1e-4 && d.length_squared() <= 1.0 {
+                return d.normalize();
+            }
+        }
+    }
+}
+
+/// Closest hit by testing every triangle (the scalar watertight test is the reference).
+fn brute(mesh: &Mesh, ray: &Ray, t_max: f32) -> Option<Hit> {
+    let pre = RayPre::new(ray);
+    let mut best: Option<Hit> = None;
+    for t in 0..mesh.triangle_count() {
+        if let Some(th) = Tri::new(mesh.triangle(t)).intersect(&pre, best.map_or(t_max, |h| h.t)) {
+            best = Some(Hit {
+                t: th,
+                prim: t as u32,
+            });
+        }
+    }
+    best
+}
+
+fn soup(n: u32, scale: f64, offset: DVec3, seed: u64) -> Mesh {
+    let mut r = Rng(seed);
+    let mut pos = Vec::new();
+    let mut tris = Vec::new();
+    for i in 0..n {
+        let c = DVec3::new(r.f(), r.f(), r.f()) * 10.0;
+        for _ in 0..3 {
+            pos.push(offset + (c + DVec3::new(r.f(), r.f(), r.f()) - 0.5) * scale);
+        }
+        tris.push([3 * i, 3 * i + 1, 3 * i + 2]);
+    }
+    Mesh::from_triangles(pos, tris).unwrap()
+}
+
+/// A `n × n` grid of unit quads in z = 0 (two triangles each), with shared vertices.
+fn grid(n: u32) -> Mesh {
+    let mut pos = Vec::new();
+    for j in 0..=n {
+        for i in 0..=n {
+            pos.push(DVec3::new(f64::from(i), f64::from(j), 0.0));
+        }
+    }
+    let mut tris = Vec::new();
+    let at = |i: u32, j: u32| j * (n + 1) + i;
+    for j in 0..n {
+        for i in 0..n {
+            tris.push([at(i, j), at(i + 1, j), at(i + 1, j + 1)]);
+            tris.push([at(i, j), at(i + 1, j + 1), at(i, j + 1)]);
+        }
+    }
+    Mesh::from_triangles(pos, tris).unwrap()
+}
+
+/// Same hit or miss, the same distance (the kernels are exact replicas of the scalar test, so
+/// only ties between triangles may pick a different one).
+fn check_same(what: &str, a: Option<Hit>, b: Option<Hit>) {
+    match (a, b) {
+        (None, None) => {}
+        (Some(x), Some(y)) => assert!(
+            x.t == y.t,
+            "{what}: t {} vs {} (prims {} {})",
+            x.t,
+            y.t,
+            x.prim,
+            y.prim
+        ),
+        _ => panic!("{what}: {a:?} vs {b:?}"),
+    }
+}
+
+#[test]
+fn matches_brute_force_and_binary_on_random_soups() {
+    for (n, seed) in [(1, 3), (3, 5), (7, 9), (500, 1), (3000, 7)] {
+        let mesh = soup(n, 1.0, DVec3::ZERO, seed);
+        let bin = BinaryBvh::build(&mesh);
+        let wide = variants(&mesh);
+        let mut r = Rng(seed + 100);
+        for k in 0..1500 {
+            let ray = Ray {
+                origin: r.v() * 12.0 - 6.0,
+                dir: r.dir(),
+            };
+            let t_max = [3.0, 0.5, f32::INFINITY][k % 3];
+            let want = brute(&mesh, &ray, t_max);
+            check_same("binary", bin.closest(&ray, t_max), want);
+            for b in &wide {
+                let what = format!("{n} tris, {:?}/{:?}, ray {k}", b.preset, b.simd);
+                let got = b.closest(&ray, t_max);
+                check_same(&what, got, want);
+                if let Some(h) = got {
+                    // The reported triangle really is hit at that distance.
+                    let pre = RayPre::new(&ray);
+                    let th =
+                        Tri::new(mesh.triangle(h.prim as usize)).intersect(&pre, f32::INFINITY);
+                    assert_eq!(th, Some(h.t), "{what}");
+                }
+                assert_eq!(b.occluded(&ray, t_max), want.is_some(), "{what}");
+            }
+        }
+    }
+}
+
+#[test]
+fn simd_block_test_is_bit_identical_to_scalar() {
+    let Some(kernel_ok) = kernels().iter().find(|&&k| k != Simd::Scalar).copied() else {
+        return; // no SIMD kernel on this CPU: the scalar one is the reference itself
+    };
+    assert_eq!(kernel_ok, Simd::Avx2);
+    let mut r = Rng(11);
+    let mut hits = 0;
+    for k in 0..20000 {
+        // Triangles around the origin, some sharing vertices with each other, rays from all
+        // around, including along the axes and aimed at vertices and edge midpoints.
+        let v: Vec<[Vec3; 3]> = (0..4)
+            .map(|_| [r.v() - 0.5, r.v() - 0.5, r.v() - 0.5])
+            .collect();
+        let mut tris: Vec<([Vec3; 3], u32)> =
+            v.iter().enumerate().map(|(i, &t)| (t, i as u32)).collect();
+        tris[1].0[0] = tris[0].0[1];
+        tris[1].0[1] = tris[0].0[0];
+        let block = TriBlock::new(&tris);
+        let origin = r.v() * 4.0 - 2.0;
+        let target = match k % 4 {
+            0 => tris[0].0[0],
+            1 => (tris[0].0[0] + tris[0].0[1]) * 0.5,
+            _ => r.v() - 0.5,
+        };
+        let mut dir = target - origin;
+        if k % 7 == 0 {
+            dir[k % 3] = 0.0;
+        }
+        let ray = Ray { origin, dir };
+        let pre = RayPre::new(&ray);
+        let t_max = if k % 5 == 0 { 0.7 } else { f32::INFINITY };
+        let (mut ts, mut tv) = ([0.0; 4], [0.0; 4]);
+        let ms = block.intersect_scalar(&pre, t_max, &mut ts);
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: AVX2 was reported by the CPU (`kernels()` only lists supported kernels).
+        let mv = unsafe { simd::Avx2::block(&block, &pre, t_max, &mut tv) };
+        #[cfg(not(target_arch = "x86_64"))]
+        let mv = ms;
+        assert_eq!(ms, mv, "ray {k}");
+        for lane in 0..4 {
+            if ms & (1 << lane) != 0 {
+                assert_eq!(
+                    ts[lane].to_bits(),
+                    tv[lane].to_bits(),
+                    "ray {k} lane {lane}"
+                );
+                hits += 1;
+            }
+        }
+    }
+    assert!(hits > 5000, "too few hits to compare: {hits}");
+}
+
+#[test]
+fn rays_through_shared_edges_and_vertices_never_miss() {
+    let n = 16;
+    let mesh = grid(n);
+    let centre = mesh.to_local(DVec3::new(f64::from(n) / 2.0, f64::from(n) / 2.0, 0.0));
+    let wide = variants(&mesh);
+    let mut r = Rng(5);
+    let mut count = 0;
+    for j in 1..n {
+        for i in 1..n {
+            // Exact grid points (vertices) and points on the shared edges (horizontal,
+            // vertical and diagonal), all exactly representable.
+            let v = mesh.to_local(DVec3::new(f64::from(i), f64::from(j), 0.0));
+            for target in [
+                v,
+                v + Vec3::new(0.5, 0.0, 0.0),
+                v + Vec3::new(0.0, 0.5, 0.0),
+                v + Vec3::new(0.5, 0.5, 0.0),
+            ] {
+                for _ in 0..4 {
+                    let mut origin =
+                        target + Vec3::new(r.f() as f32 - 0.5, r.f() as f32 - 0.5, 1.0) * 3.0;
+                    if count % 5 == 0 {
+                        origin = Vec3::new(target.x, target.y, 2.0); // straight down: two zero components
+                    }
+                    for dir in [target - origin, (target - origin) * 3.7] {
+                        let ray = Ray { origin, dir };
+                        for b in &wide {
+                            let h = b.closest(&ray, f32::INFINITY);
+                            assert!(
+                                h.is_some(),
+                                "{:?}/{:?} missed {target} from {origin}",
+                                b.preset,
+                                b.simd
+                            );
+                            assert!(b.occluded(&ray, f32::INFINITY));
+                        }
+                        count += 1;
+                    }
+                }
+            }
+        }
+    }
+    assert!(count > 3000);
+    // Rays from below too, and rays that stay in the plane (grazing) agree with brute force.
+    for k in 0..400 {
+        let t = centre + Vec3::new(r.f() as f32 - 0.5, r.f() as f32 - 0.5, 0.0) * 10.0;
+        let rays = [
+            Ray {
+                origin: t - Vec3::new(0.3, 0.2, 1.0),
+                dir: Vec3::new(0.3, 0.2, 1.0),
+            },
+            Ray {
+                origin: Vec3::new(t.x, t.y, -5.0),
+                dir: Vec3::Z,
+            },
+            Ray {
+                origin: Vec3::new(-20.0, t.y, 0.0),
+                dir: Vec3::X,
+            },
+            Ray {
+                origin: Vec3::new(t.x, t.y, 1e-6),
+                dir: Vec3::new(1.0, (k as f32).sin(), -1e-7),
+            },
+        ];
+        for ray in rays {
+            let want = brute(&mesh, &ray, f32::INFINITY);
+            for b in &wide {
+                check_same("grid", b.closest(&ray, f32::INFINITY), want);
+            }
+        }
+    }
+}
+
+#[test]
+fn t_max_exactly_at_a_hit_is_excluded() {
+    let mesh = grid(4);
+    let wide = variants(&mesh);
+    let c = mesh.to_local(DVec3::new(1.3, 2.6, 0.0));
+    let ray = Ray {
+        origin: c + Vec3::new(0.1, -0.2, 1.5),
+        dir: Vec3::new(-0.1, 0.2, -1.5),
+    };
+    let t_hit = brute(&mesh, &ray, f32::INFINITY).unwrap().t;
+    for b in &wide {
+        assert_eq!(b.closest(&ray, f32::INFINITY).map(|h| h.t), Some(t_hit));
+        assert_eq!(b.closest(&ray, t_hit), None, "t = t_max must not count");
+        assert!(!b.occluded(&ray, t_hit));
+        let above = f32::from_bits(t_hit.to_bits() + 1);
+        assert_eq!(b.closest(&ray, above).map(|h| h.t), Some(t_hit));
+        assert!(b.occluded(&ray, above));
+    }
+}
+
+#[test]
+fn huge_and_tiny_coordinates() {
+    for (scale, off) in [
+        (1e15, DVec3::ZERO),
+        (1e-15, DVec3::ZERO),
+        (1e-3, DVec3::splat(1e6)),
+        (1e12, DVec3::ZERO),
+    ] {
+        let mesh = soup(300, scale, off, 17);
+        let wide = variants(&mesh);
+        let s = (mesh.bounds_max - mesh.bounds_min).max_element();
+        let mut r = Rng(23);
+        for k in 0..500 {
+            let ray = Ray {
+                origin: (r.v() - 0.5) * s * 1.2,
+                dir: r.dir() * if k % 2 == 0 { 1.0 } else { s },
+            };
+            let want = brute(&mesh, &ray, f32::INFINITY);
+            for b in &wide {
+                check_same(
+                    &format!("scale {scale}"),
+                    b.closest(&ray, f32::INFINITY),
+                    want,
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn batches_agree_with_single_rays() {
+    let mesh = soup(2000, 1.0, DVec3::ZERO, 31);
+    let b = Bvh::build(&mesh);
+    let mut r = Rng(3);
+    for len in [1, 7, 64] {
+        let origin = r.v() * 8.0;
+        let rays: Vec<Ray> = (0..len)
+            .map(|_| Ray {
+                origin,
+                dir: r.dir(),
+            })
+            .collect();
+        let mut hits = vec![None; len];
+        let mut occ = vec![false; len];
+        b.closest_batch(&rays, 2.0, &mut hits);
+        b.occluded_batch(&rays, 2.0, &mut occ);
+        for (i, ray) in rays.iter().enumerate() {
+            check_same("batch", hits[i], b.closest(ray, 2.0));
+            assert_eq!(occ[i], b.occluded(ray, 2.0));
+        }
+    }
+}
+
+#[test]
+fn every_triangle_is_in_exactly_one_leaf_and_boxes_nest() {
+    for p in PRESETS {
+        // Coincident triangles force the median fallback.
+        let mut mesh_pos = Vec::new();
+        let mut tris = Vec::new();
+        for i in 0..50u32 {
+            mesh_pos.extend([DVec3::ZERO, DVec3::X, DVec3::Y]);
+            tris.push([3 * i, 3 * i + 1, 3 * i + 2]);
+        }
+        for mesh in [
+            soup(5000, 1.0, DVec3::ZERO, 2),
+            Mesh::from_triangles(mesh_pos.clone(), tris.clone()).unwrap(),
+        ] {
+            let b = Bvh::build_with(&mesh, p);
+            let mut seen = vec![0u32; mesh.triangle_count()];
+            fn walk(
+                b: &Bvh,
+                mesh: &Mesh,
+                ni: usize,
+                lo: Vec3,
+                hi: Vec3,
+                seen: &mut [u32],
+                depth: usize,
+            ) {
+                assert!(depth <= builder::MAX_DEPTH);
+                let n = &b.nodes[ni];
+                for lane in 0..WIDTH {
+                    let c = n.child[lane];
+                    if c == EMPTY {
+                        continue;
+                    }
+                    let clo = Vec3::new(n.b[0][lane], n.b[2][lane], n.b[4][lane]);
+                    let chi = Vec3::new(n.b[1][lane], n.b[3][lane], n.b[5][lane]);
+                    assert!(clo.cmpge(lo).all() && chi.cmple(hi).all());
+                    if c & LEAF != 0 {
+                        let blk = &b.blocks[(c & !LEAF) as usize];
+                        let mut prims: Vec<u32> = blk.prim.to_vec();
+                        prims.dedup();
+                        for (lane, &p) in blk.prim.iter().enumerate() {
+                            let t = mesh.triangle(p as usize);
+                            for (j, v) in t.iter().enumerate() {
+                                assert_eq!(
+                                    Vec3::new(
+                                        blk.v[j][0][lane],
+                                        blk.v[j][1][lane],
+                                        blk.v[j][2][lane]
+                                    ),
+                                    *v
+                                );
+                            }
+                            for v in t {
+                                assert!(v.cmpge(clo).all() && v.cmple(chi).all());
+                            }
+                        }
+                        for p in prims {
+                            seen[p as usize] += 1;
+                        }
+                    } else {
+                        walk(b, mesh, c as usize, clo, chi, seen, depth + 1);
+                    }
+                }
+            }
+            walk(
+                &b,
+                &mesh,
+                0,
+                Vec3::splat(f32::NEG_INFINITY),
+                Vec3::splat(f32::INFINITY),
+                &mut seen,
+                0,
+            );
+            assert!(
+                seen.iter().all(|&s| s == 1),
+                "{p:?}: {:?}",
+                seen.iter().filter(|&&s| s != 1).count()
+            );
+            assert!(b.bytes() > 0 && b.node_count() > 0);
+        }
+    }
+}
