@@ -27,6 +27,7 @@ use super::{Backend, Hit, Ray};
 use crate::scene::Mesh;
 use glam::Vec3;
 use simd::Kernel;
+use std::mem::MaybeUninit;
 use triangle::{RayPre, TriBlock};
 
 /// Children per node.
@@ -207,7 +208,8 @@ unsafe fn trace<K: Kernel, const ANY: bool>(bvh: &Bvh, ray: &Ray, t_max: f32) ->
     let rb = unsafe { K::ray_box(ray.origin, inv_dir(ray.dir)) };
     let mut t = t_max;
     let mut hit: Option<Hit> = None;
-    let mut stack = [(0u32, 0.0f32); STACK];
+    // Not zeroed: 4 KiB per ray would cost more than a short ray's traversal.
+    let mut stack = [const { MaybeUninit::<(u32, f32)>::uninit() }; STACK];
     let mut sp = 0usize;
     let mut cur = 0u32;
     let mut tn = [0.0f32; WIDTH];
@@ -244,7 +246,7 @@ unsafe fn trace<K: Kernel, const ANY: bool>(bvh: &Bvh, ray: &Ray, t_max: f32) ->
                 }
                 for &k in &keys[..c - 1] {
                     let i = (k & 7) as usize;
-                    stack[sp] = (node.child[i], tn[i]);
+                    stack[sp].write((node.child[i], tn[i]));
                     sp += 1;
                 }
                 cur = node.child[(keys[c - 1] & 7) as usize];
@@ -285,7 +287,8 @@ unsafe fn trace<K: Kernel, const ANY: bool>(bvh: &Bvh, ray: &Ray, t_max: f32) ->
                 return hit;
             }
             sp -= 1;
-            let (c, d) = stack[sp];
+            // SAFETY: every slot below the stack pointer has been written by a push.
+            let (c, d) = unsafe { stack[sp].assume_init() };
             if d <= reach {
                 cur = c;
                 break;

@@ -36,6 +36,17 @@ pub(super) trait Kernel {
     unsafe fn block(b: &TriBlock, r: &RayPre, t_max: f32, t: &mut [f32; 4]) -> u32;
 }
 
+/// Per axis, the index in `Node8::b` of the plane a ray with these inverse directions enters
+/// a box through (the exit plane is the other one, `^ 1`).
+#[inline(always)]
+fn near_planes(inv: Vec3) -> [usize; 3] {
+    [
+        usize::from(inv.x.is_sign_negative()),
+        2 + usize::from(inv.y.is_sign_negative()),
+        4 + usize::from(inv.z.is_sign_negative()),
+    ]
+}
+
 /// Portable kernel: plain loops, always correct, used where no SIMD kernel applies.
 pub(super) struct Scalar;
 
@@ -55,7 +66,7 @@ impl Kernel for Scalar {
         ScalarRayBox {
             org: org.to_array(),
             inv: inv.to_array(),
-            near: [0, 1, 2].map(|a| 2 * a + usize::from(inv[a].is_sign_negative())),
+            near: near_planes(inv),
         }
     }
 
@@ -123,7 +134,7 @@ mod x86 {
                         _mm256_set1_ps(inv.y),
                         _mm256_set1_ps(inv.z),
                     ],
-                    near: [0, 1, 2].map(|a| 2 * a + usize::from(inv[a].is_sign_negative())),
+                    near: near_planes(inv),
                 }
             }
         }
@@ -134,18 +145,20 @@ mod x86 {
             // each `b[i]` is 8 f32 at a multiple of 32 bytes, so the aligned loads are in bounds;
             // `tn` is 8 f32, written with an unaligned store.
             unsafe {
-                let slab = |a: usize| {
-                    let i = rb.near[a];
-                    let lo = _mm256_load_ps(n.b[i].as_ptr());
-                    let hi = _mm256_load_ps(n.b[i ^ 1].as_ptr());
-                    (
-                        _mm256_mul_ps(_mm256_sub_ps(lo, rb.org[a]), rb.inv[a]),
-                        _mm256_mul_ps(_mm256_sub_ps(hi, rb.org[a]), rb.inv[a]),
-                    )
-                };
-                let (nx, fx) = slab(0);
-                let (ny, fy) = slab(1);
-                let (nz, fz) = slab(2);
+                macro_rules! slab {
+                    ($a:expr) => {{
+                        let i = rb.near[$a];
+                        let lo = _mm256_load_ps(n.b[i].as_ptr());
+                        let hi = _mm256_load_ps(n.b[i ^ 1].as_ptr());
+                        (
+                            _mm256_mul_ps(_mm256_sub_ps(lo, rb.org[$a]), rb.inv[$a]),
+                            _mm256_mul_ps(_mm256_sub_ps(hi, rb.org[$a]), rb.inv[$a]),
+                        )
+                    }};
+                }
+                let (nx, fx) = slab!(0);
+                let (ny, fy) = slab!(1);
+                let (nz, fz) = slab!(2);
                 // max/min return the second operand on NaN: keep the constants second.
                 let near = _mm256_max_ps(
                     _mm256_max_ps(nx, ny),
@@ -182,22 +195,30 @@ mod x86 {
         // `t` is 4 f32, written with an unaligned store.
         unsafe {
             let (kx, ky, kz) = (r.kx, r.ky, r.kz);
-            let ld = |j: usize, k: usize| _mm_load_ps(b.v[j][k].as_ptr());
             let (ox, oy, oz) = (
                 _mm_set1_ps(r.org[kx]),
                 _mm_set1_ps(r.org[ky]),
                 _mm_set1_ps(r.org[kz]),
             );
             let (sx, sy, sz) = (_mm_set1_ps(r.sx), _mm_set1_ps(r.sy), _mm_set1_ps(r.sz));
-            let shear = |j: usize| {
-                let pz = _mm_sub_ps(ld(j, kz), oz);
-                let px = _mm_add_ps(_mm_sub_ps(ld(j, kx), ox), _mm_mul_ps(sx, pz));
-                let py = _mm_add_ps(_mm_sub_ps(ld(j, ky), oy), _mm_mul_ps(sy, pz));
-                (px, py, pz)
-            };
-            let (p0x, p0y, p0z) = shear(0);
-            let (p1x, p1y, p1z) = shear(1);
-            let (p2x, p2y, p2z) = shear(2);
+            macro_rules! shear {
+                ($j:expr) => {{
+                    let v = &b.v[$j];
+                    let pz = _mm_sub_ps(_mm_load_ps(v[kz].as_ptr()), oz);
+                    let px = _mm_add_ps(
+                        _mm_sub_ps(_mm_load_ps(v[kx].as_ptr()), ox),
+                        _mm_mul_ps(sx, pz),
+                    );
+                    let py = _mm_add_ps(
+                        _mm_sub_ps(_mm_load_ps(v[ky].as_ptr()), oy),
+                        _mm_mul_ps(sy, pz),
+                    );
+                    (px, py, pz)
+                }};
+            }
+            let (p0x, p0y, p0z) = shear!(0);
+            let (p1x, p1y, p1z) = shear!(1);
+            let (p2x, p2y, p2z) = shear!(2);
             let e0 = _mm_sub_ps(_mm_mul_ps(p1x, p2y), _mm_mul_ps(p1y, p2x));
             let e1 = _mm_sub_ps(_mm_mul_ps(p2x, p0y), _mm_mul_ps(p2y, p0x));
             let e2 = _mm_sub_ps(_mm_mul_ps(p0x, p1y), _mm_mul_ps(p0y, p1x));
@@ -263,13 +284,21 @@ mod x86 {
             // `!(t < t_max)` rejects: keep lanes where the ordered `<` holds.
             let mut ok = _mm_andnot_ps(reject, _mm_cmp_ps::<_CMP_LT_OQ>(tt, tmax));
             let abs_mask = _mm_castsi128_ps(_mm_set1_epi32(0x7fff_ffff));
-            let abs = |x: __m128| _mm_and_ps(x, abs_mask);
+            macro_rules! abs {
+                ($x:expr) => {
+                    _mm_and_ps($x, abs_mask)
+                };
+            }
             // NaN can only come from overflow (|coordinates| ≳ 1e19), in lanes already rejected.
-            let max3 = |a: __m128, b: __m128, c: __m128| _mm_max_ps(c, _mm_max_ps(b, a));
-            let max_zt = max3(abs(p0z), abs(p1z), abs(p2z));
+            macro_rules! max3 {
+                ($a:expr, $b:expr, $c:expr) => {
+                    _mm_max_ps($c, _mm_max_ps($b, $a))
+                };
+            }
+            let max_zt = max3!(abs!(p0z), abs!(p1z), abs!(p2z));
             let delta_z = _mm_mul_ps(_mm_set1_ps(gamma(3)), max_zt);
-            let max_xt = max3(abs(p0x), abs(p1x), abs(p2x));
-            let max_yt = max3(abs(p0y), abs(p1y), abs(p2y));
+            let max_xt = max3!(abs!(p0x), abs!(p1x), abs!(p2x));
+            let max_yt = max3!(abs!(p0y), abs!(p1y), abs!(p2y));
             let g5 = _mm_set1_ps(gamma(5));
             let delta_x = _mm_mul_ps(g5, _mm_add_ps(max_xt, max_zt));
             let delta_y = _mm_mul_ps(g5, _mm_add_ps(max_yt, max_zt));
@@ -283,7 +312,7 @@ mod x86 {
                     _mm_mul_ps(delta_x, max_yt),
                 ),
             );
-            let max_e = max3(abs(e0), abs(e1), abs(e2));
+            let max_e = max3!(abs!(e0), abs!(e1), abs!(e2));
             let sum = _mm_add_ps(
                 _mm_add_ps(
                     _mm_mul_ps(_mm_mul_ps(_mm_set1_ps(gamma(3)), max_e), max_zt),
@@ -291,7 +320,7 @@ mod x86 {
                 ),
                 _mm_mul_ps(delta_z, max_e),
             );
-            let delta_t = _mm_mul_ps(_mm_mul_ps(_mm_set1_ps(3.0), sum), abs(inv_det));
+            let delta_t = _mm_mul_ps(_mm_mul_ps(_mm_set1_ps(3.0), sum), abs!(inv_det));
             // `t <= delta_t` rejects: keep lanes where it does not hold (NaN keeps, as in Rust).
             ok = _mm_and_ps(ok, _mm_cmp_ps::<_CMP_NLE_UQ>(tt, delta_t));
             _mm_storeu_ps(t.as_mut_ptr(), tt);
