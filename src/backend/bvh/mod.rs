@@ -26,7 +26,7 @@ pub use binary::BinaryBvh;
 use super::{Backend, Hit, Ray};
 use crate::scene::Mesh;
 use glam::Vec3;
-use simd::Kernel;
+use simd::{Kernel, PacketRay};
 use std::mem::MaybeUninit;
 use triangle::{RayPre, TriBlock};
 
@@ -39,6 +39,8 @@ const EMPTY: u32 = u32::MAX;
 /// Box exits are widened by 2γ₃ (Ize 2013): `(plane − o)·inv` has three roundings, so this
 /// never culls a box the ray touches.
 const WIDEN: f32 = 1.0 + 2.0 * triangle::gamma(3);
+/// Rays traced together by the batch queries (the bake hands over 64 that share an origin).
+const PACKET: usize = 64;
 /// Each level pushes at most `WIDTH − 1` entries and the tree is at most `MAX_DEPTH` deep.
 const STACK: usize = (WIDTH - 1) * builder::MAX_DEPTH + 1;
 
@@ -234,16 +236,8 @@ unsafe fn trace<K: Kernel, const ANY: bool>(bvh: &Bvh, ray: &Ray, t_max: f32) ->
                     c += 1;
                     m &= m - 1;
                 }
-                // Insertion sort, descending: the farthest is pushed first, the nearest taken.
-                for i in 1..c {
-                    let k = keys[i];
-                    let mut j = i;
-                    while j > 0 && keys[j - 1] < k {
-                        keys[j] = keys[j - 1];
-                        j -= 1;
-                    }
-                    keys[j] = k;
-                }
+                // The farthest is pushed first, the nearest taken.
+                sort_descending(&mut keys[..c]);
                 for &k in &keys[..c - 1] {
                     let i = (k & 7) as usize;
                     stack[sp].write((node.child[i], tn[i]));
@@ -263,16 +257,7 @@ unsafe fn trace<K: Kernel, const ANY: bool>(bvh: &Bvh, ray: &Ray, t_max: f32) ->
                         prim: b.prim[m.trailing_zeros() as usize],
                     });
                 }
-                // The nearest lane; ties to the lowest lane.
-                let mut best = m.trailing_zeros() as usize;
-                let mut mm = m & (m - 1);
-                while mm != 0 {
-                    let i = mm.trailing_zeros() as usize;
-                    if tl[i] < tl[best] {
-                        best = i;
-                    }
-                    mm &= mm - 1;
-                }
+                let best = nearest_lane(m, &tl);
                 t = tl[best];
                 hit = Some(Hit {
                     t,
@@ -304,7 +289,203 @@ fn trace_avx2<const ANY: bool>(bvh: &Bvh, ray: &Ray, t_max: f32) -> Option<Hit> 
     unsafe { trace::<simd::Avx2, ANY>(bvh, ray, t_max) }
 }
 
+/// Packet traversal of up to [`PACKET`] rays sharing one origin: each node is fetched once for
+/// all the rays that reach it, and the per-ray box and triangle tests (the same arithmetic as
+/// single rays) are independent of each other, so their latencies overlap. Children are
+/// visited nearest first by the smallest entry distance over the packet. Writes `t[r]`,
+/// `prim[r]` and returns the mask of rays hit (`ANY`: occluded).
+///
+/// # Safety
+/// The CPU must support `K`'s instruction set.
+#[inline(always)]
+unsafe fn trace_packet<K: Kernel, const ANY: bool>(
+    bvh: &Bvh,
+    rays: &[Ray],
+    t_max: f32,
+    t: &mut [f32; PACKET],
+    prim: &mut [u32; PACKET],
+) -> u64 {
+    let n = rays.len();
+    debug_assert!(n >= 1 && n <= PACKET && rays.iter().all(|r| r.origin == rays[0].origin));
+    if bvh.nodes.is_empty() {
+        return 0;
+    }
+    let org = rays[0].origin;
+    let all = if n == PACKET {
+        u64::MAX
+    } else {
+        (1u64 << n) - 1
+    };
+    let mut pre = [RayPre::new(&rays[0]); PACKET];
+    let mut pr = [PacketRay::default(); PACKET];
+    for (r, ray) in rays.iter().enumerate() {
+        pre[r] = RayPre::new(ray);
+        pr[r] = PacketRay::new(inv_dir(ray.dir));
+        t[r] = t_max;
+    }
+    let mut hit = 0u64;
+    let mut stack = [const { MaybeUninit::<(u32, u64)>::uninit() }; STACK];
+    let mut sp = 0usize;
+    let (mut cur, mut mask) = (0u32, all);
+    let mut tl = [0.0f32; 4];
+    loop {
+        if cur & LEAF == 0 {
+            let node = &bvh.nodes[cur as usize];
+            let mut cm = [0u64; WIDTH];
+            let mut near = [f32::INFINITY; WIDTH];
+            // SAFETY: the caller guarantees K's instruction set (this function's contract).
+            let mut m = unsafe { K::node_packet(node, org, &pr, t, mask, &mut cm, &mut near) };
+            if m != 0 {
+                if m & (m - 1) == 0 {
+                    let i = m.trailing_zeros() as usize;
+                    (cur, mask) = (node.child[i], cm[i]);
+                    continue;
+                }
+                let mut keys = [0u32; WIDTH];
+                let mut c = 0;
+                while m != 0 {
+                    let i = m.trailing_zeros();
+                    keys[c] = (near[i as usize].to_bits() & !7) | i;
+                    c += 1;
+                    m &= m - 1;
+                }
+                sort_descending(&mut keys[..c]);
+                for &k in &keys[..c - 1] {
+                    let i = (k & 7) as usize;
+                    stack[sp].write((node.child[i], cm[i]));
+                    sp += 1;
+                }
+                let i = (keys[c - 1] & 7) as usize;
+                (cur, mask) = (node.child[i], cm[i]);
+                continue;
+            }
+        } else {
+            let b = &bvh.blocks[(cur & !LEAF) as usize];
+            let mut m = mask;
+            while m != 0 {
+                let r = m.trailing_zeros() as usize;
+                m &= m - 1;
+                // SAFETY: as above.
+                let lanes = unsafe { K::block(b, &pre[r], t[r], &mut tl) };
+                if lanes != 0 {
+                    let best = nearest_lane(lanes, &tl);
+                    t[r] = tl[best];
+                    prim[r] = b.prim[best];
+                    hit |= 1 << r;
+                }
+            }
+            if ANY && hit == all {
+                return hit;
+            }
+        }
+        // Pop; occluded rays need no more work.
+        loop {
+            if sp == 0 {
+                return hit;
+            }
+            sp -= 1;
+            // SAFETY: every slot below the stack pointer has been written by a push.
+            let (c, mk) = unsafe { stack[sp].assume_init() };
+            let mk = if ANY { mk & !hit } else { mk };
+            if mk != 0 {
+                (cur, mask) = (c, mk);
+                break;
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn trace_packet_avx2<const ANY: bool>(
+    bvh: &Bvh,
+    rays: &[Ray],
+    t_max: f32,
+    t: &mut [f32; PACKET],
+    prim: &mut [u32; PACKET],
+) -> u64 {
+    // SAFETY: this function is compiled for AVX2 and only called after `Simd::supported`.
+    unsafe { trace_packet::<simd::Avx2, ANY>(bvh, rays, t_max, t, prim) }
+}
+
+/// Insertion sort, descending (at most eight keys).
+#[inline(always)]
+fn sort_descending(keys: &mut [u32]) {
+    for i in 1..keys.len() {
+        let k = keys[i];
+        let mut j = i;
+        while j > 0 && keys[j - 1] < k {
+            keys[j] = keys[j - 1];
+            j -= 1;
+        }
+        keys[j] = k;
+    }
+}
+
+/// The lane of `mask` with the smallest `t`; ties to the lowest lane.
+#[inline(always)]
+fn nearest_lane(mask: u32, t: &[f32; 4]) -> usize {
+    let mut best = mask.trailing_zeros() as usize;
+    let mut m = mask & (mask - 1);
+    while m != 0 {
+        let i = m.trailing_zeros() as usize;
+        if t[i] < t[best] {
+            best = i;
+        }
+        m &= m - 1;
+    }
+    best
+}
+
 impl Bvh {
+    /// Batch queries: packets of rays that share an origin, single rays otherwise.
+    fn batch<const ANY: bool>(
+        &self,
+        rays: &[Ray],
+        t_max: f32,
+        mut emit: impl FnMut(usize, Option<Hit>),
+    ) {
+        let mut t = [0.0f32; PACKET];
+        let mut prim = [0u32; PACKET];
+        let mut start = 0;
+        while start < rays.len() {
+            let o = rays[start].origin;
+            let mut end = start + 1;
+            while end < rays.len() && end - start < PACKET && rays[end].origin == o {
+                end += 1;
+            }
+            let chunk = &rays[start..end];
+            if chunk.len() < 4 {
+                for (i, r) in chunk.iter().enumerate() {
+                    emit(start + i, self.query::<ANY>(r, t_max));
+                }
+            } else {
+                let hit = match self.simd {
+                    #[cfg(target_arch = "x86_64")]
+                    // SAFETY: `self.simd` is Avx2 only if the CPU reported AVX2, which is
+                    // `trace_packet_avx2`'s target-feature precondition.
+                    Simd::Avx2 => unsafe {
+                        trace_packet_avx2::<ANY>(self, chunk, t_max, &mut t, &mut prim)
+                    },
+                    // SAFETY: the scalar kernel has no precondition.
+                    _ => unsafe {
+                        trace_packet::<simd::Scalar, ANY>(self, chunk, t_max, &mut t, &mut prim)
+                    },
+                };
+                for i in 0..chunk.len() {
+                    emit(
+                        start + i,
+                        (hit >> i & 1 != 0).then(|| Hit {
+                            t: t[i],
+                            prim: prim[i],
+                        }),
+                    );
+                }
+            }
+            start = end;
+        }
+    }
+
     #[inline]
     fn query<const ANY: bool>(&self, ray: &Ray, t_max: f32) -> Option<Hit> {
         match self.simd {
@@ -329,6 +510,16 @@ impl Backend for Bvh {
 
     fn occluded(&self, ray: &Ray, t_max: f32) -> bool {
         self.query::<true>(ray, t_max).is_some()
+    }
+
+    fn closest_batch(&self, rays: &[Ray], t_max: f32, out: &mut [Option<Hit>]) {
+        debug_assert_eq!(rays.len(), out.len());
+        self.batch::<false>(rays, t_max, |i, h| out[i] = h);
+    }
+
+    fn occluded_batch(&self, rays: &[Ray], t_max: f32, out: &mut [bool]) {
+        debug_assert_eq!(rays.len(), out.len());
+        self.batch::<true>(rays, t_max, |i, h| out[i] = h.is_some());
     }
 
     fn describe(&self) -> String {

@@ -9,7 +9,7 @@
 //! in the scalar's order, so every lane is bit-identical to [`Tri::intersect`](super::triangle::Tri).
 
 use super::triangle::{RayPre, TriBlock};
-use super::{Node8, WIDEN};
+use super::{Node8, PACKET, WIDEN};
 use glam::Vec3;
 
 /// One instruction set's node and leaf tests.
@@ -34,6 +34,39 @@ pub(super) trait Kernel {
     /// # Safety
     /// See the trait.
     unsafe fn block(b: &TriBlock, r: &RayPre, t_max: f32, t: &mut [f32; 4]) -> u32;
+    /// The rays of `active` (all sharing `org`) against the eight children of `n`, each ray
+    /// with its own `t[r]`: sets bit `r` of `rays[c]` for every child `c` ray `r` enters, and
+    /// `near[c]` to the smallest entry distance into child `c` over those rays. Returns the
+    /// mask of children entered by any ray. Per ray, the same arithmetic as [`Kernel::node`].
+    ///
+    /// # Safety
+    /// See the trait.
+    unsafe fn node_packet(
+        n: &Node8,
+        org: Vec3,
+        pr: &[PacketRay; PACKET],
+        t: &[f32; PACKET],
+        active: u64,
+        rays: &mut [u64; 8],
+        near: &mut [f32; 8],
+    ) -> u32;
+}
+
+/// Per-ray constants of the packet box test (the origin is shared).
+#[derive(Clone, Copy, Debug, Default)]
+pub(super) struct PacketRay {
+    pub(super) inv: [f32; 3],
+    pub(super) near: [usize; 3],
+}
+
+impl PacketRay {
+    #[inline(always)]
+    pub(super) fn new(inv: Vec3) -> PacketRay {
+        PacketRay {
+            inv: inv.to_array(),
+            near: near_planes(inv),
+        }
+    }
 }
 
 /// Per axis, the index in `Node8::b` of the plane a ray with these inverse directions enters
@@ -94,6 +127,40 @@ impl Kernel for Scalar {
     #[inline(always)]
     unsafe fn block(b: &TriBlock, r: &RayPre, t_max: f32, t: &mut [f32; 4]) -> u32 {
         b.intersect_scalar(r, t_max, t)
+    }
+
+    #[inline(always)]
+    unsafe fn node_packet(
+        n: &Node8,
+        org: Vec3,
+        pr: &[PacketRay; PACKET],
+        t: &[f32; PACKET],
+        active: u64,
+        rays: &mut [u64; 8],
+        near: &mut [f32; 8],
+    ) -> u32 {
+        let mut any = 0;
+        let mut m = active;
+        let mut tn = [0.0; 8];
+        while m != 0 {
+            let r = m.trailing_zeros() as usize;
+            m &= m - 1;
+            let rb = ScalarRayBox {
+                org: org.to_array(),
+                inv: pr[r].inv,
+                near: pr[r].near,
+            };
+            // SAFETY: the scalar kernel has no precondition.
+            let mut hit = unsafe { Scalar::node(n, &rb, t[r], &mut tn) };
+            any |= hit;
+            while hit != 0 {
+                let c = hit.trailing_zeros() as usize;
+                hit &= hit - 1;
+                rays[c] |= 1 << r;
+                near[c] = near[c].min(tn[c]);
+            }
+        }
+        any
     }
 }
 
@@ -178,6 +245,83 @@ mod x86 {
         unsafe fn block(b: &TriBlock, r: &RayPre, t_max: f32, t: &mut [f32; 4]) -> u32 {
             // SAFETY: the caller guarantees AVX2, which implies SSE4.1 (trait contract).
             unsafe { block_sse(b, r, t_max, t) }
+        }
+
+        #[inline(always)]
+        unsafe fn node_packet(
+            n: &Node8,
+            org: Vec3,
+            pr: &[PacketRay; PACKET],
+            t: &[f32; PACKET],
+            active: u64,
+            rays: &mut [u64; 8],
+            near: &mut [f32; 8],
+        ) -> u32 {
+            // SAFETY: the caller guarantees AVX2 (trait contract). The node's planes are
+            // 32-byte aligned (aligned loads in bounds); `rays` (8 u64) and `near` (8 f32) are
+            // read and written whole with unaligned loads and stores.
+            unsafe {
+                // `plane − o` is shared by all the rays: only the products are per ray.
+                let o = [
+                    _mm256_set1_ps(org.x),
+                    _mm256_set1_ps(org.y),
+                    _mm256_set1_ps(org.z),
+                ];
+                macro_rules! rel {
+                    ($i:expr) => {
+                        _mm256_sub_ps(_mm256_load_ps(n.b[$i].as_ptr()), o[$i / 2])
+                    };
+                }
+                let d: [__m256; 6] = [rel!(0), rel!(1), rel!(2), rel!(3), rel!(4), rel!(5)];
+                let zero = _mm256_setzero_ps();
+                let widen = _mm256_set1_ps(WIDEN);
+                let inf = _mm256_set1_ps(f32::INFINITY);
+                let mut nmin = _mm256_loadu_ps(near.as_ptr());
+                let mut lo = _mm256_loadu_si256(rays.as_ptr().cast());
+                let mut hi = _mm256_loadu_si256(rays.as_ptr().add(4).cast());
+                let mut any = 0u32;
+                let mut m = active;
+                while m != 0 {
+                    let r = m.trailing_zeros() as usize;
+                    m &= m - 1;
+                    let p = &pr[r];
+                    let ix = _mm256_set1_ps(p.inv[0]);
+                    let iy = _mm256_set1_ps(p.inv[1]);
+                    let iz = _mm256_set1_ps(p.inv[2]);
+                    let nx = _mm256_mul_ps(d[p.near[0]], ix);
+                    let fx = _mm256_mul_ps(d[p.near[0] ^ 1], ix);
+                    let ny = _mm256_mul_ps(d[p.near[1]], iy);
+                    let fy = _mm256_mul_ps(d[p.near[1] ^ 1], iy);
+                    let nz = _mm256_mul_ps(d[p.near[2]], iz);
+                    let fz = _mm256_mul_ps(d[p.near[2] ^ 1], iz);
+                    let tn = _mm256_max_ps(_mm256_max_ps(nx, ny), _mm256_max_ps(nz, zero));
+                    let tf = _mm256_min_ps(
+                        _mm256_min_ps(fx, fy),
+                        _mm256_min_ps(fz, _mm256_set1_ps(t[r])),
+                    );
+                    let hit = _mm256_cmp_ps::<_CMP_LE_OQ>(tn, _mm256_mul_ps(tf, widen));
+                    any |= _mm256_movemask_ps(hit) as u32;
+                    nmin = _mm256_min_ps(nmin, _mm256_blendv_ps(inf, tn, hit));
+                    // Transpose: bit r into the 64-bit ray mask of every child hit.
+                    let bit = _mm256_set1_epi64x(1i64 << r);
+                    let h = _mm256_castps_si256(hit);
+                    lo = _mm256_or_si256(
+                        lo,
+                        _mm256_and_si256(bit, _mm256_cvtepi32_epi64(_mm256_castsi256_si128(h))),
+                    );
+                    hi = _mm256_or_si256(
+                        hi,
+                        _mm256_and_si256(
+                            bit,
+                            _mm256_cvtepi32_epi64(_mm256_extracti128_si256::<1>(h)),
+                        ),
+                    );
+                }
+                _mm256_storeu_ps(near.as_mut_ptr(), nmin);
+                _mm256_storeu_si256(rays.as_mut_ptr().cast(), lo);
+                _mm256_storeu_si256(rays.as_mut_ptr().add(4).cast(), hi);
+                any
+            }
         }
     }
 

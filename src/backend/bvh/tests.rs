@@ -326,24 +326,46 @@ fn huge_and_tiny_coordinates() {
 
 #[test]
 fn batches_agree_with_single_rays() {
-    let mesh = soup(2000, 1.0, DVec3::ZERO, 31);
-    let b = Bvh::build(&mesh);
+    // Obscurance-like rays: origins on the surface, hemisphere directions, short t_max, in
+    // packets of one origin, runs of a few rays, and batches mixing origins.
+    let mesh = soup(3000, 1.0, DVec3::ZERO, 31);
+    let bin = BinaryBvh::build(&mesh);
     let mut r = Rng(3);
-    for len in [1, 7, 64] {
-        let origin = r.v() * 8.0;
-        let rays: Vec<Ray> = (0..len)
-            .map(|_| Ray {
-                origin,
-                dir: r.dir(),
-            })
-            .collect();
-        let mut hits = vec![None; len];
-        let mut occ = vec![false; len];
-        b.closest_batch(&rays, 2.0, &mut hits);
-        b.occluded_batch(&rays, 2.0, &mut occ);
-        for (i, ray) in rays.iter().enumerate() {
-            check_same("batch", hits[i], b.closest(ray, 2.0));
-            assert_eq!(occ[i], b.occluded(ray, 2.0));
+    for b in variants(&mesh) {
+        for k in 0..60 {
+            let [a, bb, c] = mesh.triangle(k * 37 % mesh.triangle_count());
+            let nrm = (bb - a).cross(c - a).normalize();
+            let origin = crate::backend::offset_origin((a + bb + c) / 3.0, nrm, mesh.radius());
+            let len = [64, 1, 3, 4, 17, 100][k % 6];
+            let mut rays: Vec<Ray> = (0..len)
+                .map(|_| {
+                    let d = r.dir();
+                    Ray {
+                        origin,
+                        dir: if d.dot(nrm) < 0.0 { -d } else { d },
+                    }
+                })
+                .collect();
+            if k % 5 == 0 {
+                rays[len / 2].origin += Vec3::splat(0.01); // a batch mixing origins
+            }
+            let t_max = [0.5, 2.0, f32::INFINITY][k % 3];
+            let mut hits = vec![None; len];
+            let mut occ = vec![false; len];
+            b.closest_batch(&rays, t_max, &mut hits);
+            b.occluded_batch(&rays, t_max, &mut occ);
+            for (i, ray) in rays.iter().enumerate() {
+                let what = format!("{:?}/{:?} batch {k} ray {i}", b.preset, b.simd);
+                let want = bin.closest(ray, t_max);
+                check_same(&what, hits[i], want);
+                check_same(&what, hits[i], b.closest(ray, t_max));
+                assert_eq!(occ[i], want.is_some(), "{what}");
+                if let Some(h) = hits[i] {
+                    let th = Tri::new(mesh.triangle(h.prim as usize))
+                        .intersect(&RayPre::new(ray), f32::INFINITY);
+                    assert_eq!(th, Some(h.t), "{what}");
+                }
+            }
         }
     }
 }

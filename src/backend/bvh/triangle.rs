@@ -13,6 +13,7 @@ pub(super) const fn gamma(n: i32) -> f32 {
 }
 
 /// Per-ray constants of the shear transform.
+#[derive(Clone, Copy)]
 pub(super) struct RayPre {
     pub(super) org: Vec3,
     pub(super) kx: usize,
