@@ -3,7 +3,11 @@
 //! binary BVH against the 8-wide one in the same run, on one thread. See benches/README.md.
 //!
 //! cargo bench --bench bvh -- --warm-up-time 1 --measurement-time 3
+//!
+//! Times are CPU time of the process (on Linux), not wall time: the machine is shared, and
+//! time spent descheduled would otherwise land in whichever variant was running.
 
+use criterion::measurement::{Measurement, ValueFormatter, WallTime};
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use glam::{DVec3, Vec3};
 use obscurance::backend::bvh::{BinaryBvh, BuildPreset, Bvh, Simd};
@@ -13,6 +17,60 @@ use obscurance::sampling::{Frame, Sampler, hash3};
 use obscurance::scene::Mesh;
 use std::hint::black_box;
 use std::path::Path;
+use std::time::Duration;
+
+/// CPU time consumed by this process (all threads), where the OS offers it; else wall time.
+struct CpuTime(WallTime);
+
+#[cfg(target_os = "linux")]
+fn process_cpu_time() -> Duration {
+    #[repr(C)]
+    struct Timespec {
+        tv_sec: i64,
+        tv_nsec: i64,
+    }
+    unsafe extern "C" {
+        fn clock_gettime(clock: i32, ts: *mut Timespec) -> i32;
+    }
+    const CLOCK_PROCESS_CPUTIME_ID: i32 = 2;
+    let mut ts = Timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes one timespec (two longs on 64-bit Linux) to a valid pointer.
+    let rc = unsafe { clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
+    assert_eq!(rc, 0, "clock_gettime(CLOCK_PROCESS_CPUTIME_ID) failed");
+    Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
+}
+
+impl Measurement for CpuTime {
+    type Intermediate = (Duration, std::time::Instant);
+    type Value = Duration;
+    fn start(&self) -> Self::Intermediate {
+        #[cfg(target_os = "linux")]
+        return (process_cpu_time(), std::time::Instant::now());
+        #[cfg(not(target_os = "linux"))]
+        return (Duration::ZERO, std::time::Instant::now());
+    }
+    fn end(&self, i: Self::Intermediate) -> Duration {
+        #[cfg(target_os = "linux")]
+        return process_cpu_time().saturating_sub(i.0);
+        #[cfg(not(target_os = "linux"))]
+        return i.1.elapsed();
+    }
+    fn add(&self, a: &Duration, b: &Duration) -> Duration {
+        *a + *b
+    }
+    fn zero(&self) -> Duration {
+        Duration::ZERO
+    }
+    fn to_f64(&self, v: &Duration) -> f64 {
+        v.as_nanos() as f64
+    }
+    fn formatter(&self) -> &dyn ValueFormatter {
+        self.0.formatter()
+    }
+}
 
 const RAYS_PER_ORIGIN: usize = 64;
 const ORIGINS: usize = 2048;
@@ -147,7 +205,7 @@ fn agreement(name: &str, what: &str, bin: &BinaryBvh, b: &dyn Backend, rays: &[R
     );
 }
 
-fn bench(c: &mut Criterion) {
+fn bench(c: &mut Criterion<CpuTime>) {
     // One thread for everything, the build included.
     let _ = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
@@ -190,6 +248,8 @@ fn bench(c: &mut Criterion) {
         }
         let mut scalar = Bvh::build(&mesh);
         let scalar_simd = scalar.set_simd(Simd::Scalar);
+        let mut avx2 = Bvh::build(&mesh);
+        let avx2_simd = avx2.set_simd(Simd::Avx2);
 
         let mut g = c.benchmark_group(format!("trace/{name}"));
         g.throughput(Throughput::Elements(rays.len() as u64));
@@ -208,6 +268,16 @@ fn bench(c: &mut Criterion) {
         g.bench_function("closest/wide-Balanced-batch", |b| {
             b.iter(|| closest_all(def, &rays, t_max, true))
         });
+        g.bench_function(format!("closest/wide-Balanced-batch-{avx2_simd:?}"), |b| {
+            b.iter(|| closest_all(&avx2, &rays, t_max, true))
+        });
+        g.bench_function(format!("closest/wide-Balanced-{avx2_simd:?}"), |b| {
+            b.iter(|| closest_all(&avx2, &rays, t_max, false))
+        });
+        g.bench_function(
+            format!("closest/wide-Balanced-batch-{scalar_simd:?}"),
+            |b| b.iter(|| closest_all(&scalar, &rays, t_max, true)),
+        );
         g.bench_function("occluded/binary", |b| {
             b.iter(|| occluded_all(&bin, &rays, t_max, false))
         });
@@ -222,6 +292,9 @@ fn bench(c: &mut Criterion) {
         g.bench_function("occluded/wide-Balanced-batch", |b| {
             b.iter(|| occluded_all(def, &rays, t_max, true))
         });
+        g.bench_function(format!("occluded/wide-Balanced-batch-{avx2_simd:?}"), |b| {
+            b.iter(|| occluded_all(&avx2, &rays, t_max, true))
+        });
         g.finish();
         let hit = occluded_all(def, &rays, t_max, false);
         eprintln!(
@@ -231,5 +304,9 @@ fn bench(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, bench);
+criterion_group! {
+    name = benches;
+    config = Criterion::default().with_measurement(CpuTime(WallTime));
+    targets = bench
+}
 criterion_main!(benches);

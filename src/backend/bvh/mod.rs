@@ -108,13 +108,18 @@ pub enum Simd {
     Scalar,
     /// AVX2 (x86-64).
     Avx2,
+    /// The AVX2 kernels compiled with AVX-512 (F, VL, BW, DQ) enabled: the compiler may use
+    /// masked compares, ternary logic and 32 vector registers.
+    Avx512,
 }
 
 impl Simd {
     /// The best kernels this CPU supports.
     pub fn detect() -> Simd {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
+        if Simd::Avx512.supported() {
+            return Simd::Avx512;
+        }
+        if Simd::Avx2.supported() {
             return Simd::Avx2;
         }
         Simd::Scalar
@@ -125,8 +130,16 @@ impl Simd {
             Simd::Scalar => true,
             #[cfg(target_arch = "x86_64")]
             Simd::Avx2 => std::arch::is_x86_feature_detected!("avx2"),
+            #[cfg(target_arch = "x86_64")]
+            Simd::Avx512 => {
+                std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("avx512f")
+                    && std::arch::is_x86_feature_detected!("avx512vl")
+                    && std::arch::is_x86_feature_detected!("avx512bw")
+                    && std::arch::is_x86_feature_detected!("avx512dq")
+            }
             #[cfg(not(target_arch = "x86_64"))]
-            Simd::Avx2 => false,
+            Simd::Avx2 | Simd::Avx512 => false,
         }
     }
 }
@@ -396,6 +409,28 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
 }
 
 #[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,avx512f,avx512vl,avx512bw,avx512dq")]
+fn trace_avx512<const ANY: bool>(bvh: &Bvh, ray: &Ray, t_max: f32) -> Option<Hit> {
+    // SAFETY: this function is compiled for AVX-512 (which includes AVX2) and only called
+    // after `Simd::supported`.
+    unsafe { trace::<simd::Avx2, ANY>(bvh, ray, t_max) }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,avx512f,avx512vl,avx512bw,avx512dq")]
+fn trace_packet_avx512<const ANY: bool>(
+    bvh: &Bvh,
+    rays: &[Ray],
+    t_max: f32,
+    t: &mut [f32; PACKET],
+    prim: &mut [u32; PACKET],
+) -> u64 {
+    // SAFETY: this function is compiled for AVX-512 (which includes AVX2) and only called
+    // after `Simd::supported`.
+    unsafe { trace_packet::<simd::Avx2, ANY>(bvh, rays, t_max, t, prim) }
+}
+
+#[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn trace_packet_avx2<const ANY: bool>(
     bvh: &Bvh,
@@ -467,6 +502,12 @@ impl Bvh {
                     Simd::Avx2 => unsafe {
                         trace_packet_avx2::<ANY>(self, chunk, t_max, &mut t, &mut prim)
                     },
+                    #[cfg(target_arch = "x86_64")]
+                    // SAFETY: `self.simd` is Avx512 only if the CPU reported the AVX-512 subsets
+                    // `trace_packet_avx512` is compiled for.
+                    Simd::Avx512 => unsafe {
+                        trace_packet_avx512::<ANY>(self, chunk, t_max, &mut t, &mut prim)
+                    },
                     // SAFETY: the scalar kernel has no precondition.
                     _ => unsafe {
                         trace_packet::<simd::Scalar, ANY>(self, chunk, t_max, &mut t, &mut prim)
@@ -493,6 +534,10 @@ impl Bvh {
             // SAFETY: `self.simd` is Avx2 only if the CPU reported AVX2 (`Simd::detect`,
             // `set_simd`), which is `trace_avx2`'s target-feature precondition.
             Simd::Avx2 => unsafe { trace_avx2::<ANY>(self, ray, t_max) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `self.simd` is Avx512 only if the CPU reported the AVX-512 subsets
+            // `trace_avx512` is compiled for.
+            Simd::Avx512 => unsafe { trace_avx512::<ANY>(self, ray, t_max) },
             // SAFETY: the scalar kernel has no precondition.
             _ => unsafe { trace::<simd::Scalar, ANY>(self, ray, t_max) },
         }

@@ -149,10 +149,9 @@ fn matches_brute_force_and_binary_on_random_soups() {
 
 #[test]
 fn simd_block_test_is_bit_identical_to_scalar() {
-    let Some(kernel_ok) = kernels().iter().find(|&&k| k != Simd::Scalar).copied() else {
+    if !Simd::Avx2.supported() {
         return; // no SIMD kernel on this CPU: the scalar one is the reference itself
-    };
-    assert_eq!(kernel_ok, Simd::Avx2);
+    }
     let mut r = Rng(11);
     let mut hits = 0;
     for k in 0..20000 {
