@@ -29,6 +29,9 @@ pub(super) struct Settings {
     pub sweep_max: usize,
     /// Cost of one more level relative to one leaf block test, in the SAH.
     pub trav_cost: f32,
+    /// Extra references allowed by pre-splitting large triangles, as a fraction of the
+    /// triangle count (0: no splitting).
+    pub split_budget: f32,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -99,11 +102,12 @@ fn blocks(n: usize) -> f32 {
     n.div_ceil(LEAF_SIZE) as f32
 }
 
-/// Build the wide nodes and the leaf blocks over `mesh`.
-pub(super) fn build(mesh: &Mesh, s: Settings) -> (Vec<Node8>, Vec<TriBlock>) {
+/// Build the wide nodes and the leaf blocks over `mesh`; also returns the number of triangle
+/// references the tree was built over (> triangles where some were split).
+pub(super) fn build(mesh: &Mesh, s: Settings) -> (Vec<Node8>, Vec<TriBlock>, usize) {
     use rayon::prelude::*;
     let n = mesh.triangle_count();
-    let boxes: Vec<Aabb> = (0..n)
+    let tri_boxes: Vec<Aabb> = (0..n)
         .into_par_iter()
         .map(|t| {
             let mut bb = Aabb::EMPTY;
@@ -113,6 +117,12 @@ pub(super) fn build(mesh: &Mesh, s: Settings) -> (Vec<Node8>, Vec<TriBlock>) {
             bb
         })
         .collect();
+    let (boxes, ref_tri) = if s.split_budget > 0.0 {
+        presplit(mesh, &tri_boxes, s.split_budget)
+    } else {
+        (tri_boxes, (0..n as u32).collect())
+    };
+    let n = boxes.len();
     let cent: Vec<Vec3> = boxes.par_iter().map(|b| (b.min + b.max) * 0.5).collect();
     let mut prims: Vec<u32> = (0..n as u32).collect();
     let mut bnodes = vec![BNode::default(); (2 * n).saturating_sub(1).max(1)];
@@ -125,7 +135,12 @@ pub(super) fn build(mesh: &Mesh, s: Settings) -> (Vec<Node8>, Vec<TriBlock>) {
         build_rec(&ctx, &mut prims, 0, &mut bnodes, 0);
     }
     drop((boxes, cent));
-    collapse(mesh, &bnodes, &prims)
+    // From here on, primitives are triangles.
+    for p in &mut prims {
+        *p = ref_tri[*p as usize];
+    }
+    let (nodes, blocks) = collapse(mesh, &bnodes, &prims);
+    (nodes, blocks, n)
 }
 
 fn build_rec(ctx: &Ctx, prims: &mut [u32], first: u32, nodes: &mut [BNode], depth: u32) {
@@ -291,6 +306,145 @@ fn median_split(ctx: &Ctx, prims: &mut [u32], cb: &Aabb) -> usize {
             .then(a.cmp(&b))
     });
     mid
+}
+
+/// Pre-splitting (Karras & Aila 2013, with midpoint planes): triangles whose boxes are large
+/// get several references, each bounding only the part of the triangle inside a sub-box, so
+/// long or slanted triangles stop inflating the nodes around them. Each triangle gets
+/// ⌊s · box area⌋ extra pieces (at most 15), with s the largest scale that keeps the total
+/// within `budget · n`. The pieces are
+/// clipped in f64 and rounded outward, and the halves of a split share the split plane
+/// exactly, so every point of the triangle stays inside some piece's box.
+fn presplit(mesh: &Mesh, tri_boxes: &[Aabb], budget: f32) -> (Vec<Aabb>, Vec<u32>) {
+    const MAX_EXTRA: usize = 15;
+    let n = tri_boxes.len();
+    let total: f64 = tri_boxes.iter().map(|b| f64::from(b.area())).sum();
+    let mut boxes = Vec::with_capacity(n + (n as f64 * f64::from(budget)) as usize);
+    let mut ids = Vec::with_capacity(boxes.capacity());
+    // The largest area scale whose pieces fit the budget (bisection: the count is monotone).
+    let want = f64::from(budget) * n as f64;
+    let pieces = |scale: f64| -> f64 {
+        tri_boxes
+            .iter()
+            .map(|b| (f64::from(b.area()) * scale).floor().min(MAX_EXTRA as f64))
+            .sum()
+    };
+    let (mut lo, mut hi) = (0.0, 2.0 * want / total.max(f64::MIN_POSITIVE));
+    while pieces(hi) <= want && hi < f64::MAX / 4.0 && pieces(hi) < (MAX_EXTRA * n) as f64 {
+        hi *= 2.0;
+    }
+    for _ in 0..30 {
+        let mid = 0.5 * (lo + hi);
+        if pieces(mid) <= want {
+            lo = mid
+        } else {
+            hi = mid
+        }
+    }
+    let scale = lo;
+    for (t, bb) in tri_boxes.iter().enumerate() {
+        let extra = ((f64::from(bb.area()) * scale) as usize).min(MAX_EXTRA);
+        if extra == 0 {
+            boxes.push(*bb);
+            ids.push(t as u32);
+            continue;
+        }
+        let poly: Vec<glam::DVec3> = mesh.triangle(t).iter().map(|v| v.as_dvec3()).collect();
+        split_piece(&poly, *bb, extra, &mut |b| {
+            boxes.push(b);
+            ids.push(t as u32);
+        });
+    }
+    (boxes, ids)
+}
+
+/// Split `bb` (which bounds `poly`) at the middle of its longest axis, `extra` times in all.
+fn split_piece(poly: &[glam::DVec3], bb: Aabb, extra: usize, out: &mut impl FnMut(Aabb)) {
+    let ext = bb.max - bb.min;
+    let axis = if ext.x >= ext.y && ext.x >= ext.z {
+        0
+    } else if ext.y >= ext.z {
+        1
+    } else {
+        2
+    };
+    let mid = 0.5 * (bb.min[axis] + bb.max[axis]);
+    if extra == 0 || !(mid > bb.min[axis] && mid < bb.max[axis]) {
+        return out(bb);
+    }
+    let left = clip(poly, axis, f64::from(mid), true);
+    let right = clip(poly, axis, f64::from(mid), false);
+    let piece = |p: &[glam::DVec3], lo: f32, hi: f32| -> Option<Aabb> {
+        if p.is_empty() {
+            return None;
+        }
+        let (mut a, mut b) = (
+            glam::DVec3::splat(f64::INFINITY),
+            glam::DVec3::splat(f64::NEG_INFINITY),
+        );
+        for v in p {
+            a = a.min(*v);
+            b = b.max(*v);
+        }
+        // Round outward to f32, and keep within the parent box and this side's slab.
+        let mut min = Vec3::new(down(a.x), down(a.y), down(a.z)).max(bb.min);
+        let mut max = Vec3::new(up(b.x), up(b.y), up(b.z)).min(bb.max);
+        min[axis] = min[axis].max(lo);
+        max[axis] = max[axis].min(hi);
+        (min.cmple(max).all()).then_some(Aabb { min, max })
+    };
+    let (lb, rb) = (
+        piece(&left, bb.min[axis], mid),
+        piece(&right, mid, bb.max[axis]),
+    );
+    match (lb, rb) {
+        (Some(l), Some(r)) => {
+            let (al, ar) = (f64::from(l.area()), f64::from(r.area()));
+            let kl =
+                (((extra - 1) as f64) * al / (al + ar).max(f64::MIN_POSITIVE)).round() as usize;
+            let kl = kl.min(extra - 1);
+            split_piece(&left, l, kl, out);
+            split_piece(&right, r, extra - 1 - kl, out);
+        }
+        (Some(l), None) => split_piece(&left, l, extra - 1, out),
+        (None, Some(r)) => split_piece(&right, r, extra - 1, out),
+        (None, None) => out(bb),
+    }
+}
+
+/// The part of a convex polygon with `v[axis] ≤ at` (`keep_below`) or `≥ at` (Sutherland–Hodgman).
+fn clip(poly: &[glam::DVec3], axis: usize, at: f64, keep_below: bool) -> Vec<glam::DVec3> {
+    let inside = |v: &glam::DVec3| {
+        if keep_below {
+            v[axis] <= at
+        } else {
+            v[axis] >= at
+        }
+    };
+    let mut out = Vec::with_capacity(poly.len() + 1);
+    for i in 0..poly.len() {
+        let (a, b) = (poly[i], poly[(i + 1) % poly.len()]);
+        if inside(&a) {
+            out.push(a);
+        }
+        if inside(&a) != inside(&b) {
+            let s = (at - a[axis]) / (b[axis] - a[axis]);
+            let mut p = a + (b - a) * s;
+            p[axis] = at;
+            out.push(p);
+        }
+    }
+    out
+}
+
+/// The largest f32 ≤ x, and the smallest f32 ≥ x.
+fn down(x: f64) -> f32 {
+    let f = x as f32;
+    if f64::from(f) > x { f.next_down() } else { f }
+}
+fn up(x: f64) -> f32 {
+    let f = x as f32;
+    if f64::from(f) < x { f.next_up() } else { f }
 }
 
 /// Collapse the binary tree into 8-wide nodes, depth first, leaves into blocks in the same

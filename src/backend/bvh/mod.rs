@@ -86,16 +86,19 @@ impl BuildPreset {
                 bins: 8,
                 sweep_max: 0,
                 trav_cost: 1.0,
+                split_budget: 0.0,
             },
             BuildPreset::Balanced => builder::Settings {
                 bins: 32,
                 sweep_max: 0,
                 trav_cost: 1.0,
+                split_budget: 0.0,
             },
             BuildPreset::Quality => builder::Settings {
                 bins: 32,
                 sweep_max: 1024,
                 trav_cost: 1.0,
+                split_budget: 0.3,
             },
         }
     }
@@ -149,6 +152,8 @@ pub struct Bvh {
     nodes: Vec<Node8>,
     blocks: Vec<TriBlock>,
     triangles: usize,
+    /// Leaf references (more than `triangles` where the build split triangles).
+    refs: usize,
     preset: BuildPreset,
     simd: Simd,
 }
@@ -161,11 +166,12 @@ impl Bvh {
 
     /// Build over `mesh` with the given preset.
     pub fn build_with(mesh: &Mesh, preset: BuildPreset) -> Bvh {
-        let (nodes, blocks) = builder::build(mesh, preset.settings());
+        let (nodes, blocks, refs) = builder::build(mesh, preset.settings());
         Bvh {
             nodes,
             blocks,
             triangles: mesh.triangle_count(),
+            refs,
             preset,
             simd: Simd::detect(),
         }
@@ -569,11 +575,12 @@ impl Backend for Bvh {
 
     fn describe(&self) -> String {
         format!(
-            "bvh (8-wide, {:?} build, {:?} kernels, {} nodes, {} leaf blocks, {:.1} bytes/triangle)",
+            "bvh (8-wide, {:?} build, {:?} kernels, {} nodes, {} leaf blocks, {:.2} references/triangle, {:.1} bytes/triangle)",
             self.preset,
             self.simd,
             self.nodes.len(),
             self.blocks.len(),
+            self.refs as f64 / self.triangles.max(1) as f64,
             self.bytes() as f64 / self.triangles.max(1) as f64
         )
     }

@@ -81,10 +81,15 @@ fn soup(n: u32, scale: f64, offset: DVec3, seed: u64) -> Mesh {
 
 /// A `n × n` grid of unit quads in z = 0 (two triangles each), with shared vertices.
 fn grid(n: u32) -> Mesh {
+    warped_grid(n, |i, j| DVec3::new(f64::from(i), f64::from(j), 0.0))
+}
+
+/// The grid's topology with vertex (i, j) at `at(i, j)`.
+fn warped_grid(n: u32, at: impl Fn(u32, u32) -> DVec3) -> Mesh {
     let mut pos = Vec::new();
     for j in 0..=n {
         for i in 0..=n {
-            pos.push(DVec3::new(f64::from(i), f64::from(j), 0.0));
+            pos.push(at(i, j));
         }
     }
     let mut tris = Vec::new();
@@ -275,6 +280,64 @@ fn rays_through_shared_edges_and_vertices_never_miss() {
 }
 
 #[test]
+fn split_triangles_stay_watertight() {
+    // Cells growing quadratically and a tilted surface: the large triangles get pre-split
+    // (Quality), and rays at every shared vertex and edge midpoint must still hit.
+    let n = 24;
+    let mesh = warped_grid(n, |i, j| {
+        let (x, y) = (
+            f64::from(i * i * i) / 50.0,
+            f64::from(j) * 0.7 + f64::from(j * j) / 9.0,
+        );
+        DVec3::new(x, y, 0.3 * x - 0.2 * y)
+    });
+    let q = Bvh::build_with(&mesh, BuildPreset::Quality);
+    assert!(
+        q.refs > mesh.triangle_count(),
+        "nothing was split: {} references",
+        q.refs
+    );
+    let wide = variants(&mesh);
+    let mut r = Rng(9);
+    let mut count = 0;
+    let v = |i: u32, j: u32| mesh.vertex(j * (n + 1) + i);
+    let nrm = {
+        let [a, b, c] = mesh.triangle(0);
+        (b - a).cross(c - a).normalize()
+    };
+    // Interior vertices, and midpoints of interior edges (horizontal, vertical, diagonal).
+    for j in 1..n {
+        for i in 1..n {
+            for target in [
+                v(i, j),
+                (v(i, j) + v(i + 1, j)) * 0.5,
+                (v(i, j) + v(i, j + 1)) * 0.5,
+                (v(i, j) + v(i + 1, j + 1)) * 0.5,
+            ] {
+                for _ in 0..3 {
+                    let d = (r.dir() + nrm * 2.0).normalize();
+                    let ray = Ray {
+                        origin: target + d * 5.0,
+                        dir: -d,
+                    };
+                    for w in &wide {
+                        assert!(
+                            w.closest(&ray, f32::INFINITY).is_some(),
+                            "{:?}/{:?} missed {target}",
+                            w.preset,
+                            w.simd
+                        );
+                        assert!(w.occluded(&ray, f32::INFINITY));
+                    }
+                    count += 1;
+                }
+            }
+        }
+    }
+    assert!(count > 4000);
+}
+
+#[test]
 fn t_max_exactly_at_a_hit_is_excluded() {
     let mesh = grid(4);
     let wide = variants(&mesh);
@@ -384,7 +447,9 @@ fn every_triangle_is_in_exactly_one_leaf_and_boxes_nest() {
             Mesh::from_triangles(mesh_pos.clone(), tris.clone()).unwrap(),
         ] {
             let b = Bvh::build_with(&mesh, p);
+            let split = p.settings().split_budget > 0.0;
             let mut seen = vec![0u32; mesh.triangle_count()];
+            #[allow(clippy::too_many_arguments)]
             fn walk(
                 b: &Bvh,
                 mesh: &Mesh,
@@ -393,6 +458,7 @@ fn every_triangle_is_in_exactly_one_leaf_and_boxes_nest() {
                 hi: Vec3,
                 seen: &mut [u32],
                 depth: usize,
+                split: bool,
             ) {
                 assert!(depth <= builder::MAX_DEPTH);
                 let n = &b.nodes[ni];
@@ -420,15 +486,21 @@ fn every_triangle_is_in_exactly_one_leaf_and_boxes_nest() {
                                     *v
                                 );
                             }
-                            for v in t {
-                                assert!(v.cmpge(clo).all() && v.cmple(chi).all());
+                            // A split triangle's piece may leave out vertices; its box still
+                            // overlaps the leaf's.
+                            let (tlo, thi) = (t[0].min(t[1]).min(t[2]), t[0].max(t[1]).max(t[2]));
+                            assert!(tlo.cmple(chi).all() && thi.cmpge(clo).all());
+                            if !split {
+                                for v in t {
+                                    assert!(v.cmpge(clo).all() && v.cmple(chi).all());
+                                }
                             }
                         }
                         for p in prims {
                             seen[p as usize] += 1;
                         }
                     } else {
-                        walk(b, mesh, c as usize, clo, chi, seen, depth + 1);
+                        walk(b, mesh, c as usize, clo, chi, seen, depth + 1, split);
                     }
                 }
             }
@@ -440,9 +512,11 @@ fn every_triangle_is_in_exactly_one_leaf_and_boxes_nest() {
                 Vec3::splat(f32::INFINITY),
                 &mut seen,
                 0,
+                split,
             );
+            // Exactly once, or at least once where triangles may be split.
             assert!(
-                seen.iter().all(|&s| s == 1),
+                seen.iter().all(|&s| s == 1 || (split && s > 1)),
                 "{p:?}: {:?}",
                 seen.iter().filter(|&&s| s != 1).count()
             );
