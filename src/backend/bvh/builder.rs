@@ -310,30 +310,39 @@ fn median_split(ctx: &Ctx, prims: &mut [u32], cb: &Aabb) -> usize {
 
 /// Pre-splitting (Karras & Aila 2013, with midpoint planes): triangles whose boxes are large
 /// get several references, each bounding only the part of the triangle inside a sub-box, so
-/// long or slanted triangles stop inflating the nodes around them. Each triangle gets
-/// ⌊s · box area⌋ extra pieces (at most 15), with s the largest scale that keeps the total
-/// within `budget · n`. The pieces are
+/// long or slanted triangles stop inflating the nodes around them. Each triangle whose box is
+/// over 4× the mean box area gets ⌊s · box area⌋ extra pieces (at most 15), with s the largest
+/// scale that keeps the total within `budget · n`. The pieces are
 /// clipped in f64 and rounded outward, and the halves of a split share the split plane
 /// exactly, so every point of the triangle stays inside some piece's box.
 fn presplit(mesh: &Mesh, tri_boxes: &[Aabb], budget: f32) -> (Vec<Aabb>, Vec<u32>) {
     const MAX_EXTRA: usize = 15;
+    /// Boxes at least this many times the mean area are split.
+    const LARGE: f64 = 4.0;
     let n = tri_boxes.len();
     let total: f64 = tri_boxes.iter().map(|b| f64::from(b.area())).sum();
     let mut boxes = Vec::with_capacity(n + (n as f64 * f64::from(budget)) as usize);
     let mut ids = Vec::with_capacity(boxes.capacity());
+    // Only boxes far above the mean are worth splitting: a mesh of similar small triangles
+    // gets no splits at all.
+    let threshold = LARGE * total / n.max(1) as f64;
+    let weight = |b: &Aabb| {
+        let a = f64::from(b.area());
+        if a > threshold { a } else { 0.0 }
+    };
     // The largest area scale whose pieces fit the budget (bisection: the count is monotone).
     let want = f64::from(budget) * n as f64;
     let pieces = |scale: f64| -> f64 {
         tri_boxes
             .iter()
-            .map(|b| (f64::from(b.area()) * scale).floor().min(MAX_EXTRA as f64))
+            .map(|b| (weight(b) * scale).floor().min(MAX_EXTRA as f64))
             .sum()
     };
-    let (mut lo, mut hi) = (0.0, 2.0 * want / total.max(f64::MIN_POSITIVE));
-    while pieces(hi) <= want && hi < f64::MAX / 4.0 && pieces(hi) < (MAX_EXTRA * n) as f64 {
+    let (mut lo, mut hi) = (0.0, 1.0 / threshold.max(f64::MIN_POSITIVE));
+    while pieces(hi) <= want && pieces(hi) < (MAX_EXTRA * n) as f64 && hi < 1e300 {
         hi *= 2.0;
     }
-    for _ in 0..30 {
+    for _ in 0..40 {
         let mid = 0.5 * (lo + hi);
         if pieces(mid) <= want {
             lo = mid
@@ -343,7 +352,7 @@ fn presplit(mesh: &Mesh, tri_boxes: &[Aabb], budget: f32) -> (Vec<Aabb>, Vec<u32
     }
     let scale = lo;
     for (t, bb) in tri_boxes.iter().enumerate() {
-        let extra = ((f64::from(bb.area()) * scale) as usize).min(MAX_EXTRA);
+        let extra = ((weight(bb) * scale) as usize).min(MAX_EXTRA);
         if extra == 0 {
             boxes.push(*bb);
             ids.push(t as u32);
