@@ -176,7 +176,11 @@ fn kernels(c: &mut Criterion) {
 /// plotters is built with `ab_glyph` (for `obscurance bench`): criterion's plots need its font
 /// registered, else they are skipped.
 fn config() -> Criterion {
-    if obscurance::bench::plot::font_ready() { Criterion::default() } else { Criterion::default().without_plots() }
+    if obscurance::bench::plot::font_ready() {
+        Criterion::default()
+    } else {
+        Criterion::default().without_plots()
+    }
 }
 
 criterion_group! {

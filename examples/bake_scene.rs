@@ -12,7 +12,10 @@ use std::path::PathBuf;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
-    let scene = PathBuf::from(args.next().unwrap_or_else(|| "scenes/cornell-box.obj".into()));
+    let scene = PathBuf::from(
+        args.next()
+            .unwrap_or_else(|| "scenes/cornell-box.obj".into()),
+    );
     let out = PathBuf::from(args.next().unwrap_or_else(|| "out/example".into()));
 
     // Configure: start from a preset and change what matters.
@@ -28,7 +31,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     // Trace. `Control` carries progress counters and a cancel flag another thread may set.
     let control = Control::default();
-    let traced = bake::trace_patches(tracer.as_ref(), &mesh, &prepared.patches, &opts.params, &control)?;
+    let traced = bake::trace_patches(
+        tracer.as_ref(),
+        &mesh,
+        &prepared.patches,
+        &opts.params,
+        &control,
+    )?;
     let mean = traced.estimates.iter().map(|e| e.w).sum::<f64>() / traced.estimates.len() as f64;
     println!(
         "{}: {} patches, mean w {mean:.3}, {} rays at {:.1} Mrays/s on {}",
@@ -41,7 +50,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     // Write the same files `obscurance bake` writes.
     bake::check_output_dir(&out)?;
-    let report = bake::write_outputs(&mesh, tracer.as_ref(), &prepared, &traced.estimates, &traced.stats, None, &opts, &out)?;
+    let report = bake::write_outputs(
+        &mesh,
+        tracer.as_ref(),
+        &prepared,
+        &traced.estimates,
+        &traced.stats,
+        None,
+        &opts,
+        &out,
+    )?;
     report.write(&out.join("report.json"))?;
     println!("wrote {:?} to {}", report.outputs, out.display());
     Ok(())

@@ -9,7 +9,10 @@ pub enum Error {
     /// The file could not be opened or read. The cause is part of the message, not a
     /// `source`, so `{:#}` chains (anyhow) do not print it twice.
     #[error("{}: {cause}", path.display())]
-    Io { path: PathBuf, cause: std::io::Error },
+    Io {
+        path: PathBuf,
+        cause: std::io::Error,
+    },
     /// The file was read but its content is not acceptable.
     #[error("{}{}: {message}", path.display(), line.map(|l| format!(":{l}")).unwrap_or_default())]
     Parse {

@@ -5,8 +5,8 @@ use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use obscurance::backend::{self, BackendKind};
 use obscurance::bake::{self, BakeParams, Control, DEFAULT_LMAX_FRACTION};
-use obscurance::model::light::Lights;
 use obscurance::model::Rho;
+use obscurance::model::light::Lights;
 use obscurance::patch::read_points_csv;
 use obscurance::sampling::Sampler;
 use obscurance::scene::Mesh;
@@ -15,7 +15,11 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "obscurance", version, about = "Bakes ambient obscurances (Zhukov, Iones, Kronin 1998) on the CPU")]
+#[command(
+    name = "obscurance",
+    version,
+    about = "Bakes ambient obscurances (Zhukov, Iones, Kronin 1998) on the CPU"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -137,8 +141,12 @@ struct ModelArgs {
 impl ModelArgs {
     fn params(&self) -> Result<(BakeParams, BackendKind)> {
         let rho = Rho::parse(&self.rho, self.tau)?;
-        let sampler = Sampler::parse(&self.sampler)
-            .with_context(|| format!("unknown sampler '{}' (expected sobol or random)", self.sampler))?;
+        let sampler = Sampler::parse(&self.sampler).with_context(|| {
+            format!(
+                "unknown sampler '{}' (expected sobol or random)",
+                self.sampler
+            )
+        })?;
         let params = BakeParams {
             lmax: self.lmax,
             rho,
@@ -245,7 +253,11 @@ fn probe(a: ProbeArgs) -> Result<ExitCode> {
         tracer.describe(),
         mesh.triangle_count(),
         mesh.stats.degenerate_dropped,
-        if params.lmax.is_none() { format!(" (default: {DEFAULT_LMAX_FRACTION} x diagonal)") } else { String::new() },
+        if params.lmax.is_none() {
+            format!(" (default: {DEFAULT_LMAX_FRACTION} x diagonal)")
+        } else {
+            String::new()
+        },
         params.rho.name(),
         params.samples,
     );
@@ -260,7 +272,11 @@ fn probe(a: ProbeArgs) -> Result<ExitCode> {
     };
     // Build the whole CSV before printing so an error never leaves partial output on stdout.
     let mut csv = String::with_capacity(48 * points.len() + 32);
-    csv.push_str(if rgb.is_some() { "index,w,w_stderr,samples,r,g,b\n" } else { "index,w,w_stderr,samples\n" });
+    csv.push_str(if rgb.is_some() {
+        "index,w,w_stderr,samples,r,g,b\n"
+    } else {
+        "index,w,w_stderr,samples\n"
+    });
     for (i, e) in out.estimates.iter().enumerate() {
         csv.push_str(&format!("{i},{},{},{}", e.w, e.stderr, e.samples));
         if let Some(c) = &rgb {
@@ -269,7 +285,9 @@ fn probe(a: ProbeArgs) -> Result<ExitCode> {
         csv.push('\n');
     }
     let mut stdout = std::io::stdout().lock();
-    stdout.write_all(csv.as_bytes()).context("writing to stdout")?;
+    stdout
+        .write_all(csv.as_bytes())
+        .context("writing to stdout")?;
     stdout.flush().context("writing to stdout")?;
     eprintln!(
         "obscurance: {} points, {} rays in {:.3} s ({:.2} Mrays/s)",
@@ -294,14 +312,17 @@ fn expand_scenes(args: &[PathBuf]) -> Result<(Vec<PathBuf>, bool)> {
                 .filter_map(|e| e.ok().map(|e| e.path()))
                 .filter(|p| {
                     p.is_file()
-                        && p.extension()
-                            .and_then(|e| e.to_str())
-                            .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "obj" | "gltf" | "glb"))
+                        && p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                            matches!(e.to_ascii_lowercase().as_str(), "obj" | "gltf" | "glb")
+                        })
                 })
                 .collect();
             found.sort();
             if found.is_empty() {
-                anyhow::bail!("{}: no .obj, .gltf or .glb files in this directory", a.display());
+                anyhow::bail!(
+                    "{}: no .obj, .gltf or .glb files in this directory",
+                    a.display()
+                );
             }
             out.extend(found);
         } else {
@@ -313,12 +334,14 @@ fn expand_scenes(args: &[PathBuf]) -> Result<(Vec<PathBuf>, bool)> {
 
 fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
     use std::io::IsTerminal;
-    use std::sync::atomic::Ordering;
     use std::sync::Arc;
+    use std::sync::atomic::Ordering;
 
     let (params, kind) = a.model.params()?;
     let shard = (a.shard.is_some() || a.shards.is_some())
-        .then(|| bake::shard::ShardSpec::resolve(a.shard.as_deref(), a.shards, |k| std::env::var(k).ok()))
+        .then(|| {
+            bake::shard::ShardSpec::resolve(a.shard.as_deref(), a.shards, |k| std::env::var(k).ok())
+        })
         .transpose()?;
     let target = match (a.lightmap, a.per_vertex) {
         (Some(0), _) => anyhow::bail!("--lightmap must be at least 1 texel"),
@@ -359,7 +382,10 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
     let mut failed = 0usize;
     for scene in &scenes {
         let out_dir = if batch {
-            let stem = scene.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "scene".into());
+            let stem = scene
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "scene".into());
             let mut name = stem.clone();
             let mut k = 2;
             while !used.insert(name.clone()) {
@@ -393,48 +419,78 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
                     r.mrays_per_s,
                     r.backend.description
                 );
-                rows.push((scene.display().to_string(), format!("ok ({})", r.mode), r.patches, r.rays_traced, r.timings.total));
+                rows.push((
+                    scene.display().to_string(),
+                    format!("ok ({})", r.mode),
+                    r.patches,
+                    r.rays_traced,
+                    r.timings.total,
+                ));
             }
             Err(obscurance::Error::Cancelled) => {
-                eprintln!("obscurance: cancelled; no output written for {}", scene.display());
+                eprintln!(
+                    "obscurance: cancelled; no output written for {}",
+                    scene.display()
+                );
                 return Ok(ExitCode::from(130));
             }
             Err(e) => {
                 failed += 1;
                 eprintln!("error: {e}");
-                rows.push((scene.display().to_string(), format!("FAILED: {e}"), 0, 0, 0.0));
+                rows.push((
+                    scene.display().to_string(),
+                    format!("FAILED: {e}"),
+                    0,
+                    0,
+                    0.0,
+                ));
             }
         }
     }
     if batch {
-        eprintln!("\n{:<40} {:>10} {:>14} {:>9}  status", "scene", "patches", "rays", "seconds");
+        eprintln!(
+            "\n{:<40} {:>10} {:>14} {:>9}  status",
+            "scene", "patches", "rays", "seconds"
+        );
         for (s, status, p, r, t) in &rows {
             eprintln!("{s:<40} {p:>10} {r:>14} {t:>9.2}  {status}");
         }
         eprintln!("{} of {} scenes baked", rows.len() - failed, rows.len());
     }
-    Ok(if failed > 0 { ExitCode::FAILURE } else { ExitCode::SUCCESS })
+    Ok(if failed > 0 {
+        ExitCode::FAILURE
+    } else {
+        ExitCode::SUCCESS
+    })
 }
 
 /// A progress bar on stderr fed from the bake's counters; returns its stop flag and thread.
 fn spawn_progress(
     control: std::sync::Arc<Control>,
-) -> (std::sync::Arc<std::sync::atomic::AtomicBool>, std::thread::JoinHandle<()>) {
+) -> (
+    std::sync::Arc<std::sync::atomic::AtomicBool>,
+    std::thread::JoinHandle<()>,
+) {
     use std::sync::atomic::{AtomicBool, Ordering};
     let stop = std::sync::Arc::new(AtomicBool::new(false));
     let s = stop.clone();
     let handle = std::thread::spawn(move || {
         let bar = indicatif::ProgressBar::new(0);
         bar.set_style(
-            indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} patches  {msg}  ETA {eta}")
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            indicatif::ProgressStyle::with_template(
+                "{bar:40} {pos}/{len} patches  {msg}  ETA {eta}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
         );
         let start = std::time::Instant::now();
         while !s.load(Ordering::Relaxed) {
             bar.set_length(control.patches_total.load(Ordering::Relaxed));
             bar.set_position(control.patches_done.load(Ordering::Relaxed));
             let rays = control.rays_done.load(Ordering::Relaxed) as f64;
-            bar.set_message(format!("{:.2} Mrays/s", rays / start.elapsed().as_secs_f64().max(1e-9) / 1e6));
+            bar.set_message(format!(
+                "{:.2} Mrays/s",
+                rays / start.elapsed().as_secs_f64().max(1e-9) / 1e6
+            ));
             std::thread::sleep(std::time::Duration::from_millis(100));
         }
         bar.finish_and_clear();
@@ -452,7 +508,8 @@ fn relight_cmd(a: RelightArgs) -> Result<ExitCode> {
     let control = std::sync::Arc::new(Control::default());
     {
         let c = control.clone();
-        let _ = ctrlc::set_handler(move || c.cancel.store(true, std::sync::atomic::Ordering::Relaxed));
+        let _ =
+            ctrlc::set_handler(move || c.cancel.store(true, std::sync::atomic::Ordering::Relaxed));
     }
     match bake::relight(&a.cache, &lights, &a.out, &opts, &control) {
         Ok(r) => {
@@ -477,15 +534,24 @@ fn relight_cmd(a: RelightArgs) -> Result<ExitCode> {
 }
 
 /// `bake --shard`: one scene, one shard, no progress bar (schedulers log stderr).
-fn shard_cmd(scenes: &[PathBuf], any_dir: bool, out: &std::path::Path, opts: &bake::BakeOptions, spec: bake::shard::ShardSpec) -> Result<ExitCode> {
-    let [scene] = scenes else { anyhow::bail!("--shard bakes one scene file, got {}", scenes.len()) };
+fn shard_cmd(
+    scenes: &[PathBuf],
+    any_dir: bool,
+    out: &std::path::Path,
+    opts: &bake::BakeOptions,
+    spec: bake::shard::ShardSpec,
+) -> Result<ExitCode> {
+    let [scene] = scenes else {
+        anyhow::bail!("--shard bakes one scene file, got {}", scenes.len())
+    };
     if any_dir {
         anyhow::bail!("--shard bakes one scene file, not a directory");
     }
     let control = std::sync::Arc::new(Control::default());
     {
         let c = control.clone();
-        let _ = ctrlc::set_handler(move || c.cancel.store(true, std::sync::atomic::Ordering::Relaxed));
+        let _ =
+            ctrlc::set_handler(move || c.cancel.store(true, std::sync::atomic::Ordering::Relaxed));
     }
     match bake::shard::bake_shard(scene, out, opts, spec, &control) {
         Ok(m) => {
@@ -552,10 +618,14 @@ fn bench_cmd(a: BenchArgs) -> Result<ExitCode> {
     };
     bake::check_output_dir(&a.out)?;
     let start = std::time::Instant::now();
-    let report = obscurance::bench::run(&opts, &mut |m| eprintln!("bench [{:6.1} s] {m}", start.elapsed().as_secs_f64()))?;
+    let report = obscurance::bench::run(&opts, &mut |m| {
+        eprintln!("bench [{:6.1} s] {m}", start.elapsed().as_secs_f64())
+    })?;
     let notes = obscurance::bench::write_outputs(&report, &a.out)?;
     let mut stdout = std::io::stdout().lock();
-    stdout.write_all(obscurance::bench::table(&report).as_bytes()).context("writing to stdout")?;
+    stdout
+        .write_all(obscurance::bench::table(&report).as_bytes())
+        .context("writing to stdout")?;
     for n in notes {
         eprintln!("note: {n}");
     }

@@ -3,17 +3,19 @@
 //! (relight, shard, inspect).
 
 use super::render::{self, Shade};
-use super::{light_patches, trace_patches, BakeParams, Control, ShadowStats, TraceStats};
+use super::{BakeParams, Control, ShadowStats, TraceStats, light_patches, trace_patches};
 use crate::backend::{self, Backend, BackendKind};
 use crate::error::{Error, Result};
-use crate::model::light::Lights;
 use crate::model::Estimate;
+use crate::model::light::Lights;
 use crate::output::cache::{self, Cache, CacheLayout};
 use crate::output::glb::{self, GlbBake};
-use crate::output::lightmap::{dilate, Lightmap, DEFAULT_DILATE};
-use crate::output::report::{BackendReport, LightmapReport, Report, SampleReport, SkipReport, Timings};
+use crate::output::lightmap::{DEFAULT_DILATE, Lightmap, dilate};
+use crate::output::report::{
+    BackendReport, LightmapReport, Report, SampleReport, SkipReport, Timings,
+};
 use crate::output::{exr, png, vertices};
-use crate::patch::{default_uv_set, texel_patches, vertex_normals, vertex_patches, Patch};
+use crate::patch::{Patch, default_uv_set, texel_patches, vertex_normals, vertex_patches};
 use crate::scene::Mesh;
 use glam::Vec3;
 use std::path::{Path, PathBuf};
@@ -150,7 +152,12 @@ pub fn check_output_dir(dir: &Path) -> Result<()> {
 
 /// Bake one scene file into `out_dir`: the whole pipeline, with timings, returning the report
 /// that was also written as `report.json`.
-pub fn bake_scene(scene: &Path, out_dir: &Path, opts: &BakeOptions, control: &Control) -> Result<Report> {
+pub fn bake_scene(
+    scene: &Path,
+    out_dir: &Path,
+    opts: &BakeOptions,
+    control: &Control,
+) -> Result<Report> {
     let t0 = Instant::now();
     opts.params.validate()?;
     check_output_dir(out_dir)?;
@@ -165,16 +172,39 @@ pub fn bake_scene(scene: &Path, out_dir: &Path, opts: &BakeOptions, control: &Co
     let prepared = prepare(&mesh, opts.target, opts.uv_set)?;
     let t_patches = t.elapsed().as_secs_f64();
 
-    let traced = trace_patches(tracer.as_ref(), &mesh, &prepared.patches, &opts.params, control)?;
+    let traced = trace_patches(
+        tracer.as_ref(),
+        &mesh,
+        &prepared.patches,
+        &opts.params,
+        control,
+    )?;
     let t = Instant::now();
     let lit = match &opts.lights {
-        Some(lights) => Some(light(tracer.as_ref(), &mesh, &prepared, &traced.estimates, lights, &opts.params, control)?),
+        Some(lights) => Some(light(
+            tracer.as_ref(),
+            &mesh,
+            &prepared,
+            &traced.estimates,
+            lights,
+            &opts.params,
+            control,
+        )?),
         None => None,
     };
     let t_light = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
-    let mut report = write_outputs(&mesh, tracer.as_ref(), &prepared, &traced.estimates, &traced.stats, lit.as_ref(), opts, out_dir)?;
+    let mut report = write_outputs(
+        &mesh,
+        tracer.as_ref(),
+        &prepared,
+        &traced.estimates,
+        &traced.stats,
+        lit.as_ref(),
+        opts,
+        out_dir,
+    )?;
     report.timings = Timings {
         load: t_load,
         build: t_build,
@@ -213,7 +243,13 @@ pub fn light(
 /// Recompute I(P) from an obscurance cache for new lights: no obscurance rays, only shadow
 /// rays against the scene the cache names (whose file must be unchanged). Writes the same
 /// outputs as `bake --lights`.
-pub fn relight(cache_path: &Path, lights: &Lights, out_dir: &Path, opts: &BakeOptions, control: &Control) -> Result<Report> {
+pub fn relight(
+    cache_path: &Path,
+    lights: &Lights,
+    out_dir: &Path,
+    opts: &BakeOptions,
+    control: &Control,
+) -> Result<Report> {
     let t0 = Instant::now();
     check_output_dir(out_dir)?;
     let c = cache::read(cache_path)?;
@@ -250,7 +286,12 @@ pub fn relight(cache_path: &Path, lights: &Lights, out_dir: &Path, opts: &BakeOp
         CacheLayout::Vertex { .. } => Layout::Vertex {
             normals: patches.iter().map(|p| p.normal).collect(),
         },
-        CacheLayout::Lightmap { width, height, uv_set, texel } => Layout::Lightmap {
+        CacheLayout::Lightmap {
+            width,
+            height,
+            uv_set,
+            texel,
+        } => Layout::Lightmap {
             width: *width,
             height: *height,
             uv_set: *uv_set as usize,
@@ -271,8 +312,20 @@ pub fn relight(cache_path: &Path, lights: &Lights, out_dir: &Path, opts: &BakeOp
     let tracer = backend::build(opts.backend, &mesh)?;
     let t_build = t.elapsed().as_secs_f64();
     let t = Instant::now();
-    let params = BakeParams { threads: opts.params.threads, tile_size: opts.params.tile_size, ..params };
-    let lit = light(tracer.as_ref(), &mesh, &prepared, &estimates, lights, &params, control)?;
+    let params = BakeParams {
+        threads: opts.params.threads,
+        tile_size: opts.params.tile_size,
+        ..params
+    };
+    let lit = light(
+        tracer.as_ref(),
+        &mesh,
+        &prepared,
+        &estimates,
+        lights,
+        &params,
+        control,
+    )?;
     let t_light = t.elapsed().as_secs_f64();
     let t = Instant::now();
     let stats = TraceStats {
@@ -281,10 +334,23 @@ pub fn relight(cache_path: &Path, lights: &Lights, out_dir: &Path, opts: &BakeOp
     };
     let opts = BakeOptions {
         params,
-        dilate: c.params.get("dilate").and_then(|v| v.as_u64()).map_or(opts.dilate, |d| d as u32),
+        dilate: c
+            .params
+            .get("dilate")
+            .and_then(|v| v.as_u64())
+            .map_or(opts.dilate, |d| d as u32),
         ..opts.clone()
     };
-    let mut report = write_outputs(&mesh, tracer.as_ref(), &prepared, &estimates, &stats, Some(&lit), &opts, out_dir)?;
+    let mut report = write_outputs(
+        &mesh,
+        tracer.as_ref(),
+        &prepared,
+        &estimates,
+        &stats,
+        Some(&lit),
+        &opts,
+        out_dir,
+    )?;
     report.timings = Timings {
         load: t_load,
         build: t_build,
@@ -299,8 +365,20 @@ pub fn relight(cache_path: &Path, lights: &Lights, out_dir: &Path, opts: &BakeOp
 }
 
 /// Assemble the lightmap image (before dilation) from per-patch values.
-pub fn lightmap_image(layout: &Layout, estimates: &[Estimate], rgb: Option<&[[f32; 3]]>) -> Option<Lightmap> {
-    let Layout::Lightmap { width, height, texel, .. } = layout else { return None };
+pub fn lightmap_image(
+    layout: &Layout,
+    estimates: &[Estimate],
+    rgb: Option<&[[f32; 3]]>,
+) -> Option<Lightmap> {
+    let Layout::Lightmap {
+        width,
+        height,
+        texel,
+        ..
+    } = layout
+    else {
+        return None;
+    };
     let n = (*width as usize) * (*height as usize);
     let mut map = Lightmap {
         width: *width,
@@ -353,24 +431,47 @@ pub fn write_outputs(
                      their values belong to one of the surfaces only (give the scene a lightmap UV set, or use --per-vertex)"
                 ));
             }
-            let mut map = lightmap_image(&prepared.layout, est, rgb).ok_or_else(|| Error::InvalidArgument("no lightmap".into()))?;
+            let mut map = lightmap_image(&prepared.layout, est, rgb)
+                .ok_or_else(|| Error::InvalidArgument("no lightmap".into()))?;
             dilate(&mut map, opts.dilate);
             exr::write_lightmap(&path("lightmap.exr"), &map)?;
             outputs.push("lightmap.exr".into());
-            glb::write_glb(&path("scene.glb"), mesh, &GlbBake::Lightmap { map: &map, uv_set: *uv_set })?;
+            glb::write_glb(
+                &path("scene.glb"),
+                mesh,
+                &GlbBake::Lightmap {
+                    map: &map,
+                    uv_set: *uv_set,
+                },
+            )?;
             outputs.push("scene.glb".into());
             if opts.preview {
                 png::write_lightmap_preview(&path("lightmap.png"), &map)?;
                 outputs.push("lightmap.png".into());
-                let shade = LightmapShade { mesh, map: &map, uv_set: *uv_set };
+                let shade = LightmapShade {
+                    mesh,
+                    map: &map,
+                    uv_set: *uv_set,
+                };
                 let img = render::render(tracer, mesh, &shade, RENDER_SIZE.0, RENDER_SIZE.1);
                 png::write_rgb8(&path("render.png"), RENDER_SIZE.0, RENDER_SIZE.1, &img)?;
                 outputs.push("render.png".into());
                 if let Some(lit_rgb) = &map.rgb {
                     png::write_lit_preview(&path("lightmap-lit.png"), &map)?;
                     outputs.push("lightmap-lit.png".into());
-                    let exposure = exposure_for(lit_rgb.iter().zip(&map.coverage).filter(|(_, c)| **c > 0.0).map(|(v, _)| *v));
-                    let shade = LitLightmapShade { mesh, map: &map, uv_set: *uv_set, exposure };
+                    let exposure = exposure_for(
+                        lit_rgb
+                            .iter()
+                            .zip(&map.coverage)
+                            .filter(|(_, c)| **c > 0.0)
+                            .map(|(v, _)| *v),
+                    );
+                    let shade = LitLightmapShade {
+                        mesh,
+                        map: &map,
+                        uv_set: *uv_set,
+                        exposure,
+                    };
                     let img = render::render(tracer, mesh, &shade, RENDER_SIZE.0, RENDER_SIZE.1);
                     png::write_rgb8(&path("render-lit.png"), RENDER_SIZE.0, RENDER_SIZE.1, &img)?;
                     outputs.push("render-lit.png".into());
@@ -389,8 +490,20 @@ pub fn write_outputs(
         Layout::Vertex { normals } => {
             vertices::write_csv(&path("vertices.csv"), mesh, normals, &w, rgb)?;
             vertices::write_ply(&path("vertices.ply"), mesh, normals, &w, rgb)?;
-            glb::write_glb(&path("scene.glb"), mesh, &GlbBake::Vertex { w: &w, normals, rgb })?;
-            outputs.extend(["vertices.csv".into(), "vertices.ply".into(), "scene.glb".into()]);
+            glb::write_glb(
+                &path("scene.glb"),
+                mesh,
+                &GlbBake::Vertex {
+                    w: &w,
+                    normals,
+                    rgb,
+                },
+            )?;
+            outputs.extend([
+                "vertices.csv".into(),
+                "vertices.ply".into(),
+                "scene.glb".into(),
+            ]);
             if opts.preview {
                 let shade = VertexShade { mesh, w: &w };
                 let img = render::render(tracer, mesh, &shade, RENDER_SIZE.0, RENDER_SIZE.1);
@@ -398,7 +511,11 @@ pub fn write_outputs(
                 outputs.push("render.png".into());
                 if let Some(rgb) = rgb {
                     let exposure = exposure_for(rgb.iter().copied());
-                    let shade = LitVertexShade { mesh, rgb, exposure };
+                    let shade = LitVertexShade {
+                        mesh,
+                        rgb,
+                        exposure,
+                    };
                     let img = render::render(tracer, mesh, &shade, RENDER_SIZE.0, RENDER_SIZE.1);
                     png::write_rgb8(&path("render-lit.png"), RENDER_SIZE.0, RENDER_SIZE.1, &img)?;
                     outputs.push("render-lit.png".into());
@@ -409,12 +526,23 @@ pub fn write_outputs(
     let mut params = serde_json::json!({ "bake": serde_json::to_value(opts.params.result_defining()).unwrap_or_default() });
     if let Some(obj) = params.as_object_mut() {
         obj.insert("dilate".into(), opts.dilate.into());
-        if let Layout::Lightmap { overlapping_texels, uv_degenerate_triangles, .. } = &prepared.layout {
+        if let Layout::Lightmap {
+            overlapping_texels,
+            uv_degenerate_triangles,
+            ..
+        } = &prepared.layout
+        {
             obj.insert("overlapping_texels".into(), (*overlapping_texels).into());
-            obj.insert("uv_degenerate_triangles".into(), (*uv_degenerate_triangles).into());
+            obj.insert(
+                "uv_degenerate_triangles".into(),
+                (*uv_degenerate_triangles).into(),
+            );
         }
     }
-    cache::write(&path("obscurance.cache"), &make_cache(mesh, prepared, est, params.clone()))?;
+    cache::write(
+        &path("obscurance.cache"),
+        &make_cache(mesh, prepared, est, params.clone()),
+    )?;
     outputs.push("obscurance.cache".into());
     outputs.push("report.json".into());
 
@@ -457,7 +585,11 @@ pub fn write_outputs(
             ..SkipReport::default()
         },
         samples_per_patch: SampleReport {
-            mean: if samples.is_empty() { 0.0 } else { samples.iter().map(|&s| f64::from(s)).sum::<f64>() / samples.len() as f64 },
+            mean: if samples.is_empty() {
+                0.0
+            } else {
+                samples.iter().map(|&s| f64::from(s)).sum::<f64>() / samples.len() as f64
+            },
             min: samples.iter().copied().min().unwrap_or(0),
             max: samples.iter().copied().max().unwrap_or(0),
         },
@@ -470,7 +602,12 @@ pub fn write_outputs(
 }
 
 /// The cache record of a traced bake.
-pub fn make_cache(mesh: &Mesh, prepared: &Prepared, est: &[Estimate], params: serde_json::Value) -> Cache {
+pub fn make_cache(
+    mesh: &Mesh,
+    prepared: &Prepared,
+    est: &[Estimate],
+    params: serde_json::Value,
+) -> Cache {
     let p = &prepared.patches;
     // Absolute, so `relight` finds the scene from any working directory.
     let scene = std::fs::canonicalize(&mesh.path).unwrap_or_else(|_| mesh.path.clone());
@@ -549,7 +686,10 @@ fn bilinear(width: u32, height: u32, at: impl Fn(usize) -> f32, u: f32, v: f32) 
 /// Exposure for lit previews: the 95th percentile of luminance maps to 0.9, so a bright light
 /// does not wash out the image. Documented in README (previews are for people, not data).
 fn exposure_for(values: impl Iterator<Item = [f32; 3]>) -> f32 {
-    let mut lum: Vec<f32> = values.map(|c| 0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2]).filter(|l| l.is_finite()).collect();
+    let mut lum: Vec<f32> = values
+        .map(|c| 0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2])
+        .filter(|l| l.is_finite())
+        .collect();
     if lum.is_empty() {
         return 1.0;
     }
@@ -567,7 +707,12 @@ struct LitVertexShade<'a> {
 impl Shade for LitVertexShade<'_> {
     fn shade(&self, tri: u32, b: [f32; 3]) -> [f32; 3] {
         let idx = self.mesh.indices()[tri as usize];
-        [0, 1, 2].map(|c| (0..3).map(|k| self.rgb[idx[k] as usize][c] * b[k]).sum::<f32>() * self.exposure)
+        [0, 1, 2].map(|c| {
+            (0..3)
+                .map(|k| self.rgb[idx[k] as usize][c] * b[k])
+                .sum::<f32>()
+                * self.exposure
+        })
     }
 }
 
@@ -581,8 +726,11 @@ struct LitLightmapShade<'a> {
 impl Shade for LitLightmapShade<'_> {
     fn shade(&self, tri: u32, b: [f32; 3]) -> [f32; 3] {
         let (u, v) = interp_uv(self.mesh, self.uv_set, tri, b);
-        let Some(rgb) = &self.map.rgb else { return [0.0; 3] };
-        [0, 1, 2].map(|c| bilinear(self.map.width, self.map.height, |k| rgb[k][c], u, v) * self.exposure)
+        let Some(rgb) = &self.map.rgb else {
+            return [0.0; 3];
+        };
+        [0, 1, 2]
+            .map(|c| bilinear(self.map.width, self.map.height, |k| rgb[k][c], u, v) * self.exposure)
     }
 }
 

@@ -13,17 +13,17 @@ pub mod shard;
 mod skip;
 
 pub use job::{
-    bake_scene, check_output_dir, light, lightmap_image, make_cache, prepare, relight, write_outputs, BakeOptions, Layout, Lit, Prepared,
-    Target,
-    DEFAULT_LIGHTMAP_RESOLUTION, RENDER_SIZE,
+    BakeOptions, DEFAULT_LIGHTMAP_RESOLUTION, Layout, Lit, Prepared, RENDER_SIZE, Target,
+    bake_scene, check_output_dir, light, lightmap_image, make_cache, prepare, relight,
+    write_outputs,
 };
 pub use params::{BakeParams, DEFAULT_LMAX_FRACTION};
-pub use shadow::{light_patches, ShadowStats};
+pub use shadow::{ShadowStats, light_patches};
 
-use crate::backend::{offset_origin, Backend, Hit, Ray};
+use crate::backend::{Backend, Hit, Ray, offset_origin};
 use crate::error::{Error, Result};
 use crate::model::{Accumulator, Estimate};
-use crate::patch::{morton, Patch};
+use crate::patch::{Patch, morton};
 use crate::sampling::{Frame, REPLICATES, SUBNETS};
 use crate::scene::Mesh;
 use glam::Vec3;
@@ -115,13 +115,19 @@ pub fn trace_patch_ids(
     params.validate()?;
     if let Some(g) = ids {
         if g.len() != patches.len() {
-            return Err(Error::InvalidArgument(format!("{} global ids for {} patches", g.len(), patches.len())));
+            return Err(Error::InvalidArgument(format!(
+                "{} global ids for {} patches",
+                g.len(),
+                patches.len()
+            )));
         }
     }
     let global_ids = ids;
     let lmax = params.lmax_for(mesh);
     let start = Instant::now();
-    control.patches_total.store(patches.len() as u64, Ordering::Relaxed);
+    control
+        .patches_total
+        .store(patches.len() as u64, Ordering::Relaxed);
     let order = tile_order(mesh, patches);
     let tile = params.tile_size.max(1);
     let prox = params.skip_open.then(|| skip::Proximity::build(mesh));
@@ -149,9 +155,16 @@ pub fn trace_patch_ids(
                         return None;
                     }
                     let p = &patches[id as usize];
-                    let e = if prox.as_ref().is_some_and(|prox| prox.is_open(mesh, p, lmax)) {
+                    let e = if prox
+                        .as_ref()
+                        .is_some_and(|prox| prox.is_open(mesh, p, lmax))
+                    {
                         n_open += 1;
-                        Estimate { w: 1.0, stderr: 0.0, samples: 0 }
+                        Estimate {
+                            w: 1.0,
+                            stderr: 0.0,
+                            samples: 0,
+                        }
                     } else {
                         let global = global_ids.map_or(id, |g| g[id as usize]);
                         ctx.evaluate(u64::from(global), p, tris[id as usize])
@@ -159,7 +172,9 @@ pub fn trace_patch_ids(
                     rays += u64::from(e.samples);
                     out.push((id, e));
                 }
-                control.patches_done.fetch_add(ids.len() as u64, Ordering::Relaxed);
+                control
+                    .patches_done
+                    .fetch_add(ids.len() as u64, Ordering::Relaxed);
                 control.rays_done.fetch_add(rays, Ordering::Relaxed);
                 Some((out, n_open))
             })
@@ -172,7 +187,9 @@ pub fn trace_patch_ids(
         ..TraceStats::default()
     };
     for t in tiles {
-        let Some((t, n_open)) = t else { return Err(Error::Cancelled) };
+        let Some((t, n_open)) = t else {
+            return Err(Error::Cancelled);
+        };
         stats.patches_skipped_open += n_open;
         for (id, e) in t {
             if e.samples == 0 && patches[id as usize].normal == Vec3::ZERO {
@@ -208,7 +225,11 @@ pub(crate) fn ray_origin(mesh: &Mesh, patch: &Patch, tri: Option<u32>, scale: f3
 
 /// Each patch's triangle: its own, or for points given without one (probe points) the
 /// triangle they lie on, found within a few rounding errors of the surface.
-pub(crate) fn resolve_triangles(mesh: &Mesh, patches: &[Patch], prox: Option<&skip::Proximity>) -> Vec<Option<u32>> {
+pub(crate) fn resolve_triangles(
+    mesh: &Mesh,
+    patches: &[Patch],
+    prox: Option<&skip::Proximity>,
+) -> Vec<Option<u32>> {
     let built;
     let prox = match prox {
         Some(p) => Some(p),
@@ -246,7 +267,12 @@ pub(crate) fn tile_order(mesh: &Mesh, patches: &[Patch]) -> Vec<u32> {
     let mut keyed: Vec<(u32, u32)> = patches
         .iter()
         .enumerate()
-        .map(|(i, p)| (morton(p.position, mesh.bounds_min, mesh.bounds_max), i as u32))
+        .map(|(i, p)| {
+            (
+                morton(p.position, mesh.bounds_min, mesh.bounds_max),
+                i as u32,
+            )
+        })
         .collect();
     keyed.sort_unstable();
     keyed.into_iter().map(|(_, i)| i).collect()
@@ -267,12 +293,20 @@ impl PatchCtx<'_> {
     fn evaluate(&self, id: u64, patch: &Patch, tri: Option<u32>) -> Estimate {
         let p = self.params;
         if patch.normal == Vec3::ZERO {
-            return Estimate { w: 1.0, stderr: 0.0, samples: 0 };
+            return Estimate {
+                w: 1.0,
+                stderr: 0.0,
+                samples: 0,
+            };
         }
         let frame = Frame::new(patch.normal);
         let origin = ray_origin(self.mesh, patch, tri, self.scale);
         let iid = p.sampler.is_iid();
-        let mut acc = if iid { Accumulator::new(1, 1) } else { Accumulator::new(REPLICATES as usize, SUBNETS as usize) };
+        let mut acc = if iid {
+            Accumulator::new(1, 1)
+        } else {
+            Accumulator::new(REPLICATES as usize, SUBNETS as usize)
+        };
         let mut done = 0u32;
         let mut round_end = match p.error {
             Some(_) => p.min_samples.clamp(1, p.samples),
@@ -287,7 +321,10 @@ impl PatchCtx<'_> {
                     // Grow by √2, in whole blocks of the error estimator: doubling would
                     // overshoot the samples a patch needs by 1.4× on average.
                     let unit = REPLICATES * SUBNETS;
-                    let next = ((f64::from(done) * std::f64::consts::SQRT_2 / f64::from(unit)).ceil() as u32).max(1) * unit;
+                    let next = ((f64::from(done) * std::f64::consts::SQRT_2 / f64::from(unit))
+                        .ceil() as u32)
+                        .max(1)
+                        * unit;
                     round_end = next.max(done + unit).min(p.samples);
                 }
                 _ => return e,
@@ -296,10 +333,21 @@ impl PatchCtx<'_> {
     }
 
     /// Trace samples `from..to` of one patch into `acc`, in batches of [`BATCH`] rays.
-    fn sample_range(&self, frame: &Frame, origin: Vec3, id: u64, from: u32, to: u32, acc: &mut Accumulator) {
+    fn sample_range(
+        &self,
+        frame: &Frame,
+        origin: Vec3,
+        id: u64,
+        from: u32,
+        to: u32,
+        acc: &mut Accumulator,
+    ) {
         let p = self.params;
         let lmax32 = self.lmax as f32;
-        let mut rays = [Ray { origin, dir: frame.n }; BATCH];
+        let mut rays = [Ray {
+            origin,
+            dir: frame.n,
+        }; BATCH];
         let mut hits: [Option<Hit>; BATCH] = [None; BATCH];
         let mut occ = [false; BATCH];
         let mut i = from;
@@ -309,13 +357,15 @@ impl PatchCtx<'_> {
                 r.dir = frame.to_world(p.sampler.local_direction(id, i + k as u32, p.seed));
             }
             if p.rho.needs_distance() {
-                self.backend.closest_batch(&rays[..m], lmax32, &mut hits[..m]);
+                self.backend
+                    .closest_batch(&rays[..m], lmax32, &mut hits[..m]);
                 for h in &hits[..m] {
                     let l = h.map_or(f64::INFINITY, |h| f64::from(h.t));
                     acc.push(p.rho.eval(l, self.lmax));
                 }
             } else {
-                self.backend.occluded_batch(&rays[..m], lmax32, &mut occ[..m]);
+                self.backend
+                    .occluded_batch(&rays[..m], lmax32, &mut occ[..m]);
                 for &o in &occ[..m] {
                     acc.push(if o { 0.0 } else { 1.0 });
                 }

@@ -2,7 +2,7 @@
 
 use crate::error::{Error, Result};
 use crate::model::Rho;
-use crate::sampling::{Sampler, MAX_SAMPLES};
+use crate::sampling::{MAX_SAMPLES, Sampler};
 use crate::scene::Mesh;
 
 /// `--lmax` default: this fraction of the scene's bounding-box diagonal. The paper used L_max of
@@ -84,7 +84,9 @@ impl BakeParams {
     pub fn validate(&self) -> Result<()> {
         if let Some(l) = self.lmax {
             if !(l.is_finite() && l > 0.0) {
-                return Err(Error::InvalidArgument(format!("--lmax must be a finite distance > 0, got {l}")));
+                return Err(Error::InvalidArgument(format!(
+                    "--lmax must be a finite distance > 0, got {l}"
+                )));
             }
         }
         if self.samples == 0 || self.samples > MAX_SAMPLES {
@@ -95,15 +97,21 @@ impl BakeParams {
         }
         if let Some(e) = self.error {
             if !(e.is_finite() && e > 0.0) {
-                return Err(Error::InvalidArgument(format!("--error must be a finite standard error > 0, got {e}")));
+                return Err(Error::InvalidArgument(format!(
+                    "--error must be a finite standard error > 0, got {e}"
+                )));
             }
         }
         if self.min_samples == 0 {
-            return Err(Error::InvalidArgument("--min-samples must be at least 1".into()));
+            return Err(Error::InvalidArgument(
+                "--min-samples must be at least 1".into(),
+            ));
         }
         if let Rho::Exp { tau } = self.rho {
             if !(tau.is_finite() && tau > 0.0) {
-                return Err(Error::InvalidArgument(format!("--tau must be a finite distance > 0, got {tau}")));
+                return Err(Error::InvalidArgument(format!(
+                    "--tau must be a finite distance > 0, got {tau}"
+                )));
             }
         }
         Ok(())
@@ -121,6 +129,7 @@ impl BakeParams {
 
     /// L_max for this mesh.
     pub fn lmax_for(&self, mesh: &Mesh) -> f64 {
-        self.lmax.unwrap_or_else(|| DEFAULT_LMAX_FRACTION * mesh.diagonal())
+        self.lmax
+            .unwrap_or_else(|| DEFAULT_LMAX_FRACTION * mesh.diagonal())
     }
 }

@@ -17,7 +17,13 @@ pub trait Shade: Sync {
 }
 
 /// Render `width × height` pixels; returns 8-bit sRGB RGB, rows top to bottom.
-pub fn render(backend: &dyn Backend, mesh: &Mesh, shade: &dyn Shade, width: u32, height: u32) -> Vec<u8> {
+pub fn render(
+    backend: &dyn Backend,
+    mesh: &Mesh,
+    shade: &dyn Shade,
+    width: u32,
+    height: u32,
+) -> Vec<u8> {
     let centre = (mesh.bounds_min + mesh.bounds_max) * 0.5;
     let radius = mesh.radius().max(f32::MIN_POSITIVE);
     let view = Vec3::new(0.55, 0.5, 1.0).normalize();
@@ -31,9 +37,21 @@ pub fn render(backend: &dyn Backend, mesh: &Mesh, shade: &dyn Shade, width: u32,
     let mut dist = 0.0f32;
     for k in 0..8 {
         let c = Vec3::new(
-            if k & 1 == 0 { mesh.bounds_min.x } else { mesh.bounds_max.x },
-            if k & 2 == 0 { mesh.bounds_min.y } else { mesh.bounds_max.y },
-            if k & 4 == 0 { mesh.bounds_min.z } else { mesh.bounds_max.z },
+            if k & 1 == 0 {
+                mesh.bounds_min.x
+            } else {
+                mesh.bounds_max.x
+            },
+            if k & 2 == 0 {
+                mesh.bounds_min.y
+            } else {
+                mesh.bounds_max.y
+            },
+            if k & 4 == 0 {
+                mesh.bounds_min.z
+            } else {
+                mesh.bounds_max.z
+            },
         ) - centre;
         let along = c.dot(view);
         let need = (c.dot(right).abs() / (tan * aspect)).max(c.dot(up).abs() / tan);
@@ -43,22 +61,32 @@ pub fn render(backend: &dyn Backend, mesh: &Mesh, shade: &dyn Shade, width: u32,
     let eye = centre + view * dist;
     let t_max = 2.0 * dist + 4.0 * radius;
     let mut px = vec![0u8; (width * height * 3) as usize];
-    px.par_chunks_mut((width * 3) as usize).enumerate().for_each(|(y, row)| {
-        for x in 0..width as usize {
-            let sx = (2.0 * (x as f32 + 0.5) / width as f32 - 1.0) * tan * aspect;
-            let sy = (1.0 - 2.0 * (y as f32 + 0.5) / height as f32) * tan;
-            let dir = (fwd + right * sx + up * sy).normalize();
-            let c = trace_front(backend, mesh, shade, eye, dir, t_max).unwrap_or([0.08, 0.09, 0.12]);
-            for k in 0..3 {
-                row[3 * x + k] = srgb_encode(c[k]);
+    px.par_chunks_mut((width * 3) as usize)
+        .enumerate()
+        .for_each(|(y, row)| {
+            for x in 0..width as usize {
+                let sx = (2.0 * (x as f32 + 0.5) / width as f32 - 1.0) * tan * aspect;
+                let sy = (1.0 - 2.0 * (y as f32 + 0.5) / height as f32) * tan;
+                let dir = (fwd + right * sx + up * sy).normalize();
+                let c = trace_front(backend, mesh, shade, eye, dir, t_max)
+                    .unwrap_or([0.08, 0.09, 0.12]);
+                for k in 0..3 {
+                    row[3 * x + k] = srgb_encode(c[k]);
+                }
             }
-        }
-    });
+        });
     px
 }
 
 /// The first camera-facing surface along the ray, shaded.
-fn trace_front(backend: &dyn Backend, mesh: &Mesh, shade: &dyn Shade, eye: Vec3, dir: Vec3, t_max: f32) -> Option<[f32; 3]> {
+fn trace_front(
+    backend: &dyn Backend,
+    mesh: &Mesh,
+    shade: &dyn Shade,
+    eye: Vec3,
+    dir: Vec3,
+    t_max: f32,
+) -> Option<[f32; 3]> {
     let mut origin = eye;
     let mut left = t_max;
     for _ in 0..16 {

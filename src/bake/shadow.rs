@@ -7,10 +7,10 @@
 //! behind every patch of a tile → that tile is skipped for that light; a light behind one patch
 //! → no ray for it.
 
-use super::{ray_origin, resolve_triangles, tile_order, with_pool, BakeParams, Control};
+use super::{BakeParams, Control, ray_origin, resolve_triangles, tile_order, with_pool};
 use crate::backend::{Backend, Ray};
 use crate::error::{Error, Result};
-use crate::model::light::{illuminate, unshadowed, Light, LightKind, Lights};
+use crate::model::light::{Light, LightKind, Lights, illuminate, unshadowed};
 use crate::patch::Patch;
 use crate::scene::Mesh;
 use rayon::prelude::*;
@@ -58,7 +58,11 @@ pub fn light_patches(
     control: &Control,
 ) -> Result<(Vec<[f32; 3]>, ShadowStats)> {
     if w.len() != patches.len() {
-        return Err(Error::InvalidArgument(format!("{} values of w for {} patches", w.len(), patches.len())));
+        return Err(Error::InvalidArgument(format!(
+            "{} values of w for {} patches",
+            w.len(),
+            patches.len()
+        )));
     }
     // Lights in the mesh's re-centred frame, in f64.
     let local: Vec<Light> = lights
@@ -74,25 +78,34 @@ pub fn light_patches(
         .collect();
     let order = tile_order(mesh, patches);
     let scale = mesh.radius();
-    let tris = if lights.lights.is_empty() { vec![None; patches.len()] } else { resolve_triangles(mesh, patches, None) };
-    let tiles: Vec<Option<(Vec<(u32, [f32; 3])>, ShadowStats)>> = with_pool(params.threads, || {
-        order
-            .par_chunks(params.tile_size.max(1))
-            .map(|ids| {
-                if control.cancel.load(Ordering::Relaxed) {
-                    return None;
-                }
-                Some(light_tile(backend, mesh, patches, &tris, w, lights, &local, ids, scale))
-            })
-            .collect()
-    })?;
+    let tris = if lights.lights.is_empty() {
+        vec![None; patches.len()]
+    } else {
+        resolve_triangles(mesh, patches, None)
+    };
+    let tiles: Vec<Option<(Vec<(u32, [f32; 3])>, ShadowStats)>> =
+        with_pool(params.threads, || {
+            order
+                .par_chunks(params.tile_size.max(1))
+                .map(|ids| {
+                    if control.cancel.load(Ordering::Relaxed) {
+                        return None;
+                    }
+                    Some(light_tile(
+                        backend, mesh, patches, &tris, w, lights, &local, ids, scale,
+                    ))
+                })
+                .collect()
+        })?;
     let mut rgb = vec![[0f32; 3]; patches.len()];
     let mut stats = ShadowStats {
         lights: lights.lights.len() as u64,
         ..ShadowStats::default()
     };
     for t in tiles {
-        let Some((vals, s)) = t else { return Err(Error::Cancelled) };
+        let Some((vals, s)) = t else {
+            return Err(Error::Cancelled);
+        };
         stats.add(&s);
         for (id, c) in vals {
             rgb[id as usize] = c;
@@ -125,7 +138,9 @@ fn light_tile(
         terms.clear();
         for (k, &id) in ids.iter().enumerate() {
             let p = &patches[id as usize];
-            if let Some((term, to_light)) = unshadowed(l, p.position.as_dvec3(), p.normal.as_dvec3()) {
+            if let Some((term, to_light)) =
+                unshadowed(l, p.position.as_dvec3(), p.normal.as_dvec3())
+            {
                 slots.push(k);
                 terms.push(term);
                 let origin = ray_origin(mesh, p, tris[id as usize], scale);

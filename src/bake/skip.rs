@@ -32,7 +32,10 @@ impl Proximity {
             .map(|t| {
                 let [a, b, c] = mesh.triangle(t);
                 let centroid = (a + b + c) / 3.0;
-                (crate::patch::morton(centroid, mesh.bounds_min, mesh.bounds_max), t as u32)
+                (
+                    crate::patch::morton(centroid, mesh.bounds_min, mesh.bounds_max),
+                    t as u32,
+                )
             })
             .collect();
         keyed.sort_unstable();
@@ -54,7 +57,12 @@ impl Proximity {
             let below = &levels[levels.len() - 1];
             let up = below
                 .chunks(2)
-                .map(|p| p.iter().fold((Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)), |(lo, hi), b| (lo.min(b.0), hi.max(b.1))))
+                .map(|p| {
+                    p.iter().fold(
+                        (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
+                        |(lo, hi), b| (lo.min(b.0), hi.max(b.1)),
+                    )
+                })
                 .collect();
             levels.push(up);
         }
@@ -87,7 +95,9 @@ impl Proximity {
         let top = self.levels.len() - 1;
         let mut stack = vec![(top, 0usize)];
         while let Some((level, i)) = stack.pop() {
-            let Some(&b) = self.levels[level].get(i) else { continue };
+            let Some(&b) = self.levels[level].get(i) else {
+                continue;
+            };
             if visit(b).is_none() {
                 continue;
             }
@@ -95,7 +105,10 @@ impl Proximity {
                 let start = i * LEAF;
                 for &t in &self.order[start..(start + LEAF).min(self.order.len())] {
                     let v = mesh.triangle(t as usize).map(|x| x.as_dvec3());
-                    let highest = v.iter().map(|x| (*x - pos).dot(n)).fold(f64::NEG_INFINITY, f64::max);
+                    let highest = v
+                        .iter()
+                        .map(|x| (*x - pos).dot(n))
+                        .fold(f64::NEG_INFINITY, f64::max);
                     if highest > tol && closest_distance(pos, v) < reach {
                         return false;
                     }
@@ -127,8 +140,13 @@ impl Proximity {
         let top = self.levels.len() - 1;
         let mut stack = vec![(top, 0usize)];
         while let Some((level, i)) = stack.pop() {
-            let Some(&(lo, hi)) = self.levels[level].get(i) else { continue };
-            let d = (lo.as_dvec3() - pos).max(pos - hi.as_dvec3()).max(DVec3::ZERO).length();
+            let Some(&(lo, hi)) = self.levels[level].get(i) else {
+                continue;
+            };
+            let d = (lo.as_dvec3() - pos)
+                .max(pos - hi.as_dvec3())
+                .max(DVec3::ZERO)
+                .length();
             if d > tol || best.is_some_and(|(bd, _)| d > bd) {
                 continue;
             }
@@ -221,19 +239,29 @@ mod tests {
         )
         .unwrap();
         let prox = Proximity::build(&mesh);
-        let patch = |x: f64| Patch { position: mesh.to_local(DVec3::new(x, 0.0, 0.0)), normal: Vec3::Z, tri: Some(0) };
+        let patch = |x: f64| Patch {
+            position: mesh.to_local(DVec3::new(x, 0.0, 0.0)),
+            normal: Vec3::Z,
+            tri: Some(0),
+        };
         let (near, far) = (patch(1.0), patch(-5.0));
         assert!(!prox.is_open(&mesh, &near, 2.5));
         assert!(prox.is_open(&mesh, &far, 2.5));
         assert!(prox.is_open(&mesh, &near, 1.9));
         // Facing down, the floor is above the plane... no: the floor is the plane itself, and
         // the wall rises on the other side, so only the wall's lower edge matters.
-        let down = Patch { normal: -Vec3::Z, ..near };
+        let down = Patch {
+            normal: -Vec3::Z,
+            ..near
+        };
         assert!(prox.is_open(&mesh, &down, 2.5));
         // The floor point at x = 1 lies on floor triangle 0 or 1; it is on the diagonal shared
         // by both (y = x line? no: (1, 0) is inside triangle 0 of the split (0,1,2)/(0,2,3)).
         assert_eq!(prox.triangle_under(&mesh, near.position, 1e-6), Some(0));
-        let above = Patch { position: near.position + Vec3::Z * 0.1, ..near };
+        let above = Patch {
+            position: near.position + Vec3::Z * 0.1,
+            ..near
+        };
         assert_eq!(prox.triangle_under(&mesh, above.position, 1e-6), None);
     }
 }

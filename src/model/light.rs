@@ -31,7 +31,6 @@ pub struct Lights {
     pub lights: Vec<Light>,
 }
 
-
 /// The unshadowed term `I_j cos α_j / r_j²` of light `l` at point `p` with unit normal `n`
 /// (all in one frame), and the vector from `p` toward the light (its length is r for a point
 /// light; a unit vector for a directional one). `None` when the light is behind the surface.
@@ -67,7 +66,10 @@ mod tests {
 
     #[test]
     fn overhead_point_light_on_open_floor() {
-        let l = Light { kind: LightKind::Point(DVec3::new(0.0, 0.0, 2.0)), intensity: [4.0; 3] };
+        let l = Light {
+            kind: LightKind::Point(DVec3::new(0.0, 0.0, 2.0)),
+            intensity: [4.0; 3],
+        };
         let (t, _) = unshadowed(&l, DVec3::ZERO, DVec3::Z).unwrap();
         assert_eq!(t, [1.0; 3]);
         assert_eq!(illuminate(1.0, [0.2; 3], t), [2.2; 3]);

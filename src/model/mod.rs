@@ -34,9 +34,13 @@ impl Rho {
             "linear" => Ok(Rho::Linear),
             "sqrt" => Ok(Rho::Sqrt),
             "exp" => {
-                let tau = tau.ok_or_else(|| Error::InvalidArgument("--rho exp needs --tau T (a distance > 0)".into()))?;
+                let tau = tau.ok_or_else(|| {
+                    Error::InvalidArgument("--rho exp needs --tau T (a distance > 0)".into())
+                })?;
                 if !(tau.is_finite() && tau > 0.0) {
-                    return Err(Error::InvalidArgument(format!("--tau must be a finite distance > 0, got {tau}")));
+                    return Err(Error::InvalidArgument(format!(
+                        "--tau must be a finite distance > 0, got {tau}"
+                    )));
                 }
                 Ok(Rho::Exp { tau })
             }
@@ -158,7 +162,9 @@ impl Accumulator {
             if block > 0 {
                 for rep in 0..r {
                     for j in 0..s {
-                        let sum: f64 = (j * block..(j + 1) * block).map(|k| self.values[k * r + rep]).sum();
+                        let sum: f64 = (j * block..(j + 1) * block)
+                            .map(|k| self.values[k * r + rep])
+                            .sum();
                         means.push(sum / block as f64);
                     }
                 }

@@ -10,7 +10,7 @@ mod texel;
 mod vertex;
 
 pub use points::read_points_csv;
-pub use texel::{default_uv_set, texel_patches, TexelPatches};
+pub use texel::{TexelPatches, default_uv_set, texel_patches};
 pub use vertex::{vertex_normals, vertex_patches};
 
 use glam::Vec3;

@@ -96,7 +96,11 @@ pub fn texel_patches(mesh: &Mesh, uv_set: usize, width: u32, height: u32) -> Res
                 }
                 let k = y * w + x;
                 let centre = DVec2::new(x as f64 + 0.5, y as f64 + 0.5);
-                let pt = if inside(&q, area, centre) { centre } else { centroid };
+                let pt = if inside(&q, area, centre) {
+                    centre
+                } else {
+                    centroid
+                };
                 let cov = cov_area as f32;
                 if best_tri[k] != u32::MAX && sum_cov[k] + cov > 1.0 + 1e-3 && !overlap[k] {
                     // Two triangles overlap inside this texel; a real overlap only if they put the
@@ -171,7 +175,14 @@ fn surface_point(mesh: &Mesh, t: usize, uvs: &[[f32; 2]], pt: DVec2, w: usize, h
 
 /// The 3D point (re-centred frame, f64) and unit normal at UV point `pt` of triangle `t`. The
 /// barycentrics are clamped into the triangle so the point is always on its surface.
-fn surface_point_normal(mesh: &Mesh, t: usize, uvs: &[[f32; 2]], pt: DVec2, w: usize, h: usize) -> (DVec3, Vec3) {
+fn surface_point_normal(
+    mesh: &Mesh,
+    t: usize,
+    uvs: &[[f32; 2]],
+    pt: DVec2,
+    w: usize,
+    h: usize,
+) -> (DVec3, Vec3) {
     let q = uv_triangle(mesh, t, uvs, w, h);
     let area = cross2(q[1] - q[0], q[2] - q[0]) * 0.5;
     let mut b = barycentric(&q, area, pt).map(|x| x.max(0.0));
@@ -183,12 +194,18 @@ fn surface_point_normal(mesh: &Mesh, t: usize, uvs: &[[f32; 2]], pt: DVec2, w: u
     let normal = match &mesh.normals {
         Some(ns) => {
             let idx = mesh.indices()[t];
-            let n = idx.iter().zip(b).fold(DVec3::ZERO, |acc, (&i, bi)| acc + ns[i as usize].as_dvec3() * bi);
+            let n = idx.iter().zip(b).fold(DVec3::ZERO, |acc, (&i, bi)| {
+                acc + ns[i as usize].as_dvec3() * bi
+            });
             let n = n.normalize_or_zero();
             // Interpolated normals may cancel out or disagree with the winding; fall back to
             // the face normal, oriented like the file's normals.
             let face = if face.dot(n) < 0.0 { -face } else { face };
-            if n == DVec3::ZERO || n.dot(face) < 0.1 { face } else { n }
+            if n == DVec3::ZERO || n.dot(face) < 0.1 {
+                face
+            } else {
+                n
+            }
         }
         None => face,
     };
@@ -200,9 +217,20 @@ fn clip_to_square(q: &[DVec2; 3], x: f64, y: f64) -> (f64, DVec2) {
     let mut poly: Vec<DVec2> = q.to_vec();
     let mut next = Vec::with_capacity(8);
     // Each edge of the square as (axis, bound, keep-if-greater).
-    for (axis, bound, greater) in [(0, x, true), (0, x + 1.0, false), (1, y, true), (1, y + 1.0, false)] {
+    for (axis, bound, greater) in [
+        (0, x, true),
+        (0, x + 1.0, false),
+        (1, y, true),
+        (1, y + 1.0, false),
+    ] {
         next.clear();
-        let inside = |p: DVec2| if greater { p[axis] >= bound } else { p[axis] <= bound };
+        let inside = |p: DVec2| {
+            if greater {
+                p[axis] >= bound
+            } else {
+                p[axis] <= bound
+            }
+        };
         for i in 0..poly.len() {
             let a = poly[i];
             let b = poly[(i + 1) % poly.len()];
@@ -251,7 +279,12 @@ mod tests {
                 DVec3::new(1.0, 1.0, 0.0),
                 DVec3::new(0.0, 1.0, 0.0),
             ],
-            uv_sets: vec![vec![[0.0, 0.0], [uv_scale, 0.0], [uv_scale, uv_scale], [0.0, uv_scale]]],
+            uv_sets: vec![vec![
+                [0.0, 0.0],
+                [uv_scale, 0.0],
+                [uv_scale, uv_scale],
+                [0.0, uv_scale],
+            ]],
             triangles: vec![[0, 1, 2], [0, 2, 3]],
             tri_source: vec![0, 0],
             sources: vec!["q".into()],
@@ -274,7 +307,11 @@ mod tests {
     #[test]
     fn thin_triangle_still_gets_texels() {
         let raw = RawMesh {
-            positions: vec![DVec3::ZERO, DVec3::new(1.0, 0.0, 0.0), DVec3::new(0.0, 1.0, 0.0)],
+            positions: vec![
+                DVec3::ZERO,
+                DVec3::new(1.0, 0.0, 0.0),
+                DVec3::new(0.0, 1.0, 0.0),
+            ],
             uv_sets: vec![vec![[0.1, 0.5], [0.9, 0.5], [0.1, 0.5001]]],
             triangles: vec![[0, 1, 2]],
             tri_source: vec![0],
@@ -309,7 +346,8 @@ mod tests {
 
     #[test]
     fn no_uvs_is_a_clear_error() {
-        let m = Mesh::from_triangles(vec![DVec3::ZERO, DVec3::X, DVec3::Y], vec![[0, 1, 2]]).unwrap();
+        let m =
+            Mesh::from_triangles(vec![DVec3::ZERO, DVec3::X, DVec3::Y], vec![[0, 1, 2]]).unwrap();
         let e = texel_patches(&m, 0, 8, 8).unwrap_err().to_string();
         assert!(e.contains("--per-vertex"), "{e}");
     }

@@ -21,7 +21,9 @@ pub fn vertex_normals(mesh: &Mesh) -> Vec<Vec3> {
             acc[i as usize] += n;
         }
     }
-    acc.into_iter().map(|n| n.normalize_or_zero().as_vec3()).collect()
+    acc.into_iter()
+        .map(|n| n.normalize_or_zero().as_vec3())
+        .collect()
 }
 
 /// One patch per vertex, id = vertex index. Vertices with a zero normal (unused by any

@@ -106,7 +106,10 @@ pub fn cosine_hemisphere(u: [f32; 2]) -> Vec3 {
     } else if a * a > b * b {
         (a, std::f32::consts::FRAC_PI_4 * (b / a))
     } else {
-        (b, std::f32::consts::FRAC_PI_2 - std::f32::consts::FRAC_PI_4 * (a / b))
+        (
+            b,
+            std::f32::consts::FRAC_PI_2 - std::f32::consts::FRAC_PI_4 * (a / b),
+        )
     };
     let (s, c) = phi.sin_cos();
     let x = r * c;
@@ -147,10 +150,18 @@ mod tests {
 
     #[test]
     fn frame_is_orthonormal() {
-        for n in [Vec3::Z, -Vec3::Z, Vec3::X, Vec3::new(0.3, -0.5, 0.2).normalize(), Vec3::new(0.0, 0.0, -1.0)] {
+        for n in [
+            Vec3::Z,
+            -Vec3::Z,
+            Vec3::X,
+            Vec3::new(0.3, -0.5, 0.2).normalize(),
+            Vec3::new(0.0, 0.0, -1.0),
+        ] {
             let f = Frame::new(n);
             assert!((f.t.length() - 1.0).abs() < 1e-5 && (f.b.length() - 1.0).abs() < 1e-5);
-            assert!(f.t.dot(f.b).abs() < 1e-5 && f.t.dot(n).abs() < 1e-5 && f.b.dot(n).abs() < 1e-5);
+            assert!(
+                f.t.dot(f.b).abs() < 1e-5 && f.t.dot(n).abs() < 1e-5 && f.b.dot(n).abs() < 1e-5
+            );
         }
     }
 
@@ -158,7 +169,10 @@ mod tests {
     fn cosine_directions_have_mean_cos_two_thirds() {
         for s in [Sampler::Sobol, Sampler::Random] {
             let n = 4096;
-            let mean: f64 = (0..n).map(|i| f64::from(s.local_direction(7, i, 1).z)).sum::<f64>() / f64::from(n);
+            let mean: f64 = (0..n)
+                .map(|i| f64::from(s.local_direction(7, i, 1).z))
+                .sum::<f64>()
+                / f64::from(n);
             // E[cos θ] under pdf cos θ/π is 2/3.
             assert!((mean - 2.0 / 3.0).abs() < 0.01, "{s:?}: {mean}");
         }

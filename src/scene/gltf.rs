@@ -10,7 +10,8 @@ use gltf::mesh::Mode;
 use std::path::Path;
 
 pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
-    let doc = gltf::Gltf::from_slice(bytes).map_err(|e| Error::parse(path, None, format!("invalid glTF: {e}")))?;
+    let doc = gltf::Gltf::from_slice(bytes)
+        .map_err(|e| Error::parse(path, None, format!("invalid glTF: {e}")))?;
     let buffers = load_buffers(path, &doc)?;
     let mut raw = RawMesh::default();
     let mut uv0 = Vec::new();
@@ -26,7 +27,8 @@ pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
     };
     // Iterative walk; depth is bounded by the number of nodes (a cycle is invalid glTF, and the
     // visit count guards against it anyway).
-    let mut stack: Vec<(gltf::Node, DMat4)> = roots.into_iter().map(|n| (n, DMat4::IDENTITY)).collect();
+    let mut stack: Vec<(gltf::Node, DMat4)> =
+        roots.into_iter().map(|n| (n, DMat4::IDENTITY)).collect();
     let mut visits = 0usize;
     while let Some((node, parent)) = stack.pop() {
         visits += 1;
@@ -42,7 +44,9 @@ pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
         let normal_m = world.inverse().transpose();
         for prim in mesh.primitives() {
             let reader = prim.reader(|b| buffers.get(b.index()).map(|v| v.as_slice()));
-            let Some(pos) = reader.read_positions() else { continue };
+            let Some(pos) = reader.read_positions() else {
+                continue;
+            };
             let base = raw.positions.len() as u32;
             let pos: Vec<[f32; 3]> = pos.collect();
             let n = pos.len() as u32;
@@ -61,7 +65,9 @@ pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
                         }
                     })
                     .collect(),
-                Mode::TriangleFan => (2..idx.len()).map(|i| [idx[0], idx[i - 1], idx[i]]).collect(),
+                Mode::TriangleFan => (2..idx.len())
+                    .map(|i| [idx[0], idx[i - 1], idx[i]])
+                    .collect(),
                 _ => continue,
             };
             if let Some(&bad) = tris.iter().flatten().find(|&&i| i >= n) {
@@ -76,8 +82,9 @@ pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
                     ),
                 ));
             }
-            raw.positions
-                .extend(pos.iter().map(|p| world.transform_point3(DVec3::new(p[0].into(), p[1].into(), p[2].into()))));
+            raw.positions.extend(pos.iter().map(|p| {
+                world.transform_point3(DVec3::new(p[0].into(), p[1].into(), p[2].into()))
+            }));
             match reader.read_normals() {
                 Some(ns) if all_normals => normals.extend(ns.map(|v| {
                     normal_m
@@ -95,7 +102,11 @@ pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
                 _ => all_uv1 = false,
             }
             let src = raw.sources.len() as u32;
-            raw.sources.push(format!("{}#{}", mesh.name().unwrap_or("mesh"), prim.index()));
+            raw.sources.push(format!(
+                "{}#{}",
+                mesh.name().unwrap_or("mesh"),
+                prim.index()
+            ));
             for t in tris {
                 raw.triangles.push(t.map(|i| base + i));
                 raw.tri_source.push(src);
@@ -133,7 +144,10 @@ fn load_buffers(path: &Path, doc: &gltf::Gltf) -> Result<Vec<Vec<u8>>> {
                         .decode(b64)
                         .map_err(|e| Error::parse(path, None, format!("bad base64 buffer: {e}")))?
                 } else {
-                    let file = path.parent().unwrap_or(Path::new(".")).join(percent_decode(uri));
+                    let file = path
+                        .parent()
+                        .unwrap_or(Path::new("."))
+                        .join(percent_decode(uri));
                     std::fs::read(&file).map_err(|e| Error::io(&file, e))?
                 }
             }
@@ -142,7 +156,12 @@ fn load_buffers(path: &Path, doc: &gltf::Gltf) -> Result<Vec<Vec<u8>>> {
             return Err(Error::parse(
                 path,
                 None,
-                format!("buffer {} holds {} bytes, {} declared", buffer.index(), data.len(), buffer.length()),
+                format!(
+                    "buffer {} holds {} bytes, {} declared",
+                    buffer.index(),
+                    data.len(),
+                    buffer.length()
+                ),
             ));
         }
         out.push(data);

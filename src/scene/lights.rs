@@ -49,12 +49,18 @@ impl Lights {
     /// Parse lights from TOML text (`path` is for messages).
     pub fn parse(path: &Path, text: &str) -> Result<Lights> {
         let f: FileLights = toml::from_str(text).map_err(|e| {
-            let line = e.span().map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+            let line = e
+                .span()
+                .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
             Error::parse(path, line, e.message().trim().to_string())
         })?;
         let bad = |key: String, msg: &str| Error::parse(path, None, format!("{key}: {msg}"));
         let finite3 = |key: String, v: [f64; 3]| -> Result<[f64; 3]> {
-            if v.iter().all(|x| x.is_finite()) { Ok(v) } else { Err(bad(key, "must be finite numbers")) }
+            if v.iter().all(|x| x.is_finite()) {
+                Ok(v)
+            } else {
+                Err(bad(key, "must be finite numbers"))
+            }
         };
         let ambient = finite3("ambient".into(), f.ambient.unwrap_or([0.0; 3]))?;
         if ambient.iter().any(|&x| x < 0.0) {
@@ -62,19 +68,29 @@ impl Lights {
         }
         let beta = f.beta.unwrap_or(0.0);
         if !(0.0..=1.0).contains(&beta) {
-            return Err(bad("beta".into(), &format!("must be in [0, 1], got {beta}")));
+            return Err(bad(
+                "beta".into(),
+                &format!("must be in [0, 1], got {beta}"),
+            ));
         }
         let mut lights = Vec::with_capacity(f.light.len());
         for (i, l) in f.light.into_iter().enumerate() {
             let key = |k: &str| format!("light[{i}].{k}");
-            let intensity = finite3(key("intensity"), l.intensity.ok_or_else(|| bad(key("intensity"), "missing"))?)?;
+            let intensity = finite3(
+                key("intensity"),
+                l.intensity
+                    .ok_or_else(|| bad(key("intensity"), "missing"))?,
+            )?;
             if intensity.iter().any(|&x| x < 0.0) {
                 return Err(bad(key("intensity"), "must not be negative"));
             }
             let kind = match l.kind.as_deref().unwrap_or("point") {
                 "point" => {
                     if l.direction.is_some() {
-                        return Err(bad(key("direction"), "only directional lights have a direction"));
+                        return Err(bad(
+                            key("direction"),
+                            "only directional lights have a direction",
+                        ));
                     }
                     LightKind::Point(DVec3::from(finite3(
                         key("position"),
@@ -83,11 +99,15 @@ impl Lights {
                 }
                 "directional" => {
                     if l.position.is_some() {
-                        return Err(bad(key("position"), "a directional light has a direction, not a position"));
+                        return Err(bad(
+                            key("position"),
+                            "a directional light has a direction, not a position",
+                        ));
                     }
                     let d = DVec3::from(finite3(
                         key("direction"),
-                        l.direction.ok_or_else(|| bad(key("direction"), "missing"))?,
+                        l.direction
+                            .ok_or_else(|| bad(key("direction"), "missing"))?,
                     )?);
                     if d.length_squared() == 0.0 {
                         return Err(bad(key("direction"), "must not be zero"));
@@ -95,12 +115,19 @@ impl Lights {
                     LightKind::Directional(d.normalize())
                 }
                 other => {
-                    return Err(bad(key("type"), &format!("unknown light type '{other}' (expected point or directional)")));
+                    return Err(bad(
+                        key("type"),
+                        &format!("unknown light type '{other}' (expected point or directional)"),
+                    ));
                 }
             };
             lights.push(Light { kind, intensity });
         }
-        Ok(Lights { ambient, beta, lights })
+        Ok(Lights {
+            ambient,
+            beta,
+            lights,
+        })
     }
 }
 
@@ -119,14 +146,23 @@ mod tests {
         )
         .unwrap();
         assert_eq!(l.beta, 0.3);
-        assert_eq!(l.lights[0].kind, LightKind::Point(DVec3::new(0.0, 0.0, 2.5)));
+        assert_eq!(
+            l.lights[0].kind,
+            LightKind::Point(DVec3::new(0.0, 0.0, 2.5))
+        );
     }
 
     #[test]
     fn errors_name_file_and_key() {
         for (src, key) in [
-            ("[[light]]\nintensity = [1.0, 1.0, 1.0]\n", "light[0].position"),
-            ("[[light]]\nposition = [0.0, 0.0, 1.0]\nintensity = [1.0, -1.0, 1.0]\n", "light[0].intensity"),
+            (
+                "[[light]]\nintensity = [1.0, 1.0, 1.0]\n",
+                "light[0].position",
+            ),
+            (
+                "[[light]]\nposition = [0.0, 0.0, 1.0]\nintensity = [1.0, -1.0, 1.0]\n",
+                "light[0].intensity",
+            ),
             ("beta = 1.5\n", "beta"),
             ("beta = nan\n", "beta"),
             ("ambient = [0.1, 0.1]\n", "l.toml"),

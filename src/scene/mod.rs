@@ -76,7 +76,11 @@ impl Mesh {
     pub fn load(path: &Path) -> Result<Mesh> {
         let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
         if meta.is_dir() {
-            return Err(Error::parse(path, None, "is a directory, expected a scene file"));
+            return Err(Error::parse(
+                path,
+                None,
+                "is a directory, expected a scene file",
+            ));
         }
         let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
         let ext = path
@@ -123,7 +127,13 @@ impl Mesh {
                 return Err(Error::parse(
                     path,
                     line_of(i),
-                    format!("vertex {} has a non-finite coordinate ({}, {}, {})", i + 1, p.x, p.y, p.z),
+                    format!(
+                        "vertex {} has a non-finite coordinate ({}, {}, {})",
+                        i + 1,
+                        p.x,
+                        p.y,
+                        p.z
+                    ),
                 ));
             }
         }
@@ -146,7 +156,12 @@ impl Mesh {
             }
             let [a, b, c] = tri.map(|i| positions[i as usize]);
             let area2 = (b - a).cross(c - a).length_squared();
-            if tri[0] == tri[1] || tri[1] == tri[2] || tri[0] == tri[2] || area2 == 0.0 || !area2.is_finite() {
+            if tri[0] == tri[1]
+                || tri[1] == tri[2]
+                || tri[0] == tri[2]
+                || area2 == 0.0
+                || !area2.is_finite()
+            {
                 degenerate += 1;
                 continue;
             }
@@ -157,7 +172,9 @@ impl Mesh {
             return Err(Error::parse(
                 path,
                 None,
-                format!("the scene has no triangles with non-zero area ({degenerate} degenerate dropped)"),
+                format!(
+                    "the scene has no triangles with non-zero area ({degenerate} degenerate dropped)"
+                ),
             ));
         }
         // Bounds over the vertices the kept triangles use, in f64.
@@ -176,7 +193,10 @@ impl Mesh {
         let normals = normals
             .filter(|n| n.len() == positions.len())
             .map(|n| n.iter().map(|v| v.normalize_or_zero().as_vec3()).collect());
-        let uv_sets = uv_sets.into_iter().filter(|s| s.len() == positions.len()).collect();
+        let uv_sets = uv_sets
+            .into_iter()
+            .filter(|s| s.len() == positions.len())
+            .collect();
         Ok(Mesh {
             path: path.to_path_buf(),
             pos_storage: pos_storage.into(),

@@ -25,25 +25,41 @@ pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
         .map_err(|e| Error::parse(path, None, format!("invalid OBJ: {e}")))?;
 
     let mut raw = RawMesh::default();
-    let all_have_normals = models.iter().all(|m| !m.mesh.normals.is_empty() || m.mesh.positions.is_empty());
-    let all_have_uvs = models.iter().all(|m| !m.mesh.texcoords.is_empty() || m.mesh.positions.is_empty());
+    let all_have_normals = models
+        .iter()
+        .all(|m| !m.mesh.normals.is_empty() || m.mesh.positions.is_empty());
+    let all_have_uvs = models
+        .iter()
+        .all(|m| !m.mesh.texcoords.is_empty() || m.mesh.positions.is_empty());
     let mut normals = Vec::new();
     let mut uvs = Vec::new();
     for (src, model) in models.iter().enumerate() {
         let m = &model.mesh;
         let base = raw.positions.len() as u32;
         let nv = m.positions.len() / 3;
-        raw.positions
-            .extend(m.positions.chunks_exact(3).map(|p| DVec3::new(p[0], p[1], p[2])));
+        raw.positions.extend(
+            m.positions
+                .chunks_exact(3)
+                .map(|p| DVec3::new(p[0], p[1], p[2])),
+        );
         if all_have_normals && m.normals.len() == m.positions.len() {
-            normals.extend(m.normals.chunks_exact(3).map(|n| DVec3::new(n[0], n[1], n[2])));
+            normals.extend(
+                m.normals
+                    .chunks_exact(3)
+                    .map(|n| DVec3::new(n[0], n[1], n[2])),
+            );
         }
         if all_have_uvs && m.texcoords.len() / 2 == nv {
             // OBJ's v runs up from the image's bottom; ours (glTF's) runs down from the top.
-            uvs.extend(m.texcoords.chunks_exact(2).map(|t| [t[0] as f32, 1.0 - t[1] as f32]));
+            uvs.extend(
+                m.texcoords
+                    .chunks_exact(2)
+                    .map(|t| [t[0] as f32, 1.0 - t[1] as f32]),
+            );
         }
         for tri in m.indices.chunks_exact(3) {
-            raw.triangles.push([base + tri[0], base + tri[1], base + tri[2]]);
+            raw.triangles
+                .push([base + tri[0], base + tri[1], base + tri[2]]);
             raw.tri_source.push(src as u32);
         }
         raw.sources.push(model.name.clone());
@@ -80,11 +96,15 @@ fn prescan(path: &Path, text: &str) -> Result<()> {
                     return Err(Error::parse(path, lineno, "vertex needs 3 coordinates"));
                 }
                 for c in &coords[..3] {
-                    let x: f64 = c
-                        .parse()
-                        .map_err(|_| Error::parse(path, lineno, format!("'{c}' is not a number")))?;
+                    let x: f64 = c.parse().map_err(|_| {
+                        Error::parse(path, lineno, format!("'{c}' is not a number"))
+                    })?;
                     if !x.is_finite() {
-                        return Err(Error::parse(path, lineno, format!("non-finite vertex coordinate '{c}'")));
+                        return Err(Error::parse(
+                            path,
+                            lineno,
+                            format!("non-finite vertex coordinate '{c}'"),
+                        ));
                     }
                 }
             }
@@ -106,7 +126,11 @@ fn prescan(path: &Path, text: &str) -> Result<()> {
                             _ => (nvn, seen_vn, "normal", "normals"),
                         };
                         let idx: i64 = part.parse().map_err(|_| {
-                            Error::parse(path, lineno, format!("face index '{part}' is not an integer"))
+                            Error::parse(
+                                path,
+                                lineno,
+                                format!("face index '{part}' is not an integer"),
+                            )
                         })?;
                         // Negative indices are relative to the statements read so far.
                         let abs = if idx < 0 { seen + idx + 1 } else { idx };
@@ -114,7 +138,9 @@ fn prescan(path: &Path, text: &str) -> Result<()> {
                             return Err(Error::parse(
                                 path,
                                 lineno,
-                                format!("face {what} index {idx} is out of range (the file has {count} {plural})"),
+                                format!(
+                                    "face {what} index {idx} is out of range (the file has {count} {plural})"
+                                ),
                             ));
                         }
                     }

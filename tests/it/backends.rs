@@ -219,7 +219,11 @@ impl Tally {
 
     /// Neither backend is wrong, and the excused differences are under 0.5% of the rays.
     fn assert_ok(&self, label: &str) {
-        assert_eq!(self.bvh_wrong, 0, "{label}: the BVH is wrong on {} rays (exact f64 check)", self.bvh_wrong);
+        assert_eq!(
+            self.bvh_wrong, 0,
+            "{label}: the BVH is wrong on {} rays (exact f64 check)",
+            self.bvh_wrong
+        );
         assert!(
             self.disagreements.is_empty(),
             "{label}: Embree wrong on {} rays (exact f64 check), first: {:?}",
@@ -545,8 +549,14 @@ fn bake_gives_the_same_w_on_every_backend() {
                     b.describe(),
                     patches.len()
                 );
-                assert_eq!(bvh_wrong, 0, "{rel}, {rho:?}: the BVH is wrong on {bvh_wrong} rays");
-                assert_eq!(over, 0, "{rel}, {rho:?}: {over} patches differ by more than 0.01");
+                assert_eq!(
+                    bvh_wrong, 0,
+                    "{rel}, {rho:?}: the BVH is wrong on {bvh_wrong} rays"
+                );
+                assert_eq!(
+                    over, 0,
+                    "{rel}, {rho:?}: {over} patches differ by more than 0.01"
+                );
             }
         }
     }

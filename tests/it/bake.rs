@@ -3,7 +3,10 @@
 //! per vertex, the GLB carries the bake and validates, the cache round-trips, threads change no
 //! byte, batches survive a bad scene, and errors come before any tracing.
 
-use crate::common::{backend_name, backends, khronos_validate, parse_probe_csv, run_cli, write_points, MeshBuilder, Rect};
+use crate::common::{
+    MeshBuilder, Rect, backend_name, backends, khronos_validate, parse_probe_csv, run_cli,
+    write_points,
+};
 use glam::{DVec3, Vec3};
 use obscurance::output::cache::{self, CacheLayout};
 use obscurance::output::exr;
@@ -25,11 +28,17 @@ fn bake(scenes: &[&Path], out: &Path, extra: &[&str]) -> Output {
 
 fn bake_ok(scene: &Path, out: &Path, extra: &[&str]) {
     let o = bake(&[scene], out, extra);
-    assert!(o.status.success(), "bake {} {extra:?}:\n{}", scene.display(), String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "bake {} {extra:?}:\n{}",
+        scene.display(),
+        String::from_utf8_lossy(&o.stderr)
+    );
 }
 
 fn report(dir: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).expect("report.json")).expect("JSON")
+    serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).expect("report.json"))
+        .expect("JSON")
 }
 
 /// The cache's patches as probe points in file coordinates, in patch order (so probe ids are
@@ -39,7 +48,12 @@ fn cache_points(c: &cache::Cache) -> Vec<(DVec3, DVec3)> {
     c.positions
         .iter()
         .zip(&c.normals)
-        .map(|(p, n)| (Vec3::from_array(*p).as_dvec3() + shift, Vec3::from_array(*n).as_dvec3()))
+        .map(|(p, n)| {
+            (
+                Vec3::from_array(*p).as_dvec3() + shift,
+                Vec3::from_array(*n).as_dvec3(),
+            )
+        })
         .collect()
 }
 
@@ -49,19 +63,45 @@ fn lightmap_texels_equal_probe_at_the_same_points_and_seed() {
     let scene = repo("scenes/cornell-box.obj");
     for kind in backends() {
         let out = dir.path().join(backend_name(kind));
-        let common = ["--samples", "64", "--seed", "7", "--lmax", "0.5", "--backend", backend_name(kind)];
+        let common = [
+            "--samples",
+            "64",
+            "--seed",
+            "7",
+            "--lmax",
+            "0.5",
+            "--backend",
+            backend_name(kind),
+        ];
         bake_ok(&scene, &out, &[&["--lightmap", "40"][..], &common].concat());
         let map = exr::read_lightmap(&out.join("lightmap.exr")).expect("EXR reads back");
         assert_eq!((map.width, map.height), (40, 40));
         let c = cache::read(&out.join("obscurance.cache")).expect("cache");
-        let CacheLayout::Lightmap { width, texel, .. } = &c.layout else { panic!("lightmap layout") };
+        let CacheLayout::Lightmap { width, texel, .. } = &c.layout else {
+            panic!("lightmap layout")
+        };
         assert_eq!(*width, 40);
         assert_eq!(texel.len(), c.w.len());
         let covered = map.coverage.iter().filter(|&&a| a > 0.0).count();
-        assert_eq!(covered, texel.len(), "coverage marks exactly the baked texels");
+        assert_eq!(
+            covered,
+            texel.len(),
+            "coverage marks exactly the baked texels"
+        );
         let pts = dir.path().join("pts.csv");
         write_points(&pts, &cache_points(&c));
-        let o = run_cli([&["probe", scene.to_str().expect("utf-8"), "--points", pts.to_str().expect("utf-8")][..], &common].concat());
+        let o = run_cli(
+            [
+                &[
+                    "probe",
+                    scene.to_str().expect("utf-8"),
+                    "--points",
+                    pts.to_str().expect("utf-8"),
+                ][..],
+                &common,
+            ]
+            .concat(),
+        );
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         let probe = parse_probe_csv(&o.stdout).expect("probe CSV");
         // Identical rays give identical values. A texel point on an edge shared by two
@@ -71,13 +111,23 @@ fn lightmap_texels_equal_probe_at_the_same_points_and_seed() {
         let mut exact = 0;
         for (i, &k) in texel.iter().enumerate() {
             let (a, b) = (map.w[k as usize], probe.w[i] as f32);
-            assert!((a - b).abs() <= 1e-5, "{kind:?}: texel {k} = {a} vs probe point {i} = {b}");
+            assert!(
+                (a - b).abs() <= 1e-5,
+                "{kind:?}: texel {k} = {a} vs probe point {i} = {b}"
+            );
             exact += usize::from(a == b);
             assert_eq!(c.w[i], map.w[k as usize]);
         }
         // On this map about one texel in eight sits exactly on a cell diagonal of the floor grid.
-        eprintln!("{kind:?}: {exact} of {} texels bit-identical to probe", texel.len());
-        assert!(exact * 100 >= texel.len() * 80, "{kind:?}: only {exact} of {} texels match probe exactly", texel.len());
+        eprintln!(
+            "{kind:?}: {exact} of {} texels bit-identical to probe",
+            texel.len()
+        );
+        assert!(
+            exact * 100 >= texel.len() * 80,
+            "{kind:?}: only {exact} of {} texels match probe exactly",
+            texel.len()
+        );
     }
 }
 
@@ -87,7 +137,19 @@ fn dilation_fills_exactly_the_ring_it_should() {
     for rings in [0u32, 1, 3] {
         let out = dir.path().join(format!("d{rings}"));
         let r = rings.to_string();
-        bake_ok(&repo("scenes/cornell-box.obj"), &out, &["--lightmap", "64", "--samples", "16", "--dilate", &r, "--no-preview"]);
+        bake_ok(
+            &repo("scenes/cornell-box.obj"),
+            &out,
+            &[
+                "--lightmap",
+                "64",
+                "--samples",
+                "16",
+                "--dilate",
+                &r,
+                "--no-preview",
+            ],
+        );
         let map = exr::read_lightmap(&out.join("lightmap.exr")).expect("EXR");
         let (w, h) = (map.width as i64, map.height as i64);
         let covered = |x: i64, y: i64| map.coverage[(y * w + x) as usize] > 0.0;
@@ -101,17 +163,23 @@ fn dilation_fills_exactly_the_ring_it_should() {
                 // Chebyshev distance to the nearest covered texel, up to rings + 1.
                 let mut d = i64::MAX;
                 for r in 1..=i64::from(rings) + 1 {
-                    let near = (-r..=r).any(|dy| (-r..=r).any(|dx| {
-                        let (xx, yy) = (x + dx, y + dy);
-                        (0..w).contains(&xx) && (0..h).contains(&yy) && covered(xx, yy)
-                    }));
+                    let near = (-r..=r).any(|dy| {
+                        (-r..=r).any(|dx| {
+                            let (xx, yy) = (x + dx, y + dy);
+                            (0..w).contains(&xx) && (0..h).contains(&yy) && covered(xx, yy)
+                        })
+                    });
                     if near {
                         d = r;
                         break;
                     }
                 }
                 let filled = map.w[k] != 0.0;
-                assert_eq!(filled, d <= i64::from(rings), "rings {rings}: texel ({x},{y}) at distance {d}");
+                assert_eq!(
+                    filled,
+                    d <= i64::from(rings),
+                    "rings {rings}: texel ({x},{y}) at distance {d}"
+                );
             }
         }
     }
@@ -134,7 +202,10 @@ fn per_vertex_outputs_have_one_row_per_vertex() {
     assert_eq!(lines.count(), mesh.vertex_count());
     let ply = std::fs::read(out.join("vertices.ply")).expect("ply");
     let head = String::from_utf8_lossy(&ply[..ply.len().min(400)]).into_owned();
-    assert!(head.contains(&format!("element vertex {}", mesh.vertex_count())), "{head}");
+    assert!(
+        head.contains(&format!("element vertex {}", mesh.vertex_count())),
+        "{head}"
+    );
     assert_eq!(report(&out)["mode"], "vertex");
 }
 
@@ -142,16 +213,36 @@ fn per_vertex_outputs_have_one_row_per_vertex() {
 fn glb_carries_the_bake_and_passes_the_khronos_validator() {
     let dir = tempfile::tempdir().expect("tempdir");
     let scene = repo("scenes/cornell-box.obj");
-    for (mode, extra) in [("lightmap", &["--lightmap", "32"][..]), ("vertex", &["--per-vertex"][..])] {
+    for (mode, extra) in [
+        ("lightmap", &["--lightmap", "32"][..]),
+        ("vertex", &["--per-vertex"][..]),
+    ] {
         let out = dir.path().join(mode);
-        bake_ok(&scene, &out, &[extra, &["--samples", "16", "--no-preview"]].concat());
+        bake_ok(
+            &scene,
+            &out,
+            &[extra, &["--samples", "16", "--no-preview"]].concat(),
+        );
         let glb = out.join("scene.glb");
-        let doc = gltf::Gltf::from_slice(&std::fs::read(&glb).expect("glb")).expect("the gltf crate parses it");
-        let prim = doc.meshes().next().expect("mesh").primitives().next().expect("primitive");
+        let doc = gltf::Gltf::from_slice(&std::fs::read(&glb).expect("glb"))
+            .expect("the gltf crate parses it");
+        let prim = doc
+            .meshes()
+            .next()
+            .expect("mesh")
+            .primitives()
+            .next()
+            .expect("primitive");
         match mode {
             "lightmap" => {
-                let occ = prim.material().occlusion_texture().expect("occlusionTexture");
-                assert_eq!(occ.tex_coord(), report(&out)["lightmap"]["uv_set"].as_u64().expect("uv_set") as u32);
+                let occ = prim
+                    .material()
+                    .occlusion_texture()
+                    .expect("occlusionTexture");
+                assert_eq!(
+                    occ.tex_coord(),
+                    report(&out)["lightmap"]["uv_set"].as_u64().expect("uv_set") as u32
+                );
             }
             _ => assert!(prim.get(&gltf::Semantic::Colors(0)).is_some(), "COLOR_0"),
         }
@@ -163,23 +254,41 @@ fn glb_carries_the_bake_and_passes_the_khronos_validator() {
 fn cache_round_trips_and_a_damaged_one_is_a_clear_error() {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("o");
-    bake_ok(&repo("scenes/cornell-box.obj"), &out, &["--per-vertex", "--samples", "16", "--no-preview"]);
+    bake_ok(
+        &repo("scenes/cornell-box.obj"),
+        &out,
+        &["--per-vertex", "--samples", "16", "--no-preview"],
+    );
     let path = out.join("obscurance.cache");
     let c = cache::read(&path).expect("cache");
     let csv = std::fs::read_to_string(out.join("vertices.csv")).expect("csv");
-    let w_csv: Vec<f32> = csv.lines().skip(1).map(|l| l.rsplit(',').next().and_then(|v| v.parse().ok()).expect("w")).collect();
+    let w_csv: Vec<f32> = csv
+        .lines()
+        .skip(1)
+        .map(|l| {
+            l.rsplit(',')
+                .next()
+                .and_then(|v| v.parse().ok())
+                .expect("w")
+        })
+        .collect();
     assert_eq!(c.w, w_csv, "the cache holds the values the CSV shows");
     assert_eq!(cache::read(&path).expect("again").w, c.w);
     let bytes = std::fs::read(&path).expect("bytes");
-    for (name, data) in [("truncated", bytes[..bytes.len() - 9].to_vec()), ("flipped", {
-        let mut b = bytes.clone();
-        let k = b.len() / 3;
-        b[k] ^= 1;
-        b
-    })] {
+    for (name, data) in [
+        ("truncated", bytes[..bytes.len() - 9].to_vec()),
+        ("flipped", {
+            let mut b = bytes.clone();
+            let k = b.len() / 3;
+            b[k] ^= 1;
+            b
+        }),
+    ] {
         let p = dir.path().join(format!("{name}.cache"));
         std::fs::write(&p, data).expect("write");
-        let e = cache::read(&p).expect_err("a damaged cache must not load").to_string();
+        let e = cache::read(&p)
+            .expect_err("a damaged cache must not load")
+            .to_string();
         assert!(e.contains(&format!("{name}.cache")), "{e}");
     }
 }
@@ -191,13 +300,26 @@ fn thread_count_changes_no_output_byte() {
     for mode in [&["--lightmap", "32"][..], &["--per-vertex"][..]] {
         let mut outs = Vec::new();
         for t in ["1", "2"] {
-            let out = dir.path().join(format!("{}-{t}", mode[0].trim_start_matches('-')));
-            bake_ok(&scene, &out, &[mode, &["--samples", "32", "--threads", t]].concat());
+            let out = dir
+                .path()
+                .join(format!("{}-{t}", mode[0].trim_start_matches('-')));
+            bake_ok(
+                &scene,
+                &out,
+                &[mode, &["--samples", "32", "--threads", t]].concat(),
+            );
             outs.push(out);
         }
-        let files = report(&outs[0])["outputs"].as_array().expect("outputs").clone();
+        let files = report(&outs[0])["outputs"]
+            .as_array()
+            .expect("outputs")
+            .clone();
         assert!(files.len() >= 4);
-        for f in files.iter().filter_map(|v| v.as_str()).filter(|f| *f != "report.json") {
+        for f in files
+            .iter()
+            .filter_map(|v| v.as_str())
+            .filter(|f| *f != "report.json")
+        {
             let a = std::fs::read(outs[0].join(f)).expect("file");
             let b = std::fs::read(outs[1].join(f)).expect("file");
             assert!(a == b, "{mode:?}: {f} differs between --threads 1 and 2");
@@ -209,7 +331,11 @@ fn thread_count_changes_no_output_byte() {
 fn report_json_says_what_was_done() {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("o");
-    bake_ok(&repo("scenes/cornell-box.obj"), &out, &["--lightmap", "32", "--samples", "64", "--lmax", "0.3"]);
+    bake_ok(
+        &repo("scenes/cornell-box.obj"),
+        &out,
+        &["--lightmap", "32", "--samples", "64", "--lmax", "0.3"],
+    );
     let r = report(&out);
     let patches = r["patches"].as_u64().expect("patches");
     let open = r["skipped"]["patches_open"].as_u64().expect("patches_open");
@@ -218,13 +344,21 @@ fn report_json_says_what_was_done() {
     assert_eq!(r["skipped"]["rays_skipped_open"].as_u64(), Some(open * 64));
     assert_eq!(r["params"]["lmax_used"], 0.3);
     assert_eq!(r["params"]["bake"]["samples"], 64);
-    for k in ["load", "build", "patches", "trace", "light", "write", "total"] {
-        assert!(r["timings"][k].as_f64().is_some_and(|t| t >= 0.0), "timings.{k}");
+    for k in [
+        "load", "build", "patches", "trace", "light", "write", "total",
+    ] {
+        assert!(
+            r["timings"][k].as_f64().is_some_and(|t| t >= 0.0),
+            "timings.{k}"
+        );
     }
     assert!(r["mrays_per_s"].as_f64().is_some_and(|m| m > 0.0));
     assert!(["bvh", "embree"].contains(&r["backend"]["name"].as_str().expect("backend")));
     assert_eq!(r["samples_per_patch"]["max"], 64);
-    assert_eq!(r["samples_per_patch"]["min"], 0, "open patches take no rays");
+    assert_eq!(
+        r["samples_per_patch"]["min"], 0,
+        "open patches take no rays"
+    );
 }
 
 #[test]
@@ -244,7 +378,10 @@ fn batch_bakes_every_scene_and_reports_the_one_that_fails() {
     assert!(err.contains("b_bad.obj:3"), "{err}");
     assert!(err.contains("2 of 3 scenes baked"), "{err}");
     for good in ["a_good", "c_good"] {
-        assert!(out.join(good).join("report.json").exists(), "{good} was baked");
+        assert!(
+            out.join(good).join("report.json").exists(),
+            "{good} was baked"
+        );
     }
     assert!(!out.join("b_bad").join("report.json").exists());
 }
@@ -255,7 +392,11 @@ fn errors_come_before_tracing_and_leave_nothing_behind() {
     let file = dir.path().join("not-a-dir");
     std::fs::write(&file, "x").expect("write");
     // An output directory that cannot exist (inside a file).
-    let o = bake(&[&repo("scenes/cornell-box.obj")], &file.join("out"), &["--samples", "8"]);
+    let o = bake(
+        &[&repo("scenes/cornell-box.obj")],
+        &file.join("out"),
+        &["--samples", "8"],
+    );
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("not-a-dir"), "{err}");
     assert!(!err.contains("rays"), "nothing was traced: {err}");
@@ -267,9 +408,17 @@ fn errors_come_before_tracing_and_leave_nothing_behind() {
     let out = dir.path().join("o");
     let o = bake(&[&scene], &out, &["--lightmap", "64"]);
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("--per-vertex") && err.contains("nouv.obj"), "{err}");
-    let left: Vec<_> = std::fs::read_dir(&out).map(|d| d.filter_map(|e| e.ok()).collect()).unwrap_or_default();
-    assert!(left.is_empty(), "no output files after a failed bake: {left:?}");
+    assert!(
+        !o.status.success() && err.contains("--per-vertex") && err.contains("nouv.obj"),
+        "{err}"
+    );
+    let left: Vec<_> = std::fs::read_dir(&out)
+        .map(|d| d.filter_map(|e| e.ok()).collect())
+        .unwrap_or_default();
+    assert!(
+        left.is_empty(),
+        "no output files after a failed bake: {left:?}"
+    );
 }
 
 #[test]
@@ -287,12 +436,21 @@ fn ctrl_c_stops_cleanly_and_leaves_no_partial_output() {
     // Let it load and start tracing (the bake takes minutes at this sample count).
     std::thread::sleep(std::time::Duration::from_millis(1500));
     let pid = child.id().to_string();
-    let k = std::process::Command::new("kill").args(["-INT", &pid]).status().expect("kill");
+    let k = std::process::Command::new("kill")
+        .args(["-INT", &pid])
+        .status()
+        .expect("kill");
     assert!(k.success());
     let o = child.wait_with_output().expect("wait");
     let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(130), "exit status after Ctrl-C: {err}");
+    assert_eq!(
+        o.status.code(),
+        Some(130),
+        "exit status after Ctrl-C: {err}"
+    );
     assert!(err.contains("cancelled"), "{err}");
-    let left: Vec<_> = std::fs::read_dir(&out).map(|d| d.filter_map(|e| e.ok()).map(|e| e.file_name()).collect()).unwrap_or_default();
+    let left: Vec<_> = std::fs::read_dir(&out)
+        .map(|d| d.filter_map(|e| e.ok()).map(|e| e.file_name()).collect())
+        .unwrap_or_default();
     assert!(left.is_empty(), "partial output after Ctrl-C: {left:?}");
 }

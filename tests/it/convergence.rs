@@ -3,11 +3,11 @@
 //! reaches its target with fewer rays than a fixed count, and patches that see only open sky
 //! within L_max cost no rays.
 
-use crate::common::{backends, MeshBuilder, Rect};
+use crate::common::{MeshBuilder, Rect, backends};
 use obscurance::backend::{self, BackendKind};
 use obscurance::bake::{self, BakeParams, Control};
 use obscurance::model::{Estimate, Rho};
-use obscurance::patch::{vertex_normals, vertex_patches, Patch};
+use obscurance::patch::{Patch, vertex_normals, vertex_patches};
 use obscurance::sampling::Sampler;
 use obscurance::scene::Mesh;
 use std::path::Path;
@@ -23,27 +23,57 @@ fn sample_patches(mesh: &Mesh, step: usize, lmax: f64, centroids: bool) -> Vec<P
         (0..mesh.triangle_count())
             .map(|t| {
                 let [a, b, c] = mesh.triangle(t);
-                Patch { position: (a + b + c) / 3.0, normal: (b - a).cross(c - a).normalize_or_zero(), tri: Some(t as u32) }
+                Patch {
+                    position: (a + b + c) / 3.0,
+                    normal: (b - a).cross(c - a).normalize_or_zero(),
+                    tri: Some(t as u32),
+                }
             })
             .collect()
     } else {
         vertex_patches(mesh, &vertex_normals(mesh))
     };
     let tracer = backend::build(BackendKind::Bvh, mesh).expect("bvh");
-    let probe = BakeParams { lmax: Some(lmax), rho: Rho::Step, samples: 64, ..BakeParams::production() };
-    let picked: Vec<Patch> = all.into_iter().step_by(step).filter(|p| p.normal != glam::Vec3::ZERO).collect();
-    let est = bake::trace_patches(tracer.as_ref(), mesh, &picked, &probe, &Control::default()).expect("trace");
-    picked.into_iter().zip(est.estimates).filter(|(_, e)| e.samples > 0).map(|(p, _)| p).collect()
+    let probe = BakeParams {
+        lmax: Some(lmax),
+        rho: Rho::Step,
+        samples: 64,
+        ..BakeParams::production()
+    };
+    let picked: Vec<Patch> = all
+        .into_iter()
+        .step_by(step)
+        .filter(|p| p.normal != glam::Vec3::ZERO)
+        .collect();
+    let est = bake::trace_patches(tracer.as_ref(), mesh, &picked, &probe, &Control::default())
+        .expect("trace");
+    picked
+        .into_iter()
+        .zip(est.estimates)
+        .filter(|(_, e)| e.samples > 0)
+        .map(|(p, _)| p)
+        .collect()
 }
 
-fn run(kind: BackendKind, mesh: &Mesh, patches: &[Patch], params: &BakeParams) -> (Vec<Estimate>, u64) {
+fn run(
+    kind: BackendKind,
+    mesh: &Mesh,
+    patches: &[Patch],
+    params: &BakeParams,
+) -> (Vec<Estimate>, u64) {
     let tracer = backend::build(kind, mesh).expect("backend");
-    let out = bake::trace_patches(tracer.as_ref(), mesh, patches, params, &Control::default()).expect("trace");
+    let out = bake::trace_patches(tracer.as_ref(), mesh, patches, params, &Control::default())
+        .expect("trace");
     (out.estimates, out.stats.rays_traced)
 }
 
 fn rmse(a: &[Estimate], reference: &[Estimate]) -> f64 {
-    (a.iter().zip(reference).map(|(x, r)| (x.w - r.w).powi(2)).sum::<f64>() / a.len() as f64).sqrt()
+    (a.iter()
+        .zip(reference)
+        .map(|(x, r)| (x.w - r.w).powi(2))
+        .sum::<f64>()
+        / a.len() as f64)
+        .sqrt()
 }
 
 struct Setup {
@@ -68,9 +98,29 @@ fn table_and_chair(centroids: bool) -> &'static Setup {
         let mesh = Mesh::load(&repo("scenes/table-and-chair.obj")).expect("bundled scene");
         let lmax = 100.0;
         let patches = sample_patches(&mesh, if centroids { 229 } else { 113 }, lmax, centroids);
-        let base = BakeParams { lmax: Some(lmax), rho: Rho::Step, seed: 11, ..BakeParams::production() };
-        let reference = run(BackendKind::Bvh, &mesh, &patches, &BakeParams { samples: 32768, seed: 999, ..base.clone() }).0;
-        Setup { mesh, patches, reference, base }
+        let base = BakeParams {
+            lmax: Some(lmax),
+            rho: Rho::Step,
+            seed: 11,
+            ..BakeParams::production()
+        };
+        let reference = run(
+            BackendKind::Bvh,
+            &mesh,
+            &patches,
+            &BakeParams {
+                samples: 32768,
+                seed: 999,
+                ..base.clone()
+            },
+        )
+        .0;
+        Setup {
+            mesh,
+            patches,
+            reference,
+            base,
+        }
     })
 }
 
@@ -80,12 +130,22 @@ fn sobol_beats_pseudo_random_by_at_least_2_5x_at_256_samples() {
     assert!(s.patches.len() >= 250, "{} patches", s.patches.len());
     for kind in backends() {
         let err = |sampler| {
-            let p = BakeParams { samples: 256, sampler, ..s.base.clone() };
+            let p = BakeParams {
+                samples: 256,
+                sampler,
+                ..s.base.clone()
+            };
             rmse(&run(kind, &s.mesh, &s.patches, &p).0, &s.reference)
         };
         let (sobol, random) = (err(Sampler::Sobol), err(Sampler::Random));
-        eprintln!("{kind:?}: RMS error at 256 samples: sobol {sobol:.5}, random {random:.5}, ratio {:.2}", random / sobol);
-        assert!(random >= 2.5 * sobol, "{kind:?}: sobol {sobol} vs random {random}");
+        eprintln!(
+            "{kind:?}: RMS error at 256 samples: sobol {sobol:.5}, random {random:.5}, ratio {:.2}",
+            random / sobol
+        );
+        assert!(
+            random >= 2.5 * sobol,
+            "{kind:?}: sobol {sobol} vs random {random}"
+        );
     }
 }
 
@@ -96,16 +156,52 @@ fn reported_standard_error_is_honest_for_each_sampler() {
     let lmax = 0.6;
     let patches = sample_patches(&mesh, 1, lmax, false);
     assert!(patches.len() >= 1000, "{} patches", patches.len());
-    let base = BakeParams { lmax: Some(lmax), rho: Rho::Linear, ..BakeParams::production() };
-    let reference = run(BackendKind::Bvh, &mesh, &patches, &BakeParams { samples: 65536, seed: 4242, ..base.clone() }).0;
+    let base = BakeParams {
+        lmax: Some(lmax),
+        rho: Rho::Linear,
+        ..BakeParams::production()
+    };
+    let reference = run(
+        BackendKind::Bvh,
+        &mesh,
+        &patches,
+        &BakeParams {
+            samples: 65536,
+            seed: 4242,
+            ..base.clone()
+        },
+    )
+    .0;
     for kind in backends() {
         for sampler in [Sampler::Sobol, Sampler::Random] {
             for samples in [256, 1024] {
-                let (est, _) = run(kind, &mesh, &patches, &BakeParams { samples, sampler, seed: 5, ..base.clone() });
-                let inside = est.iter().zip(&reference).filter(|(e, r)| (e.w - r.w).abs() <= 2.0 * e.stderr).count();
+                let (est, _) = run(
+                    kind,
+                    &mesh,
+                    &patches,
+                    &BakeParams {
+                        samples,
+                        sampler,
+                        seed: 5,
+                        ..base.clone()
+                    },
+                );
+                let inside = est
+                    .iter()
+                    .zip(&reference)
+                    .filter(|(e, r)| (e.w - r.w).abs() <= 2.0 * e.stderr)
+                    .count();
                 let frac = inside as f64 / est.len() as f64;
-                eprintln!("{kind:?} {sampler:?} {samples}: |w - ref| <= 2 stderr for {:.1}% of {} patches", 100.0 * frac, est.len());
-                assert!(frac >= 0.90, "{kind:?} {sampler:?} at {samples}: only {:.1}% within 2 stderr", 100.0 * frac);
+                eprintln!(
+                    "{kind:?} {sampler:?} {samples}: |w - ref| <= 2 stderr for {:.1}% of {} patches",
+                    100.0 * frac,
+                    est.len()
+                );
+                assert!(
+                    frac >= 0.90,
+                    "{kind:?} {sampler:?} at {samples}: only {:.1}% within 2 stderr",
+                    100.0 * frac
+                );
             }
         }
     }
@@ -116,14 +212,31 @@ fn adaptive_sampling_meets_its_target_with_fewer_rays() {
     let s = table_and_chair(false);
     let target = 0.01;
     for kind in backends() {
-        let (adaptive, rays) = run(kind, &s.mesh, &s.patches, &BakeParams { samples: 4096, error: Some(target), ..s.base.clone() });
+        let (adaptive, rays) = run(
+            kind,
+            &s.mesh,
+            &s.patches,
+            &BakeParams {
+                samples: 4096,
+                error: Some(target),
+                ..s.base.clone()
+            },
+        );
         let err = rmse(&adaptive, &s.reference);
         assert!(err <= target, "{kind:?}: adaptive RMS error {err}");
         // The smallest fixed sample count that is at least as accurate, on a √2 grid (multiples
         // of 8, so every count fills whole sub-nets).
         let mut fixed = None;
         for n in (0..=16).map(|k| ((16.0 * 2f64.powf(k as f64 / 2.0) / 8.0).round() as u32) * 8) {
-            let (e, r) = run(kind, &s.mesh, &s.patches, &BakeParams { samples: n, ..s.base.clone() });
+            let (e, r) = run(
+                kind,
+                &s.mesh,
+                &s.patches,
+                &BakeParams {
+                    samples: n,
+                    ..s.base.clone()
+                },
+            );
             if rmse(&e, &s.reference) <= err {
                 fixed = Some((n, r));
                 break;
@@ -134,7 +247,10 @@ fn adaptive_sampling_meets_its_target_with_fewer_rays() {
             "{kind:?}: --error {target}: RMS {err:.5} with {rays} rays; fixed {n} samples needs {fixed_rays} rays ({:.2}x)",
             fixed_rays as f64 / rays as f64
         );
-        assert!(rays < fixed_rays, "{kind:?}: adaptive used {rays} rays, fixed {n} samples {fixed_rays}");
+        assert!(
+            rays < fixed_rays,
+            "{kind:?}: adaptive used {rays} rays, fixed {n} samples {fixed_rays}"
+        );
     }
 }
 
@@ -157,25 +273,56 @@ fn objects_farther_apart_than_lmax_trace_no_rays_for_open_sky() {
     let tops: Vec<Patch> = (0..mesh.vertex_count() as u32)
         .map(|i| mesh.vertex(i))
         .filter(|v| (mesh.to_file(*v).z - 1.0).abs() < 1e-9)
-        .map(|v| Patch { position: v, normal: glam::Vec3::Z, tri: None })
+        .map(|v| Patch {
+            position: v,
+            normal: glam::Vec3::Z,
+            tri: None,
+        })
         .collect();
     assert!(tops.len() >= 32);
     // And one patch that does see geometry: inside the first box, 0.5 below its lid.
     let mut patches = tops.clone();
-    patches.push(Patch { position: mesh.to_local(glam::DVec3::new(-5.0, 0.0, 0.5)), normal: glam::Vec3::Z, tri: None });
+    patches.push(Patch {
+        position: mesh.to_local(glam::DVec3::new(-5.0, 0.0, 0.5)),
+        normal: glam::Vec3::Z,
+        tri: None,
+    });
     for kind in backends() {
         let tracer = backend::build(kind, &mesh).expect("backend");
-        let params = BakeParams { lmax: Some(2.0), samples: 256, ..BakeParams::production() };
-        let out = bake::trace_patches(tracer.as_ref(), &mesh, &patches, &params, &Control::default()).expect("trace");
+        let params = BakeParams {
+            lmax: Some(2.0),
+            samples: 256,
+            ..BakeParams::production()
+        };
+        let out = bake::trace_patches(
+            tracer.as_ref(),
+            &mesh,
+            &patches,
+            &params,
+            &Control::default(),
+        )
+        .expect("trace");
         for e in &out.estimates[..tops.len()] {
             assert_eq!((e.w, e.samples), (1.0, 0), "{kind:?}");
         }
         assert_eq!(out.stats.patches_skipped_open, tops.len() as u64);
-        assert_eq!(out.stats.rays_traced, 256, "{kind:?}: only the enclosed patch is traced");
+        assert_eq!(
+            out.stats.rays_traced, 256,
+            "{kind:?}: only the enclosed patch is traced"
+        );
         assert!(out.estimates[tops.len()].w < 0.5);
         // Skipping changes no value: with the test off, the open patches trace to exactly 1.
-        let all = bake::trace_patches(tracer.as_ref(), &mesh, &patches, &BakeParams { skip_open: false, ..params }, &Control::default())
-            .expect("trace");
+        let all = bake::trace_patches(
+            tracer.as_ref(),
+            &mesh,
+            &patches,
+            &BakeParams {
+                skip_open: false,
+                ..params
+            },
+            &Control::default(),
+        )
+        .expect("trace");
         assert_eq!(all.stats.rays_traced, 256 * patches.len() as u64);
         for (a, b) in all.estimates.iter().zip(&out.estimates) {
             assert_eq!(a.w, b.w, "{kind:?}");

@@ -2,12 +2,12 @@
 //! library and `probe --lights`, on every backend. Also relighting from the cache, the skips,
 //! and bad light files.
 
-use crate::common::{backend_name, backends, run_cli, write_points, MeshBuilder, Rect};
+use crate::common::{MeshBuilder, Rect, backend_name, backends, run_cli, write_points};
 use glam::DVec3;
 use obscurance::backend::{self, BackendKind};
 use obscurance::bake::{self, BakeParams, Control};
-use obscurance::model::light::{Light, LightKind, Lights};
 use obscurance::model::Rho;
+use obscurance::model::light::{Light, LightKind, Lights};
 use std::path::{Path, PathBuf};
 
 const P: DVec3 = DVec3::new(0.3, 0.2, 0.0);
@@ -19,22 +19,38 @@ fn floor(occluder_at: Option<f64>) -> MeshBuilder {
     let mut m = MeshBuilder::new();
     m.rect(Rect::new(2, 0.0, [-50.0, -50.0], [50.0, 50.0]), [4, 4]);
     if let Some(z) = occluder_at {
-        m.rect(Rect::new(2, z, [P.x - 0.1, P.y - 0.1], [P.x + 0.1, P.y + 0.1]), [1, 1]);
+        m.rect(
+            Rect::new(2, z, [P.x - 0.1, P.y - 0.1], [P.x + 0.1, P.y + 0.1]),
+            [1, 1],
+        );
     }
     m
 }
 
 fn point(pos: DVec3, i: [f64; 3]) -> Light {
-    Light { kind: LightKind::Point(pos), intensity: i }
+    Light {
+        kind: LightKind::Point(pos),
+        intensity: i,
+    }
 }
 
 fn toml(l: &Lights) -> String {
     let mut s = format!("ambient = {:?}\nbeta = {:?}\n", l.ambient, l.beta);
     for light in &l.lights {
         match light.kind {
-            LightKind::Point(p) => s += &format!("[[light]]\nposition = {:?}\nintensity = {:?}\n", p.to_array(), light.intensity),
+            LightKind::Point(p) => {
+                s += &format!(
+                    "[[light]]\nposition = {:?}\nintensity = {:?}\n",
+                    p.to_array(),
+                    light.intensity
+                )
+            }
             LightKind::Directional(d) => {
-                s += &format!("[[light]]\ntype = \"directional\"\ndirection = {:?}\nintensity = {:?}\n", d.to_array(), light.intensity)
+                s += &format!(
+                    "[[light]]\ntype = \"directional\"\ndirection = {:?}\nintensity = {:?}\n",
+                    d.to_array(),
+                    light.intensity
+                )
             }
         }
     }
@@ -45,7 +61,9 @@ fn toml(l: &Lights) -> String {
 fn expected(l: &Lights, delta: &[f64]) -> [f64; 3] {
     let mut i_s = [0.0; 3];
     for (light, d) in l.lights.iter().zip(delta) {
-        let LightKind::Point(pos) = light.kind else { unreachable!() };
+        let LightKind::Point(pos) = light.kind else {
+            unreachable!()
+        };
         let v = pos - P;
         let cos = v.z / v.length();
         if cos <= 0.0 {
@@ -59,15 +77,30 @@ fn expected(l: &Lights, delta: &[f64]) -> [f64; 3] {
 }
 
 /// The lit result at P through the library and through `probe --lights`, for one backend.
-fn lit(mesh_b: &MeshBuilder, lights: &Lights, kind: BackendKind, dir: &Path) -> ([f64; 3], [f64; 3], f64) {
+fn lit(
+    mesh_b: &MeshBuilder,
+    lights: &Lights,
+    kind: BackendKind,
+    dir: &Path,
+) -> ([f64; 3], [f64; 3], f64) {
     let mesh = mesh_b.mesh();
-    let params = BakeParams { lmax: Some(LMAX), rho: Rho::Linear, samples: 256, ..BakeParams::production() };
-    let patches = vec![obscurance::patch::Patch { position: mesh.to_local(P), normal: glam::Vec3::Z, tri: None }];
+    let params = BakeParams {
+        lmax: Some(LMAX),
+        rho: Rho::Linear,
+        samples: 256,
+        ..BakeParams::production()
+    };
+    let patches = vec![obscurance::patch::Patch {
+        position: mesh.to_local(P),
+        normal: glam::Vec3::Z,
+        tri: None,
+    }];
     let tracer = backend::build(kind, &mesh).expect("backend");
     let c = Control::default();
     let traced = bake::trace_patches(tracer.as_ref(), &mesh, &patches, &params, &c).expect("trace");
     let w: Vec<f32> = traced.estimates.iter().map(|e| e.w as f32).collect();
-    let (rgb, _) = bake::light_patches(tracer.as_ref(), &mesh, &patches, &w, lights, &params, &c).expect("light");
+    let (rgb, _) = bake::light_patches(tracer.as_ref(), &mesh, &patches, &w, lights, &params, &c)
+        .expect("light");
     let scene = dir.join("scene.obj");
     mesh_b.write_obj(&scene);
     let pts = dir.join("p.csv");
@@ -88,7 +121,11 @@ fn lit(mesh_b: &MeshBuilder, lights: &Lights, kind: BackendKind, dir: &Path) -> 
         "--backend".into(),
         backend_name(kind).into(),
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let csv = crate::common::parse_probe_csv(&out.stdout).expect("csv");
     let cli = csv.rgb.expect("probe --lights prints r,g,b")[0];
     (rgb[0].map(f64::from), cli, traced.estimates[0].w)
@@ -99,11 +136,24 @@ fn check(name: &str, mesh: &MeshBuilder, lights: &Lights, delta: &[f64]) {
     for kind in backends() {
         let dir = tempfile::tempdir().expect("tempdir");
         let (lib, cli, w) = lit(mesh, lights, kind, dir.path());
-        assert_eq!(w, 1.0, "{name} on {kind:?}: the open floor must have w = 1 exactly");
+        assert_eq!(
+            w, 1.0,
+            "{name} on {kind:?}: the open floor must have w = 1 exactly"
+        );
         for c in 0..3 {
             let tol = 1e-5 * want[c].abs().max(1e-3);
-            assert!((lib[c] - want[c]).abs() <= tol, "{name} on {kind:?}, channel {c}: library {} vs {}", lib[c], want[c]);
-            assert!((cli[c] - want[c]).abs() <= tol, "{name} on {kind:?}, channel {c}: CLI {} vs {}", cli[c], want[c]);
+            assert!(
+                (lib[c] - want[c]).abs() <= tol,
+                "{name} on {kind:?}, channel {c}: library {} vs {}",
+                lib[c],
+                want[c]
+            );
+            assert!(
+                (cli[c] - want[c]).abs() <= tol,
+                "{name} on {kind:?}, channel {c}: CLI {} vs {}",
+                cli[c],
+                want[c]
+            );
         }
     }
 }
@@ -111,7 +161,11 @@ fn check(name: &str, mesh: &MeshBuilder, lights: &Lights, delta: &[f64]) {
 #[test]
 fn overhead_light_on_an_open_floor() {
     let h = 2.0;
-    let lights = Lights { ambient: [0.2, 0.1, 0.05], beta: 0.0, lights: vec![point(P + DVec3::Z * h, [4.0, 2.0, 1.0])] };
+    let lights = Lights {
+        ambient: [0.2, 0.1, 0.05],
+        beta: 0.0,
+        lights: vec![point(P + DVec3::Z * h, [4.0, 2.0, 1.0])],
+    };
     // I = (I_A + I/H²) + I/H².
     let want = expected(&lights, &[1.0]);
     for c in 0..3 {
@@ -124,7 +178,11 @@ fn overhead_light_on_an_open_floor() {
 #[test]
 fn light_offset_sideways() {
     // cos α = H/r, r² = x² + H².
-    let lights = Lights { ambient: [0.1; 3], beta: 0.0, lights: vec![point(P + DVec3::new(1.5, 0.0, 2.0), [5.0; 3])] };
+    let lights = Lights {
+        ambient: [0.1; 3],
+        beta: 0.0,
+        lights: vec![point(P + DVec3::new(1.5, 0.0, 2.0), [5.0; 3])],
+    };
     let (x, h): (f64, f64) = (1.5, 2.0);
     let r2 = x * x + h * h;
     let i = 5.0 * (h / r2.sqrt()) / r2;
@@ -136,8 +194,17 @@ fn light_offset_sideways() {
 fn occluder_above_lmax_shadows_the_light_but_not_w() {
     // The occluder at 2 L_max cannot change w = 1, but it hides the light at 3 L_max.
     for beta in [0.0, 0.3] {
-        let lights = Lights { ambient: [0.2; 3], beta, lights: vec![point(P + DVec3::Z * 3.0, [9.0, 4.5, 1.0])] };
-        check(&format!("occluded, beta {beta}"), &floor(Some(2.0 * LMAX)), &lights, &[beta]);
+        let lights = Lights {
+            ambient: [0.2; 3],
+            beta,
+            lights: vec![point(P + DVec3::Z * 3.0, [9.0, 4.5, 1.0])],
+        };
+        check(
+            &format!("occluded, beta {beta}"),
+            &floor(Some(2.0 * LMAX)),
+            &lights,
+            &[beta],
+        );
     }
 }
 
@@ -146,7 +213,10 @@ fn two_coloured_lights_add_per_channel() {
     let lights = Lights {
         ambient: [0.0; 3],
         beta: 0.0,
-        lights: vec![point(P + DVec3::new(0.0, 0.0, 1.0), [1.0, 0.0, 0.0]), point(P + DVec3::new(-1.0, 0.5, 2.0), [0.0, 0.0, 2.0])],
+        lights: vec![
+            point(P + DVec3::new(0.0, 0.0, 1.0), [1.0, 0.0, 0.0]),
+            point(P + DVec3::new(-1.0, 0.5, 2.0), [0.0, 0.0, 2.0]),
+        ],
     };
     let want = expected(&lights, &[1.0, 1.0]);
     assert!(want[0] > 0.0 && want[1] == 0.0 && want[2] > 0.0);
@@ -155,7 +225,11 @@ fn two_coloured_lights_add_per_channel() {
 
 #[test]
 fn light_below_the_floor_contributes_nothing() {
-    let lights = Lights { ambient: [0.25, 0.5, 0.75], beta: 0.5, lights: vec![point(P - DVec3::Z, [100.0; 3])] };
+    let lights = Lights {
+        ambient: [0.25, 0.5, 0.75],
+        beta: 0.5,
+        lights: vec![point(P - DVec3::Z, [100.0; 3])],
+    };
     assert_eq!(expected(&lights, &[1.0]), [0.25, 0.5, 0.75]);
     check("below", &floor(None), &lights, &[1.0]);
 }
@@ -165,10 +239,20 @@ fn repo(p: &str) -> PathBuf {
 }
 
 fn bake_cli(scene: &Path, out: &Path, extra: &[&str]) {
-    let mut args = vec!["bake".into(), scene.as_os_str().to_owned(), "-o".into(), out.as_os_str().to_owned(), "--quiet".into()];
+    let mut args = vec![
+        "bake".into(),
+        scene.as_os_str().to_owned(),
+        "-o".into(),
+        out.as_os_str().to_owned(),
+        "--quiet".into(),
+    ];
     args.extend(extra.iter().map(|s| s.into()));
     let o = run_cli(args);
-    assert!(o.status.success(), "bake {extra:?} failed:\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "bake {extra:?} failed:\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }
 
 fn report(dir: &Path) -> serde_json::Value {
@@ -184,10 +268,21 @@ fn relight_from_the_cache_equals_bake_with_lights() {
     let lf = dir.path().join("lights.toml");
     std::fs::write(&lf, CORNELL_LIGHTS).expect("lights");
     let lfs = lf.to_str().expect("utf-8 path");
-    for (scene, mode) in [("scenes/cornell-box.obj", &["--lightmap", "32"][..]), ("scenes/cornell-box.obj", &["--per-vertex"][..])] {
-        let (lit, plain, relit) = (dir.path().join("lit"), dir.path().join("plain"), dir.path().join("relit"));
+    for (scene, mode) in [
+        ("scenes/cornell-box.obj", &["--lightmap", "32"][..]),
+        ("scenes/cornell-box.obj", &["--per-vertex"][..]),
+    ] {
+        let (lit, plain, relit) = (
+            dir.path().join("lit"),
+            dir.path().join("plain"),
+            dir.path().join("relit"),
+        );
         let common = [mode, &["--samples", "32", "--lmax", "0.5"]].concat();
-        bake_cli(&repo(scene), &lit, &[&common[..], &["--lights", lfs]].concat());
+        bake_cli(
+            &repo(scene),
+            &lit,
+            &[&common[..], &["--lights", lfs]].concat(),
+        );
         bake_cli(&repo(scene), &plain, &common);
         let o = run_cli([
             "relight".into(),
@@ -197,20 +292,44 @@ fn relight_from_the_cache_equals_bake_with_lights() {
             "-o".into(),
             relit.clone().into_os_string(),
         ]);
-        assert!(o.status.success(), "relight: {}", String::from_utf8_lossy(&o.stderr));
+        assert!(
+            o.status.success(),
+            "relight: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
         let r = report(&relit);
         assert_eq!(r["rays_traced"], 0, "relight traces no obscurance rays");
         assert!(r["shadow"]["shadow_rays"].as_u64().unwrap_or(0) > 0);
-        let files: Vec<String> = report(&lit)["outputs"].as_array().expect("outputs").iter().map(|v| v.as_str().unwrap_or("").to_string()).collect();
-        assert_eq!(files, r["outputs"].as_array().expect("outputs").iter().map(|v| v.as_str().unwrap_or("").to_string()).collect::<Vec<_>>());
+        let files: Vec<String> = report(&lit)["outputs"]
+            .as_array()
+            .expect("outputs")
+            .iter()
+            .map(|v| v.as_str().unwrap_or("").to_string())
+            .collect();
+        assert_eq!(
+            files,
+            r["outputs"]
+                .as_array()
+                .expect("outputs")
+                .iter()
+                .map(|v| v.as_str().unwrap_or("").to_string())
+                .collect::<Vec<_>>()
+        );
         for f in files.iter().filter(|f| *f != "report.json") {
             let a = std::fs::read(lit.join(f)).expect("lit file");
             let b = std::fs::read(relit.join(f)).expect("relit file");
-            assert!(a == b, "{scene} {mode:?}: {f} differs between bake --lights and relight");
+            assert!(
+                a == b,
+                "{scene} {mode:?}: {f} differs between bake --lights and relight"
+            );
         }
         for f in ["lightmap.exr", "vertices.csv"] {
             if lit.join(f).exists() {
-                assert!(std::fs::read(lit.join(f)).expect("f") != std::fs::read(plain.join(f)).expect("f"), "{f} must carry the lit result");
+                assert!(
+                    std::fs::read(lit.join(f)).expect("f")
+                        != std::fs::read(plain.join(f)).expect("f"),
+                    "{f} must carry the lit result"
+                );
             }
         }
     }
@@ -226,7 +345,14 @@ fn relight_refuses_a_changed_scene_and_a_corrupt_cache() {
     let lf = dir.path().join("l.toml");
     std::fs::write(&lf, CORNELL_LIGHTS).expect("lights");
     let relight = |cache: &Path| {
-        run_cli(["relight".into(), cache.as_os_str().to_owned(), "--lights".into(), lf.clone().into_os_string(), "-o".into(), dir.path().join("r").into_os_string()])
+        run_cli([
+            "relight".into(),
+            cache.as_os_str().to_owned(),
+            "--lights".into(),
+            lf.clone().into_os_string(),
+            "-o".into(),
+            dir.path().join("r").into_os_string(),
+        ])
     };
     let cache = out.join("obscurance.cache");
     let mut bytes = std::fs::read(&cache).expect("cache");
@@ -247,13 +373,21 @@ fn relight_refuses_a_changed_scene_and_a_corrupt_cache() {
     let o = relight(&cache);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("changed"), "{err}");
-    assert!(!dir.path().join("r").join("report.json").exists(), "no output after an error");
+    assert!(
+        !dir.path().join("r").join("report.json").exists(),
+        "no output after an error"
+    );
 }
 
 #[test]
 fn skips_are_counted_and_change_nothing() {
     let mesh = floor(Some(0.5)).mesh();
-    let params = BakeParams { lmax: Some(LMAX), samples: 64, tile_size: 4, ..BakeParams::production() };
+    let params = BakeParams {
+        lmax: Some(LMAX),
+        samples: 64,
+        tile_size: 4,
+        ..BakeParams::production()
+    };
     let patches: Vec<_> = (0..40)
         .map(|i| obscurance::patch::Patch {
             position: mesh.to_local(DVec3::new(-10.0 + i as f64 * 0.5, 0.2, 0.0)),
@@ -265,23 +399,42 @@ fn skips_are_counted_and_change_nothing() {
     let c = Control::default();
     for kind in backends() {
         let tracer = backend::build(kind, &mesh).expect("backend");
-        let run = |l: &Lights| bake::light_patches(tracer.as_ref(), &mesh, &patches, &w, l, &params, &c).expect("light");
+        let run = |l: &Lights| {
+            bake::light_patches(tracer.as_ref(), &mesh, &patches, &w, l, &params, &c)
+                .expect("light")
+        };
         // No lights: no shadow rays at all.
-        let (rgb, s) = run(&Lights { ambient: [0.3; 3], beta: 0.0, lights: vec![] });
+        let (rgb, s) = run(&Lights {
+            ambient: [0.3; 3],
+            beta: 0.0,
+            lights: vec![],
+        });
         assert_eq!((s.shadow_rays, s.rays_skipped()), (0, 0));
         assert!(rgb.iter().all(|c| *c == [0.3f32; 3]));
         // β = 1: visibility cannot matter, so nothing is traced, and the result is unshadowed.
         let above = point(DVec3::new(0.0, 0.2, 2.0), [3.0; 3]);
-        let (one, s) = run(&Lights { ambient: [0.1; 3], beta: 1.0, lights: vec![above] });
+        let (one, s) = run(&Lights {
+            ambient: [0.1; 3],
+            beta: 1.0,
+            lights: vec![above],
+        });
         assert_eq!(s.shadow_rays, 0, "{kind:?}");
         assert_eq!(s.skipped_beta_one, patches.len() as u64);
-        let (traced, s2) = run(&Lights { ambient: [0.1; 3], beta: 0.999_999, lights: vec![above] });
+        let (traced, s2) = run(&Lights {
+            ambient: [0.1; 3],
+            beta: 0.999_999,
+            lights: vec![above],
+        });
         assert_eq!(s2.shadow_rays, patches.len() as u64);
         for (a, b) in one.iter().zip(&traced) {
             assert!((a[0] - b[0]).abs() <= 1e-5 * a[0].abs(), "{a:?} vs {b:?}");
         }
         // A light under the floor is behind every patch of every tile: whole tiles are skipped.
-        let (rgb, s) = run(&Lights { ambient: [0.1; 3], beta: 0.0, lights: vec![point(DVec3::new(0.0, 0.0, -1.0), [5.0; 3])] });
+        let (rgb, s) = run(&Lights {
+            ambient: [0.1; 3],
+            beta: 0.0,
+            lights: vec![point(DVec3::new(0.0, 0.0, -1.0), [5.0; 3])],
+        });
         assert_eq!(s.shadow_rays, 0);
         assert_eq!(s.tiles_skipped, patches.len().div_ceil(4) as u64);
         assert!(rgb.iter().all(|c| *c == [0.1f32; 3]));
@@ -289,13 +442,30 @@ fn skips_are_counted_and_change_nothing() {
     // The report carries the counts.
     let dir = tempfile::tempdir().expect("tempdir");
     let lf = dir.path().join("l.toml");
-    std::fs::write(&lf, "beta = 1.0\n[[light]]\nposition = [0.0, 0.0, 3.0]\nintensity = [1.0, 1.0, 1.0]\n").expect("lights");
+    std::fs::write(
+        &lf,
+        "beta = 1.0\n[[light]]\nposition = [0.0, 0.0, 3.0]\nintensity = [1.0, 1.0, 1.0]\n",
+    )
+    .expect("lights");
     let scene = dir.path().join("s.obj");
     floor(None).write_obj(&scene);
-    bake_cli(&scene, &dir.path().join("o"), &["--per-vertex", "--samples", "16", "--lights", lf.to_str().expect("utf-8")]);
+    bake_cli(
+        &scene,
+        &dir.path().join("o"),
+        &[
+            "--per-vertex",
+            "--samples",
+            "16",
+            "--lights",
+            lf.to_str().expect("utf-8"),
+        ],
+    );
     let r = report(&dir.path().join("o"));
     assert_eq!(r["shadow"]["shadow_rays"], 0);
-    assert!(r["skipped"]["shadow_rays_skipped"].as_u64().unwrap_or(0) > 0, "{r:#}");
+    assert!(
+        r["skipped"]["shadow_rays_skipped"].as_u64().unwrap_or(0) > 0,
+        "{r:#}"
+    );
 }
 
 #[test]
@@ -308,22 +478,41 @@ fn bad_light_files_name_the_file_and_key() {
     for (i, (text, key)) in [
         ("[[light]]\nintensity = [1.0, 1.0, 1.0]\n", "position"),
         ("[[light]]\nposition = [0.0, 0.0, 1.0]\n", "intensity"),
-        ("[[light]]\nposition = [0.0, 0.0, 1.0]\nintensity = [1.0, -2.0, 1.0]\n", "intensity"),
+        (
+            "[[light]]\nposition = [0.0, 0.0, 1.0]\nintensity = [1.0, -2.0, 1.0]\n",
+            "intensity",
+        ),
         ("beta = 1.5\n", "beta"),
         ("beta = -0.1\n", "beta"),
-        ("[[light]]\nposition = [nan, 0.0, 1.0]\nintensity = [1.0, 1.0, 1.0]\n", "position"),
+        (
+            "[[light]]\nposition = [nan, 0.0, 1.0]\nintensity = [1.0, 1.0, 1.0]\n",
+            "position",
+        ),
         ("ambient = [0.1, 0.1, 0.1]\ncolour = 3\n", "colour"),
-        ("[[light]]\nposition = [0.0, 0.0, 1.0]\nintensity = [1.0, 1.0, 1.0]\nradius = 2.0\n", "radius"),
+        (
+            "[[light]]\nposition = [0.0, 0.0, 1.0]\nintensity = [1.0, 1.0, 1.0]\nradius = 2.0\n",
+            "radius",
+        ),
     ]
     .iter()
     .enumerate()
     {
         let lf = dir.path().join(format!("bad{i}.toml"));
         std::fs::write(&lf, text).expect("write");
-        let o = run_cli(["probe".into(), scene.clone().into_os_string(), "--points".into(), pts.clone().into_os_string(), "--lights".into(), lf.into_os_string()]);
+        let o = run_cli([
+            "probe".into(),
+            scene.clone().into_os_string(),
+            "--points".into(),
+            pts.clone().into_os_string(),
+            "--lights".into(),
+            lf.into_os_string(),
+        ]);
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(!o.status.success(), "{text:?} was accepted");
         assert!(o.stdout.is_empty(), "{text:?}: stdout must stay empty");
-        assert!(err.contains(&format!("bad{i}.toml")) && err.contains(key), "{text:?}: message {err:?} must name the file and '{key}'");
+        assert!(
+            err.contains(&format!("bad{i}.toml")) && err.contains(key),
+            "{text:?}: message {err:?} must name the file and '{key}'"
+        );
     }
 }

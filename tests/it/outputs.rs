@@ -1,6 +1,7 @@
 //! The file writers of `bake`, through the library: lightmap dilation, EXR, PNG, CSV, PLY, GLB
 //! (parsed back with the `gltf` crate and checked by the Khronos validator) and the cache.
 
+use crate::common::{khronos_validate, run_validator};
 use glam::{DVec3, Vec3};
 use obscurance::Error;
 use obscurance::output::cache::{self, Cache, CacheLayout};
@@ -8,7 +9,6 @@ use obscurance::output::glb::{GlbBake, write_glb};
 use obscurance::output::lightmap::{DEFAULT_DILATE, Lightmap, dilate};
 use obscurance::output::{exr, png as opng, vertices};
 use obscurance::scene::{Mesh, RawMesh, fnv1a};
-use crate::common::{khronos_validate, run_validator};
 use std::path::Path;
 
 // ---------------------------------------------------------------- helpers
@@ -618,7 +618,6 @@ fn glb_json(bytes: &[u8]) -> serde_json::Value {
     assert_eq!(blen_at + 8 + blen, bytes.len());
     serde_json::from_slice(&bytes[20..20 + jlen]).unwrap()
 }
-
 
 #[test]
 fn validator_script_rejects_a_broken_glb() {

@@ -12,11 +12,31 @@ fn repo(p: &str) -> PathBuf {
 /// L_max 0.5). A change of more than a few standard errors means the numbers changed: if that
 /// is intended (a new sampler, say), record the new values and say why in the commit.
 const GOLDEN: [(&str, [f64; 6], [f64; 2]); 5] = [
-    ("floor centre", [0.0, -1.0, 0.0, 0.0, 1.0, 0.0], [0.503662109375, 0.7167295010658563]),
-    ("left wall", [-0.99, 0.0, 0.0, 1.0, 0.0, 0.0], [0.717041015625, 0.9643846945109544]),
-    ("floor, front", [0.5, -1.0, 0.9, 0.0, 1.0, 0.0], [0.85693359375, 0.9413278538777377]),
-    ("ceiling corner", [-0.9, 0.99, -0.9, 0.0, -1.0, 0.0], [0.388671875, 0.6430369753616105]),
-    ("top of the short block", [0.33, -0.4, 0.37, 0.0, 1.0, 0.0], [1.0, 1.0]),
+    (
+        "floor centre",
+        [0.0, -1.0, 0.0, 0.0, 1.0, 0.0],
+        [0.503662109375, 0.7167295010658563],
+    ),
+    (
+        "left wall",
+        [-0.99, 0.0, 0.0, 1.0, 0.0, 0.0],
+        [0.717041015625, 0.9643846945109544],
+    ),
+    (
+        "floor, front",
+        [0.5, -1.0, 0.9, 0.0, 1.0, 0.0],
+        [0.85693359375, 0.9413278538777377],
+    ),
+    (
+        "ceiling corner",
+        [-0.9, 0.99, -0.9, 0.0, -1.0, 0.0],
+        [0.388671875, 0.6430369753616105],
+    ),
+    (
+        "top of the short block",
+        [0.33, -0.4, 0.37, 0.0, 1.0, 0.0],
+        [1.0, 1.0],
+    ),
 ];
 
 #[test]
@@ -64,11 +84,21 @@ fn cornell_box_probe_values_do_not_drift() {
 #[test]
 fn bundled_scenes_are_what_compose_py_makes() {
     let shared = repo("../shared/scenes");
-    let shared = if shared.exists() { shared } else { PathBuf::from("/work/shared/scenes") };
-    let have_python = std::process::Command::new("python3").arg("--version").output().is_ok_and(|o| o.status.success());
+    let shared = if shared.exists() {
+        shared
+    } else {
+        PathBuf::from("/work/shared/scenes")
+    };
+    let have_python = std::process::Command::new("python3")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success());
     if !have_python || !shared.join("table-and-chair").exists() {
         eprintln!("skipped: python3 or ../shared/scenes is not available");
-        assert!(std::env::var_os("CI").is_none(), "CI has python3 and shared/: this check must run there");
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "CI has python3 and shared/: this check must run there"
+        );
         return;
     }
     let dir = tempfile::tempdir().expect("tempdir");
@@ -84,7 +114,10 @@ fn bundled_scenes_are_what_compose_py_makes() {
     for f in ["cornell-box.obj", "table-and-chair.obj"] {
         let made = std::fs::read(dir.path().join(f)).expect("generated");
         let committed = std::fs::read(repo(&format!("scenes/{f}"))).expect("committed");
-        assert!(made == committed, "scenes/{f} differs from what scenes/compose.py generates: regenerate and commit it");
+        assert!(
+            made == committed,
+            "scenes/{f} differs from what scenes/compose.py generates: regenerate and commit it"
+        );
     }
 }
 
@@ -93,9 +126,19 @@ fn ci_runs_the_readme_test_command() {
     let readme = std::fs::read_to_string(repo("README.md")).expect("README.md");
     let ci = std::fs::read_to_string(repo(".ci/run")).expect(".ci/run");
     // The README's second command block is the test command.
-    let blocks: Vec<&str> = readme.split("```sh\n").skip(1).map(|b| b.split("```").next().unwrap_or("").trim()).collect();
+    let blocks: Vec<&str> = readme
+        .split("```sh\n")
+        .skip(1)
+        .map(|b| b.split("```").next().unwrap_or("").trim())
+        .collect();
     assert!(blocks.len() >= 2, "README has the two newcomer commands");
     let test_cmd = blocks[1];
-    assert!(ci.lines().any(|l| l.trim() == test_cmd), ".ci/run must run the README's test command `{test_cmd}` verbatim");
-    assert!(blocks[0].contains("scripts/setup") && ci.contains("scripts/setup"), "both set up with scripts/setup");
+    assert!(
+        ci.lines().any(|l| l.trim() == test_cmd),
+        ".ci/run must run the README's test command `{test_cmd}` verbatim"
+    );
+    assert!(
+        blocks[0].contains("scripts/setup") && ci.contains("scripts/setup"),
+        "both set up with scripts/setup"
+    );
 }

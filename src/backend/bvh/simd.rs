@@ -467,7 +467,8 @@ mod x86 {
             let delta_t = _mm_mul_ps(_mm_mul_ps(_mm_set1_ps(3.0), sum), abs!(inv_det));
             // Within `delta_t` the f32 distance is not trusted: those lanes take the scalar
             // test, which recomputes the distance in f64 (long slivers have genuine hits there).
-            let uncertain = _mm_movemask_ps(_mm_and_ps(ok, _mm_cmp_ps::<_CMP_LE_OQ>(tt, delta_t))) as u32;
+            let uncertain =
+                _mm_movemask_ps(_mm_and_ps(ok, _mm_cmp_ps::<_CMP_LE_OQ>(tt, delta_t))) as u32;
             ok = _mm_and_ps(ok, _mm_cmp_ps::<_CMP_NLE_UQ>(tt, delta_t));
             _mm_storeu_ps(t.as_mut_ptr(), tt);
             let mut mask = _mm_movemask_ps(ok) as u32;

@@ -80,7 +80,10 @@ impl Tri {
         }
         let t = (v[0] - o).dot(n) / denom;
         // f64 rounding of f32 inputs: a few ulps of the largest coordinate difference.
-        let scale = v.iter().map(|x| (*x - o).abs().max_element()).fold(0.0, f64::max);
+        let scale = v
+            .iter()
+            .map(|x| (*x - o).abs().max_element())
+            .fold(0.0, f64::max);
         let eps = 64.0 * f64::EPSILON * scale / d.abs().max_element();
         (t > eps && t < f64::from(t_max)).then_some(t as f32)
     }
@@ -148,7 +151,8 @@ impl Tri {
         let delta_y = gamma(5) * (max_yt + max_zt);
         let delta_e = 2.0 * (gamma(2) * max_xt * max_yt + delta_y * max_xt + delta_x * max_yt);
         let max_e = e0.abs().max(e1.abs()).max(e2.abs());
-        let delta_t = 3.0 * (gamma(3) * max_e * max_zt + delta_e * max_zt + delta_z * max_e) * inv_det.abs();
+        let delta_t =
+            3.0 * (gamma(3) * max_e * max_zt + delta_e * max_zt + delta_z * max_e) * inv_det.abs();
         if t <= delta_t {
             return self.distance_f64(r, t_max);
         }
