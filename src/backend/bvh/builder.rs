@@ -338,10 +338,16 @@ fn presplit(mesh: &Mesh, tri_boxes: &[Aabb], budget: f32) -> (Vec<Aabb>, Vec<u32
             .map(|b| (weight(b) * scale).floor().min(MAX_EXTRA as f64))
             .sum()
     };
-    let (mut lo, mut hi) = (0.0, 1.0 / threshold.max(f64::MIN_POSITIVE));
-    while pieces(hi) <= want && pieces(hi) < (MAX_EXTRA * n) as f64 && hi < 1e300 {
-        hi *= 2.0;
+    let candidates = tri_boxes.iter().filter(|b| weight(b) > 0.0).count();
+    if candidates == 0 || want < 1.0 {
+        return (tri_boxes.to_vec(), (0..n as u32).collect());
     }
+    // At scale 1/threshold every candidate gets at least one piece; the upper end makes the
+    // smallest candidate's count exceed the cap, so all are capped there.
+    let (mut lo, mut hi) = (
+        0.0,
+        (MAX_EXTRA + 1) as f64 / threshold.max(f64::MIN_POSITIVE),
+    );
     for _ in 0..40 {
         let mid = 0.5 * (lo + hi);
         if pieces(mid) <= want {
