@@ -1,6 +1,7 @@
 //! Building the wide BVH: a binary SAH tree (binned, or a full sweep for small nodes in the
-//! quality preset) built in parallel with `rayon::join`, then collapsed top-down into 8-wide
-//! nodes by repeatedly opening the child with the largest surface area.
+//! quality preset, which also pre-splits large triangles) built in parallel with `rayon::join`,
+//! then collapsed top-down into 8-wide nodes by repeatedly opening the child with the largest
+//! surface area.
 //!
 //! The binary tree lives in one preallocated array: a subtree over `c` primitives owns exactly
 //! `2c − 1` consecutive slots (its root, then the left subtree, then the right), so the two

@@ -4,10 +4,15 @@
 //! through shared edges and vertices never slip between triangles, and hit distances are only
 //! reported when provably > 0 (pbrt-v4's conservative bound).
 //!
-//! Traversal is single-ray, nearest child first (hit children sorted by entry distance), with
-//! `t_max` culling from the root and an early exit for occlusion. The kernels (`simd`) are
-//! chosen at run time: AVX2 where the CPU has it, else a portable scalar path that gives the
-//! same answers bit for bit.
+//! Single rays go nearest child first (hit children sorted by entry distance), with `t_max`
+//! culling from the root and an early exit for occlusion. Batches of rays that share an origin
+//! (the bake's 64 rays per patch) go as packets: each node is fetched once for all the rays that
+//! reach it, and the per-ray tests overlap (see `trace_packet`); that is 1.4–1.9× faster than
+//! single rays on obscurance rays (benches/README.md). The kernels (`simd`) are chosen at run
+//! time ([`Simd::detect`]): AVX2, or the same kernels compiled with AVX-512, where the CPU has
+//! them, else a portable scalar path that gives the same answers bit for bit.
+//!
+//! Build presets ([`BuildPreset`]) trade build time for tree quality; `build` uses Balanced.
 //!
 //! [`BinaryBvh`] is the first, binary version: the reference the tests compare against and the
 //! benchmark's baseline.
@@ -72,10 +77,13 @@ impl Node8 {
 pub enum BuildPreset {
     /// 8 SAH bins.
     Fast,
-    /// 32 SAH bins: the default.
+    /// 32 SAH bins: the default (traces as fast as Quality within a few percent, see
+    /// benches/README.md).
     #[default]
     Balanced,
-    /// 32 bins at the top, exact sweep SAH in nodes of up to 1024 triangles.
+    /// 32 bins at the top, exact sweep SAH in nodes of up to 1024 triangles, and large
+    /// triangles pre-split into up to 30 % more references: 2–8× the build time and up to
+    /// 30 % more memory, a few percent faster tracing where boxes vary a lot in size.
     Quality,
 }
 
