@@ -581,6 +581,11 @@ impl Backend for Bvh {
         self.batch::<true>(rays, t_max, |i, h| out[i] = h.is_some());
     }
 
+    /// Batches of rays sharing an origin are traced as packets of up to this many.
+    fn packet_width(&self) -> usize {
+        PACKET
+    }
+
     fn describe(&self) -> String {
         format!(
             "bvh (8-wide, {:?} build, {:?} kernels, {} nodes, {} leaf blocks, {:.2} references/triangle, {:.1} bytes/triangle)",
