@@ -74,6 +74,13 @@ struct BenchArgs {
     /// The shared scenes folder [default: <repo>/../shared/scenes]
     #[arg(long, value_name = "DIR")]
     shared: Option<PathBuf>,
+    /// Run only these parts (comma-separated: kernels, pipeline, convergence, relight)
+    #[arg(long, value_name = "PARTS", value_delimiter = ',')]
+    only: Option<Vec<String>>,
+    /// Measure only these scenes (comma-separated names: cornell-box, table-and-chair, teapot,
+    /// table, chair, oakChair, bunny, procedural)
+    #[arg(long, value_name = "NAMES", value_delimiter = ',')]
+    scenes: Option<Vec<String>>,
 }
 
 #[derive(Args)]
@@ -615,6 +622,11 @@ fn bench_cmd(a: BenchArgs) -> Result<ExitCode> {
         triangles: a.triangles,
         repo,
         shared: a.shared,
+        parts: a
+            .only
+            .map(|ps| ps.iter().map(|p| obscurance::bench::Part::parse(p)).collect())
+            .transpose()?,
+        scenes: a.scenes,
     };
     bake::check_output_dir(&a.out)?;
     let start = std::time::Instant::now();

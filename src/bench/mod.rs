@@ -16,7 +16,8 @@ mod scenes;
 pub use scenes::{BenchScene, procedural_scene};
 
 use crate::backend::embree::{self, EmbreeBackend, EmbreeOptions};
-use crate::backend::{self as be, Backend, BackendKind, Hit, Ray, bvh::Bvh};
+use crate::backend::bvh::{BuildPreset, Bvh};
+use crate::backend::{self as be, Backend, BackendKind, Hit, Ray};
 use crate::bake::{self, BakeParams, Control};
 use crate::error::{Error, Result};
 use crate::model::light::{Light, LightKind, Lights};
@@ -26,6 +27,7 @@ use crate::scene::{Mesh, fnv1a};
 use glam::Vec3;
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Instant;
 
 /// Rays per backend call in the kernel runs: one origin's directions, as the bake batches them.
@@ -52,6 +54,50 @@ pub struct BenchOptions {
     pub repo: PathBuf,
     /// The shared scenes folder (`None`: `<repo>/../shared/scenes`).
     pub shared: Option<PathBuf>,
+    /// Parts to run (`None`: all of them).
+    pub parts: Option<Vec<Part>>,
+    /// Scenes to measure, by name (`None`: every scene found).
+    pub scenes: Option<Vec<String>>,
+}
+
+/// One part of the benchmark, selectable with `obscurance bench --only`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Part {
+    /// Kernel throughput, BVH/Embree builds and per-ray agreement.
+    Kernels,
+    /// `trace_patches` against the raw kernel.
+    Pipeline,
+    /// Error of w against the cached reference, per sampler.
+    Convergence,
+    /// Relighting the store against a full bake.
+    Relight,
+}
+
+impl Part {
+    /// Every part, in run order.
+    pub const ALL: [Part; 4] = [Part::Kernels, Part::Pipeline, Part::Convergence, Part::Relight];
+
+    /// The name `--only` takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            Part::Kernels => "kernels",
+            Part::Pipeline => "pipeline",
+            Part::Convergence => "convergence",
+            Part::Relight => "relight",
+        }
+    }
+
+    /// Parse a name `--only` takes.
+    pub fn parse(s: &str) -> Result<Part> {
+        Part::ALL
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| {
+                Error::InvalidArgument(format!(
+                    "unknown bench part `{s}` (expected one of: kernels, pipeline, convergence, relight)"
+                ))
+            })
+    }
 }
 
 impl BenchOptions {
@@ -60,6 +106,9 @@ impl BenchOptions {
     }
     fn reps(&self) -> usize {
         if self.quick { 2 } else { 3 }
+    }
+    fn kernel_reps(&self) -> usize {
+        if self.quick { 2 } else { 5 }
     }
     fn conv_patches(&self) -> usize {
         if self.quick { 128 } else { 256 }
@@ -74,11 +123,50 @@ impl BenchOptions {
             &[0.04, 0.02, 0.01, 0.005, 0.0025]
         }
     }
+    fn runs(&self, part: Part) -> bool {
+        self.parts.as_ref().is_none_or(|ps| ps.contains(&part))
+    }
+    /// Whether `scene` is selected (`procedural` stands for the procedural scene of any size).
+    pub(crate) fn wants(&self, scene: &str) -> bool {
+        self.scenes
+            .as_ref()
+            .is_none_or(|ns| ns.iter().any(|n| n == scene))
+    }
     /// Triangles of the procedural scene.
     pub fn procedural_triangles(&self) -> usize {
         self.triangles
             .unwrap_or(if self.quick { 50_000 } else { 1_000_000 })
     }
+}
+
+/// One acceleration-structure build: best of the repetitions, on all threads.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct BuildRow {
+    pub scene: String,
+    pub triangles: usize,
+    /// `bvh` or `embree`.
+    pub backend: String,
+    /// BVH preset (`fast`, `balanced`, `quality`) or `default` (Embree's medium-quality build).
+    pub preset: String,
+    pub threads: usize,
+    pub build_seconds: f64,
+    /// Bytes of the structure per input triangle (BVH only; `null` for Embree).
+    pub bytes_per_triangle: Option<f64>,
+}
+
+/// Per-ray agreement of the default BVH with Embree (default options) on the kernel rays.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct AgreementRow {
+    pub scene: String,
+    /// `closest` or `occluded`.
+    pub query: String,
+    pub rays: usize,
+    /// Rays where the two disagree on hit or miss before t_max.
+    pub disagreements: usize,
+    /// 1 − disagreements / rays.
+    pub agreement: f64,
+    /// Closest only: largest |t_bvh − t_embree| / t_max over the rays both hit.
+    pub max_t_difference: f64,
 }
 
 /// One kernel measurement: `rays` identical rays, best of the repetitions.
@@ -92,6 +180,9 @@ pub struct KernelRow {
     /// 1 (single-ray loop, or the BVH's batch call), 4, 8 or 16 (Embree packets).
     pub width: usize,
     pub threads: usize,
+    /// Embree: `RTC_SCENE_FLAG_ROBUST` set (what the backend runs); the BVH is always
+    /// watertight (`true`).
+    pub robust: bool,
     pub rays: usize,
     pub mrays_per_s: f64,
     /// Fraction of the rays that hit something before t_max (equal across backends up to
@@ -162,6 +253,10 @@ pub struct Report {
     pub kernel_rays_per_scene: usize,
     pub reference_samples: u32,
     pub kernels: Vec<KernelRow>,
+    /// Acceleration-structure builds (extends the schema; `kernels[].build_seconds` stays).
+    pub builds: Vec<BuildRow>,
+    /// BVH against Embree, ray by ray.
+    pub agreement: Vec<AgreementRow>,
     pub pipeline: Vec<PipelineRow>,
     pub convergence: Vec<ConvergenceRow>,
     pub relight: Vec<RelightRow>,
@@ -185,10 +280,16 @@ pub fn run(opts: &BenchOptions, log: &mut dyn FnMut(&str)) -> Result<Report> {
         load_average_start,
         load_average_end: None,
         seconds: 0.0,
-        timing: format!("best of {}", opts.reps()),
+        timing: format!(
+            "best of {} (kernels: best of {} interleaved rounds)",
+            opts.reps(),
+            opts.kernel_reps()
+        ),
         kernel_rays_per_scene: opts.origins() * DIRS as usize,
         reference_samples: REFERENCE_SAMPLES,
         kernels: Vec::new(),
+        builds: Vec::new(),
+        agreement: Vec::new(),
         pipeline: Vec::new(),
         convergence: Vec::new(),
         relight: Vec::new(),
@@ -207,18 +308,26 @@ pub fn run(opts: &BenchOptions, log: &mut dyn FnMut(&str)) -> Result<Report> {
         ));
         let patches = surface_patches(&s.mesh, opts.origins());
         let rays = patch_rays(&s.mesh, &patches, DIRS, Sampler::Sobol, SEED);
-        report
-            .kernels
-            .extend(kernels(s, &rays, &thread_counts, opts.reps(), &mut notes)?);
-        report
-            .pipeline
-            .push(pipeline(s, &patches, &rays, opts.reps())?);
+        if opts.runs(Part::Kernels) {
+            report
+                .kernels
+                .extend(kernels(s, &rays, &thread_counts, opts.kernel_reps(), &mut notes)?);
+            report.builds.extend(builds(s, opts.reps(), &mut notes));
+            report.agreement.extend(agreement(s, &rays, &mut notes));
+        }
+        if opts.runs(Part::Pipeline) {
+            report
+                .pipeline
+                .push(pipeline(s, &patches, &rays, opts.reps())?);
+        }
     }
-    for s in scenes.iter().filter(|s| s.convergence) {
+    let conv = opts.runs(Part::Convergence);
+    for s in scenes.iter().filter(|s| conv && s.convergence) {
         log(&format!("convergence: {}", s.name));
         report.convergence.extend(convergence(s, opts, log)?);
     }
     match scenes.iter().find(|s| s.name == "table-and-chair") {
+        _ if !opts.runs(Part::Relight) => {}
         Some(s) => {
             log("relight: table-and-chair");
             report.relight.push(relight(s, opts.quick)?);
@@ -365,8 +474,15 @@ fn lmax32(mesh: &Mesh) -> f32 {
     (bake::DEFAULT_LMAX_FRACTION * mesh.diagonal()) as f32
 }
 
-/// (backend name, width, single-ray loop, backend, build seconds)
-type KernelCase = (&'static str, usize, bool, Box<dyn Backend>, f64);
+/// A backend under test: name, width, single-ray loop, robust, backend, build seconds.
+struct KernelCase {
+    name: &'static str,
+    width: usize,
+    single: bool,
+    robust: bool,
+    backend: Arc<dyn Backend>,
+    build: f64,
+}
 
 fn kernels(
     s: &BenchScene,
@@ -379,18 +495,41 @@ fn kernels(
     let t_max = lmax32(mesh);
     let mut set: Vec<KernelCase> = Vec::new();
     let t = Instant::now();
-    let bvh = Bvh::build(mesh);
-    set.push(("bvh", 1, false, Box::new(bvh), t.elapsed().as_secs_f64()));
+    let bvh: Arc<dyn Backend> = Arc::new(Bvh::build(mesh));
+    let build = t.elapsed().as_secs_f64();
+    // Width 1: the one-ray queries; width 64: the batch calls with one origin's rays.
+    for (width, single) in [(1, true), (BATCH, false)] {
+        set.push(KernelCase {
+            name: "bvh",
+            width,
+            single,
+            robust: true,
+            backend: bvh.clone(),
+            build,
+        });
+    }
     if embree::AVAILABLE {
-        for w in [1, 4, 8, 16] {
-            let opts = EmbreeOptions {
-                packet_width: Some(w),
-                ..EmbreeOptions::default()
-            };
-            let t = Instant::now();
-            match EmbreeBackend::with_options(mesh, &opts) {
-                Ok(e) => set.push(("embree", w, w == 1, Box::new(e), t.elapsed().as_secs_f64())),
-                Err(e) => notes.push(format!("{}: embree width {w} unavailable: {e}", s.name)),
+        // Robust is what the Embree backend runs (watertight, like the BVH); the fast mode
+        // is measured too, so the comparison does not rest on a handicapped Embree.
+        for robust in [true, false] {
+            for w in [1, 4, 8, 16] {
+                let opts = EmbreeOptions {
+                    packet_width: Some(w),
+                    robust,
+                    ..EmbreeOptions::default()
+                };
+                let t = Instant::now();
+                match EmbreeBackend::with_options(mesh, &opts) {
+                    Ok(e) => set.push(KernelCase {
+                        name: "embree",
+                        width: w,
+                        single: w == 1,
+                        robust,
+                        backend: Arc::new(e),
+                        build: t.elapsed().as_secs_f64(),
+                    }),
+                    Err(e) => notes.push(format!("{}: embree width {w} unavailable: {e}", s.name)),
+                }
             }
         }
     }
@@ -398,29 +537,137 @@ fn kernels(
         .iter()
         .map(|&n| Ok((n, if n > 1 { Some(pool(n)?) } else { None })))
         .collect::<Result<_>>()?;
-    let mut rows = Vec::new();
-    for (name, width, single, b, build) in &set {
+    // Every configuration once per round, best over the rounds: a slow spell on a shared
+    // machine then hits all configurations alike instead of one.
+    let mut configs = Vec::new();
+    for c in &set {
         for q in [Query::Closest, Query::Occluded] {
             for (n, p) in &pools {
-                let (secs, hits) = best_of(reps, || {
-                    trace_once(b.as_ref(), rays, t_max, q, *single, p.as_ref())
-                });
-                rows.push(KernelRow {
-                    scene: s.name.clone(),
-                    triangles: mesh.triangle_count(),
-                    backend: (*name).into(),
-                    query: q.name().into(),
-                    width: *width,
-                    threads: *n,
-                    rays: rays.len(),
-                    mrays_per_s: rays.len() as f64 / secs.max(1e-12) / 1e6,
-                    hit_fraction: hits as f64 / rays.len().max(1) as f64,
-                    build_seconds: *build,
-                });
+                configs.push((c, q, *n, p.as_ref(), f64::INFINITY, 0usize));
             }
         }
     }
-    Ok(rows)
+    for _ in 0..reps.max(1) {
+        for (c, q, _, p, best, hits) in configs.iter_mut() {
+            let (secs, h) = trace_once(c.backend.as_ref(), rays, t_max, *q, c.single, *p);
+            *best = best.min(secs);
+            *hits = h;
+        }
+    }
+    Ok(configs
+        .into_iter()
+        .map(|(c, q, n, _, secs, hits)| KernelRow {
+            scene: s.name.clone(),
+            triangles: mesh.triangle_count(),
+            backend: c.name.into(),
+            query: q.name().into(),
+            width: c.width,
+            threads: n,
+            robust: c.robust,
+            rays: rays.len(),
+            mrays_per_s: rays.len() as f64 / secs.max(1e-12) / 1e6,
+            hit_fraction: hits as f64 / rays.len().max(1) as f64,
+            build_seconds: c.build,
+        })
+        .collect())
+}
+
+/// BVH builds per preset and Embree's default build, best of `reps`, on all threads.
+fn builds(s: &BenchScene, reps: usize, notes: &mut Vec<String>) -> Vec<BuildRow> {
+    let mesh = &s.mesh;
+    let threads = rayon::current_num_threads();
+    let mut rows = Vec::new();
+    let tris = mesh.triangle_count().max(1) as f64;
+    for preset in [BuildPreset::Fast, BuildPreset::Balanced, BuildPreset::Quality] {
+        let mut best = f64::INFINITY;
+        let mut bytes = 0;
+        for _ in 0..reps.max(1) {
+            let t = Instant::now();
+            let b = Bvh::build_with(mesh, preset);
+            best = best.min(t.elapsed().as_secs_f64());
+            bytes = b.bytes();
+        }
+        rows.push(BuildRow {
+            scene: s.name.clone(),
+            triangles: mesh.triangle_count(),
+            backend: "bvh".into(),
+            preset: format!("{preset:?}").to_lowercase(),
+            threads,
+            build_seconds: best,
+            bytes_per_triangle: Some(bytes as f64 / tris),
+        });
+    }
+    if embree::AVAILABLE {
+        let mut best = f64::INFINITY;
+        for _ in 0..reps.max(1) {
+            let t = Instant::now();
+            match EmbreeBackend::with_options(mesh, &EmbreeOptions::default()) {
+                Ok(_) => best = best.min(t.elapsed().as_secs_f64()),
+                Err(e) => {
+                    notes.push(format!("{}: embree build failed: {e}", s.name));
+                    return rows;
+                }
+            }
+        }
+        rows.push(BuildRow {
+            scene: s.name.clone(),
+            triangles: mesh.triangle_count(),
+            backend: "embree".into(),
+            preset: "default".into(),
+            threads,
+            build_seconds: best,
+            bytes_per_triangle: None,
+        });
+    }
+    rows
+}
+
+/// The default BVH against Embree (default options), ray by ray, through the batch calls.
+fn agreement(s: &BenchScene, rays: &[Ray], notes: &mut Vec<String>) -> Vec<AgreementRow> {
+    if !embree::AVAILABLE {
+        return Vec::new();
+    }
+    let mesh = &s.mesh;
+    let e = match EmbreeBackend::with_options(mesh, &EmbreeOptions::default()) {
+        Ok(e) => e,
+        Err(e) => {
+            notes.push(format!("{}: agreement skipped, embree failed: {e}", s.name));
+            return Vec::new();
+        }
+    };
+    let b = Bvh::build(mesh);
+    let t_max = lmax32(mesh);
+    let (mut closest_diff, mut max_dt, mut occluded_diff) = (0, 0f64, 0);
+    let mut hb: [Option<Hit>; BATCH] = [None; BATCH];
+    let mut he: [Option<Hit>; BATCH] = [None; BATCH];
+    let (mut ob, mut oe) = ([false; BATCH], [false; BATCH]);
+    for r in rays.chunks(BATCH) {
+        let m = r.len();
+        b.closest_batch(r, t_max, &mut hb[..m]);
+        e.closest_batch(r, t_max, &mut he[..m]);
+        b.occluded_batch(r, t_max, &mut ob[..m]);
+        e.occluded_batch(r, t_max, &mut oe[..m]);
+        for i in 0..m {
+            match (hb[i], he[i]) {
+                (Some(x), Some(y)) => {
+                    max_dt = max_dt.max((x.t as f64 - y.t as f64).abs() / t_max as f64)
+                }
+                (None, None) => {}
+                _ => closest_diff += 1,
+            }
+            occluded_diff += usize::from(ob[i] != oe[i]);
+        }
+    }
+    let n = rays.len();
+    let row = |query: &str, d: usize, dt: f64| AgreementRow {
+        scene: s.name.clone(),
+        query: query.into(),
+        rays: n,
+        disagreements: d,
+        agreement: 1.0 - d as f64 / n.max(1) as f64,
+        max_t_difference: dt,
+    };
+    vec![row("closest", closest_diff, max_dt), row("occluded", occluded_diff, 0.0)]
 }
 
 /// `trace_patches` (64 samples, no skipping, all threads) against the default backend's batch
@@ -732,6 +979,55 @@ fn load_average() -> Option<[f64; 3]> {
     Some([it.next()??, it.next()??, it.next()??])
 }
 
+/// One line of the BVH-versus-Embree summary.
+pub struct Versus<'a> {
+    pub scene: &'a str,
+    pub query: &'a str,
+    pub threads: usize,
+    /// The fastest BVH row (any width).
+    pub bvh: &'a KernelRow,
+    /// The fastest robust Embree row (what the Embree backend runs).
+    pub embree: &'a KernelRow,
+    /// The fastest non-robust Embree row, if measured.
+    pub embree_fast: Option<&'a KernelRow>,
+}
+
+/// Per (scene, query, threads): the fastest BVH row against the fastest Embree rows.
+pub fn versus(r: &Report) -> Vec<Versus<'_>> {
+    let best = |k: &KernelRow, backend: &str, robust: bool| {
+        r.kernels
+            .iter()
+            .filter(|x| {
+                x.backend == backend
+                    && x.robust == robust
+                    && x.scene == k.scene
+                    && x.query == k.query
+                    && x.threads == k.threads
+            })
+            .max_by(|a, b| a.mrays_per_s.total_cmp(&b.mrays_per_s))
+    };
+    let mut out: Vec<Versus> = Vec::new();
+    for k in &r.kernels {
+        let seen = out
+            .iter()
+            .any(|o| o.scene == k.scene && o.query == k.query && o.threads == k.threads);
+        if seen {
+            continue;
+        }
+        if let (Some(bvh), Some(embree)) = (best(k, "bvh", true), best(k, "embree", true)) {
+            out.push(Versus {
+                scene: &k.scene,
+                query: &k.query,
+                threads: k.threads,
+                bvh,
+                embree,
+                embree_fast: best(k, "embree", false),
+            });
+        }
+    }
+    out
+}
+
 /// The report as plain-text tables for the terminal.
 pub fn table(r: &Report) -> String {
     use std::fmt::Write;
@@ -751,21 +1047,91 @@ pub fn table(r: &Report) -> String {
     );
     let _ = writeln!(
         s,
-        "{:<22} {:>9} {:<7} {:<9} {:>5} {:>7} {:>9} {:>6}",
-        "scene", "triangles", "backend", "query", "width", "threads", "Mrays/s", "hits"
+        "{:<22} {:>9} {:<7} {:<6} {:<9} {:>5} {:>7} {:>9} {:>6}",
+        "scene", "triangles", "backend", "robust", "query", "width", "threads", "Mrays/s", "hits"
     );
     for k in &r.kernels {
         let _ = writeln!(
             s,
-            "{:<22} {:>9} {:<7} {:<9} {:>5} {:>7} {:>9.2} {:>6.3}",
+            "{:<22} {:>9} {:<7} {:<6} {:<9} {:>5} {:>7} {:>9.2} {:>6.3}",
             k.scene,
             k.triangles,
             k.backend,
+            if k.robust { "yes" } else { "no" },
             k.query,
             k.width,
             k.threads,
             k.mrays_per_s,
             k.hit_fraction
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nbvh vs embree (best width of each, same rays, same run; ratio = bvh / embree)"
+    );
+    let _ = writeln!(
+        s,
+        "{:<18} {:<9} {:>7} {:>9} {:>5} {:>9} {:>5} {:>6} {:>11} {:>6}",
+        "scene", "query", "threads", "bvh Mr/s", "width", "embree", "width", "ratio", "non-robust", "ratio"
+    );
+    for v in versus(r) {
+        let ratio = |e: &KernelRow| v.bvh.mrays_per_s / e.mrays_per_s.max(1e-12);
+        let (fast, fast_ratio) = v.embree_fast.map_or(("-".into(), "-".into()), |e| {
+            (
+                format!("{:.2} w{}", e.mrays_per_s, e.width),
+                format!("{:.2}x", ratio(e)),
+            )
+        });
+        let _ = writeln!(
+            s,
+            "{:<18} {:<9} {:>7} {:>9.2} {:>5} {:>9.2} {:>5} {:>5.2}x {:>11} {:>6}",
+            v.scene,
+            v.query,
+            v.threads,
+            v.bvh.mrays_per_s,
+            v.bvh.width,
+            v.embree.mrays_per_s,
+            v.embree.width,
+            ratio(v.embree),
+            fast,
+            fast_ratio
+        );
+    }
+    let _ = writeln!(s, "\nbuilds (all threads, best of the repetitions)");
+    let _ = writeln!(
+        s,
+        "{:<22} {:>9} {:<7} {:<9} {:>9} {:>8}",
+        "scene", "triangles", "backend", "preset", "seconds", "B/tri"
+    );
+    for b in &r.builds {
+        let _ = writeln!(
+            s,
+            "{:<22} {:>9} {:<7} {:<9} {:>9.4} {:>8}",
+            b.scene,
+            b.triangles,
+            b.backend,
+            b.preset,
+            b.build_seconds,
+            b.bytes_per_triangle
+                .map_or("-".to_string(), |x| format!("{x:.1}"))
+        );
+    }
+    let _ = writeln!(s, "\nagreement (bvh vs embree, ray by ray)");
+    let _ = writeln!(
+        s,
+        "{:<22} {:<9} {:>9} {:>8} {:>10} {:>10}",
+        "scene", "query", "rays", "differ", "agreement", "max dt/L"
+    );
+    for a in &r.agreement {
+        let _ = writeln!(
+            s,
+            "{:<22} {:<9} {:>9} {:>8} {:>9.5}% {:>10.2e}",
+            a.scene,
+            a.query,
+            a.rays,
+            a.disagreements,
+            100.0 * a.agreement,
+            a.max_t_difference
         );
     }
     let _ = writeln!(

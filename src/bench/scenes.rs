@@ -56,6 +56,9 @@ pub(super) fn collect(
     list.push(("bunny".into(), PathBuf::from(BUNNY), false, false));
     let mut out = Vec::new();
     for (name, path, conv_full, conv_quick) in list {
+        if !opts.wants(&name) {
+            continue;
+        }
         if !path.is_file() {
             let hint = if name == "bunny" {
                 " (apt-get install glmark2-data)"
@@ -76,6 +79,9 @@ pub(super) fn collect(
         });
     }
     let n = opts.procedural_triangles();
+    if !opts.wants("procedural") {
+        return Ok(out);
+    }
     log(&format!("generating the procedural scene ({n} triangles)"));
     out.push(BenchScene {
         name: format!("procedural-{}k", n / 1000),

@@ -62,7 +62,8 @@ fn quick_bench_writes_the_contract() {
         let q = text(k, "query", ctx);
         assert!(q == "closest" || q == "occluded", "query {q}");
         let w = num(k, "width", ctx) as u64;
-        assert!([1, 4, 8, 16].contains(&w), "width {w}");
+        assert!([1, 4, 8, 16, 64].contains(&w), "width {w}");
+        assert!(k.get("robust").and_then(Value::as_bool).is_some(), "robust in {k}");
         assert!(num(k, "threads", ctx) >= 1.0);
         assert!(num(k, "triangles", ctx) > 0.0);
         assert!(num(k, "rays", ctx) > 0.0);
@@ -97,6 +98,39 @@ fn quick_bench_writes_the_contract() {
             "{s}: hit fractions differ across kernels: {lo} .. {hi}"
         );
         assert!(hi > 0.0, "{s}: no ray hits anything");
+    }
+
+    // Builds: every BVH preset with its memory, and Embree's default build where present.
+    let builds = list(&j, "builds");
+    for s in &seen_scenes {
+        for preset in ["fast", "balanced", "quality"] {
+            let b = builds
+                .iter()
+                .find(|b| {
+                    text(b, "scene", "") == s
+                        && text(b, "backend", "") == "bvh"
+                        && text(b, "preset", "") == preset
+                })
+                .unwrap_or_else(|| panic!("{s}: no bvh {preset} build row"));
+            assert!(num(b, "build_seconds", "builds") > 0.0);
+            let bpt = num(b, "bytes_per_triangle", "builds");
+            assert!((20.0..400.0).contains(&bpt), "{s} {preset}: {bpt} bytes/triangle");
+        }
+    }
+    // Agreement: the BVH and Embree hit the same rays (the bar: 99.99 %).
+    let agreement = list(&j, "agreement");
+    if backends().len() > 1 {
+        assert_eq!(agreement.len(), 2 * seen_scenes.len(), "agreement rows");
+        assert!(
+            builds.iter().any(|b| text(b, "backend", "") == "embree"),
+            "no embree build rows"
+        );
+    }
+    for a in agreement {
+        let ag = num(a, "agreement", "agreement");
+        assert!(ag >= 0.9999, "agreement {ag} in {a}");
+        let dt = num(a, "max_t_difference", "agreement");
+        assert!(dt < 1e-3, "max_t_difference {dt} in {a}");
     }
 
     // Pipeline: one row per scene, same ray count as the kernels.
@@ -203,4 +237,44 @@ fn quick_bench_writes_the_contract() {
         .map(|d| d.count())
         .unwrap_or(0);
     assert!(cache >= 1, "no reference in .bench-cache");
+}
+
+/// `--only` and `--scenes` restrict the run; an unknown part is a clear error.
+#[test]
+fn bench_runs_only_what_is_asked() {
+    let dir = tempdir();
+    let out = std::process::Command::new(bin())
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(["bench", "--quick", "--only", "kernels", "--scenes", "cornell-box", "-o"])
+        .arg(dir.path())
+        .output()
+        .unwrap_or_else(|e| panic!("running obscurance bench: {e}"));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "bench failed: {stderr}");
+    let path = dir.path().join("bench.json");
+    let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let j: Value = serde_json::from_slice(&bytes).unwrap_or_else(|e| panic!("bench.json: {e}"));
+    let kernels = list(&j, "kernels");
+    assert!(!kernels.is_empty());
+    assert!(
+        kernels
+            .iter()
+            .all(|k| text(k, "scene", "kernels") == "cornell-box"),
+        "other scenes measured"
+    );
+    for key in ["pipeline", "convergence", "relight"] {
+        assert!(list(&j, key).is_empty(), "{key} ran though not asked for");
+    }
+
+    let out = std::process::Command::new(bin())
+        .args(["bench", "--quick", "--only", "kernals", "-o"])
+        .arg(dir.path())
+        .output()
+        .unwrap_or_else(|e| panic!("running obscurance bench: {e}"));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains("kernals") && stderr.contains("convergence"),
+        "unclear error: {stderr}"
+    );
 }
