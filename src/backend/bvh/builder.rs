@@ -10,7 +10,7 @@
 use super::triangle::TriBlock;
 use super::{EMPTY, LEAF, Node8, WIDTH};
 use crate::scene::Mesh;
-use glam::Vec3;
+use glam::{Vec3, Vec4};
 
 /// Triangles per leaf block, and the most a leaf holds.
 pub(super) const LEAF_SIZE: usize = 4;
@@ -51,11 +51,6 @@ impl Aabb {
         self.min = self.min.min(p);
         self.max = self.max.max(p);
     }
-    #[inline]
-    fn merge(&mut self, b: &Aabb) {
-        self.min = self.min.min(b.min);
-        self.max = self.max.max(b.max);
-    }
     /// Half the surface area (the SAH only compares ratios).
     #[inline]
     fn area(&self) -> f32 {
@@ -90,9 +85,204 @@ impl Default for BNode {
     }
 }
 
-struct Ctx<'a> {
-    boxes: &'a [Aabb],
-    cent: &'a [Vec3],
+/// One triangle reference as the build moves it: its box, with the triangle index in the
+/// `w` lane of `lo` (as bits). 32 contiguous bytes, so the binning and partition passes
+/// stream memory instead of chasing indices. The accessors clear `w`: the index bits are a
+/// denormal float, and arithmetic on denormals takes a microcode assist (it made the whole
+/// build 4× slower).
+#[derive(Clone, Copy, Debug)]
+struct PrimRef {
+    lo_tri: Vec4,
+    hi: Vec4,
+}
+
+impl PrimRef {
+    fn new(bb: &Aabb, tri: u32) -> PrimRef {
+        PrimRef {
+            lo_tri: bb.min.extend(f32::from_bits(tri)),
+            hi: bb.max.extend(0.0),
+        }
+    }
+    #[inline(always)]
+    fn tri(&self) -> u32 {
+        self.lo_tri.w.to_bits()
+    }
+    #[inline(always)]
+    fn lo(&self) -> Vec4 {
+        self.lo_tri.with_w(0.0)
+    }
+    /// Twice the box centre (the factor 2 cancels in every comparison).
+    #[inline(always)]
+    fn c2(&self) -> Vec4 {
+        self.lo() + self.hi
+    }
+}
+
+/// Bounds of boxes (`lo`/`hi`) and of their doubled centres (`clo`/`chi`), in SIMD lanes;
+/// `w` lanes carry no meaning.
+#[derive(Clone, Copy, Debug)]
+struct Bounds {
+    lo: Vec4,
+    hi: Vec4,
+    clo: Vec4,
+    chi: Vec4,
+}
+
+impl Bounds {
+    const EMPTY: Bounds = Bounds {
+        lo: Vec4::splat(f32::INFINITY),
+        hi: Vec4::splat(f32::NEG_INFINITY),
+        clo: Vec4::splat(f32::INFINITY),
+        chi: Vec4::splat(f32::NEG_INFINITY),
+    };
+    #[inline(always)]
+    fn add(&mut self, r: &PrimRef) {
+        let lo = r.lo();
+        self.lo = self.lo.min(lo);
+        self.hi = self.hi.max(r.hi);
+        let c = lo + r.hi;
+        self.clo = self.clo.min(c);
+        self.chi = self.chi.max(c);
+    }
+    fn merge(mut self, o: &Bounds) -> Bounds {
+        self.lo = self.lo.min(o.lo);
+        self.hi = self.hi.max(o.hi);
+        self.clo = self.clo.min(o.clo);
+        self.chi = self.chi.max(o.chi);
+        self
+    }
+    fn aabb(&self) -> Aabb {
+        Aabb {
+            min: self.lo.truncate(),
+            max: self.hi.truncate(),
+        }
+    }
+    fn of(refs: &[PrimRef]) -> Bounds {
+        let mut b = Bounds::EMPTY;
+        for r in refs {
+            b.add(r);
+        }
+        b
+    }
+}
+
+/// Half the surface area of a SIMD box (`w` ignored).
+#[inline(always)]
+fn area4(lo: Vec4, hi: Vec4) -> f32 {
+    let d = (hi - lo).truncate();
+    if d.x < 0.0 {
+        0.0
+    } else {
+        d.x * d.y + d.y * d.z + d.z * d.x
+    }
+}
+
+const MAX_BINS: usize = 32;
+/// Nodes with more references than this bin on several threads.
+const PAR_BIN_MIN: usize = 1 << 16;
+
+/// Maps doubled centres to bins, per axis; one mapping serves binning and partitioning, so
+/// the two always agree.
+#[derive(Clone, Copy)]
+struct Binner {
+    nb: usize,
+    origin: Vec4,
+    scale: Vec4,
+}
+
+impl Binner {
+    fn new(b: &Bounds, nb: usize) -> Binner {
+        let ext = b.chi - b.clo;
+        let scale = Vec4::select(
+            ext.cmpgt(Vec4::ZERO),
+            Vec4::splat(nb as f32) / ext,
+            Vec4::ZERO,
+        );
+        Binner {
+            nb,
+            origin: b.clo,
+            scale,
+        }
+    }
+    /// Whether `r` falls in a bin below `split` along `axis`: the same as
+    /// `bins(r)[axis] < split`, for bins are the floor of this product.
+    #[inline(always)]
+    fn below(&self, r: &PrimRef, axis: usize, split: usize) -> bool {
+        (r.c2()[axis] - self.origin[axis]) * self.scale[axis] < split as f32
+    }
+    #[inline(always)]
+    fn bins(&self, r: &PrimRef) -> [usize; 3] {
+        // max/min also send NaN to bin 0.
+        let f = ((r.c2() - self.origin) * self.scale)
+            .max(Vec4::ZERO)
+            .min(Vec4::splat((self.nb - 1) as f32))
+            .to_array();
+        // SAFETY: every lane is finite and in [0, nb − 1] after the clamp above, so the
+        // truncating conversion cannot overflow.
+        [0, 1, 2].map(|a| unsafe { f[a].to_int_unchecked::<u32>() } as usize)
+    }
+}
+
+/// Per-axis bins: bounds and counts.
+#[derive(Clone, Copy)]
+struct Bins {
+    lo: [[Vec4; MAX_BINS]; 3],
+    hi: [[Vec4; MAX_BINS]; 3],
+    n: [[u32; MAX_BINS]; 3],
+}
+
+impl Bins {
+    fn empty() -> Bins {
+        Bins {
+            lo: [[Vec4::INFINITY; MAX_BINS]; 3],
+            hi: [[Vec4::NEG_INFINITY; MAX_BINS]; 3],
+            n: [[0; MAX_BINS]; 3],
+        }
+    }
+    #[inline(always)]
+    fn add(&mut self, binner: &Binner, r: &PrimRef) {
+        let b = binner.bins(r);
+        let lo = r.lo();
+        for a in 0..3 {
+            let i = b[a];
+            self.lo[a][i] = self.lo[a][i].min(lo);
+            self.hi[a][i] = self.hi[a][i].max(r.hi);
+            self.n[a][i] += 1;
+        }
+    }
+    fn fill(mut self, binner: &Binner, refs: &[PrimRef]) -> Bins {
+        if refs.len() < 256 {
+            for r in refs {
+                self.add(binner, r);
+            }
+            return self;
+        }
+        // Neighbouring references tend to fall in the same bins; two sets of bins break the
+        // chain of dependent loads and stores through them.
+        let mut other = Bins::empty();
+        let mut pairs = refs.chunks_exact(2);
+        for p in pairs.by_ref() {
+            self.add(binner, &p[0]);
+            other.add(binner, &p[1]);
+        }
+        for r in pairs.remainder() {
+            self.add(binner, r);
+        }
+        self.merge(other)
+    }
+    fn merge(mut self, o: Bins) -> Bins {
+        for a in 0..3 {
+            for i in 0..MAX_BINS {
+                self.lo[a][i] = self.lo[a][i].min(o.lo[a][i]);
+                self.hi[a][i] = self.hi[a][i].max(o.hi[a][i]);
+                self.n[a][i] += o.n[a][i];
+            }
+        }
+        self
+    }
+}
+
+struct Ctx {
     s: Settings,
 }
 
@@ -108,51 +298,57 @@ fn blocks(n: usize) -> f32 {
 pub(super) fn build(mesh: &Mesh, s: Settings) -> (Vec<Node8>, Vec<TriBlock>, usize) {
     use rayon::prelude::*;
     let n = mesh.triangle_count();
-    let tri_boxes: Vec<Aabb> = (0..n)
-        .into_par_iter()
-        .map(|t| {
-            let mut bb = Aabb::EMPTY;
-            for v in mesh.triangle(t) {
-                bb.grow(v);
-            }
-            bb
-        })
-        .collect();
-    let (boxes, ref_tri) = if s.split_budget > 0.0 {
-        presplit(mesh, &tri_boxes, s.split_budget)
+    let tri_box = |t: usize| {
+        let mut bb = Aabb::EMPTY;
+        for v in mesh.triangle(t) {
+            bb.grow(v);
+        }
+        bb
+    };
+    let mut refs: Vec<PrimRef> = if s.split_budget > 0.0 {
+        let tri_boxes: Vec<Aabb> = (0..n).into_par_iter().map(tri_box).collect();
+        let (boxes, ids) = presplit(mesh, &tri_boxes, s.split_budget);
+        boxes
+            .iter()
+            .zip(&ids)
+            .map(|(b, &t)| PrimRef::new(b, t))
+            .collect()
     } else {
-        (tri_boxes, (0..n as u32).collect())
+        (0..n)
+            .into_par_iter()
+            .map(|t| PrimRef::new(&tri_box(t), t as u32))
+            .collect()
     };
-    let n = boxes.len();
-    let cent: Vec<Vec3> = boxes.par_iter().map(|b| (b.min + b.max) * 0.5).collect();
-    let mut prims: Vec<u32> = (0..n as u32).collect();
+    let n = refs.len();
     let mut bnodes = vec![BNode::default(); (2 * n).saturating_sub(1).max(1)];
-    let ctx = Ctx {
-        boxes: &boxes,
-        cent: &cent,
-        s,
-    };
+    let ctx = Ctx { s };
     if n > 0 {
-        build_rec(&ctx, &mut prims, 0, &mut bnodes, 0);
+        let bounds = refs
+            .par_chunks(PAR_BIN_MIN)
+            .map(Bounds::of)
+            .reduce(|| Bounds::EMPTY, |a, b| a.merge(&b));
+        build_rec(&ctx, &mut refs, bounds, 0, &mut bnodes, 0);
     }
-    drop((boxes, cent));
     // From here on, primitives are triangles.
-    for p in &mut prims {
-        *p = ref_tri[*p as usize];
-    }
+    let prims: Vec<u32> = refs.iter().map(PrimRef::tri).collect();
+    drop(refs);
     let (nodes, blocks) = collapse(mesh, &bnodes, &prims);
     (nodes, blocks, n)
 }
 
-fn build_rec(ctx: &Ctx, prims: &mut [u32], first: u32, nodes: &mut [BNode], depth: u32) {
-    let c = prims.len();
+/// Build the subtree over `refs` (whose bounds are `b`) into `nodes`; `first` is the index of
+/// `refs[0]` in the whole array.
+fn build_rec(
+    ctx: &Ctx,
+    refs: &mut [PrimRef],
+    b: Bounds,
+    first: u32,
+    nodes: &mut [BNode],
+    depth: u32,
+) {
+    let c = refs.len();
     debug_assert_eq!(nodes.len(), 2 * c - 1);
-    let mut bb = Aabb::EMPTY;
-    let mut cb = Aabb::EMPTY;
-    for &p in prims.iter() {
-        bb.merge(&ctx.boxes[p as usize]);
-        cb.grow(ctx.cent[p as usize]);
-    }
+    let bb = b.aabb();
     let leaf = |nodes: &mut [BNode]| {
         nodes[0] = BNode {
             bb,
@@ -167,20 +363,20 @@ fn build_rec(ctx: &Ctx, prims: &mut [u32], first: u32, nodes: &mut [BNode], dept
     let split = if depth >= MEDIAN_DEPTH {
         None
     } else if c <= ctx.s.sweep_max {
-        sweep_split(ctx, prims)
+        sweep_split(refs)
     } else {
-        binned_split(ctx, prims, &cb)
+        binned_split(ctx, refs, &b)
     };
-    let lc = match split {
-        Some((cost, lc)) => {
+    let (lc, lb, rb) = match split {
+        Some((cost, lc, lb, rb)) => {
             let leaf_cost = bb.area() * blocks(c);
             if c <= LEAF_SIZE && leaf_cost <= cost + ctx.s.trav_cost * bb.area() {
                 return leaf(nodes);
             }
-            lc
+            (lc, lb, rb)
         }
         None if c <= LEAF_SIZE => return leaf(nodes),
-        None => median_split(ctx, prims, &cb),
+        None => median_split(refs, &b),
     };
     nodes[0] = BNode {
         bb,
@@ -188,111 +384,142 @@ fn build_rec(ctx: &Ctx, prims: &mut [u32], first: u32, nodes: &mut [BNode], dept
         first: 0,
         count: 0,
     };
-    let (lp, rp) = prims.split_at_mut(lc);
+    let (lp, rp) = refs.split_at_mut(lc);
     let (ln, rn) = nodes[1..].split_at_mut(2 * lc - 1);
     let lf = first + lc as u32;
     if c >= PAR_MIN {
         rayon::join(
-            || build_rec(ctx, lp, first, ln, depth + 1),
-            || build_rec(ctx, rp, lf, rn, depth + 1),
+            || build_rec(ctx, lp, lb, first, ln, depth + 1),
+            || build_rec(ctx, rp, rb, lf, rn, depth + 1),
         );
     } else {
-        build_rec(ctx, lp, first, ln, depth + 1);
-        build_rec(ctx, rp, lf, rn, depth + 1);
+        build_rec(ctx, lp, lb, first, ln, depth + 1);
+        build_rec(ctx, rp, rb, lf, rn, depth + 1);
     }
 }
 
-/// Binned SAH over all three axes; partitions `prims` and returns (cost, left count).
-fn binned_split(ctx: &Ctx, prims: &mut [u32], cb: &Aabb) -> Option<(f32, usize)> {
-    const MAX_BINS: usize = 64;
-    let nb = ctx.s.bins.clamp(2, MAX_BINS);
-    let ext = cb.max - cb.min;
+/// A split: SAH cost, references on the left, bounds of the left and right sides.
+type Split = (f32, usize, Bounds, Bounds);
+
+/// Binned SAH over all three axes in one pass (on several threads for large nodes);
+/// partitions `refs`.
+fn binned_split(ctx: &Ctx, refs: &mut [PrimRef], b: &Bounds) -> Option<Split> {
+    use rayon::prelude::*;
+    // Small nodes need few bins: more would mostly stay empty, at the same cost each.
+    let nb = ctx.s.bins.min(refs.len().max(8)).clamp(2, MAX_BINS);
+    let binner = Binner::new(b, nb);
+    let bins = if refs.len() >= PAR_BIN_MIN {
+        refs.par_chunks(PAR_BIN_MIN / 4)
+            .map(|ch| Bins::empty().fill(&binner, ch))
+            .reduce(Bins::empty, Bins::merge)
+    } else {
+        Bins::empty().fill(&binner, refs)
+    };
     let mut best: Option<(usize, usize, f32)> = None; // axis, first bin of the right side, cost
     for axis in 0..3 {
-        if !(ext[axis] > 0.0) {
+        if !(binner.scale[axis] > 0.0) {
             continue;
         }
-        let scale = nb as f32 / ext[axis];
-        let mut bins = [(Aabb::EMPTY, 0usize); MAX_BINS];
-        for &p in prims.iter() {
-            let b = (((ctx.cent[p as usize][axis] - cb.min[axis]) * scale) as usize).min(nb - 1);
-            bins[b].0.merge(&ctx.boxes[p as usize]);
-            bins[b].1 += 1;
-        }
         let mut left_cost = [0.0f32; MAX_BINS];
-        let mut left_count = [0usize; MAX_BINS];
-        let (mut acc, mut cnt) = (Aabb::EMPTY, 0);
+        let mut left_count = [0u32; MAX_BINS];
+        let (mut lo, mut hi, mut cnt) = (Vec4::INFINITY, Vec4::NEG_INFINITY, 0);
         for i in 0..nb - 1 {
-            acc.merge(&bins[i].0);
-            cnt += bins[i].1;
-            left_cost[i] = acc.area() * blocks(cnt);
+            lo = lo.min(bins.lo[axis][i]);
+            hi = hi.max(bins.hi[axis][i]);
+            cnt += bins.n[axis][i];
+            left_cost[i] = area4(lo, hi) * blocks(cnt as usize);
             left_count[i] = cnt;
         }
-        let (mut acc, mut cnt) = (Aabb::EMPTY, 0);
+        let (mut lo, mut hi, mut cnt) = (Vec4::INFINITY, Vec4::NEG_INFINITY, 0);
         for i in (1..nb).rev() {
-            acc.merge(&bins[i].0);
-            cnt += bins[i].1;
+            lo = lo.min(bins.lo[axis][i]);
+            hi = hi.max(bins.hi[axis][i]);
+            cnt += bins.n[axis][i];
             if left_count[i - 1] == 0 || cnt == 0 {
                 continue;
             }
-            let cost = left_cost[i - 1] + acc.area() * blocks(cnt);
+            let cost = left_cost[i - 1] + area4(lo, hi) * blocks(cnt as usize);
             if best.is_none_or(|(_, _, c)| cost < c) {
                 best = Some((axis, i, cost));
             }
         }
     }
     let (axis, split, cost) = best?;
-    let scale = nb as f32 / ext[axis];
-    let cmin = cb.min[axis];
-    let (mut i, mut j) = (0, prims.len());
-    while i < j {
-        let b = (((ctx.cent[prims[i] as usize][axis] - cmin) * scale) as usize).min(nb - 1);
-        if b < split {
-            i += 1;
-        } else {
-            j -= 1;
-            prims.swap(i, j);
-        }
-    }
-    (i > 0 && i < prims.len()).then_some((cost, i))
+    let (lc, lb, rb) = partition(refs, |r| binner.below(r, axis, split));
+    (lc > 0 && lc < refs.len()).then_some((cost, lc, lb, rb))
 }
 
-/// Exact SAH: every split between consecutive centroids along each axis.
-fn sweep_split(ctx: &Ctx, prims: &mut [u32]) -> Option<(f32, usize)> {
-    let c = prims.len();
+/// Move the references for which `left` holds to the front (Hoare: one swap per misplaced
+/// pair); returns their count and the bounds of both sides.
+fn partition(refs: &mut [PrimRef], left: impl Fn(&PrimRef) -> bool) -> (usize, Bounds, Bounds) {
+    let (mut lb, mut rb) = (Bounds::EMPTY, Bounds::EMPTY);
+    let (mut i, mut j) = (0, refs.len());
+    loop {
+        while i < j && left(&refs[i]) {
+            lb.add(&refs[i]);
+            i += 1;
+        }
+        while i < j && !left(&refs[j - 1]) {
+            j -= 1;
+            rb.add(&refs[j]);
+        }
+        if i >= j {
+            break;
+        }
+        // refs[i] goes right, refs[j - 1] goes left.
+        j -= 1;
+        refs.swap(i, j);
+        lb.add(&refs[i]);
+        rb.add(&refs[j]);
+        i += 1;
+    }
+    (i, lb, rb)
+}
+
+/// Order of references along `axis`: by centre, ties by triangle, so the tree does not depend
+/// on the sort algorithm.
+fn along(axis: usize) -> impl Fn(&PrimRef, &PrimRef) -> std::cmp::Ordering {
+    move |a, b| {
+        a.c2()[axis]
+            .total_cmp(&b.c2()[axis])
+            .then(a.tri().cmp(&b.tri()))
+    }
+}
+
+/// Exact SAH: every split between consecutive centres along each axis.
+fn sweep_split(refs: &mut [PrimRef]) -> Option<Split> {
+    let c = refs.len();
     let mut best: Option<(usize, usize, f32)> = None;
-    let mut sorted: [Vec<u32>; 3] = [prims.to_vec(), prims.to_vec(), prims.to_vec()];
+    let mut sorted: [Vec<PrimRef>; 3] = [refs.to_vec(), refs.to_vec(), refs.to_vec()];
     let mut right_cost = vec![0.0f32; c];
     for (axis, order) in sorted.iter_mut().enumerate() {
-        // Ties by index, so the order (and the tree) does not depend on the sort algorithm.
-        order.sort_unstable_by(|&a, &b| {
-            ctx.cent[a as usize][axis]
-                .total_cmp(&ctx.cent[b as usize][axis])
-                .then(a.cmp(&b))
-        });
-        let mut acc = Aabb::EMPTY;
+        order.sort_unstable_by(along(axis));
+        let (mut lo, mut hi) = (Vec4::INFINITY, Vec4::NEG_INFINITY);
         for i in (1..c).rev() {
-            acc.merge(&ctx.boxes[order[i] as usize]);
-            right_cost[i] = acc.area() * blocks(c - i);
+            lo = lo.min(order[i].lo());
+            hi = hi.max(order[i].hi);
+            right_cost[i] = area4(lo, hi) * blocks(c - i);
         }
-        let mut acc = Aabb::EMPTY;
+        let (mut lo, mut hi) = (Vec4::INFINITY, Vec4::NEG_INFINITY);
         for i in 1..c {
-            acc.merge(&ctx.boxes[order[i - 1] as usize]);
-            let cost = acc.area() * blocks(i) + right_cost[i];
+            lo = lo.min(order[i - 1].lo());
+            hi = hi.max(order[i - 1].hi);
+            let cost = area4(lo, hi) * blocks(i) + right_cost[i];
             if best.is_none_or(|(_, _, b)| cost < b) {
                 best = Some((axis, i, cost));
             }
         }
     }
     let (axis, lc, cost) = best?;
-    prims.copy_from_slice(&sorted[axis]);
-    Some((cost, lc))
+    refs.copy_from_slice(&sorted[axis]);
+    let (l, r) = refs.split_at(lc);
+    Some((cost, lc, Bounds::of(l), Bounds::of(r)))
 }
 
-/// Object median along the widest centroid axis: used where SAH finds nothing or the tree is
+/// Object median along the widest centre axis: used where SAH finds nothing or the tree is
 /// already deep.
-fn median_split(ctx: &Ctx, prims: &mut [u32], cb: &Aabb) -> usize {
-    let ext = cb.max - cb.min;
+fn median_split(refs: &mut [PrimRef], b: &Bounds) -> (usize, Bounds, Bounds) {
+    let ext = b.chi - b.clo;
     let axis = if ext.x >= ext.y && ext.x >= ext.z {
         0
     } else if ext.y >= ext.z {
@@ -300,13 +527,10 @@ fn median_split(ctx: &Ctx, prims: &mut [u32], cb: &Aabb) -> usize {
     } else {
         2
     };
-    let mid = prims.len() / 2;
-    prims.select_nth_unstable_by(mid, |&a, &b| {
-        ctx.cent[a as usize][axis]
-            .total_cmp(&ctx.cent[b as usize][axis])
-            .then(a.cmp(&b))
-    });
-    mid
+    let mid = refs.len() / 2;
+    refs.select_nth_unstable_by(mid, along(axis));
+    let (l, r) = refs.split_at(mid);
+    (mid, Bounds::of(l), Bounds::of(r))
 }
 
 /// Pre-splitting (Karras & Aila 2013, with midpoint planes): triangles whose boxes are large
@@ -464,55 +688,55 @@ fn up(x: f64) -> f32 {
 }
 
 /// Collapse the binary tree into 8-wide nodes, depth first, leaves into blocks in the same
-/// order.
+/// order. The structure (which binary nodes become lanes of which wide node) is one serial
+/// pass that only reads boxes; the leaf blocks, which gather the triangles, are then filled
+/// on all threads.
 fn collapse(mesh: &Mesh, bnodes: &[BNode], prims: &[u32]) -> (Vec<Node8>, Vec<TriBlock>) {
+    use rayon::prelude::*;
     struct Out<'a> {
-        mesh: &'a Mesh,
         bnodes: &'a [BNode],
-        prims: &'a [u32],
         nodes: Vec<Node8>,
-        blocks: Vec<TriBlock>,
+        /// Binary leaf of each block, in block order.
+        leaves: Vec<u32>,
     }
     impl Out<'_> {
         fn child(&mut self, bi: usize) -> u32 {
-            let b = &self.bnodes[bi];
-            if b.right == 0 {
-                let tris: Vec<([Vec3; 3], u32)> = self.prims
-                    [b.first as usize..(b.first + b.count) as usize]
-                    .iter()
-                    .map(|&p| (self.mesh.triangle(p as usize), p))
-                    .collect();
-                self.blocks.push(TriBlock::new(&tris));
-                LEAF | (self.blocks.len() - 1) as u32
+            if self.bnodes[bi].right == 0 {
+                self.leaves.push(bi as u32);
+                LEAF | (self.leaves.len() - 1) as u32
             } else {
                 self.node(bi)
             }
         }
         fn node(&mut self, bi: usize) -> u32 {
             let b = &self.bnodes[bi];
-            let mut kids: Vec<usize> = if b.right == 0 {
-                vec![bi]
+            let mut kids = [0usize; WIDTH];
+            let mut len = if b.right == 0 {
+                kids[0] = bi;
+                1
             } else {
-                vec![bi + 1, bi + b.right as usize]
+                kids[0] = bi + 1;
+                kids[1] = bi + b.right as usize;
+                2
             };
-            while kids.len() < WIDTH {
-                let open = kids
-                    .iter()
-                    .enumerate()
-                    .filter(|&(_, &k)| self.bnodes[k].right != 0)
-                    .max_by(|a, b| {
-                        self.bnodes[*a.1]
-                            .bb
-                            .area()
-                            .total_cmp(&self.bnodes[*b.1].bb.area())
-                    });
-                let Some((i, &k)) = open else { break };
+            // Open the interior lane of largest area until the node is full.
+            while len < WIDTH {
+                let mut open: Option<(usize, f32)> = None;
+                for (i, &k) in kids[..len].iter().enumerate() {
+                    let a = self.bnodes[k].bb.area();
+                    if self.bnodes[k].right != 0 && open.is_none_or(|(_, best)| a > best) {
+                        open = Some((i, a));
+                    }
+                }
+                let Some((i, _)) = open else { break };
+                let k = kids[i];
                 kids[i] = k + 1;
-                kids.push(k + self.bnodes[k].right as usize);
+                kids[len] = k + self.bnodes[k].right as usize;
+                len += 1;
             }
             let ni = self.nodes.len();
             self.nodes.push(Node8::EMPTY);
-            for (lane, &k) in kids.iter().enumerate() {
+            for (lane, &k) in kids[..len].iter().enumerate() {
                 let bb = self.bnodes[k].bb;
                 let code = self.child(k);
                 let n = &mut self.nodes[ni];
@@ -527,16 +751,26 @@ fn collapse(mesh: &Mesh, bnodes: &[BNode], prims: &[u32]) -> (Vec<Node8>, Vec<Tr
         }
     }
     let mut out = Out {
-        mesh,
         bnodes,
-        prims,
         nodes: Vec::with_capacity(prims.len() / 8 + 1),
-        blocks: Vec::with_capacity(prims.len() / 2 + 1),
+        leaves: Vec::with_capacity(prims.len() / 2 + 1),
     };
     if !prims.is_empty() {
         out.node(0);
     }
+    let blocks: Vec<TriBlock> = out
+        .leaves
+        .par_iter()
+        .map(|&bi| {
+            let b = &bnodes[bi as usize];
+            let mut tris = [([Vec3::ZERO; 3], 0u32); LEAF_SIZE];
+            let range = &prims[b.first as usize..(b.first + b.count) as usize];
+            for (slot, &p) in tris.iter_mut().zip(range) {
+                *slot = (mesh.triangle(p as usize), p);
+            }
+            TriBlock::new(&tris[..range.len()])
+        })
+        .collect();
     out.nodes.shrink_to_fit();
-    out.blocks.shrink_to_fit();
-    (out.nodes, out.blocks)
+    (out.nodes, blocks)
 }
