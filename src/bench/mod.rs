@@ -183,6 +183,8 @@ pub struct KernelRow {
     /// Embree: `RTC_SCENE_FLAG_ROBUST` set (what the backend runs); the BVH is always
     /// watertight (`true`).
     pub robust: bool,
+    /// BVH build preset (`fast`, `balanced`, `quality`); `null` for Embree.
+    pub preset: Option<String>,
     pub rays: usize,
     pub mrays_per_s: f64,
     /// Fraction of the rays that hit something before t_max (equal across backends up to
@@ -477,6 +479,8 @@ fn lmax32(mesh: &Mesh) -> f32 {
 /// A backend under test: name, width, single-ray loop, robust, backend, build seconds.
 struct KernelCase {
     name: &'static str,
+    /// BVH build preset (`None` for Embree).
+    preset: Option<BuildPreset>,
     width: usize,
     single: bool,
     robust: bool,
@@ -494,19 +498,28 @@ fn kernels(
     let mesh = &s.mesh;
     let t_max = lmax32(mesh);
     let mut set: Vec<KernelCase> = Vec::new();
-    let t = Instant::now();
-    let bvh: Arc<dyn Backend> = Arc::new(Bvh::build(mesh));
-    let build = t.elapsed().as_secs_f64();
-    // Width 1: the one-ray queries; width 64: the batch calls with one origin's rays.
-    for (width, single) in [(1, true), (BATCH, false)] {
-        set.push(KernelCase {
-            name: "bvh",
-            width,
-            single,
-            robust: true,
-            backend: bvh.clone(),
-            build,
-        });
+    // The default preset at width 1 (the one-ray queries) and 64 (the batch calls with one
+    // origin's rays); the other presets in batches only, for their trace gain.
+    for preset in [BuildPreset::default(), BuildPreset::Fast, BuildPreset::Quality] {
+        let t = Instant::now();
+        let bvh: Arc<dyn Backend> = Arc::new(Bvh::build_with(mesh, preset));
+        let build = t.elapsed().as_secs_f64();
+        let widths: &[(usize, bool)] = if preset == BuildPreset::default() {
+            &[(1, true), (BATCH, false)]
+        } else {
+            &[(BATCH, false)]
+        };
+        for &(width, single) in widths {
+            set.push(KernelCase {
+                name: "bvh",
+                preset: Some(preset),
+                width,
+                single,
+                robust: true,
+                backend: bvh.clone(),
+                build,
+            });
+        }
     }
     if embree::AVAILABLE {
         // Robust is what the Embree backend runs (watertight, like the BVH); the fast mode
@@ -522,6 +535,7 @@ fn kernels(
                 match EmbreeBackend::with_options(mesh, &opts) {
                     Ok(e) => set.push(KernelCase {
                         name: "embree",
+                        preset: None,
                         width: w,
                         single: w == 1,
                         robust,
@@ -564,12 +578,17 @@ fn kernels(
             width: c.width,
             threads: n,
             robust: c.robust,
+            preset: c.preset.map(preset_name),
             rays: rays.len(),
             mrays_per_s: rays.len() as f64 / secs.max(1e-12) / 1e6,
             hit_fraction: hits as f64 / rays.len().max(1) as f64,
             build_seconds: c.build,
         })
         .collect())
+}
+
+fn preset_name(p: BuildPreset) -> String {
+    format!("{p:?}").to_lowercase()
 }
 
 /// BVH builds per preset and Embree's default build, best of `reps`, on all threads.
@@ -591,7 +610,7 @@ fn builds(s: &BenchScene, reps: usize, notes: &mut Vec<String>) -> Vec<BuildRow>
             scene: s.name.clone(),
             triangles: mesh.triangle_count(),
             backend: "bvh".into(),
-            preset: format!("{preset:?}").to_lowercase(),
+            preset: preset_name(preset),
             threads,
             build_seconds: best,
             bytes_per_triangle: Some(bytes as f64 / tris),
@@ -984,7 +1003,7 @@ pub struct Versus<'a> {
     pub scene: &'a str,
     pub query: &'a str,
     pub threads: usize,
-    /// The fastest BVH row (any width).
+    /// The fastest BVH row of the default preset (any width).
     pub bvh: &'a KernelRow,
     /// The fastest robust Embree row (what the Embree backend runs).
     pub embree: &'a KernelRow,
@@ -1000,6 +1019,8 @@ pub fn versus(r: &Report) -> Vec<Versus<'_>> {
             .filter(|x| {
                 x.backend == backend
                     && x.robust == robust
+                    && (backend != "bvh"
+                        || x.preset.as_deref() == Some(&preset_name(BuildPreset::default())))
                     && x.scene == k.scene
                     && x.query == k.query
                     && x.threads == k.threads
@@ -1047,17 +1068,21 @@ pub fn table(r: &Report) -> String {
     );
     let _ = writeln!(
         s,
-        "{:<22} {:>9} {:<7} {:<6} {:<9} {:>5} {:>7} {:>9} {:>6}",
-        "scene", "triangles", "backend", "robust", "query", "width", "threads", "Mrays/s", "hits"
+        "{:<22} {:>9} {:<7} {:<8} {:<9} {:>5} {:>7} {:>9} {:>6}",
+        "scene", "triangles", "backend", "mode", "query", "width", "threads", "Mrays/s", "hits"
     );
     for k in &r.kernels {
         let _ = writeln!(
             s,
-            "{:<22} {:>9} {:<7} {:<6} {:<9} {:>5} {:>7} {:>9.2} {:>6.3}",
+            "{:<22} {:>9} {:<7} {:<8} {:<9} {:>5} {:>7} {:>9.2} {:>6.3}",
             k.scene,
             k.triangles,
             k.backend,
-            if k.robust { "yes" } else { "no" },
+            match (&k.preset, k.robust) {
+                (Some(p), _) => p.as_str(),
+                (None, true) => "robust",
+                (None, false) => "fast",
+            },
             k.query,
             k.width,
             k.threads,

@@ -120,7 +120,8 @@ pub enum Simd {
     /// AVX2 (x86-64).
     Avx2,
     /// The AVX2 kernels compiled with AVX-512 (F, VL, BW, DQ) enabled: the compiler may use
-    /// masked compares, ternary logic and 32 vector registers.
+    /// masked compares, ternary logic and 32 vector registers. (A packet box test taking two
+    /// rays per 16-lane instruction measured no faster: benches/README.md.)
     Avx512,
 }
 

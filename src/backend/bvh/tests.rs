@@ -12,7 +12,7 @@ const PRESETS: [BuildPreset; 3] = [
 ];
 
 fn kernels() -> Vec<Simd> {
-    [Simd::Scalar, Simd::Avx2]
+    [Simd::Scalar, Simd::Avx2, Simd::Avx512]
         .into_iter()
         .filter(|s| s.supported())
         .collect()
