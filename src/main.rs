@@ -130,7 +130,7 @@ struct ModelArgs {
     /// Worker threads; 0 uses every core. Results do not depend on it.
     #[arg(long, default_value_t = 0, value_name = "T")]
     threads: usize,
-    /// Ray backend: auto (Embree when built with it, else bvh), bvh or embree
+    /// Ray backend: auto (= bvh, the fastest measured), bvh or embree
     #[arg(long, default_value = "auto", value_name = "NAME")]
     backend: String,
     /// Adaptive sampling: sample each point in doubling rounds until the standard error of w

@@ -82,7 +82,10 @@ pub trait Backend: Send + Sync {
     }
 }
 
-/// Which backend to build. `Auto` is Embree when this build has it, else the BVH.
+/// Which backend to build. `Auto` is the BVH: on the project machine it traces obscurance
+/// rays 1.4–1.9× faster than Embree's closest hit and as fast as its (robust) occlusion
+/// packets, and bakes 10M triangles 1.9× faster (benches/README.md). `Embree` stays one flag
+/// away.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum BackendKind {
@@ -105,10 +108,9 @@ impl BackendKind {
         }
     }
 
-    /// The concrete backend `Auto` resolves to in this build.
+    /// The concrete backend `Auto` resolves to.
     pub fn resolve(self) -> Self {
         match self {
-            Self::Auto if embree::AVAILABLE => Self::Embree,
             Self::Auto => Self::Bvh,
             k => k,
         }
