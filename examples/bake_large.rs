@@ -25,7 +25,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             "--triangles" => triangles = value()?.parse()?,
             "--samples" => samples = value()?.parse()?,
             "--backend" => kind = BackendKind::parse(&value()?)?,
-            _ => return Err(format!("unknown argument {a} (--triangles N, --samples N, --backend bvh|embree)").into()),
+            _ => {
+                return Err(format!(
+                    "unknown argument {a} (--triangles N, --samples N, --backend bvh|embree)"
+                )
+                .into());
+            }
         }
     }
     let start = Instant::now();
@@ -67,7 +72,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         &Control::default(),
     )?;
     let s = &traced.stats;
-    let mean = traced.estimates.iter().map(|e| e.w).sum::<f64>() / traced.estimates.len().max(1) as f64;
+    let mean =
+        traced.estimates.iter().map(|e| e.w).sum::<f64>() / traced.estimates.len().max(1) as f64;
     println!(
         "trace rays={} skipped_open_patches={} seconds={:.2} mrays_per_s={:.2} mean_w={mean:.4}",
         s.rays_traced,

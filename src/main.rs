@@ -624,7 +624,11 @@ fn bench_cmd(a: BenchArgs) -> Result<ExitCode> {
         shared: a.shared,
         parts: a
             .only
-            .map(|ps| ps.iter().map(|p| obscurance::bench::Part::parse(p)).collect())
+            .map(|ps| {
+                ps.iter()
+                    .map(|p| obscurance::bench::Part::parse(p))
+                    .collect()
+            })
             .transpose()?,
         scenes: a.scenes,
     };

@@ -15,8 +15,8 @@ mod scenes;
 
 pub use scenes::{BenchScene, procedural_scene};
 
-use crate::backend::embree::{self, EmbreeBackend, EmbreeOptions};
 use crate::backend::bvh::{BuildPreset, Bvh};
+use crate::backend::embree::{self, EmbreeBackend, EmbreeOptions};
 use crate::backend::{self as be, Backend, BackendKind, Hit, Ray};
 use crate::bake::{self, BakeParams, Control};
 use crate::error::{Error, Result};
@@ -75,7 +75,12 @@ pub enum Part {
 
 impl Part {
     /// Every part, in run order.
-    pub const ALL: [Part; 4] = [Part::Kernels, Part::Pipeline, Part::Convergence, Part::Relight];
+    pub const ALL: [Part; 4] = [
+        Part::Kernels,
+        Part::Pipeline,
+        Part::Convergence,
+        Part::Relight,
+    ];
 
     /// The name `--only` takes.
     pub fn name(self) -> &'static str {
@@ -311,9 +316,13 @@ pub fn run(opts: &BenchOptions, log: &mut dyn FnMut(&str)) -> Result<Report> {
         let patches = surface_patches(&s.mesh, opts.origins());
         let rays = patch_rays(&s.mesh, &patches, DIRS, Sampler::Sobol, SEED);
         if opts.runs(Part::Kernels) {
-            report
-                .kernels
-                .extend(kernels(s, &rays, &thread_counts, opts.kernel_reps(), &mut notes)?);
+            report.kernels.extend(kernels(
+                s,
+                &rays,
+                &thread_counts,
+                opts.kernel_reps(),
+                &mut notes,
+            )?);
             report.builds.extend(builds(s, opts.reps(), &mut notes));
             report.agreement.extend(agreement(s, &rays, &mut notes));
         }
@@ -500,7 +509,11 @@ fn kernels(
     let mut set: Vec<KernelCase> = Vec::new();
     // The default preset at width 1 (the one-ray queries) and 64 (the batch calls with one
     // origin's rays); the other presets in batches only, for their trace gain.
-    for preset in [BuildPreset::default(), BuildPreset::Fast, BuildPreset::Quality] {
+    for preset in [
+        BuildPreset::default(),
+        BuildPreset::Fast,
+        BuildPreset::Quality,
+    ] {
         let t = Instant::now();
         let bvh: Arc<dyn Backend> = Arc::new(Bvh::build_with(mesh, preset));
         let build = t.elapsed().as_secs_f64();
@@ -597,7 +610,11 @@ fn builds(s: &BenchScene, reps: usize, notes: &mut Vec<String>) -> Vec<BuildRow>
     let threads = rayon::current_num_threads();
     let mut rows = Vec::new();
     let tris = mesh.triangle_count().max(1) as f64;
-    for preset in [BuildPreset::Fast, BuildPreset::Balanced, BuildPreset::Quality] {
+    for preset in [
+        BuildPreset::Fast,
+        BuildPreset::Balanced,
+        BuildPreset::Quality,
+    ] {
         let mut best = f64::INFINITY;
         let mut bytes = 0;
         for _ in 0..reps.max(1) {
@@ -686,7 +703,10 @@ fn agreement(s: &BenchScene, rays: &[Ray], notes: &mut Vec<String>) -> Vec<Agree
         agreement: 1.0 - d as f64 / n.max(1) as f64,
         max_t_difference: dt,
     };
-    vec![row("closest", closest_diff, max_dt), row("occluded", occluded_diff, 0.0)]
+    vec![
+        row("closest", closest_diff, max_dt),
+        row("occluded", occluded_diff, 0.0),
+    ]
 }
 
 /// `trace_patches` (64 samples, no skipping, all threads) against the default backend's batch
@@ -1097,7 +1117,16 @@ pub fn table(r: &Report) -> String {
     let _ = writeln!(
         s,
         "{:<18} {:<9} {:>7} {:>9} {:>5} {:>9} {:>5} {:>6} {:>11} {:>6}",
-        "scene", "query", "threads", "bvh Mr/s", "width", "embree", "width", "ratio", "non-robust", "ratio"
+        "scene",
+        "query",
+        "threads",
+        "bvh Mr/s",
+        "width",
+        "embree",
+        "width",
+        "ratio",
+        "non-robust",
+        "ratio"
     );
     for v in versus(r) {
         let ratio = |e: &KernelRow| v.bvh.mrays_per_s / e.mrays_per_s.max(1e-12);

@@ -63,7 +63,10 @@ fn quick_bench_writes_the_contract() {
         assert!(q == "closest" || q == "occluded", "query {q}");
         let w = num(k, "width", ctx) as u64;
         assert!([1, 4, 8, 16, 64].contains(&w), "width {w}");
-        assert!(k.get("robust").and_then(Value::as_bool).is_some(), "robust in {k}");
+        assert!(
+            k.get("robust").and_then(Value::as_bool).is_some(),
+            "robust in {k}"
+        );
         assert!(num(k, "threads", ctx) >= 1.0);
         assert!(num(k, "triangles", ctx) > 0.0);
         assert!(num(k, "rays", ctx) > 0.0);
@@ -114,7 +117,10 @@ fn quick_bench_writes_the_contract() {
                 .unwrap_or_else(|| panic!("{s}: no bvh {preset} build row"));
             assert!(num(b, "build_seconds", "builds") > 0.0);
             let bpt = num(b, "bytes_per_triangle", "builds");
-            assert!((20.0..400.0).contains(&bpt), "{s} {preset}: {bpt} bytes/triangle");
+            assert!(
+                (20.0..400.0).contains(&bpt),
+                "{s} {preset}: {bpt} bytes/triangle"
+            );
         }
     }
     // Agreement: the BVH and Embree hit the same rays (the bar: 99.99 %).
@@ -245,7 +251,15 @@ fn bench_runs_only_what_is_asked() {
     let dir = tempdir();
     let out = std::process::Command::new(bin())
         .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args(["bench", "--quick", "--only", "kernels", "--scenes", "cornell-box", "-o"])
+        .args([
+            "bench",
+            "--quick",
+            "--only",
+            "kernels",
+            "--scenes",
+            "cornell-box",
+            "-o",
+        ])
         .arg(dir.path())
         .output()
         .unwrap_or_else(|e| panic!("running obscurance bench: {e}"));
