@@ -31,7 +31,7 @@ pub use binary::BinaryBvh;
 use super::{Backend, Hit, Ray};
 use crate::scene::Mesh;
 use glam::Vec3;
-use simd::{Kernel, PacketRay};
+use simd::{Kernel, PacketRay, PacketSoa};
 use std::mem::MaybeUninit;
 use triangle::{RayPre, TriBlock};
 
@@ -119,9 +119,9 @@ pub enum Simd {
     Scalar,
     /// AVX2 (x86-64).
     Avx2,
-    /// The AVX2 kernels compiled with AVX-512 (F, VL, BW, DQ) enabled: the compiler may use
-    /// masked compares, ternary logic and 32 vector registers. (A packet box test taking two
-    /// rays per 16-lane instruction measured no faster: benches/README.md.)
+    /// AVX-512 (F, VL, BW, DQ): the AVX2 kernels compiled with it, plus transposed packet
+    /// tests — one triangle against 16 rays per instruction where ≥ 8 rays reach a leaf, one
+    /// child box against 16 rays where ≥ 32 rays reach a node — bit-identical per ray.
     Avx512,
 }
 
@@ -346,10 +346,15 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
     };
     let mut pre = [RayPre::new(&rays[0]); PACKET];
     let mut pr = [PacketRay::default(); PACKET];
+    let soa_used = K::SOA_MIN_RAYS <= PACKET || K::LEAF_SOA_MIN_RAYS <= PACKET;
+    let mut soa = PacketSoa::new();
     for (r, ray) in rays.iter().enumerate() {
         pre[r] = RayPre::new(ray);
         pr[r] = PacketRay::new(inv_dir(ray.dir));
         t[r] = t_max;
+        if soa_used {
+            soa.set(r, &pr[r], &pre[r]);
+        }
     }
     let mut hit = 0u64;
     let mut stack = [const { MaybeUninit::<(u32, u64)>::uninit() }; STACK];
@@ -362,7 +367,13 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
             let mut cm = [0u64; WIDTH];
             let mut near = [f32::INFINITY; WIDTH];
             // SAFETY: the caller guarantees K's instruction set (this function's contract).
-            let mut m = unsafe { K::node_packet(node, org, &pr, t, mask, &mut cm, &mut near) };
+            let mut m = unsafe {
+                if mask.count_ones() as usize >= K::SOA_MIN_RAYS {
+                    K::node_packet_soa(node, org, &pr, &soa, t, mask, &mut cm, &mut near)
+                } else {
+                    K::node_packet(node, org, &pr, t, mask, &mut cm, &mut near)
+                }
+            };
             if m != 0 {
                 if m & (m - 1) == 0 {
                     let i = m.trailing_zeros() as usize;
@@ -389,17 +400,22 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
             }
         } else {
             let b = &bvh.blocks[(cur & !LEAF) as usize];
-            let mut m = mask;
-            while m != 0 {
-                let r = m.trailing_zeros() as usize;
-                m &= m - 1;
+            if mask.count_ones() as usize >= K::LEAF_SOA_MIN_RAYS {
                 // SAFETY: as above.
-                let lanes = unsafe { K::block(b, &pre[r], t[r], &mut tl) };
-                if lanes != 0 {
-                    let best = nearest_lane(lanes, &tl);
-                    t[r] = tl[best];
-                    prim[r] = b.prim[best];
-                    hit |= 1 << r;
+                hit |= unsafe { K::block_packet_soa(b, org, &pre, &soa, t, prim, mask) };
+            } else {
+                let mut m = mask;
+                while m != 0 {
+                    let r = m.trailing_zeros() as usize;
+                    m &= m - 1;
+                    // SAFETY: as above.
+                    let lanes = unsafe { K::block(b, &pre[r], t[r], &mut tl) };
+                    if lanes != 0 {
+                        let best = nearest_lane(lanes, &tl);
+                        t[r] = tl[best];
+                        prim[r] = b.prim[best];
+                        hit |= 1 << r;
+                    }
                 }
             }
             if ANY && hit == all {
@@ -428,7 +444,7 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
 fn trace_avx512<const ANY: bool>(bvh: &Bvh, ray: &Ray, t_max: f32) -> Option<Hit> {
     // SAFETY: this function is compiled for AVX-512 (which includes AVX2) and only called
     // after `Simd::supported`.
-    unsafe { trace::<simd::Avx2, ANY>(bvh, ray, t_max) }
+    unsafe { trace::<simd::Avx512, ANY>(bvh, ray, t_max) }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -442,7 +458,7 @@ fn trace_packet_avx512<const ANY: bool>(
 ) -> u64 {
     // SAFETY: this function is compiled for AVX-512 (which includes AVX2) and only called
     // after `Simd::supported`.
-    unsafe { trace_packet::<simd::Avx2, ANY>(bvh, rays, t_max, t, prim) }
+    unsafe { trace_packet::<simd::Avx512, ANY>(bvh, rays, t_max, t, prim) }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -474,7 +490,7 @@ fn sort_descending(keys: &mut [u32]) {
 
 /// The lane of `mask` with the smallest `t`; ties to the lowest lane.
 #[inline(always)]
-fn nearest_lane(mask: u32, t: &[f32; 4]) -> usize {
+pub(super) fn nearest_lane(mask: u32, t: &[f32; 4]) -> usize {
     let mut best = mask.trailing_zeros() as usize;
     let mut m = mask & (mask - 1);
     while m != 0 {

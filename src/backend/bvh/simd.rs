@@ -3,13 +3,18 @@
 //! kernel is always there and is the reference; the x86-64 kernels are chosen at run time only
 //! when the CPU reports their features.
 //!
+//! The AVX-512 kernel adds transposed packet tests, for the batches of rays sharing an
+//! origin: one triangle (or one child box) against sixteen rays per instruction, with the
+//! rays' constants in structure-of-arrays form ([`PacketSoa`]). Lane for lane they perform the
+//! per-ray tests' operations, so every ray gets the same answer either way.
+//!
 //! Both tests are conservative in the same way as the scalar code: box exits are widened by
 //! 2γ₃ (the slab distances are computed as `(plane − o) · inv`, three roundings, no FMA), and
 //! the triangle test is the watertight shear test evaluated with exactly the scalar's operations
 //! in the scalar's order, so every lane is bit-identical to [`Tri::intersect`](super::triangle::Tri).
 
 use super::triangle::{RayPre, TriBlock};
-use super::{Node8, PACKET, WIDEN};
+use super::{EMPTY, Node8, PACKET, WIDEN};
 use glam::Vec3;
 
 /// One instruction set's node and leaf tests.
@@ -50,6 +55,109 @@ pub(super) trait Kernel {
         rays: &mut [u64; 8],
         near: &mut [f32; 8],
     ) -> u32;
+    /// Whether [`Kernel::node_packet_soa`] is worth calling when at least this many rays are
+    /// active (`usize::MAX`: never; the default).
+    const SOA_MIN_RAYS: usize = usize::MAX;
+    /// [`Kernel::node_packet`] transposed: each child's box against many rays per instruction,
+    /// the rays' inverse directions read from `soa`. The same results bit for bit.
+    ///
+    /// # Safety
+    /// See the trait.
+    #[inline(always)]
+    unsafe fn node_packet_soa(
+        n: &Node8,
+        org: Vec3,
+        pr: &[PacketRay; PACKET],
+        _soa: &PacketSoa,
+        t: &[f32; PACKET],
+        active: u64,
+        rays: &mut [u64; 8],
+        near: &mut [f32; 8],
+    ) -> u32 {
+        // SAFETY: the caller upholds the trait contract.
+        unsafe { Self::node_packet(n, org, pr, t, active, rays, near) }
+    }
+    /// Whether [`Kernel::block_packet_soa`] is worth calling when at least this many rays
+    /// reach a leaf (`usize::MAX`: never; the default).
+    const LEAF_SOA_MIN_RAYS: usize = usize::MAX;
+    /// The rays of `active` (sharing `org`) against the triangles of `b`, each triangle
+    /// against many rays per instruction, in lane order; a ray's `t[r]`/`prim[r]` are
+    /// replaced by a strictly nearer hit. Returns the mask of rays hit. Per (ray, triangle),
+    /// the same arithmetic as [`Kernel::block`], so the results are those of the per-ray loop.
+    ///
+    /// # Safety
+    /// See the trait.
+    #[inline(always)]
+    unsafe fn block_packet_soa(
+        b: &TriBlock,
+        org: Vec3,
+        pre: &[RayPre; PACKET],
+        soa: &PacketSoa,
+        t: &mut [f32; PACKET],
+        prim: &mut [u32; PACKET],
+        active: u64,
+    ) -> u64 {
+        let _ = (org, soa);
+        let mut hit = 0;
+        let mut tl = [0.0f32; 4];
+        let mut m = active;
+        while m != 0 {
+            let r = m.trailing_zeros() as usize;
+            m &= m - 1;
+            // SAFETY: the caller upholds the trait contract.
+            let lanes = unsafe { Self::block(b, &pre[r], t[r], &mut tl) };
+            if lanes != 0 {
+                let best = super::nearest_lane(lanes, &tl);
+                t[r] = tl[best];
+                prim[r] = b.prim[best];
+                hit |= 1 << r;
+            }
+        }
+        hit
+    }
+}
+
+/// The packet's per-ray constants, structure of arrays (one lane per ray): inverse directions
+/// for the box test, and the shear constants and axis permutation of the watertight triangle
+/// test (`RayPre`), the permutation as bit masks per group of 16 rays.
+#[derive(Clone, Copy, Debug)]
+#[repr(C, align(64))]
+pub(super) struct PacketSoa {
+    pub(super) inv: [[f32; PACKET]; 3],
+    /// `sx`, `sy`, `sz`.
+    pub(super) shear: [[f32; PACKET]; 3],
+    /// Per group of 16 rays: bit r of `[2a]` is set where axis `a` of the permutation
+    /// (kx, ky, kz) of ray r is 1, of `[2a + 1]` where it is 2.
+    pub(super) perm: [[u16; 6]; PACKET / 16],
+}
+
+impl PacketSoa {
+    pub(super) fn new() -> PacketSoa {
+        PacketSoa {
+            inv: [[1.0; PACKET]; 3],
+            shear: [[1.0; PACKET]; 3],
+            perm: [[0; 6]; PACKET / 16],
+        }
+    }
+
+    /// Record ray `r`.
+    #[inline(always)]
+    pub(super) fn set(&mut self, r: usize, p: &PacketRay, pre: &RayPre) {
+        for a in 0..3 {
+            self.inv[a][r] = p.inv[a];
+        }
+        self.shear[0][r] = pre.sx;
+        self.shear[1][r] = pre.sy;
+        self.shear[2][r] = pre.sz;
+        let (g, bit) = (r / 16, 1u16 << (r % 16));
+        for (a, k) in [pre.kx, pre.ky, pre.kz].into_iter().enumerate() {
+            if k == 1 {
+                self.perm[g][2 * a] |= bit;
+            } else if k == 2 {
+                self.perm[g][2 * a + 1] |= bit;
+            }
+        }
+    }
 }
 
 /// Per-ray constants of the packet box test (the origin is shared).
@@ -165,7 +273,7 @@ impl Kernel for Scalar {
 }
 
 #[cfg(target_arch = "x86_64")]
-pub(super) use x86::Avx2;
+pub(super) use x86::{Avx2, Avx512};
 
 #[cfg(target_arch = "x86_64")]
 mod x86 {
@@ -322,6 +430,322 @@ mod x86 {
                 _mm256_storeu_si256(rays.as_mut_ptr().add(4).cast(), hi);
                 any
             }
+        }
+    }
+
+    /// AVX-512: the AVX2 kernels (compiled with AVX-512 enabled), plus the transposed packet
+    /// box test: one child box against sixteen rays per instruction, the hit mask of each
+    /// group of sixteen rays being directly that child's ray-mask bits.
+    pub(in crate::backend::bvh) struct Avx512;
+
+    impl Kernel for Avx512 {
+        type RayBox = Avx2RayBox;
+        const SOA_MIN_RAYS: usize = SOA_MIN;
+        const LEAF_SOA_MIN_RAYS: usize = LEAF_SOA_MIN;
+
+        #[inline(always)]
+        unsafe fn block_packet_soa(
+            b: &TriBlock,
+            org: Vec3,
+            pre: &[RayPre; PACKET],
+            soa: &PacketSoa,
+            t: &mut [f32; PACKET],
+            prim: &mut [u32; PACKET],
+            active: u64,
+        ) -> u64 {
+            let mut hit = 0u64;
+            for lane in 0..4 {
+                // Padding lanes repeat the previous triangle: nothing nearer to find.
+                if lane > 0 && b.prim[lane] == b.prim[lane - 1] {
+                    continue;
+                }
+                for g in 0..PACKET / 16 {
+                    let gm = (active >> (16 * g)) as u16;
+                    if gm == 0 {
+                        continue;
+                    }
+                    let at = 16 * g;
+                    // SAFETY: the caller guarantees AVX-512 F (trait contract); the masked
+                    // stores write lanes `at .. at + 16` of `t` and `prim`, in bounds.
+                    let (ok, slow) = unsafe {
+                        let (ok, slow, tt) = tri_rays16(b, lane, org, soa, t, g, gm);
+                        if ok != 0 {
+                            _mm512_mask_storeu_ps(t.as_mut_ptr().add(at), ok, tt);
+                            _mm512_mask_storeu_epi32(
+                                prim.as_mut_ptr().add(at).cast(),
+                                ok,
+                                _mm512_set1_epi32(b.prim[lane] as i32),
+                            );
+                        }
+                        (ok, slow)
+                    };
+                    hit |= u64::from(ok) << at;
+                    // Edge cases take the scalar test, with its f64 fallbacks.
+                    let mut m = slow;
+                    while m != 0 {
+                        let i = m.trailing_zeros() as usize;
+                        m &= m - 1;
+                        let r = at + i;
+                        if let Some(th) = b.tri(lane).intersect(&pre[r], t[r]) {
+                            t[r] = th;
+                            prim[r] = b.prim[lane];
+                            hit |= 1 << r;
+                        }
+                    }
+                }
+            }
+            hit
+        }
+
+        #[inline(always)]
+        unsafe fn ray_box(org: Vec3, inv: Vec3) -> Avx2RayBox {
+            // SAFETY: AVX-512 as required here includes AVX2 (trait contract).
+            unsafe { Avx2::ray_box(org, inv) }
+        }
+
+        #[inline(always)]
+        unsafe fn node(n: &Node8, rb: &Avx2RayBox, t_max: f32, tn: &mut [f32; 8]) -> u32 {
+            // SAFETY: as above.
+            unsafe { Avx2::node(n, rb, t_max, tn) }
+        }
+
+        #[inline(always)]
+        unsafe fn block(b: &TriBlock, r: &RayPre, t_max: f32, t: &mut [f32; 4]) -> u32 {
+            // SAFETY: as above.
+            unsafe { block_sse(b, r, t_max, t) }
+        }
+
+        #[inline(always)]
+        unsafe fn node_packet(
+            n: &Node8,
+            org: Vec3,
+            pr: &[PacketRay; PACKET],
+            t: &[f32; PACKET],
+            active: u64,
+            rays: &mut [u64; 8],
+            near: &mut [f32; 8],
+        ) -> u32 {
+            // SAFETY: as above.
+            unsafe { Avx2::node_packet(n, org, pr, t, active, rays, near) }
+        }
+
+        #[inline(always)]
+        unsafe fn node_packet_soa(
+            n: &Node8,
+            org: Vec3,
+            _pr: &[PacketRay; PACKET],
+            soa: &PacketSoa,
+            t: &[f32; PACKET],
+            active: u64,
+            rays: &mut [u64; 8],
+            near: &mut [f32; 8],
+        ) -> u32 {
+            // SAFETY: the caller guarantees AVX-512 F (trait contract). `soa` is 64-byte
+            // aligned and each group `16 g .. 16 g + 16` of a row is in bounds (PACKET = 64),
+            // so the aligned loads are valid; `t` is read with unaligned loads in bounds.
+            unsafe {
+                let zero = _mm512_setzero_ps();
+                let widen = _mm512_set1_ps(WIDEN);
+                let mut any = 0u32;
+                for c in 0..8 {
+                    // Empty lanes (inverted boxes) would pass the min/max slab test below.
+                    if n.child[c] == EMPTY {
+                        continue;
+                    }
+                    // `plane − o` as the 8-lane kernels compute it, broadcast.
+                    macro_rules! rel {
+                        ($i:expr, $o:expr) => {
+                            _mm512_set1_ps(n.b[$i][c] - $o)
+                        };
+                    }
+                    let (lx, hx) = (rel!(0, org.x), rel!(1, org.x));
+                    let (ly, hy) = (rel!(2, org.y), rel!(3, org.y));
+                    let (lz, hz) = (rel!(4, org.z), rel!(5, org.z));
+                    let mut cm = 0u64;
+                    let mut nm = f32::INFINITY;
+                    for g in 0..PACKET / 16 {
+                        let gm = (active >> (16 * g)) as u16;
+                        if gm == 0 {
+                            continue;
+                        }
+                        let at = 16 * g;
+                        let ix = _mm512_load_ps(soa.inv[0].as_ptr().add(at));
+                        let iy = _mm512_load_ps(soa.inv[1].as_ptr().add(at));
+                        let iz = _mm512_load_ps(soa.inv[2].as_ptr().add(at));
+                        let (ax, bx) = (_mm512_mul_ps(lx, ix), _mm512_mul_ps(hx, ix));
+                        let (ay, by) = (_mm512_mul_ps(ly, iy), _mm512_mul_ps(hy, iy));
+                        let (az, bz) = (_mm512_mul_ps(lz, iz), _mm512_mul_ps(hz, iz));
+                        // min/max pick the near/far plane the octant picks (products of a
+                        // valid box's planes are ordered by the sign of inv; no NaN here).
+                        let tn = _mm512_max_ps(
+                            _mm512_max_ps(_mm512_min_ps(ax, bx), _mm512_min_ps(ay, by)),
+                            _mm512_max_ps(_mm512_min_ps(az, bz), zero),
+                        );
+                        let tf = _mm512_min_ps(
+                            _mm512_min_ps(_mm512_max_ps(ax, bx), _mm512_max_ps(ay, by)),
+                            _mm512_min_ps(
+                                _mm512_max_ps(az, bz),
+                                _mm512_loadu_ps(t.as_ptr().add(at)),
+                            ),
+                        );
+                        let hit =
+                            _mm512_mask_cmp_ps_mask::<_CMP_LE_OQ>(gm, tn, _mm512_mul_ps(tf, widen));
+                        if hit != 0 {
+                            cm |= u64::from(hit) << at;
+                            nm = nm.min(_mm512_mask_reduce_min_ps(hit, tn));
+                        }
+                    }
+                    if cm != 0 {
+                        rays[c] |= cm;
+                        near[c] = near[c].min(nm);
+                        any |= 1 << c;
+                    }
+                }
+                any
+            }
+        }
+    }
+
+    /// From this many active rays on, the AVX-512 packet box test is transposed.
+    const SOA_MIN: usize = 32;
+    /// From this many rays at a leaf on, the AVX-512 triangle test is transposed.
+    const LEAF_SOA_MIN: usize = 8;
+
+    /// One triangle (`lane` of `b`) against the 16 rays of group `g` in `gm`: the watertight
+    /// test of [`block_sse`], lane for lane the same operations, with rays in the lanes.
+    /// Returns (lanes hit, lanes needing the scalar test, distances).
+    ///
+    /// # Safety
+    /// The CPU must support AVX-512 F.
+    #[inline(always)]
+    unsafe fn tri_rays16(
+        b: &TriBlock,
+        lane: usize,
+        org: Vec3,
+        soa: &PacketSoa,
+        t: &[f32; PACKET],
+        g: usize,
+        gm: u16,
+    ) -> (u16, u16, __m512) {
+        // SAFETY: the caller guarantees AVX-512 F. `soa` rows are 64-byte aligned and
+        // `16 g + 16 ≤ PACKET`, so the aligned loads are in bounds; `t` is read unaligned.
+        unsafe {
+            let at = 16 * g;
+            let pm = &soa.perm[g];
+            let sx = _mm512_load_ps(soa.shear[0].as_ptr().add(at));
+            let sy = _mm512_load_ps(soa.shear[1].as_ptr().add(at));
+            let sz = _mm512_load_ps(soa.shear[2].as_ptr().add(at));
+            let o = [org.x, org.y, org.z];
+            // `v[k] − org[k]`, picked per lane by the ray's permutation.
+            macro_rules! comp {
+                ($j:expr, $a:expr) => {{
+                    let v = &b.v[$j];
+                    let c0 = _mm512_set1_ps(v[0][lane] - o[0]);
+                    let c1 = _mm512_set1_ps(v[1][lane] - o[1]);
+                    let c2 = _mm512_set1_ps(v[2][lane] - o[2]);
+                    _mm512_mask_blend_ps(
+                        pm[2 * $a + 1],
+                        _mm512_mask_blend_ps(pm[2 * $a], c0, c1),
+                        c2,
+                    )
+                }};
+            }
+            macro_rules! shear {
+                ($j:expr) => {{
+                    let pz = comp!($j, 2);
+                    let px = _mm512_add_ps(comp!($j, 0), _mm512_mul_ps(sx, pz));
+                    let py = _mm512_add_ps(comp!($j, 1), _mm512_mul_ps(sy, pz));
+                    (px, py, pz)
+                }};
+            }
+            let (p0x, p0y, p0z) = shear!(0);
+            let (p1x, p1y, p1z) = shear!(1);
+            let (p2x, p2y, p2z) = shear!(2);
+            let e0 = _mm512_sub_ps(_mm512_mul_ps(p1x, p2y), _mm512_mul_ps(p1y, p2x));
+            let e1 = _mm512_sub_ps(_mm512_mul_ps(p2x, p0y), _mm512_mul_ps(p2y, p0x));
+            let e2 = _mm512_sub_ps(_mm512_mul_ps(p0x, p1y), _mm512_mul_ps(p0y, p1x));
+            let zero = _mm512_setzero_ps();
+            macro_rules! cmp {
+                ($p:ident, $a:expr, $b:expr) => {
+                    _mm512_cmp_ps_mask::<$p>($a, $b)
+                };
+            }
+            let any_zero = (cmp!(_CMP_EQ_OQ, e0, zero)
+                | cmp!(_CMP_EQ_OQ, e1, zero)
+                | cmp!(_CMP_EQ_OQ, e2, zero))
+                & gm;
+            let neg = cmp!(_CMP_LT_OQ, e0, zero)
+                | cmp!(_CMP_LT_OQ, e1, zero)
+                | cmp!(_CMP_LT_OQ, e2, zero);
+            let pos = cmp!(_CMP_GT_OQ, e0, zero)
+                | cmp!(_CMP_GT_OQ, e1, zero)
+                | cmp!(_CMP_GT_OQ, e2, zero);
+            let det = _mm512_add_ps(_mm512_add_ps(e0, e1), e2);
+            let mut reject = (neg & pos) | cmp!(_CMP_EQ_OQ, det, zero) | any_zero | !gm;
+            if reject == u16::MAX {
+                return (0, any_zero, zero);
+            }
+            let (p0z, p1z, p2z) = (
+                _mm512_mul_ps(p0z, sz),
+                _mm512_mul_ps(p1z, sz),
+                _mm512_mul_ps(p2z, sz),
+            );
+            let ts = _mm512_add_ps(
+                _mm512_add_ps(_mm512_mul_ps(e0, p0z), _mm512_mul_ps(e1, p1z)),
+                _mm512_mul_ps(e2, p2z),
+            );
+            let tmax = _mm512_loadu_ps(t.as_ptr().add(at));
+            let tmax_det = _mm512_mul_ps(tmax, det);
+            let bad_neg = cmp!(_CMP_LT_OQ, det, zero)
+                & (cmp!(_CMP_GE_OQ, ts, zero) | cmp!(_CMP_LT_OQ, ts, tmax_det));
+            let bad_pos = cmp!(_CMP_GT_OQ, det, zero)
+                & (cmp!(_CMP_LE_OQ, ts, zero) | cmp!(_CMP_GT_OQ, ts, tmax_det));
+            reject |= bad_neg | bad_pos;
+            let inv_det = _mm512_div_ps(_mm512_set1_ps(1.0), det);
+            let tt = _mm512_mul_ps(ts, inv_det);
+            let ok = !reject & cmp!(_CMP_LT_OQ, tt, tmax);
+            if ok == 0 {
+                return (0, any_zero, tt);
+            }
+            macro_rules! abs {
+                ($x:expr) => {
+                    _mm512_abs_ps($x)
+                };
+            }
+            macro_rules! max3 {
+                ($a:expr, $b:expr, $c:expr) => {
+                    _mm512_max_ps($c, _mm512_max_ps($b, $a))
+                };
+            }
+            let max_zt = max3!(abs!(p0z), abs!(p1z), abs!(p2z));
+            let delta_z = _mm512_mul_ps(_mm512_set1_ps(gamma(3)), max_zt);
+            let max_xt = max3!(abs!(p0x), abs!(p1x), abs!(p2x));
+            let max_yt = max3!(abs!(p0y), abs!(p1y), abs!(p2y));
+            let g5 = _mm512_set1_ps(gamma(5));
+            let delta_x = _mm512_mul_ps(g5, _mm512_add_ps(max_xt, max_zt));
+            let delta_y = _mm512_mul_ps(g5, _mm512_add_ps(max_yt, max_zt));
+            let delta_e = _mm512_mul_ps(
+                _mm512_set1_ps(2.0),
+                _mm512_add_ps(
+                    _mm512_add_ps(
+                        _mm512_mul_ps(_mm512_mul_ps(_mm512_set1_ps(gamma(2)), max_xt), max_yt),
+                        _mm512_mul_ps(delta_y, max_xt),
+                    ),
+                    _mm512_mul_ps(delta_x, max_yt),
+                ),
+            );
+            let max_e = max3!(abs!(e0), abs!(e1), abs!(e2));
+            let sum = _mm512_add_ps(
+                _mm512_add_ps(
+                    _mm512_mul_ps(_mm512_mul_ps(_mm512_set1_ps(gamma(3)), max_e), max_zt),
+                    _mm512_mul_ps(delta_e, max_zt),
+                ),
+                _mm512_mul_ps(delta_z, max_e),
+            );
+            let delta_t = _mm512_mul_ps(_mm512_mul_ps(_mm512_set1_ps(3.0), sum), abs!(inv_det));
+            let uncertain = ok & cmp!(_CMP_LE_OQ, tt, delta_t);
+            let ok = ok & cmp!(_CMP_NLE_UQ, tt, delta_t);
+            (ok, uncertain | any_zero, tt)
         }
     }
 
