@@ -205,6 +205,82 @@ fn simd_block_test_is_bit_identical_to_scalar() {
     assert!(hits > 5000, "too few hits to compare: {hits}");
 }
 
+/// The transposed AVX-512 leaf test (one triangle against 16 rays per instruction) against the
+/// per-ray loop over the scalar test: same rays hit, same distances to the bit, same triangle,
+/// on packets aimed at shared vertices, edge midpoints and axis-parallel directions.
+#[test]
+fn transposed_leaf_test_matches_the_per_ray_loop() {
+    if !Simd::Avx512.supported() {
+        return; // the transposed test exists only in the AVX-512 kernel
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        use simd::{Avx512, PacketSoa, Scalar};
+        let mut r = Rng(23);
+        let mut hits = 0;
+        for k in 0..3000 {
+            let v: Vec<[Vec3; 3]> = (0..4)
+                .map(|_| [r.v() - 0.5, r.v() - 0.5, r.v() - 0.5])
+                .collect();
+            let mut tris: Vec<([Vec3; 3], u32)> =
+                v.iter().enumerate().map(|(i, &t)| (t, i as u32)).collect();
+            tris[1].0[0] = tris[0].0[1];
+            tris[1].0[1] = tris[0].0[0];
+            let n = [4, 3, 1][k % 3].min(tris.len());
+            let block = TriBlock::new(&tris[..n]);
+            let origin = r.v() * 4.0 - 2.0;
+            let len = [64, 40, 16, 9][k % 4];
+            let mut pre = [RayPre::new(&Ray {
+                origin,
+                dir: Vec3::X,
+            }); PACKET];
+            let mut soa = PacketSoa::new();
+            let mut t_soa = [f32::INFINITY; PACKET];
+            for i in 0..len {
+                let target = match i % 5 {
+                    0 => tris[i % n].0[i % 3],
+                    1 => (tris[0].0[0] + tris[0].0[1]) * 0.5,
+                    _ => r.v() - 0.5,
+                };
+                let mut dir = target - origin;
+                if i % 7 == 0 {
+                    dir[i % 3] = 0.0;
+                }
+                let ray = Ray { origin, dir };
+                pre[i] = RayPre::new(&ray);
+                soa.set(i, &simd::PacketRay::new(inv_dir(dir)), &pre[i]);
+                t_soa[i] = if i % 5 == 3 { 0.7 } else { f32::INFINITY };
+            }
+            let mut t_ref = t_soa;
+            let (mut p_soa, mut p_ref) = ([u32::MAX; PACKET], [u32::MAX; PACKET]);
+            let active = if len == 64 {
+                u64::MAX
+            } else {
+                (1u64 << len) - 1
+            };
+            // SAFETY: AVX-512 was reported by the CPU (checked above); the scalar kernel has
+            // no requirement.
+            let (h_soa, h_ref) = unsafe {
+                (
+                    Avx512::block_packet_soa(
+                        &block, origin, &pre, &soa, &mut t_soa, &mut p_soa, active,
+                    ),
+                    Scalar::block_packet_soa(
+                        &block, origin, &pre, &soa, &mut t_ref, &mut p_ref, active,
+                    ),
+                )
+            };
+            assert_eq!(h_soa, h_ref, "packet {k}");
+            for i in 0..len {
+                assert_eq!(t_soa[i].to_bits(), t_ref[i].to_bits(), "packet {k} ray {i}");
+                assert_eq!(p_soa[i], p_ref[i], "packet {k} ray {i}");
+            }
+            hits += h_ref.count_ones();
+        }
+        assert!(hits > 10000, "too few hits to compare: {hits}");
+    }
+}
+
 #[test]
 fn rays_through_shared_edges_and_vertices_never_miss() {
     let n = 16;
