@@ -216,7 +216,7 @@ impl Bvh {
 /// Reciprocal direction for the slab test. A zero component would make 0·∞ = NaN at a box
 /// face: it becomes ±1e30 instead (finite, so the products stay ordered).
 #[inline(always)]
-fn inv_dir(d: Vec3) -> Vec3 {
+pub(super) fn inv_dir(d: Vec3) -> Vec3 {
     Vec3::select(
         d.abs().cmplt(Vec3::splat(1e-30)),
         Vec3::splat(1e30).copysign(d),
@@ -346,16 +346,10 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
     };
     let mut pre = [RayPre::new(&rays[0]); PACKET];
     let mut pr = [PacketRay::default(); PACKET];
-    let soa_used = K::SOA_MIN_RAYS <= PACKET || K::LEAF_SOA_MIN_RAYS <= PACKET;
     let mut soa = PacketSoa::new();
-    for (r, ray) in rays.iter().enumerate() {
-        pre[r] = RayPre::new(ray);
-        pr[r] = PacketRay::new(inv_dir(ray.dir));
-        t[r] = t_max;
-        if soa_used {
-            soa.set(r, &pr[r], &pre[r]);
-        }
-    }
+    // SAFETY: the caller guarantees K's instruction set (this function's contract).
+    unsafe { K::setup(rays, &mut pre, &mut pr, &mut soa) };
+    t[..n].fill(t_max);
     let mut hit = 0u64;
     let mut stack = [const { MaybeUninit::<(u32, u64)>::uninit() }; STACK];
     let mut sp = 0usize;

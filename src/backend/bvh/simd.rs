@@ -77,6 +77,28 @@ pub(super) trait Kernel {
         // SAFETY: the caller upholds the trait contract.
         unsafe { Self::node_packet(n, org, pr, t, active, rays, near) }
     }
+    /// The per-ray constants of a packet (`rays` share an origin, at most [`PACKET`]):
+    /// `pre[r]`, `pr[r]` and, where the kernel uses it, `soa`. The default is the scalar code
+    /// ([`RayPre::new`], [`PacketRay::new`]); a kernel may compute the same values in SIMD.
+    ///
+    /// # Safety
+    /// See the trait.
+    #[inline(always)]
+    unsafe fn setup(
+        rays: &[super::Ray],
+        pre: &mut [RayPre; PACKET],
+        pr: &mut [PacketRay; PACKET],
+        soa: &mut PacketSoa,
+    ) {
+        let soa_used = Self::SOA_MIN_RAYS <= PACKET || Self::LEAF_SOA_MIN_RAYS <= PACKET;
+        for (r, ray) in rays.iter().enumerate() {
+            pre[r] = RayPre::new(ray);
+            pr[r] = PacketRay::new(super::inv_dir(ray.dir));
+            if soa_used {
+                soa.set(r, &pr[r], &pre[r]);
+            }
+        }
+    }
     /// Whether [`Kernel::block_packet_soa`] is worth calling when at least this many rays
     /// reach a leaf (`usize::MAX`: never; the default).
     const LEAF_SOA_MIN_RAYS: usize = usize::MAX;
@@ -442,6 +464,101 @@ mod x86 {
         type RayBox = Avx2RayBox;
         const SOA_MIN_RAYS: usize = SOA_MIN;
         const LEAF_SOA_MIN_RAYS: usize = LEAF_SOA_MIN;
+
+        /// [`RayPre::new`] and [`super::inv_dir`] on 16 rays at a time: the dominant-axis
+        /// choice by mask logic instead of unpredictable branches, and the six divisions per
+        /// ray in vector form (same IEEE operations, so the same bits).
+        #[inline(always)]
+        unsafe fn setup(
+            rays: &[crate::backend::Ray],
+            pre: &mut [RayPre; PACKET],
+            pr: &mut [PacketRay; PACKET],
+            soa: &mut PacketSoa,
+        ) {
+            let n = rays.len().min(PACKET);
+            #[repr(C, align(64))]
+            struct Dirs([[f32; PACKET]; 3]);
+            let mut d = Dirs([[1.0; PACKET]; 3]);
+            for (r, ray) in rays[..n].iter().enumerate() {
+                d.0[0][r] = ray.dir.x;
+                d.0[1][r] = ray.dir.y;
+                d.0[2][r] = ray.dir.z;
+            }
+            let org = rays[0].origin;
+            for g in 0..n.div_ceil(16) {
+                let at = 16 * g;
+                // SAFETY: the caller guarantees AVX-512 F (trait contract); the rows of `d`
+                // and `soa` are 64-byte aligned and `at + 16 ≤ PACKET`, so the aligned loads
+                // and stores are in bounds.
+                let (kz0, kz1) = unsafe {
+                    let dx = _mm512_load_ps(d.0[0].as_ptr().add(at));
+                    let dy = _mm512_load_ps(d.0[1].as_ptr().add(at));
+                    let dz = _mm512_load_ps(d.0[2].as_ptr().add(at));
+                    let (ax, ay, az) = (_mm512_abs_ps(dx), _mm512_abs_ps(dy), _mm512_abs_ps(dz));
+                    // kz = 0 if ax > ay && ax > az; 1 if !(ax > ay) && ay > az; else 2.
+                    let xy = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(ax, ay);
+                    let xz = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(ax, az);
+                    let yz = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(ay, az);
+                    let kz0 = xy & xz;
+                    let kz1 = !xy & yz;
+                    // kz = 0: (kx, ky) = (1, 2); kz = 1: (2, 0); kz = 2: (0, 1).
+                    // (Macros, not closures: a closure would not inherit the target features.)
+                    macro_rules! pick {
+                        ($a:expr, $b:expr, $c:expr) => {
+                            _mm512_mask_blend_ps(kz1, _mm512_mask_blend_ps(kz0, $c, $a), $b)
+                        };
+                    }
+                    let dkz = pick!(dx, dy, dz);
+                    let dkx = pick!(dy, dz, dx);
+                    let dky = pick!(dz, dx, dy);
+                    let sign = _mm512_set1_ps(-0.0);
+                    let one = _mm512_set1_ps(1.0);
+                    // −d[kx] / d[kz] etc., as `RayPre::new` (negation flips the sign bit).
+                    let sx = _mm512_div_ps(_mm512_xor_ps(dkx, sign), dkz);
+                    let sy = _mm512_div_ps(_mm512_xor_ps(dky, sign), dkz);
+                    _mm512_store_ps(soa.shear[0].as_mut_ptr().add(at), sx);
+                    _mm512_store_ps(soa.shear[1].as_mut_ptr().add(at), sy);
+                    _mm512_store_ps(soa.shear[2].as_mut_ptr().add(at), _mm512_div_ps(one, dkz));
+                    // inv_dir: 1/d, or ±1e30 where |d| < 1e-30.
+                    let tiny = _mm512_set1_ps(1e-30);
+                    let big = _mm512_set1_ps(1e30);
+                    for (a, (dv, av)) in [(dx, ax), (dy, ay), (dz, az)].into_iter().enumerate() {
+                        let small = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(av, tiny);
+                        let signed_big = _mm512_or_ps(_mm512_and_ps(dv, sign), big);
+                        let inv = _mm512_mask_blend_ps(small, _mm512_div_ps(one, dv), signed_big);
+                        _mm512_store_ps(soa.inv[a].as_mut_ptr().add(at), inv);
+                    }
+                    (kz0, kz1)
+                };
+                let kz2 = !(kz0 | kz1);
+                // Bit r of [2a] / [2a + 1]: axis a of the permutation is 1 / 2.
+                soa.perm[g] = [kz0, kz1, kz2, kz0, kz1, kz2];
+                for i in 0..16.min(n - at) {
+                    let r = at + i;
+                    let bit = 1u16 << i;
+                    let kz = if kz0 & bit != 0 {
+                        0
+                    } else if kz1 & bit != 0 {
+                        1
+                    } else {
+                        2
+                    };
+                    let kx = (kz + 1) % 3;
+                    let inv = [soa.inv[0][r], soa.inv[1][r], soa.inv[2][r]];
+                    pr[r] = PacketRay::new(Vec3::from_array(inv));
+                    pre[r] = RayPre {
+                        org,
+                        dir: rays[r].dir,
+                        kx,
+                        ky: (kx + 1) % 3,
+                        kz,
+                        sx: soa.shear[0][r],
+                        sy: soa.shear[1][r],
+                        sz: soa.shear[2][r],
+                    };
+                }
+            }
+        }
 
         #[inline(always)]
         unsafe fn block_packet_soa(

@@ -281,6 +281,75 @@ fn transposed_leaf_test_matches_the_per_ray_loop() {
     }
 }
 
+/// The AVX-512 packet setup against the scalar one: the same per-ray constants, bit for bit,
+/// on directions with ties between components, zero and tiny components, and both signs.
+#[test]
+fn simd_packet_setup_matches_scalar() {
+    if !Simd::Avx512.supported() {
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        use simd::{Avx512, PacketRay, PacketSoa, Scalar};
+        let mut r = Rng(29);
+        for k in 0..500 {
+            let len = [64, 1, 17, 33, 48][k % 5];
+            let origin = r.v();
+            let rays: Vec<Ray> = (0..len)
+                .map(|i| {
+                    let mut d = r.v() - 0.5;
+                    match i % 6 {
+                        0 => d.y = d.x,              // tie x = y
+                        1 => d.z = -d.x,             // tie |x| = |z|
+                        2 => d[i % 3] = 0.0,         // a zero component
+                        3 => d[(i + 1) % 3] = 1e-31, // a tiny one
+                        4 => d = Vec3::splat(d.x),   // all equal
+                        _ => {}
+                    }
+                    Ray { origin, dir: d }
+                })
+                .collect();
+            let blank = RayPre::new(&rays[0]);
+            let (mut pa, mut pb) = ([blank; PACKET], [blank; PACKET]);
+            let (mut ra, mut rb) = (
+                [PacketRay::default(); PACKET],
+                [PacketRay::default(); PACKET],
+            );
+            let (mut sa, mut sb) = (PacketSoa::new(), PacketSoa::new());
+            // SAFETY: AVX-512 was reported by the CPU (checked above); the scalar kernel has
+            // no requirement.
+            unsafe {
+                Avx512::setup(&rays, &mut pa, &mut ra, &mut sa);
+                // The scalar kernel's default setup fills no SoA; fill it as Avx512's would.
+                Scalar::setup(&rays, &mut pb, &mut rb, &mut sb);
+            }
+            for i in 0..len {
+                let what = format!("packet {k} ray {i} dir {:?}", rays[i].dir);
+                let (a, b) = (&pa[i], &pb[i]);
+                assert_eq!((a.kx, a.ky, a.kz), (b.kx, b.ky, b.kz), "{what}");
+                for (x, y) in [(a.sx, b.sx), (a.sy, b.sy), (a.sz, b.sz)] {
+                    assert_eq!(x.to_bits(), y.to_bits(), "{what}");
+                }
+                assert_eq!(a.org, b.org, "{what}");
+                assert_eq!(ra[i].near, rb[i].near, "{what}");
+                for c in 0..3 {
+                    assert_eq!(ra[i].inv[c].to_bits(), rb[i].inv[c].to_bits(), "{what}");
+                }
+                let mut s = PacketSoa::new();
+                s.set(i % 16, &rb[i], &pb[i]);
+                let bit = 1u16 << (i % 16);
+                for m in 0..6 {
+                    assert_eq!(
+                        sa.perm[i / 16][m] & bit,
+                        s.perm[0][m] & bit,
+                        "{what} perm {m}"
+                    );
+                }
+            }
+        }
+    }
+}
+
 #[test]
 fn rays_through_shared_edges_and_vertices_never_miss() {
     let n = 16;
