@@ -83,8 +83,8 @@ pub trait Backend: Send + Sync {
 }
 
 /// Which backend to build. `Auto` is the BVH: on the project machine it traces obscurance
-/// rays 1.2–2.0× faster than Embree's closest hit, about as fast as its robust occlusion
-/// packets (slower on small closed scenes), and bakes 10M triangles 2.4× faster (benches/README.md).
+/// rays 1.6–2.5× faster than Embree's closest hit and 0.97–1.36× its robust occlusion
+/// packets, and bakes 10M triangles 2.7× faster (benches/README.md).
 /// `Embree` stays one flag away.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]

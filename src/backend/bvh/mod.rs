@@ -121,7 +121,8 @@ pub enum Simd {
     Avx2,
     /// AVX-512 (F, VL, BW, DQ): the AVX2 kernels compiled with it, plus transposed packet
     /// tests — one triangle against 16 rays per instruction where ≥ 8 rays reach a leaf, one
-    /// child box against 16 rays where ≥ 32 rays reach a node — bit-identical per ray.
+    /// child box against 16 rays where ≥ 32 rays reach a node — and the packet's per-ray
+    /// constants computed 16 rays at a time; bit-identical per ray.
     Avx512,
 }
 
