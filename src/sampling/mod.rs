@@ -59,7 +59,10 @@ impl Sampler {
                 let rep = index % REPLICATES;
                 let k = index / REPLICATES;
                 let s = hash3(patch, u64::from(rep), seed) as u32;
-                [sobol_burley::sample(k, 0, s), sobol_burley::sample(k, 1, s)]
+                // Dimensions 0 and 1: `sample_4d` computes the same values as two `sample`
+                // calls (same index shuffle and per-dimension scrambles) in one SIMD pass.
+                let [x, y, _, _] = sobol_burley::sample_4d(k, 0, s);
+                [x, y]
             }
             Sampler::Random => {
                 let h = hash3(patch, u64::from(index), seed ^ 0x9e37_79b9_7f4a_7c15);
@@ -147,6 +150,20 @@ impl Frame {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The 4-wide Sobol call gives exactly the two one-dimension calls it replaced, over the
+    /// whole index range a patch can use (bake outputs stay byte for byte what they were).
+    #[test]
+    fn sobol_4d_matches_two_1d_samples() {
+        for seed in [0u32, 1, 0xdead_beef, u32::MAX] {
+            for k in (0..MAX_SAMPLES / REPLICATES).step_by(7).chain([65535]) {
+                let s = seed.wrapping_add(k.wrapping_mul(0x9e37_79b9));
+                let [x, y, _, _] = sobol_burley::sample_4d(k, 0, s);
+                assert_eq!(x.to_bits(), sobol_burley::sample(k, 0, s).to_bits());
+                assert_eq!(y.to_bits(), sobol_burley::sample(k, 1, s).to_bits());
+            }
+        }
+    }
 
     #[test]
     fn frame_is_orthonormal() {
