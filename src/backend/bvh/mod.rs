@@ -249,30 +249,19 @@ unsafe fn trace<K: Kernel, const ANY: bool>(bvh: &Bvh, ray: &Ray, t_max: f32) ->
         if cur & LEAF == 0 {
             let node = &bvh.nodes[cur as usize];
             // SAFETY: as above.
-            let mut m = unsafe { K::node(node, &rb, t, &mut tn) };
+            let m = unsafe { K::node(node, &rb, t, &mut tn) };
             if m != 0 {
                 if m & (m - 1) == 0 {
                     cur = node.child[m.trailing_zeros() as usize];
                     continue;
                 }
-                // Entry distances are ≥ +0, so their bits order like the floats; the low three
-                // bits carry the lane.
-                let mut keys = [0u32; WIDTH];
-                let mut c = 0;
-                while m != 0 {
-                    let i = m.trailing_zeros();
-                    keys[c] = (tn[i as usize].to_bits() & !7) | i;
-                    c += 1;
-                    m &= m - 1;
-                }
                 // The farthest is pushed first, the nearest taken.
-                sort_descending(&mut keys[..c]);
+                let (keys, c) = far_to_near(m, &tn);
                 for &k in &keys[..c - 1] {
-                    let i = (k & 7) as usize;
-                    stack[sp].write((node.child[i], tn[i]));
+                    stack[sp].write((node.child[lane(k)], tn[lane(k)]));
                     sp += 1;
                 }
-                cur = node.child[(keys[c - 1] & 7) as usize];
+                cur = node.child[lane(keys[c - 1])];
                 continue;
             }
         } else {
@@ -362,7 +351,7 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
             let mut cm = [0u64; WIDTH];
             let mut near = [f32::INFINITY; WIDTH];
             // SAFETY: the caller guarantees K's instruction set (this function's contract).
-            let mut m = unsafe {
+            let m = unsafe {
                 if mask.count_ones() as usize >= K::SOA_MIN_RAYS {
                     K::node_packet_soa(node, org, &pr, &soa, t, mask, &mut cm, &mut near)
                 } else {
@@ -375,21 +364,12 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
                     (cur, mask) = (node.child[i], cm[i]);
                     continue;
                 }
-                let mut keys = [0u32; WIDTH];
-                let mut c = 0;
-                while m != 0 {
-                    let i = m.trailing_zeros();
-                    keys[c] = (near[i as usize].to_bits() & !7) | i;
-                    c += 1;
-                    m &= m - 1;
-                }
-                sort_descending(&mut keys[..c]);
+                let (keys, c) = far_to_near(m, &near);
                 for &k in &keys[..c - 1] {
-                    let i = (k & 7) as usize;
-                    stack[sp].write((node.child[i], cm[i]));
+                    stack[sp].write((node.child[lane(k)], cm[lane(k)]));
                     sp += 1;
                 }
-                let i = (keys[c - 1] & 7) as usize;
+                let i = lane(keys[c - 1]);
                 (cur, mask) = (node.child[i], cm[i]);
                 continue;
             }
@@ -467,6 +447,30 @@ fn trace_packet_avx2<const ANY: bool>(
 ) -> u64 {
     // SAFETY: this function is compiled for AVX2 and only called after `Simd::supported`.
     unsafe { trace_packet::<simd::Avx2, ANY>(bvh, rays, t_max, t, prim) }
+}
+
+/// Keys of the lanes of `m` (at least one) ordered by `near`, farthest first (see [`lane`]),
+/// and their count: the traversal pushes all but the last and visits the last.
+#[inline(always)]
+fn far_to_near(mut m: u32, near: &[f32; WIDTH]) -> ([u32; WIDTH], usize) {
+    // Entry distances are ≥ +0, so their bits order like the floats; the low three bits carry
+    // the lane.
+    let mut keys = [0u32; WIDTH];
+    let mut c = 0;
+    while m != 0 {
+        let i = m.trailing_zeros();
+        keys[c] = (near[i as usize].to_bits() & !7) | i;
+        c += 1;
+        m &= m - 1;
+    }
+    sort_descending(&mut keys[..c]);
+    (keys, c)
+}
+
+/// The lane a [`far_to_near`] key stands for.
+#[inline(always)]
+fn lane(key: u32) -> usize {
+    (key & 7) as usize
 }
 
 /// Insertion sort, descending (at most eight keys).
