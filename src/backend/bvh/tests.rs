@@ -152,6 +152,17 @@ fn matches_brute_force_and_binary_on_random_soups() {
     }
 }
 
+/// Four random triangles around the origin for the leaf-block tests, triangle 1 sharing an edge
+/// (reversed) with triangle 0; each with its index as the triangle id.
+fn four_triangles(r: &mut Rng) -> Vec<([Vec3; 3], u32)> {
+    let mut tris: Vec<([Vec3; 3], u32)> = (0..4)
+        .map(|i| ([r.v() - 0.5, r.v() - 0.5, r.v() - 0.5], i))
+        .collect();
+    tris[1].0[0] = tris[0].0[1];
+    tris[1].0[1] = tris[0].0[0];
+    tris
+}
+
 #[test]
 fn simd_block_test_is_bit_identical_to_scalar() {
     if !Simd::Avx2.supported() {
@@ -162,13 +173,7 @@ fn simd_block_test_is_bit_identical_to_scalar() {
     for k in 0..20000 {
         // Triangles around the origin, some sharing vertices with each other, rays from all
         // around, including along the axes and aimed at vertices and edge midpoints.
-        let v: Vec<[Vec3; 3]> = (0..4)
-            .map(|_| [r.v() - 0.5, r.v() - 0.5, r.v() - 0.5])
-            .collect();
-        let mut tris: Vec<([Vec3; 3], u32)> =
-            v.iter().enumerate().map(|(i, &t)| (t, i as u32)).collect();
-        tris[1].0[0] = tris[0].0[1];
-        tris[1].0[1] = tris[0].0[0];
+        let tris = four_triangles(&mut r);
         let block = TriBlock::new(&tris);
         let origin = r.v() * 4.0 - 2.0;
         let target = match k % 4 {
@@ -219,13 +224,7 @@ fn transposed_leaf_test_matches_the_per_ray_loop() {
         let mut r = Rng(23);
         let mut hits = 0;
         for k in 0..3000 {
-            let v: Vec<[Vec3; 3]> = (0..4)
-                .map(|_| [r.v() - 0.5, r.v() - 0.5, r.v() - 0.5])
-                .collect();
-            let mut tris: Vec<([Vec3; 3], u32)> =
-                v.iter().enumerate().map(|(i, &t)| (t, i as u32)).collect();
-            tris[1].0[0] = tris[0].0[1];
-            tris[1].0[1] = tris[0].0[0];
+            let tris = four_triangles(&mut r);
             let n = [4, 3, 1][k % 3].min(tris.len());
             let block = TriBlock::new(&tris[..n]);
             let origin = r.v() * 4.0 - 2.0;
