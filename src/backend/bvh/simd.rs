@@ -455,6 +455,139 @@ mod x86 {
         }
     }
 
+    /// Float lanes of one vector width: the arithmetic the 4-lane ([`block_sse`]) and the
+    /// 16-lane ([`tri_rays16`]) watertight tests share, written once in [`edges`] and
+    /// [`distance_bound`]. Each method is one IEEE instruction, so every width computes the
+    /// same bits per lane as the scalar test.
+    ///
+    /// # Safety
+    /// The methods execute the width's instructions (SSE4.1 for `__m128`, AVX-512 F for
+    /// `__m512`): the caller must make sure the CPU supports them.
+    trait Lanes: Copy {
+        unsafe fn splat(x: f32) -> Self;
+        unsafe fn add(self, o: Self) -> Self;
+        unsafe fn sub(self, o: Self) -> Self;
+        unsafe fn mul(self, o: Self) -> Self;
+        /// `max_ps(self, o)`: `o` where either is NaN.
+        unsafe fn max(self, o: Self) -> Self;
+        unsafe fn abs(self) -> Self;
+    }
+
+    impl Lanes for __m128 {
+        #[inline(always)]
+        unsafe fn splat(x: f32) -> Self {
+            // SAFETY: SSE (trait contract).
+            unsafe { _mm_set1_ps(x) }
+        }
+        #[inline(always)]
+        unsafe fn add(self, o: Self) -> Self {
+            // SAFETY: as above.
+            unsafe { _mm_add_ps(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn sub(self, o: Self) -> Self {
+            // SAFETY: as above.
+            unsafe { _mm_sub_ps(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn mul(self, o: Self) -> Self {
+            // SAFETY: as above.
+            unsafe { _mm_mul_ps(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn max(self, o: Self) -> Self {
+            // SAFETY: as above.
+            unsafe { _mm_max_ps(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn abs(self) -> Self {
+            // SAFETY: as above.
+            unsafe { _mm_and_ps(self, _mm_castsi128_ps(_mm_set1_epi32(0x7fff_ffff))) }
+        }
+    }
+
+    impl Lanes for __m512 {
+        #[inline(always)]
+        unsafe fn splat(x: f32) -> Self {
+            // SAFETY: AVX-512 F (trait contract).
+            unsafe { _mm512_set1_ps(x) }
+        }
+        #[inline(always)]
+        unsafe fn add(self, o: Self) -> Self {
+            // SAFETY: as above.
+            unsafe { _mm512_add_ps(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn sub(self, o: Self) -> Self {
+            // SAFETY: as above.
+            unsafe { _mm512_sub_ps(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn mul(self, o: Self) -> Self {
+            // SAFETY: as above.
+            unsafe { _mm512_mul_ps(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn max(self, o: Self) -> Self {
+            // SAFETY: as above.
+            unsafe { _mm512_max_ps(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn abs(self) -> Self {
+            // SAFETY: as above.
+            unsafe { _mm512_abs_ps(self) }
+        }
+    }
+
+    /// The edge functions of the shear test from the sheared vertices `p[j] = (x, y, z)`
+    /// (no FMA: a fused `a·b − c·d` would break the antisymmetry of shared edges).
+    ///
+    /// # Safety
+    /// As [`Lanes`].
+    #[inline(always)]
+    unsafe fn edges<V: Lanes>(p: &[[V; 3]; 3]) -> [V; 3] {
+        // SAFETY: the caller upholds `Lanes`' contract.
+        unsafe {
+            let e = |a: usize, b: usize| p[a][0].mul(p[b][1]).sub(p[a][1].mul(p[b][0]));
+            [e(1, 2), e(2, 0), e(0, 1)]
+        }
+    }
+
+    /// pbrt-v4's bound (§6.8.4) on the rounding error of the distance `t`, from the sheared
+    /// vertices (z already scaled by `sz`), the edge functions and 1/det: within it the f32
+    /// distance is not trusted.
+    ///
+    /// # Safety
+    /// As [`Lanes`].
+    #[inline(always)]
+    unsafe fn distance_bound<V: Lanes>(p: &[[V; 3]; 3], e: &[V; 3], inv_det: V) -> V {
+        // SAFETY: the caller upholds `Lanes`' contract.
+        unsafe {
+            // NaN can only come from overflow (|coordinates| ≳ 1e19), in lanes already rejected.
+            let max3 = |a: V, b: V, c: V| c.max(b.max(a));
+            let axis = |k: usize| max3(p[0][k].abs(), p[1][k].abs(), p[2][k].abs());
+            let (max_xt, max_yt, max_zt) = (axis(0), axis(1), axis(2));
+            let delta_z = V::splat(gamma(3)).mul(max_zt);
+            let g5 = V::splat(gamma(5));
+            let delta_x = g5.mul(max_xt.add(max_zt));
+            let delta_y = g5.mul(max_yt.add(max_zt));
+            let delta_e = V::splat(2.0).mul(
+                V::splat(gamma(2))
+                    .mul(max_xt)
+                    .mul(max_yt)
+                    .add(delta_y.mul(max_xt))
+                    .add(delta_x.mul(max_yt)),
+            );
+            let max_e = max3(e[0].abs(), e[1].abs(), e[2].abs());
+            let sum = V::splat(gamma(3))
+                .mul(max_e)
+                .mul(max_zt)
+                .add(delta_e.mul(max_zt))
+                .add(delta_z.mul(max_e));
+            V::splat(3.0).mul(sum).mul(inv_det.abs())
+        }
+    }
+
     /// AVX-512: the AVX2 kernels (compiled with AVX-512 enabled), plus the transposed packet
     /// box test: one child box against sixteen rays per instruction, the hit mask of each
     /// group of sixteen rays being directly that child's ray-mask bits.
@@ -778,9 +911,7 @@ mod x86 {
             let (p0x, p0y, p0z) = shear!(0);
             let (p1x, p1y, p1z) = shear!(1);
             let (p2x, p2y, p2z) = shear!(2);
-            let e0 = _mm512_sub_ps(_mm512_mul_ps(p1x, p2y), _mm512_mul_ps(p1y, p2x));
-            let e1 = _mm512_sub_ps(_mm512_mul_ps(p2x, p0y), _mm512_mul_ps(p2y, p0x));
-            let e2 = _mm512_sub_ps(_mm512_mul_ps(p0x, p1y), _mm512_mul_ps(p0y, p1x));
+            let [e0, e1, e2] = edges(&[[p0x, p0y, p0z], [p1x, p1y, p1z], [p2x, p2y, p2z]]);
             let zero = _mm512_setzero_ps();
             macro_rules! cmp {
                 ($p:ident, $a:expr, $b:expr) => {
@@ -824,42 +955,8 @@ mod x86 {
             if ok == 0 {
                 return (0, any_zero, tt);
             }
-            macro_rules! abs {
-                ($x:expr) => {
-                    _mm512_abs_ps($x)
-                };
-            }
-            macro_rules! max3 {
-                ($a:expr, $b:expr, $c:expr) => {
-                    _mm512_max_ps($c, _mm512_max_ps($b, $a))
-                };
-            }
-            let max_zt = max3!(abs!(p0z), abs!(p1z), abs!(p2z));
-            let delta_z = _mm512_mul_ps(_mm512_set1_ps(gamma(3)), max_zt);
-            let max_xt = max3!(abs!(p0x), abs!(p1x), abs!(p2x));
-            let max_yt = max3!(abs!(p0y), abs!(p1y), abs!(p2y));
-            let g5 = _mm512_set1_ps(gamma(5));
-            let delta_x = _mm512_mul_ps(g5, _mm512_add_ps(max_xt, max_zt));
-            let delta_y = _mm512_mul_ps(g5, _mm512_add_ps(max_yt, max_zt));
-            let delta_e = _mm512_mul_ps(
-                _mm512_set1_ps(2.0),
-                _mm512_add_ps(
-                    _mm512_add_ps(
-                        _mm512_mul_ps(_mm512_mul_ps(_mm512_set1_ps(gamma(2)), max_xt), max_yt),
-                        _mm512_mul_ps(delta_y, max_xt),
-                    ),
-                    _mm512_mul_ps(delta_x, max_yt),
-                ),
-            );
-            let max_e = max3!(abs!(e0), abs!(e1), abs!(e2));
-            let sum = _mm512_add_ps(
-                _mm512_add_ps(
-                    _mm512_mul_ps(_mm512_mul_ps(_mm512_set1_ps(gamma(3)), max_e), max_zt),
-                    _mm512_mul_ps(delta_e, max_zt),
-                ),
-                _mm512_mul_ps(delta_z, max_e),
-            );
-            let delta_t = _mm512_mul_ps(_mm512_mul_ps(_mm512_set1_ps(3.0), sum), abs!(inv_det));
+            let p = [[p0x, p0y, p0z], [p1x, p1y, p1z], [p2x, p2y, p2z]];
+            let delta_t = distance_bound(&p, &[e0, e1, e2], inv_det);
             let uncertain = ok & cmp!(_CMP_LE_OQ, tt, delta_t);
             let ok = ok & cmp!(_CMP_NLE_UQ, tt, delta_t);
             (ok, uncertain | any_zero, tt)
@@ -904,9 +1001,7 @@ mod x86 {
             let (p0x, p0y, p0z) = shear!(0);
             let (p1x, p1y, p1z) = shear!(1);
             let (p2x, p2y, p2z) = shear!(2);
-            let e0 = _mm_sub_ps(_mm_mul_ps(p1x, p2y), _mm_mul_ps(p1y, p2x));
-            let e1 = _mm_sub_ps(_mm_mul_ps(p2x, p0y), _mm_mul_ps(p2y, p0x));
-            let e2 = _mm_sub_ps(_mm_mul_ps(p0x, p1y), _mm_mul_ps(p0y, p1x));
+            let [e0, e1, e2] = edges(&[[p0x, p0y, p0z], [p1x, p1y, p1z], [p2x, p2y, p2z]]);
             let zero = _mm_setzero_ps();
             let any_zero = _mm_or_ps(
                 _mm_or_ps(
@@ -968,44 +1063,8 @@ mod x86 {
             let tt = _mm_mul_ps(ts, inv_det);
             // `!(t < t_max)` rejects: keep lanes where the ordered `<` holds.
             let mut ok = _mm_andnot_ps(reject, _mm_cmp_ps::<_CMP_LT_OQ>(tt, tmax));
-            let abs_mask = _mm_castsi128_ps(_mm_set1_epi32(0x7fff_ffff));
-            macro_rules! abs {
-                ($x:expr) => {
-                    _mm_and_ps($x, abs_mask)
-                };
-            }
-            // NaN can only come from overflow (|coordinates| ≳ 1e19), in lanes already rejected.
-            macro_rules! max3 {
-                ($a:expr, $b:expr, $c:expr) => {
-                    _mm_max_ps($c, _mm_max_ps($b, $a))
-                };
-            }
-            let max_zt = max3!(abs!(p0z), abs!(p1z), abs!(p2z));
-            let delta_z = _mm_mul_ps(_mm_set1_ps(gamma(3)), max_zt);
-            let max_xt = max3!(abs!(p0x), abs!(p1x), abs!(p2x));
-            let max_yt = max3!(abs!(p0y), abs!(p1y), abs!(p2y));
-            let g5 = _mm_set1_ps(gamma(5));
-            let delta_x = _mm_mul_ps(g5, _mm_add_ps(max_xt, max_zt));
-            let delta_y = _mm_mul_ps(g5, _mm_add_ps(max_yt, max_zt));
-            let delta_e = _mm_mul_ps(
-                _mm_set1_ps(2.0),
-                _mm_add_ps(
-                    _mm_add_ps(
-                        _mm_mul_ps(_mm_mul_ps(_mm_set1_ps(gamma(2)), max_xt), max_yt),
-                        _mm_mul_ps(delta_y, max_xt),
-                    ),
-                    _mm_mul_ps(delta_x, max_yt),
-                ),
-            );
-            let max_e = max3!(abs!(e0), abs!(e1), abs!(e2));
-            let sum = _mm_add_ps(
-                _mm_add_ps(
-                    _mm_mul_ps(_mm_mul_ps(_mm_set1_ps(gamma(3)), max_e), max_zt),
-                    _mm_mul_ps(delta_e, max_zt),
-                ),
-                _mm_mul_ps(delta_z, max_e),
-            );
-            let delta_t = _mm_mul_ps(_mm_mul_ps(_mm_set1_ps(3.0), sum), abs!(inv_det));
+            let p = [[p0x, p0y, p0z], [p1x, p1y, p1z], [p2x, p2y, p2z]];
+            let delta_t = distance_bound(&p, &[e0, e1, e2], inv_det);
             // Within `delta_t` the f32 distance is not trusted: those lanes take the scalar
             // test, which recomputes the distance in f64 (long slivers have genuine hits there).
             let uncertain =
