@@ -11,7 +11,8 @@
 //! Prints one `key=value` line per step and a final summary line; nothing is written to disk.
 
 use obscurance::backend::{self, BackendKind};
-use obscurance::bake::{self, BakeParams, Control, Target};
+use obscurance::bake::{self, BakeParams, Control};
+use obscurance::patch::{Target, prepare};
 use std::time::Instant;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -53,7 +54,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         tracer.describe()
     );
     let t = Instant::now();
-    let prepared = bake::prepare(&mesh, Target::Vertex, None)?;
+    let prepared = prepare(&mesh, Target::Vertex, None)?;
     println!(
         "patches count={} seconds={:.2} rss_gb={:.2}",
         prepared.patches.len(),

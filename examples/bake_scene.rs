@@ -6,7 +6,10 @@
 //! ```
 
 use obscurance::backend::{self, BackendKind};
-use obscurance::bake::{self, BakeOptions, Control, Target};
+use obscurance::bake::{self, Control};
+use obscurance::job::{self, BakeOptions};
+use obscurance::model::Baked;
+use obscurance::patch::{Target, prepare};
 use obscurance::scene::Mesh;
 use std::path::PathBuf;
 
@@ -27,7 +30,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // Load, build the ray backend, turn the scene into patches.
     let mesh = Mesh::load(&scene)?;
     let tracer = backend::build(opts.backend, &mesh)?;
-    let prepared = bake::prepare(&mesh, opts.target, opts.uv_set)?;
+    let prepared = prepare(&mesh, opts.target, opts.uv_set)?;
 
     // Trace. `Control` carries progress counters and a cancel flag another thread may set.
     let control = Control::default();
@@ -49,17 +52,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
 
     // Write the same files `obscurance bake` writes.
-    bake::check_output_dir(&out)?;
-    let report = bake::write_outputs(
-        &mesh,
-        tracer.as_ref(),
-        &prepared,
-        &traced.estimates,
-        &traced.stats,
-        None,
-        &opts,
-        &out,
-    )?;
+    job::check_output_dir(&out)?;
+    let baked = Baked::new(prepared, traced.estimates, &opts.params, traced.stats);
+    let report = job::write_outputs(&mesh, tracer.as_ref(), &baked, None, &opts, &out)?;
     report.write(&out.join("report.json"))?;
     println!("wrote {:?} to {}", report.outputs, out.display());
     Ok(())

@@ -20,9 +20,33 @@ pub enum Error {
         line: Option<usize>,
         message: String,
     },
-    /// A parameter or option is out of range.
+    /// A parameter is out of range. `param` is the library's name for it (a field of
+    /// [`BakeParams`](crate::model::BakeParams) or an argument), never a command-line flag:
+    /// the CLI maps names to flags. Displayed as `param reason`.
+    #[error("{param} {reason}")]
+    Invalid { param: &'static str, reason: String },
+    /// Data handed to a function does not fit together (lengths, layouts).
     #[error("{0}")]
     InvalidArgument(String),
+    /// A result could not be encoded into `format` for `path`.
+    #[error("{}: cannot encode {format}: {reason}", path.display())]
+    Encode {
+        path: PathBuf,
+        format: &'static str,
+        reason: String,
+    },
+    /// `path` was made from another version of an input (a scene that changed since).
+    #[error("{}: {what} changed since it was written (hash {found}, it has {expected}); bake it again", path.display())]
+    Stale {
+        path: PathBuf,
+        /// What changed, e.g. `the scene /x/y.obj`.
+        what: String,
+        expected: String,
+        found: String,
+    },
+    /// The worker threads could not be started.
+    #[error("cannot start {threads} worker threads: {cause}")]
+    ThreadPool { threads: usize, cause: String },
     /// The Embree backend is missing from this build or failed.
     #[error("embree: {0}")]
     Embree(String),
@@ -36,6 +60,14 @@ impl Error {
         Error::Io {
             path: path.to_path_buf(),
             cause: source,
+        }
+    }
+
+    /// [`Error::Invalid`].
+    pub fn invalid(param: &'static str, reason: impl Into<String>) -> Self {
+        Error::Invalid {
+            param,
+            reason: reason.into(),
         }
     }
 

@@ -1,12 +1,15 @@
 //! The `obscurance` command line: parses, calls the library, prints. Everything it does is
-//! reachable through the library too.
+//! reachable through the library too. Library errors name parameters; [`flag`] maps them to
+//! this command line's flags, and [`cancellable`] is the one Ctrl-C set-up of every command.
 
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use obscurance::backend::{self, BackendKind};
 use obscurance::bake::{self, BakeParams, Control, DEFAULT_LMAX_FRACTION};
+use obscurance::job::{self, shard};
 use obscurance::model::Rho;
 use obscurance::model::light::Lights;
+use obscurance::patch::Target;
 use obscurance::patch::read_points_csv;
 use obscurance::sampling::Sampler;
 use obscurance::scene::Mesh;
@@ -241,9 +244,49 @@ fn main() -> ExitCode {
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            match e.downcast_ref::<obscurance::Error>() {
+                Some(le) => eprintln!("error: {}", describe(le)),
+                None => eprintln!("error: {e:#}"),
+            }
             ExitCode::FAILURE
         }
+    }
+}
+
+/// The command-line flag of a library parameter.
+fn flag(param: &str) -> String {
+    format!("--{}", param.replace('_', "-"))
+}
+
+/// A library error as this command line words it: parameters by their flags.
+fn describe(e: &obscurance::Error) -> String {
+    match e {
+        obscurance::Error::Invalid { param, reason } => format!("{} {reason}", flag(param)),
+        e => e.to_string(),
+    }
+}
+
+/// Run `f` with a [`Control`] that Ctrl-C cancels (set up once per process). A cancelled run
+/// prints that nothing was written for `what` and gives `None` (exit 130).
+fn cancellable<T>(
+    what: &str,
+    f: impl FnOnce(&std::sync::Arc<Control>) -> obscurance::Result<T>,
+) -> Result<Option<T>> {
+    static CONTROL: std::sync::OnceLock<std::sync::Arc<Control>> = std::sync::OnceLock::new();
+    let control = CONTROL.get_or_init(|| {
+        let c = std::sync::Arc::new(Control::default());
+        let h = c.clone();
+        // A second Ctrl-C while finishing up is ignored: outputs are written atomically anyway.
+        let _ = ctrlc::set_handler(move || h.cancel());
+        c
+    });
+    match f(control) {
+        Ok(v) => Ok(Some(v)),
+        Err(obscurance::Error::Cancelled) => {
+            eprintln!("obscurance: cancelled; no output written{what}");
+            Ok(None)
+        }
+        Err(e) => Err(anyhow::anyhow!(describe(&e))),
     }
 }
 
@@ -268,29 +311,24 @@ fn probe(a: ProbeArgs) -> Result<ExitCode> {
         params.rho.name(),
         params.samples,
     );
-    let control = Control::default();
-    let out = bake::trace_patches(tracer.as_ref(), &mesh, &points, &params, &control)?;
-    let rgb = match &lights {
-        Some(l) => {
-            let w: Vec<f32> = out.estimates.iter().map(|e| e.w as f32).collect();
-            Some(bake::light_patches(tracer.as_ref(), &mesh, &points, &w, l, &params, &control)?.0)
-        }
-        None => None,
+    let Some((out, rgb)) = cancellable("", |control| {
+        let out = bake::trace_patches(tracer.as_ref(), &mesh, &points, &params, control)?;
+        let rgb = match &lights {
+            Some(l) => {
+                let w: Vec<f32> = out.estimates.iter().map(|e| e.w as f32).collect();
+                Some(
+                    bake::light_patches(tracer.as_ref(), &mesh, &points, &w, l, &params, control)?
+                        .0,
+                )
+            }
+            None => None,
+        };
+        Ok((out, rgb))
+    })?
+    else {
+        return Ok(ExitCode::from(130));
     };
-    // Build the whole CSV before printing so an error never leaves partial output on stdout.
-    let mut csv = String::with_capacity(48 * points.len() + 32);
-    csv.push_str(if rgb.is_some() {
-        "index,w,w_stderr,samples,r,g,b\n"
-    } else {
-        "index,w,w_stderr,samples\n"
-    });
-    for (i, e) in out.estimates.iter().enumerate() {
-        csv.push_str(&format!("{i},{},{},{}", e.w, e.stderr, e.samples));
-        if let Some(c) = &rgb {
-            csv.push_str(&format!(",{},{},{}", c[i][0], c[i][1], c[i][2]));
-        }
-        csv.push('\n');
-    }
+    let csv = obscurance::output::probe::csv(&out.estimates, rgb.as_deref());
     let mut stdout = std::io::stdout().lock();
     stdout
         .write_all(csv.as_bytes())
@@ -341,23 +379,20 @@ fn expand_scenes(args: &[PathBuf]) -> Result<(Vec<PathBuf>, bool)> {
 
 fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
     use std::io::IsTerminal;
-    use std::sync::Arc;
     use std::sync::atomic::Ordering;
 
     let (params, kind) = a.model.params()?;
     let shard = (a.shard.is_some() || a.shards.is_some())
-        .then(|| {
-            bake::shard::ShardSpec::resolve(a.shard.as_deref(), a.shards, |k| std::env::var(k).ok())
-        })
+        .then(|| shard::ShardSpec::resolve(a.shard.as_deref(), a.shards, |k| std::env::var(k).ok()))
         .transpose()?;
     let target = match (a.lightmap, a.per_vertex) {
         (Some(0), _) => anyhow::bail!("--lightmap must be at least 1 texel"),
-        (Some(r), _) => bake::Target::Lightmap { resolution: r },
-        (None, true) => bake::Target::Vertex,
-        (None, false) => bake::Target::Auto,
+        (Some(r), _) => Target::Lightmap { resolution: r },
+        (None, true) => Target::Vertex,
+        (None, false) => Target::Auto,
     };
     let lights = a.lights.as_deref().map(Lights::load).transpose()?;
-    let opts = bake::BakeOptions {
+    let opts = job::BakeOptions {
         params,
         target,
         uv_set: a.uv_set,
@@ -375,14 +410,8 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
     }
     let batch = any_dir || scenes.len() > 1;
     // Fail on an unwritable OUT_DIR before any scene is loaded or traced.
-    bake::check_output_dir(&a.out)?;
+    job::check_output_dir(&a.out)?;
 
-    let control = Arc::new(Control::default());
-    {
-        let c = control.clone();
-        // A second Ctrl-C while finishing up is ignored: outputs are written atomically anyway.
-        let _ = ctrlc::set_handler(move || c.cancel.store(true, Ordering::Relaxed));
-    }
     let show_progress = !a.quiet && std::io::stderr().is_terminal();
     let mut used = std::collections::HashSet::new();
     let mut rows = Vec::new();
@@ -403,15 +432,18 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
         } else {
             a.out.clone()
         };
-        control.reset_counters();
-        let progress = show_progress.then(|| spawn_progress(control.clone()));
-        let result = bake::bake_scene(scene, &out_dir, &opts, &control);
-        if let Some((stop, handle)) = progress {
-            stop.store(true, Ordering::Relaxed);
-            let _ = handle.join();
-        }
+        let result = cancellable(&format!(" for {}", scene.display()), |control| {
+            control.reset_counters();
+            let progress = show_progress.then(|| spawn_progress(control.clone()));
+            let result = job::bake_scene(scene, &out_dir, &opts, control);
+            if let Some((stop, handle)) = progress {
+                stop.store(true, Ordering::Relaxed);
+                let _ = handle.join();
+            }
+            result
+        });
         match result {
-            Ok(r) => {
+            Ok(Some(r)) => {
                 for w in &r.warnings {
                     eprintln!("warning: {}: {w}", scene.display());
                 }
@@ -434,13 +466,7 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
                     r.timings.total,
                 ));
             }
-            Err(obscurance::Error::Cancelled) => {
-                eprintln!(
-                    "obscurance: cancelled; no output written for {}",
-                    scene.display()
-                );
-                return Ok(ExitCode::from(130));
-            }
+            Ok(None) => return Ok(ExitCode::from(130)),
             Err(e) => {
                 failed += 1;
                 eprintln!("error: {e}");
@@ -508,36 +534,27 @@ fn spawn_progress(
 fn relight_cmd(a: RelightArgs) -> Result<ExitCode> {
     let kind = BackendKind::parse(&a.backend)?;
     let lights = Lights::load(&a.lights)?;
-    let mut opts = bake::BakeOptions::production();
+    let mut opts = job::BakeOptions::production();
     opts.backend = kind;
     opts.preview = !a.no_preview;
     opts.params.threads = a.threads;
-    let control = std::sync::Arc::new(Control::default());
-    {
-        let c = control.clone();
-        let _ =
-            ctrlc::set_handler(move || c.cancel.store(true, std::sync::atomic::Ordering::Relaxed));
-    }
-    match bake::relight(&a.cache, &lights, &a.out, &opts, &control) {
-        Ok(r) => {
-            let s = r.shadow.clone().unwrap_or_default();
-            eprintln!(
-                "obscurance: relit {} patches from {} -> {}: {} shadow rays ({} skipped), {:.3} s",
-                r.patches,
-                a.cache.display(),
-                a.out.display(),
-                s.shadow_rays,
-                s.rays_skipped(),
-                r.timings.total
-            );
-            Ok(ExitCode::SUCCESS)
-        }
-        Err(obscurance::Error::Cancelled) => {
-            eprintln!("obscurance: cancelled; no output written");
-            Ok(ExitCode::from(130))
-        }
-        Err(e) => Err(e.into()),
-    }
+    let Some(r) = cancellable("", |control| {
+        job::relight(&a.cache, &lights, &a.out, &opts, control)
+    })?
+    else {
+        return Ok(ExitCode::from(130));
+    };
+    let s = r.shadow.clone().unwrap_or_default();
+    eprintln!(
+        "obscurance: relit {} patches from {} -> {}: {} shadow rays ({} skipped), {:.3} s",
+        r.patches,
+        a.cache.display(),
+        a.out.display(),
+        s.shadow_rays,
+        s.rays_skipped(),
+        r.timings.total
+    );
+    Ok(ExitCode::SUCCESS)
 }
 
 /// `bake --shard`: one scene, one shard, no progress bar (schedulers log stderr).
@@ -545,8 +562,8 @@ fn shard_cmd(
     scenes: &[PathBuf],
     any_dir: bool,
     out: &std::path::Path,
-    opts: &bake::BakeOptions,
-    spec: bake::shard::ShardSpec,
+    opts: &job::BakeOptions,
+    spec: shard::ShardSpec,
 ) -> Result<ExitCode> {
     let [scene] = scenes else {
         anyhow::bail!("--shard bakes one scene file, got {}", scenes.len())
@@ -554,48 +571,41 @@ fn shard_cmd(
     if any_dir {
         anyhow::bail!("--shard bakes one scene file, not a directory");
     }
-    let control = std::sync::Arc::new(Control::default());
-    {
-        let c = control.clone();
-        let _ =
-            ctrlc::set_handler(move || c.cancel.store(true, std::sync::atomic::Ordering::Relaxed));
-    }
-    match bake::shard::bake_shard(scene, out, opts, spec, &control) {
-        Ok(m) => {
-            let t = &m.timings;
-            eprintln!(
-                "obscurance: {} shard {spec} -> {}: patches {}..{} of {}, {} rays, {:.3} s (load {:.3}, build {:.3}, patches {:.3}, trace {:.3}, write {:.3})",
-                scene.display(),
-                out.join(format!("{}.json", spec.stem())).display(),
-                m.range[0],
-                m.range[1],
-                m.patches_total,
-                m.counts.rays_traced,
-                t.total,
-                t.load,
-                t.build,
-                t.patches + t.order,
-                t.trace,
-                t.write
-            );
-            Ok(ExitCode::SUCCESS)
-        }
-        Err(obscurance::Error::Cancelled) => {
-            eprintln!("obscurance: cancelled; no output written for shard {spec}");
-            Ok(ExitCode::from(130))
-        }
-        Err(e) => Err(e.into()),
-    }
+    let what = format!(" for shard {spec}");
+    let Some(m) = cancellable(&what, |control| {
+        shard::bake_shard(scene, out, opts, spec, control)
+    })?
+    else {
+        return Ok(ExitCode::from(130));
+    };
+    let t = &m.timings;
+    eprintln!(
+        "obscurance: {} shard {spec} -> {}: patches {}..{} of {}, {} rays, {:.3} s (load {:.3}, build {:.3}, patches {:.3}, trace {:.3}, write {:.3})",
+        scene.display(),
+        out.join(format!("{}.json", spec.stem())).display(),
+        m.range[0],
+        m.range[1],
+        m.patches_total,
+        m.counts.rays_traced,
+        t.total,
+        t.load,
+        t.build,
+        t.patches + t.order,
+        t.trace,
+        t.write
+    );
+    Ok(ExitCode::SUCCESS)
 }
 
 fn merge_cmd(a: MergeArgs) -> Result<ExitCode> {
-    let mopts = bake::shard::MergeOptions {
+    let mopts = shard::MergeOptions {
         threads: a.threads,
         backend: a.backend.as_deref().map(BackendKind::parse).transpose()?,
         no_preview: a.no_preview,
     };
-    let control = Control::default();
-    let r = bake::shard::merge(&a.dir, &a.out, &mopts, &control)?;
+    let Some(r) = cancellable("", |control| shard::merge(&a.dir, &a.out, &mopts, control))? else {
+        return Ok(ExitCode::from(130));
+    };
     eprintln!(
         "obscurance: merged {} -> {}: {} patches ({}), {} rays, {:.2} s summed over shards",
         a.dir.display(),
@@ -632,7 +642,7 @@ fn bench_cmd(a: BenchArgs) -> Result<ExitCode> {
             .transpose()?,
         scenes: a.scenes,
     };
-    bake::check_output_dir(&a.out)?;
+    job::check_output_dir(&a.out)?;
     let start = std::time::Instant::now();
     let report = obscurance::bench::run(&opts, &mut |m| {
         eprintln!("bench [{:6.1} s] {m}", start.elapsed().as_secs_f64())

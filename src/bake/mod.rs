@@ -3,22 +3,16 @@
 //! in batches, and returns plain arrays keyed by patch id, so the result is identical for any
 //! thread count or tile size.
 //!
+//! Knows no files: the workflows that read scenes and write results are in [`crate::job`].
+//!
 //! May use: `backend`, `model`, `sampling`, `patch`, `scene`.
 
-mod job;
-mod params;
-pub mod render;
 mod shadow;
-pub mod shard;
 mod skip;
 
-pub use job::{
-    BakeOptions, DEFAULT_LIGHTMAP_RESOLUTION, Layout, Lit, Prepared, RENDER_SIZE, Target,
-    bake_scene, check_output_dir, light, lightmap_image, make_cache, prepare, relight,
-    write_outputs,
-};
-pub use params::{BakeParams, DEFAULT_LMAX_FRACTION};
-pub use shadow::{ShadowStats, light_patches};
+pub use crate::model::light::ShadowStats;
+pub use crate::model::{BakeParams, DEFAULT_LMAX_FRACTION};
+pub use shadow::light_patches;
 
 use crate::backend::{Backend, Hit, Ray, offset_origin};
 use crate::error::{Error, Result};
@@ -34,29 +28,8 @@ use std::time::Instant;
 /// Rays handed to the backend per call: a multiple of every packet width.
 const BATCH: usize = 64;
 
-/// Counts a bake reports.
-#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
-pub struct TraceStats {
-    pub patches: u64,
-    pub rays_traced: u64,
-    /// Patches with no normal (a vertex no triangle uses): w = 1, no rays.
-    pub patches_skipped_no_normal: u64,
-    /// Patches with no geometry above their plane within L_max: w = 1 exactly, no rays.
-    pub patches_skipped_open: u64,
-    /// Rays the open patches would have taken at the fixed sample count.
-    pub rays_skipped_open: u64,
-    pub trace_seconds: f64,
-}
-
-impl TraceStats {
-    pub fn mrays_per_s(&self) -> f64 {
-        if self.trace_seconds > 0.0 {
-            self.rays_traced as f64 / self.trace_seconds / 1e6
-        } else {
-            0.0
-        }
-    }
-}
+/// Counts a bake reports (the one counters type, [`crate::model::Counters`]).
+pub type TraceStats = crate::model::Counters;
 
 /// The result of tracing a set of patches.
 #[derive(Clone, Debug)]
@@ -80,6 +53,16 @@ pub struct Control {
 }
 
 impl Control {
+    /// Ask the running bake to stop at the next patch; it then returns [`Error::Cancelled`].
+    pub fn cancel(&self) {
+        self.cancel.store(true, Ordering::Relaxed);
+    }
+
+    /// Whether [`cancel`](Control::cancel) was called.
+    pub fn is_cancelled(&self) -> bool {
+        self.cancel.load(Ordering::Relaxed)
+    }
+
     /// Zero the counters for the next trace (cancellation stays as it is).
     pub fn reset_counters(&self) {
         self.patches_done.store(0, Ordering::Relaxed);
@@ -143,7 +126,7 @@ pub fn trace_patch_ids(
         order
             .par_chunks(tile)
             .map(|ids| {
-                if control.cancel.load(Ordering::Relaxed) {
+                if control.is_cancelled() {
                     return None;
                 }
                 let mut out = Vec::with_capacity(ids.len());
@@ -151,7 +134,7 @@ pub fn trace_patch_ids(
                 let mut n_open = 0u64;
                 for &id in ids {
                     // Checked per patch too: a tile at high sample counts can take seconds.
-                    if control.cancel.load(Ordering::Relaxed) {
+                    if control.is_cancelled() {
                         return None;
                     }
                     let p = &patches[id as usize];
@@ -210,7 +193,7 @@ pub fn trace_patch_ids(
 /// separate wall stands on the floor's edge): lifting along the normal alone leaves it in the
 /// wall's plane, where rays into the wall would start at t = 0 and backends disagree on such
 /// hits. Stepping into the own triangle puts the origin strictly in front of the wall.
-pub(crate) fn ray_origin(mesh: &Mesh, patch: &Patch, tri: Option<u32>, scale: f32) -> Vec3 {
+pub fn ray_origin(mesh: &Mesh, patch: &Patch, tri: Option<u32>, scale: f32) -> Vec3 {
     let lifted = offset_origin(patch.position, patch.normal, scale);
     let Some(t) = tri else { return lifted };
     let [a, b, c] = mesh.triangle(t as usize);
@@ -251,14 +234,18 @@ pub(crate) fn resolve_triangles(
 }
 
 /// Run `f` on a pool of `threads` workers (0: rayon's global pool, one per core).
-pub(crate) fn with_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> Result<T> {
+/// The one thread-pool helper of the crate (bake, lighting, merge previews, bench).
+pub fn with_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> Result<T> {
     if threads == 0 {
         return Ok(f());
     }
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
-        .map_err(|e| Error::InvalidArgument(format!("cannot start {threads} threads: {e}")))?;
+        .map_err(|e| Error::ThreadPool {
+            threads,
+            cause: e.to_string(),
+        })?;
     Ok(pool.install(f))
 }
 

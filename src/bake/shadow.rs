@@ -7,10 +7,11 @@
 //! behind every patch of a tile → that tile is skipped for that light; a light behind one patch
 //! → no ray for it.
 
-use super::{BakeParams, Control, ray_origin, resolve_triangles, tile_order, with_pool};
+use super::{Control, ray_origin, resolve_triangles, tile_order, with_pool};
 use crate::backend::{Backend, Ray};
 use crate::error::{Error, Result};
-use crate::model::light::{Light, LightKind, Lights, illuminate, unshadowed};
+use crate::model::BakeParams;
+use crate::model::light::{Light, LightKind, Lights, ShadowStats, illuminate, unshadowed};
 use crate::patch::Patch;
 use crate::scene::Mesh;
 use rayon::prelude::*;
@@ -18,33 +19,6 @@ use std::sync::atomic::Ordering;
 
 /// Shadow rays end this fraction of the way short of a point light.
 const SHORT_OF_LIGHT: f32 = 1.0 / 16384.0;
-
-/// What lighting traced and skipped.
-#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize)]
-pub struct ShadowStats {
-    pub lights: u64,
-    pub shadow_rays: u64,
-    /// (patch, light) pairs with the light behind the patch: contributes 0, no ray.
-    pub skipped_behind: u64,
-    /// (tile, light) pairs skipped whole because the light is behind every patch of the tile.
-    pub tiles_skipped: u64,
-    /// Rays not needed because β = 1 makes visibility irrelevant.
-    pub skipped_beta_one: u64,
-}
-
-impl ShadowStats {
-    fn add(&mut self, o: &ShadowStats) {
-        self.shadow_rays += o.shadow_rays;
-        self.skipped_behind += o.skipped_behind;
-        self.tiles_skipped += o.tiles_skipped;
-        self.skipped_beta_one += o.skipped_beta_one;
-    }
-
-    /// Every shadow ray that was not traced, for report.json.
-    pub fn rays_skipped(&self) -> u64 {
-        self.skipped_behind + self.skipped_beta_one
-    }
-}
 
 /// I(P) for every patch, from its obscurance `w` (by patch id). `w` is taken as stored (f32)
 /// so that relighting from the cache gives exactly what the bake gave.
@@ -106,7 +80,7 @@ pub fn light_patches(
         let Some((vals, s)) = t else {
             return Err(Error::Cancelled);
         };
-        stats.add(&s);
+        stats += s;
         for (id, c) in vals {
             rgb[id as usize] = c;
         }

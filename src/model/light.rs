@@ -60,6 +60,36 @@ pub fn illuminate(w: f64, ambient: [f64; 3], i_s: [f64; 3]) -> [f64; 3] {
     [0, 1, 2].map(|c| (ambient[c] + i_s[c]) * w + i_s[c])
 }
 
+/// What lighting traced and skipped.
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct ShadowStats {
+    pub lights: u64,
+    pub shadow_rays: u64,
+    /// (patch, light) pairs with the light behind the patch: contributes 0, no ray.
+    pub skipped_behind: u64,
+    /// (tile, light) pairs skipped whole because the light is behind every patch of the tile.
+    pub tiles_skipped: u64,
+    /// Rays not needed because β = 1 makes visibility irrelevant.
+    pub skipped_beta_one: u64,
+}
+
+impl ShadowStats {
+    /// Every shadow ray that was not traced, for report.json.
+    pub fn rays_skipped(&self) -> u64 {
+        self.skipped_behind + self.skipped_beta_one
+    }
+}
+
+/// Adds the counts of another run over the same lights (tiles, shards); `lights` stays.
+impl std::ops::AddAssign for ShadowStats {
+    fn add_assign(&mut self, o: ShadowStats) {
+        self.shadow_rays += o.shadow_rays;
+        self.skipped_behind += o.skipped_behind;
+        self.tiles_skipped += o.tiles_skipped;
+        self.skipped_beta_one += o.skipped_beta_one;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -5,9 +5,17 @@
 //! With cosine-weighted directions (pdf cos α / π), `w = (1/π)∫ρ(L) cos α dω` is simply the
 //! mean of ρ over the samples; an open point has w = 1.
 //!
-//! May use: nothing else in the crate but `error`.
+//! Also the value of a bake ([`Baked`], [`Counters`]) and the parameters that decide it
+//! ([`BakeParams`]).
+//!
+//! May use: `error`, `scene`, `patch`, `sampling` (plain data only).
 
+mod baked;
 pub mod light;
+mod params;
+
+pub use baked::{Baked, Counters};
+pub use params::{BakeParams, DEFAULT_LMAX_FRACTION};
 
 use crate::error::{Error, Result};
 
@@ -35,19 +43,30 @@ impl Rho {
             "sqrt" => Ok(Rho::Sqrt),
             "exp" => {
                 let tau = tau.ok_or_else(|| {
-                    Error::InvalidArgument("--rho exp needs --tau T (a distance > 0)".into())
+                    Error::invalid("tau", "is needed by rho exp (a distance > 0)")
                 })?;
-                if !(tau.is_finite() && tau > 0.0) {
-                    return Err(Error::InvalidArgument(format!(
-                        "--tau must be a finite distance > 0, got {tau}"
-                    )));
-                }
-                Ok(Rho::Exp { tau })
+                let rho = Rho::Exp { tau };
+                rho.validate()?;
+                Ok(rho)
             }
-            other => Err(Error::InvalidArgument(format!(
-                "unknown rho '{other}' (expected step, linear, sqrt or exp)"
-            ))),
+            other => Err(Error::invalid(
+                "rho",
+                format!("'{other}' is unknown (expected step, linear, sqrt or exp)"),
+            )),
         }
+    }
+
+    /// Check the mapping's own parameter (τ of `exp`): the one place it is validated.
+    pub fn validate(&self) -> Result<()> {
+        if let Rho::Exp { tau } = *self {
+            if !(tau.is_finite() && tau > 0.0) {
+                return Err(Error::invalid(
+                    "tau",
+                    format!("must be a finite distance > 0, got {tau}"),
+                ));
+            }
+        }
+        Ok(())
     }
 
     pub fn name(&self) -> &'static str {

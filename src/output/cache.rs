@@ -23,12 +23,45 @@
 //! the file size exactly (before anything is allocated from it), the checksum, then the
 //! layout's consistency. Each failure is an [`Error::Parse`] naming the file.
 //!
-//! May use: `error`, `scene::fnv1a`, `output::write_atomic`.
+//! The header's `params` is a [`CacheParams`] record; [`Cache::record`] builds a cache from
+//! a [`Baked`] and [`Cache::baked`] turns one back, the only two conversions.
+//!
+//! May use: `error`, `scene`, `patch` and `model` (plain data), `output::write_atomic`.
 
 use crate::error::{Error, Result};
-use crate::scene::fnv1a;
+use crate::model::{BakeParams, Baked, Counters, Estimate};
+use crate::patch::{Layout, Patch};
+use crate::scene::{Mesh, fnv1a};
+use glam::Vec3;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
+
+/// What the header's `params` holds: the result-defining parameters and what the outputs
+/// need to be written again (`relight`, `merge`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CacheParams {
+    /// [`BakeParams::result_defining`].
+    pub bake: BakeParams,
+    /// Texels of padding of the lightmap outputs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dilate: Option<u32>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub overlapping_texels: Option<usize>,
+    /// The shard this partial cache holds, if it is one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shard: Option<ShardRecord>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub uv_degenerate_triangles: Option<usize>,
+}
+
+/// `params.shard` of a partial cache.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ShardRecord {
+    pub index: u32,
+    pub count: u32,
+    /// Positions `[start, end)` in the bake's tile order.
+    pub range: [usize; 2],
+}
 
 /// First bytes of every cache file. The leading non-ASCII byte catches text-mode mangling.
 pub const MAGIC: [u8; 8] = *b"\x89OBSCACH";
@@ -115,6 +148,128 @@ const PREFIX: usize = 16;
 const CHECKSUM: usize = 8;
 
 impl Cache {
+    /// The cache record of `baked`, a bake of `mesh`: the one place a cache is built. For a
+    /// full bake `dilate` is the lightmap padding; a shard's part names its `shard` instead.
+    pub fn record(
+        mesh: &Mesh,
+        baked: &Baked,
+        dilate: Option<u32>,
+        shard: Option<ShardRecord>,
+    ) -> Cache {
+        let p = &baked.patches;
+        let est = &baked.estimates;
+        let (lightmap_counts, layout) = match &baked.layout {
+            Layout::Vertex { .. } => (
+                None,
+                CacheLayout::Vertex {
+                    vertices: p.len() as u32,
+                },
+            ),
+            Layout::Lightmap {
+                width,
+                height,
+                uv_set,
+                texel,
+                overlapping_texels,
+                uv_degenerate_triangles,
+            } => (
+                Some((*overlapping_texels, *uv_degenerate_triangles)),
+                CacheLayout::Lightmap {
+                    width: *width,
+                    height: *height,
+                    uv_set: *uv_set as u32,
+                    texel: texel.clone(),
+                },
+            ),
+        };
+        // Only a full bake's header records the lightmap's counts (as it always has).
+        let counts = lightmap_counts.filter(|_| shard.is_none());
+        let params = CacheParams {
+            bake: baked.params.result_defining(),
+            dilate: dilate.filter(|_| shard.is_none()),
+            overlapping_texels: counts.map(|c| c.0),
+            shard,
+            uv_degenerate_triangles: counts.map(|c| c.1),
+        };
+        // Absolute, so `relight` finds the scene from any working directory.
+        let scene = std::fs::canonicalize(&mesh.path).unwrap_or_else(|_| mesh.path.clone());
+        Cache {
+            scene_path: scene.display().to_string(),
+            scene_hash: mesh.file_hash,
+            shift: mesh.shift.to_array(),
+            // Through a JSON value, so keys are sorted as they always were.
+            params: serde_json::to_value(&params).unwrap_or_default(),
+            layout,
+            positions: p.iter().map(|q| q.position.to_array()).collect(),
+            normals: p.iter().map(|q| q.normal.to_array()).collect(),
+            tris: p.iter().map(|q| q.tri.unwrap_or(u32::MAX)).collect(),
+            w: est.iter().map(|e| e.w as f32).collect(),
+            stderr: est.iter().map(|e| e.stderr as f32).collect(),
+            samples: est.iter().map(|e| e.samples).collect(),
+        }
+    }
+
+    /// The typed `params` of the header; `path` names the file in the error.
+    pub fn params(&self, path: &Path) -> Result<CacheParams> {
+        serde_json::from_value(self.params.clone()).map_err(|e| {
+            Error::parse(
+                path,
+                None,
+                format!("cache has no readable bake parameters: {e}"),
+            )
+        })
+    }
+
+    /// The bake this cache holds (counters: the patch count only), and its typed params.
+    /// Vertex normals are the patches' (patch i is vertex i). f32 values are exact: every
+    /// output stores w and its error as f32.
+    pub fn baked(&self, path: &Path) -> Result<(Baked, CacheParams)> {
+        let params = self.params(path)?;
+        let patches: Vec<Patch> = (0..self.patches())
+            .map(|i| Patch {
+                position: Vec3::from_array(self.positions[i]),
+                normal: Vec3::from_array(self.normals[i]),
+                tri: (self.tris[i] != u32::MAX).then_some(self.tris[i]),
+            })
+            .collect();
+        let layout = match &self.layout {
+            CacheLayout::Vertex { .. } => Layout::Vertex {
+                normals: patches.iter().map(|p| p.normal).collect(),
+            },
+            CacheLayout::Lightmap {
+                width,
+                height,
+                uv_set,
+                texel,
+            } => Layout::Lightmap {
+                width: *width,
+                height: *height,
+                uv_set: *uv_set as usize,
+                texel: texel.clone(),
+                overlapping_texels: params.overlapping_texels.unwrap_or(0),
+                uv_degenerate_triangles: params.uv_degenerate_triangles.unwrap_or(0),
+            },
+        };
+        let estimates = (0..self.patches())
+            .map(|i| Estimate {
+                w: f64::from(self.w[i]),
+                stderr: f64::from(self.stderr[i]),
+                samples: self.samples[i],
+            })
+            .collect();
+        let baked = Baked {
+            layout,
+            patches,
+            estimates,
+            params: params.bake.clone(),
+            stats: Counters {
+                patches: self.patches() as u64,
+                ..Counters::default()
+            },
+        };
+        Ok((baked, params))
+    }
+
     /// Number of patches (the length every per-patch array must have).
     pub fn patches(&self) -> usize {
         self.w.len()
@@ -176,9 +331,14 @@ fn check_layout(layout: &CacheLayout, n: usize) -> std::result::Result<(), Strin
 
 /// Write `cache` to `path` atomically.
 pub fn write(path: &Path, cache: &Cache) -> Result<()> {
-    let bytes =
-        encode(cache).map_err(|m| Error::InvalidArgument(format!("{}: {m}", path.display())))?;
+    let bytes = encode_for(path, cache)?;
     super::write_atomic(path, &bytes)
+}
+
+/// [`encode`] for the file `path`: a cache whose arrays do not fit together is refused
+/// ([`Error::InvalidArgument`]) rather than written unreadable.
+pub fn encode_for(path: &Path, cache: &Cache) -> Result<Vec<u8>> {
+    encode(cache).map_err(|m| Error::InvalidArgument(format!("{}: {m}", path.display())))
 }
 
 /// The bytes [`write()`] writes.

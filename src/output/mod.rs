@@ -1,14 +1,18 @@
 //! Writing results in users' formats. Every file is written to a temporary sibling and renamed
 //! into place, so a failed or cancelled run never leaves a partial file.
 //!
-//! May use: `error`, `scene` (the mesh the outputs describe), and the plain arrays `bake`
-//! produces.
+//! Writers over plain data: a new format is one file here plus one entry in
+//! [`crate::job::WRITERS`].
+//!
+//! May use: `error`, `scene` (the mesh the outputs describe), `patch` (the layout) and `model`
+//! (estimates, counters); never `bake` or `job`.
 
 pub mod cache;
 pub mod exr;
 pub mod glb;
 pub mod lightmap;
 pub mod png;
+pub mod probe;
 pub mod report;
 pub mod vertices;
 

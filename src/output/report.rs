@@ -1,6 +1,10 @@
 //! `report.json`: what a bake did, for people and for tools. Fields are only ever added.
+//!
+//! May use: `error`, `model` (counters).
 
 use crate::error::Result;
+use crate::model::Counters;
+use crate::model::light::ShadowStats;
 use serde::Serialize;
 use std::path::Path;
 
@@ -24,7 +28,7 @@ pub struct Report {
     /// Obscurance rays traced.
     pub rays_traced: u64,
     /// Shadow rays, when lights were given.
-    pub shadow: Option<crate::bake::ShadowStats>,
+    pub shadow: Option<ShadowStats>,
     pub skipped: SkipReport,
     pub samples_per_patch: SampleReport,
     /// Seconds per phase.
@@ -69,6 +73,19 @@ pub struct SkipReport {
     pub shadow_rays_skipped: u64,
     /// (tile, light) pairs skipped whole: the light is behind every patch of the tile.
     pub shadow_tiles_skipped: u64,
+}
+
+impl SkipReport {
+    /// The report's view of the trace's [`Counters`] and the lighting's [`ShadowStats`].
+    pub fn new(trace: &Counters, shadow: Option<&ShadowStats>) -> SkipReport {
+        SkipReport {
+            patches_no_normal: trace.patches_skipped_no_normal,
+            patches_open: trace.patches_skipped_open,
+            rays_skipped_open: trace.rays_skipped_open,
+            shadow_rays_skipped: shadow.map_or(0, |s| s.rays_skipped()),
+            shadow_tiles_skipped: shadow.map_or(0, |s| s.tiles_skipped),
+        }
+    }
 }
 
 #[derive(Clone, Debug, Default, Serialize)]

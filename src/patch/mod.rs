@@ -5,10 +5,12 @@
 //!
 //! May use: `scene`, `error`.
 
+mod layout;
 mod points;
 mod texel;
 mod vertex;
 
+pub use layout::{DEFAULT_LIGHTMAP_RESOLUTION, Layout, Prepared, Target, prepare};
 pub use points::read_points_csv;
 pub use texel::{TexelPatches, default_uv_set, texel_patches};
 pub use vertex::{vertex_normals, vertex_patches};
@@ -16,7 +18,7 @@ pub use vertex::{vertex_normals, vertex_patches};
 use glam::Vec3;
 
 /// One point to evaluate.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Patch {
     /// Position in the mesh's re-centred f32 frame.
     pub position: Vec3,

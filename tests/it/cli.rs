@@ -476,7 +476,7 @@ fn bad_options_fail_cleanly() {
             &mut checks,
             &format!("library lmax {lmax}"),
             p.validate(),
-            &["--lmax".to_string()],
+            &["lmax".to_string()],
         );
     }
     let p = BakeParams {
@@ -487,7 +487,7 @@ fn bad_options_fail_cleanly() {
         &mut checks,
         "library samples 0",
         p.validate(),
-        &["--samples".to_string()],
+        &["samples".to_string()],
     );
     for tau in [0.0, -1.0, f64::NAN] {
         let p = BakeParams {
@@ -498,20 +498,20 @@ fn bad_options_fail_cleanly() {
             &mut checks,
             &format!("library tau {tau}"),
             p.validate(),
-            &["--tau".to_string()],
+            &["tau".to_string()],
         );
         expect_lib_error(
             &mut checks,
             &format!("Rho::parse exp {tau}"),
             Rho::parse("exp", Some(tau)),
-            &["--tau".to_string()],
+            &["tau".to_string()],
         );
     }
     expect_lib_error(
         &mut checks,
         "Rho::parse exp without tau",
         Rho::parse("exp", None),
-        &["--tau".to_string()],
+        &["tau".to_string()],
     );
     expect_lib_error(
         &mut checks,

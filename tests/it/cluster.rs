@@ -5,7 +5,7 @@
 //! only: no cluster runs them here.
 
 use crate::common::{bin, run_cli, tempdir};
-use obscurance::bake::shard::{ShardSpec, shard_ranges};
+use obscurance::job::shard::{ShardSpec, shard_ranges};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};

@@ -1,7 +1,7 @@
 //! Bake parameters, with named presets.
 
+use super::Rho;
 use crate::error::{Error, Result};
-use crate::model::Rho;
 use crate::sampling::{MAX_SAMPLES, Sampler};
 use crate::scene::Mesh;
 
@@ -28,8 +28,8 @@ pub struct BakeParams {
     pub threads: usize,
     /// Patches per scheduling tile. Changes speed, never results.
     pub tile_size: usize,
-    /// Adaptive sampling: the standard error of w each patch should reach, sampling in doubling
-    /// rounds from `min_samples` up to `samples`. `None`: exactly `samples` per patch.
+    /// Adaptive sampling: the standard error of w each patch should reach, sampling in rounds
+    /// growing by √2 from `min_samples` up to `samples`. `None`: exactly `samples` per patch.
     #[serde(default)]
     pub error: Option<f64>,
     /// The first round of adaptive sampling (a multiple of the QMC replicates works best).
@@ -80,49 +80,44 @@ impl BakeParams {
         }
     }
 
-    /// Check ranges; every failure names the option.
+    /// Check ranges; every failure names the parameter ([`Error::Invalid`]).
     pub fn validate(&self) -> Result<()> {
         if let Some(l) = self.lmax {
             if !(l.is_finite() && l > 0.0) {
-                return Err(Error::InvalidArgument(format!(
-                    "--lmax must be a finite distance > 0, got {l}"
-                )));
+                return Err(Error::invalid(
+                    "lmax",
+                    format!("must be a finite distance > 0, got {l}"),
+                ));
             }
         }
         if self.samples == 0 || self.samples > MAX_SAMPLES {
-            return Err(Error::InvalidArgument(format!(
-                "--samples must be between 1 and {MAX_SAMPLES}, got {}",
-                self.samples
-            )));
+            return Err(Error::invalid(
+                "samples",
+                format!("must be between 1 and {MAX_SAMPLES}, got {}", self.samples),
+            ));
         }
         if let Some(e) = self.error {
             if !(e.is_finite() && e > 0.0) {
-                return Err(Error::InvalidArgument(format!(
-                    "--error must be a finite standard error > 0, got {e}"
-                )));
+                return Err(Error::invalid(
+                    "error",
+                    format!("must be a finite standard error > 0, got {e}"),
+                ));
             }
         }
         if self.min_samples == 0 {
-            return Err(Error::InvalidArgument(
-                "--min-samples must be at least 1".into(),
-            ));
+            return Err(Error::invalid("min_samples", "must be at least 1"));
         }
-        if let Rho::Exp { tau } = self.rho {
-            if !(tau.is_finite() && tau > 0.0) {
-                return Err(Error::InvalidArgument(format!(
-                    "--tau must be a finite distance > 0, got {tau}"
-                )));
-            }
-        }
-        Ok(())
+        self.rho.validate()
     }
 
-    /// The parameters that decide the numbers: threads and tile size never change a result,
-    /// so they are zeroed here. Caches and shard manifests record this form.
+    /// The parameters that decide the numbers: threads, tile size and skipping open patches
+    /// never change a result, so they are set to fixed values here. Caches and shard manifests
+    /// record this form.
     pub fn result_defining(&self) -> BakeParams {
         BakeParams {
             threads: 0,
             tile_size: 0,
+            skip_open: true,
             ..self.clone()
         }
     }

@@ -16,16 +16,18 @@
 //!   range, counts, per-phase timings, rays, and the FNV-1a 64 of the partial file), written
 //!   after the partial so a manifest always has its partial.
 //!
-//! May use: `bake` (prepare, trace, write_outputs), `output` (cache, write_atomic), `scene`.
+//! Both are thin compositions over [`Baked`]: a shard bakes [`Baked::select`] of the patches,
+//! a merge [`Baked::scatter`]s the parts back and hands the whole to [`write_outputs`].
 
-use super::job::{BakeOptions, Layout, Prepared, Target, check_output_dir, prepare, write_outputs};
-use super::{BakeParams, Control, TraceStats, tile_order, trace_patch_ids};
+use super::{BakeOptions, check_output_dir, load_unchanged, write_outputs};
 use crate::backend::{self, BackendKind};
+use crate::bake::{BakeParams, Control, tile_order, trace_patch_ids, with_pool};
 use crate::error::{Error, Result};
-use crate::model::Estimate;
-use crate::output::cache::{self, Cache, CacheLayout};
+use crate::model::{Baked, Counters, Estimate};
+use crate::output::cache::{self, Cache, ShardRecord};
 use crate::output::report::{Report, Timings};
 use crate::output::write_atomic;
+use crate::patch::{Target, prepare};
 use crate::scene::{Mesh, fnv1a};
 use serde::{Deserialize, Serialize};
 use std::ops::Range;
@@ -155,16 +157,6 @@ pub fn shard_ranges(patches: usize, tile: usize, count: u32) -> Vec<Range<usize>
     (0..count).map(|k| bound(k)..bound(k + 1)).collect()
 }
 
-/// Counts of one shard's trace (the fields of [`TraceStats`]).
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct ShardCounts {
-    pub patches: u64,
-    pub rays_traced: u64,
-    pub patches_skipped_no_normal: u64,
-    pub patches_skipped_open: u64,
-    pub rays_skipped_open: u64,
-}
-
 /// Seconds per phase of one shard. `load + build + patches + order` is the per-shard overhead
 /// a single bake pays once.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -183,9 +175,9 @@ pub struct ShardTimings {
 /// write the same files as a single bake.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ShardOutputs {
-    /// `vertex`, or `lightmap` with `resolution`.
-    pub target: String,
-    pub resolution: Option<u32>,
+    /// `"target": "vertex"`, or `"lightmap"` with `"resolution"`.
+    #[serde(flatten)]
+    pub target: Target,
     pub uv_set: Option<usize>,
     pub dilate: u32,
     pub preview: bool,
@@ -213,7 +205,7 @@ pub struct Manifest {
     pub range: [u64; 2],
     /// Patches of the whole bake.
     pub patches_total: u64,
-    pub counts: ShardCounts,
+    pub counts: Counters,
     pub timings: ShardTimings,
     /// The ray backend that traced.
     pub backend: String,
@@ -225,31 +217,12 @@ pub struct Manifest {
 }
 
 fn outputs_of(opts: &BakeOptions) -> ShardOutputs {
-    let (target, resolution) = match opts.target {
-        Target::Auto => ("auto", None),
-        Target::Vertex => ("vertex", None),
-        Target::Lightmap { resolution } => ("lightmap", Some(resolution)),
-    };
     ShardOutputs {
-        target: target.into(),
-        resolution,
+        target: opts.target,
         uv_set: opts.uv_set,
         dilate: opts.dilate,
         preview: opts.preview,
         backend: opts.backend,
-    }
-}
-
-fn target_of(o: &ShardOutputs, path: &Path) -> Result<Target> {
-    match (o.target.as_str(), o.resolution) {
-        ("auto", _) => Ok(Target::Auto),
-        ("vertex", _) => Ok(Target::Vertex),
-        ("lightmap", Some(resolution)) => Ok(Target::Lightmap { resolution }),
-        (t, _) => Err(Error::parse(
-            path,
-            None,
-            format!("unknown bake target '{t}'"),
-        )),
     }
 }
 
@@ -267,8 +240,9 @@ pub fn bake_shard(
     opts.params.validate()?;
     let spec = ShardSpec::new(spec.index, spec.count)?;
     if opts.lights.is_some() {
-        return Err(Error::InvalidArgument(
-            "--lights cannot be sharded: bake the shards without it, merge, then run `relight` on the merged obscurance.cache".into(),
+        return Err(Error::invalid(
+            "lights",
+            "cannot be sharded: bake the shards without it, merge, then run `relight` on the merged obscurance.cache",
         ));
     }
     check_output_dir(out_dir)?;
@@ -286,60 +260,44 @@ pub fn bake_shard(
     let order = tile_order(&mesh, &prepared.patches);
     let range = shard_ranges(order.len(), tile, spec.count)[spec.index as usize].clone();
     let ids: Vec<u32> = order[range.clone()].to_vec();
-    let patches: Vec<_> = ids.iter().map(|&i| prepared.patches[i as usize]).collect();
+    let n = prepared.patches.len();
+    let whole = Baked::new(
+        prepared,
+        vec![Estimate::default(); n],
+        &opts.params,
+        Counters::default(),
+    );
+    let mut part = whole.select(&ids);
     let t_order = t.elapsed().as_secs_f64();
 
     let traced = trace_patch_ids(
         tracer.as_ref(),
         &mesh,
-        &patches,
+        &part.patches,
         Some(&ids),
         &opts.params,
         control,
     )?;
+    part.estimates = traced.estimates;
+    part.stats = traced.stats;
 
     let t = Instant::now();
-    let est = &traced.estimates;
-    let layout = match &prepared.layout {
-        Layout::Vertex { .. } => CacheLayout::Vertex {
-            vertices: ids.len() as u32,
-        },
-        Layout::Lightmap {
-            width,
-            height,
-            uv_set,
-            texel,
-            ..
-        } => CacheLayout::Lightmap {
-            width: *width,
-            height: *height,
-            uv_set: *uv_set as u32,
-            texel: ids.iter().map(|&i| texel[i as usize]).collect(),
-        },
-    };
     let scene_abs = std::fs::canonicalize(&mesh.path).unwrap_or_else(|_| mesh.path.clone());
-    let partial = Cache {
-        scene_path: scene_abs.display().to_string(),
-        scene_hash: mesh.file_hash,
-        shift: mesh.shift.to_array(),
-        params: serde_json::json!({
-            "bake": serde_json::to_value(opts.params.result_defining()).unwrap_or_default(),
-            "shard": { "index": spec.index, "count": spec.count, "range": [range.start, range.end] },
+    let partial = Cache::record(
+        &mesh,
+        &part,
+        None,
+        Some(ShardRecord {
+            index: spec.index,
+            count: spec.count,
+            range: [range.start, range.end],
         }),
-        layout,
-        positions: patches.iter().map(|q| q.position.to_array()).collect(),
-        normals: patches.iter().map(|q| q.normal.to_array()).collect(),
-        tris: patches.iter().map(|q| q.tri.unwrap_or(u32::MAX)).collect(),
-        w: est.iter().map(|e| e.w as f32).collect(),
-        stderr: est.iter().map(|e| e.stderr as f32).collect(),
-        samples: est.iter().map(|e| e.samples).collect(),
-    };
+    );
     let partial_name = format!("{}.cache", spec.stem());
     let partial_path = out_dir.join(&partial_name);
-    let bytes = cache::encode(&partial)
-        .map_err(|m| Error::InvalidArgument(format!("{}: {m}", partial_path.display())))?;
+    let bytes = cache::encode_for(&partial_path, &partial)?;
     write_atomic(&partial_path, &bytes)?;
-    let s = &traced.stats;
+    let s = &part.stats;
     let mut manifest = Manifest {
         kind: MANIFEST_KIND.into(),
         format: MANIFEST_FORMAT,
@@ -352,13 +310,7 @@ pub fn bake_shard(
         shard: spec,
         range: [range.start as u64, range.end as u64],
         patches_total: order.len() as u64,
-        counts: ShardCounts {
-            patches: s.patches,
-            rays_traced: s.rays_traced,
-            patches_skipped_no_normal: s.patches_skipped_no_normal,
-            patches_skipped_open: s.patches_skipped_open,
-            rays_skipped_open: s.rays_skipped_open,
-        },
+        counts: s.clone(),
         timings: ShardTimings {
             load: t_load,
             build: t_build,
@@ -375,8 +327,11 @@ pub fn bake_shard(
     };
     manifest.timings.write = t.elapsed().as_secs_f64();
     manifest.timings.total = t0.elapsed().as_secs_f64();
-    let mut text = serde_json::to_string_pretty(&manifest)
-        .map_err(|e| Error::InvalidArgument(format!("shard manifest: {e}")))?;
+    let mut text = serde_json::to_string_pretty(&manifest).map_err(|e| Error::Encode {
+        path: out_dir.join(format!("{}.json", spec.stem())),
+        format: "shard manifest",
+        reason: e.to_string(),
+    })?;
     text.push('\n');
     write_atomic(
         &out_dir.join(format!("{}.json", spec.stem())),
@@ -623,23 +578,18 @@ pub fn merge(
     check_output_dir(out_dir)?;
     let (first_path, first) = &shards[0];
     let scene = PathBuf::from(&first.scene);
-    let mesh = Mesh::load(&scene)?;
-    if format!("{:016x}", mesh.file_hash) != first.scene_hash {
-        return Err(Error::parse(
+    let hash = u64::from_str_radix(&first.scene_hash, 16).map_err(|_| {
+        Error::parse(
             first_path,
             None,
-            format!(
-                "the scene {} changed since the shards were baked (hash {:016x}, shards have {}); bake them again",
-                scene.display(),
-                mesh.file_hash,
-                first.scene_hash
-            ),
-        ));
-    }
+            format!("bad scene_hash '{}'", first.scene_hash),
+        )
+    })?;
+    let mesh = load_unchanged(&scene, hash, first_path)?;
     let t_load = t0.elapsed().as_secs_f64();
-    let target = target_of(&first.outputs, first_path)?;
+    let target = first.outputs.target;
     let t = Instant::now();
-    let prepared: Prepared = prepare(&mesh, target, first.outputs.uv_set)?;
+    let prepared = prepare(&mesh, target, first.outputs.uv_set)?;
     if prepared.patches.len() as u64 != first.patches_total {
         return Err(Error::parse(
             first_path,
@@ -654,8 +604,13 @@ pub fn merge(
     let order = tile_order(&mesh, &prepared.patches);
     let t_patches = t.elapsed().as_secs_f64();
 
-    let mut est = vec![Estimate::default(); prepared.patches.len()];
-    let mut stats = TraceStats::default();
+    let n = prepared.patches.len();
+    let mut baked = Baked::new(
+        prepared,
+        vec![Estimate::default(); n],
+        &first.params,
+        Counters::default(),
+    );
     let mut sum = ShardTimings::default();
     for (path, m) in &shards {
         let part_path = path.with_file_name(&m.partial);
@@ -696,47 +651,14 @@ pub fn merge(
                 format!("partial of {name} does not match its manifest"),
             ));
         }
-        let texel = match (&part.layout, &prepared.layout) {
-            (CacheLayout::Lightmap { texel, .. }, Layout::Lightmap { texel: all, .. }) => {
-                Some((texel, all))
+        let (mut part, _) = part.baked(&part_path)?;
+        part.stats = m.counts.clone();
+        baked.scatter(ids, &part).map_err(|e| match e {
+            Error::Invalid { reason, .. } => {
+                Error::parse(&part_path, None, format!("partial of {name}: {reason}"))
             }
-            (CacheLayout::Vertex { .. }, Layout::Vertex { .. }) => None,
-            _ => {
-                return Err(Error::parse(
-                    &part_path,
-                    None,
-                    format!("partial of {name} has another layout than the bake"),
-                ));
-            }
-        };
-        for (k, &id) in ids.iter().enumerate() {
-            let p = &prepared.patches[id as usize];
-            let same = part.positions[k] == p.position.to_array()
-                && part.normals[k] == p.normal.to_array()
-                && texel.is_none_or(|(t, all)| t[k] == all[id as usize]);
-            if !same {
-                return Err(Error::parse(
-                    &part_path,
-                    None,
-                    format!(
-                        "partial of {name}: its patch {k} is not patch {id} of the scene (baked from another scene or split)"
-                    ),
-                ));
-            }
-            // f32 in the partial is exact: every output stores w and its error as f32.
-            est[id as usize] = Estimate {
-                w: f64::from(part.w[k]),
-                stderr: f64::from(part.stderr[k]),
-                samples: part.samples[k],
-            };
-        }
-        let c = &m.counts;
-        stats.patches += c.patches;
-        stats.rays_traced += c.rays_traced;
-        stats.patches_skipped_no_normal += c.patches_skipped_no_normal;
-        stats.patches_skipped_open += c.patches_skipped_open;
-        stats.rays_skipped_open += c.rays_skipped_open;
-        stats.trace_seconds += m.timings.trace;
+            e => e,
+        })?;
         let t = &m.timings;
         sum.load += t.load;
         sum.build += t.build;
@@ -745,7 +667,7 @@ pub fn merge(
         sum.write += t.write;
         sum.total += t.total;
     }
-    if control.cancel.load(std::sync::atomic::Ordering::Relaxed) {
+    if control.is_cancelled() {
         return Err(Error::Cancelled);
     }
     let t = Instant::now();
@@ -766,17 +688,8 @@ pub fn merge(
         lights: None,
     };
     let t = Instant::now();
-    let mut report = super::with_pool(mopts.threads, || {
-        write_outputs(
-            &mesh,
-            tracer.as_ref(),
-            &prepared,
-            &est,
-            &stats,
-            None,
-            &opts,
-            out_dir,
-        )
+    let mut report = with_pool(mopts.threads, || {
+        write_outputs(&mesh, tracer.as_ref(), &baked, None, &opts, out_dir)
     })??;
     let t_write = t.elapsed().as_secs_f64();
     let merge_total = t0.elapsed().as_secs_f64();

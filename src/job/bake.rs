@@ -1,0 +1,71 @@
+//! Bake one scene file into a folder: load → prepare → trace → light → write, with timings.
+
+use super::{BakeOptions, check_output_dir, light, write_outputs};
+use crate::backend;
+use crate::bake::{Control, trace_patches};
+use crate::error::Result;
+use crate::model::Baked;
+use crate::output::report::{Report, Timings};
+use crate::patch::prepare;
+use crate::scene::Mesh;
+use std::path::Path;
+use std::time::Instant;
+
+/// Bake one scene file into `out_dir`: the whole pipeline, with timings, returning the report
+/// that was also written as `report.json`.
+pub fn bake_scene(
+    scene: &Path,
+    out_dir: &Path,
+    opts: &BakeOptions,
+    control: &Control,
+) -> Result<Report> {
+    let t0 = Instant::now();
+    opts.params.validate()?;
+    check_output_dir(out_dir)?;
+    let mesh = Mesh::load(scene)?;
+    let t_load = t0.elapsed().as_secs_f64();
+
+    let t = Instant::now();
+    let tracer = backend::build(opts.backend, &mesh)?;
+    let t_build = t.elapsed().as_secs_f64();
+
+    let t = Instant::now();
+    let prepared = prepare(&mesh, opts.target, opts.uv_set)?;
+    let t_patches = t.elapsed().as_secs_f64();
+
+    let traced = trace_patches(
+        tracer.as_ref(),
+        &mesh,
+        &prepared.patches,
+        &opts.params,
+        control,
+    )?;
+    let baked = Baked::new(prepared, traced.estimates, &opts.params, traced.stats);
+    let t = Instant::now();
+    let lit = match &opts.lights {
+        Some(lights) => Some(light(
+            tracer.as_ref(),
+            &mesh,
+            &baked,
+            lights,
+            &opts.params,
+            control,
+        )?),
+        None => None,
+    };
+    let t_light = t.elapsed().as_secs_f64();
+
+    let t = Instant::now();
+    let mut report = write_outputs(&mesh, tracer.as_ref(), &baked, lit.as_ref(), opts, out_dir)?;
+    report.timings = Timings {
+        load: t_load,
+        build: t_build,
+        patches: t_patches,
+        trace: baked.stats.trace_seconds,
+        light: t_light,
+        write: t.elapsed().as_secs_f64(),
+        total: t0.elapsed().as_secs_f64(),
+    };
+    report.write(&out_dir.join("report.json"))?;
+    Ok(report)
+}

@@ -1,0 +1,125 @@
+//! The workflows: what a command (or a server embedding the library) runs from files to files.
+//! Each is a short composition of the compute in [`crate::bake`] and the writers in
+//! [`crate::output`] around one value, [`Baked`]:
+//!
+//! - [`bake_scene`] (`bake.rs`): load → prepare → trace → light → write;
+//! - [`relight`] (`relight.rs`): cache → [`Baked`] → light → write;
+//! - [`shard`]: bake a [`Baked::select`]ion of the patches, and merge the parts back with
+//!   [`Baked::scatter`] → write;
+//! - [`write_outputs`] (`write.rs`): the writers' fan-out, one list entry per output file;
+//! - [`render`]: the preview renders and their shading.
+//!
+//! May use: everything below it (`bake`, `output`, `backend`, `model`, `patch`, `scene`).
+
+mod bake;
+mod relight;
+pub mod render;
+pub mod shard;
+mod write;
+
+pub use bake::bake_scene;
+pub use relight::relight;
+pub use render::RENDER_SIZE;
+pub use write::{WRITERS, Writer, lightmap_image, write_outputs};
+
+use crate::backend::{Backend, BackendKind};
+use crate::bake::{BakeParams, Control, ShadowStats, light_patches};
+use crate::error::{Error, Result};
+use crate::model::Baked;
+use crate::model::light::Lights;
+use crate::output::lightmap::DEFAULT_DILATE;
+use crate::patch::Target;
+use crate::scene::Mesh;
+use std::path::Path;
+
+/// Everything a bake needs besides the scene.
+#[derive(Clone, Debug)]
+pub struct BakeOptions {
+    pub params: BakeParams,
+    pub target: Target,
+    /// Which UV set a lightmap uses (0-based); `None`: TEXCOORD_1 if present, else TEXCOORD_0.
+    pub uv_set: Option<usize>,
+    /// Texels of padding around lightmap charts.
+    pub dilate: u32,
+    /// Write `lightmap.png` and `render.png`.
+    pub preview: bool,
+    pub backend: BackendKind,
+    /// Lights for the full model, eq. (5)–(6); `None` bakes obscurances only.
+    pub lights: Option<Lights>,
+}
+
+impl BakeOptions {
+    /// Quick look ([`BakeParams::preview`]), previews on.
+    pub fn preview() -> Self {
+        BakeOptions {
+            params: BakeParams::preview(),
+            target: Target::Auto,
+            uv_set: None,
+            dilate: DEFAULT_DILATE,
+            preview: true,
+            backend: BackendKind::Auto,
+            lights: None,
+        }
+    }
+
+    /// Final quality ([`BakeParams::production`]).
+    pub fn production() -> Self {
+        BakeOptions {
+            params: BakeParams::production(),
+            ..BakeOptions::preview()
+        }
+    }
+}
+
+/// Make sure `dir` exists and accepts files, before any tracing.
+pub fn check_output_dir(dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let probe = dir.join(format!(".obscurance-write-test.{}", std::process::id()));
+    std::fs::write(&probe, b"").map_err(|e| Error::io(dir, e))?;
+    let _ = std::fs::remove_file(&probe);
+    Ok(())
+}
+
+/// Load the scene a file made from it names (`from`: a cache or a shard manifest), refusing
+/// it with [`Error::Stale`] when the scene's hash is no longer `hash`: the one "scene changed"
+/// check.
+pub fn load_unchanged(scene: &Path, hash: u64, from: &Path) -> Result<Mesh> {
+    let mesh = Mesh::load(scene)?;
+    if mesh.file_hash != hash {
+        return Err(Error::Stale {
+            path: from.to_path_buf(),
+            what: format!("the scene {}", scene.display()),
+            expected: format!("{hash:016x}"),
+            found: format!("{:016x}", mesh.file_hash),
+        });
+    }
+    Ok(mesh)
+}
+
+/// The lit result of eq. (5) per patch, and what its shadow rays cost.
+#[derive(Clone, Debug)]
+pub struct Lit {
+    pub rgb: Vec<[f32; 3]>,
+    pub stats: ShadowStats,
+}
+
+/// Light the patches of a traced (or cached) bake.
+pub fn light(
+    tracer: &dyn Backend,
+    mesh: &Mesh,
+    baked: &Baked,
+    lights: &Lights,
+    params: &BakeParams,
+    control: &Control,
+) -> Result<Lit> {
+    let (rgb, stats) = light_patches(
+        tracer,
+        mesh,
+        &baked.patches,
+        &baked.w(),
+        lights,
+        params,
+        control,
+    )?;
+    Ok(Lit { rgb, stats })
+}

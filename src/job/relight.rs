@@ -1,0 +1,61 @@
+//! Relight: an obscurance cache → [`Baked`](crate::model::Baked) → shadow rays for new
+//! lights → the same files as `bake --lights`. No obscurance ray is traced.
+
+use super::{BakeOptions, check_output_dir, light, load_unchanged, write_outputs};
+use crate::backend;
+use crate::bake::{BakeParams, Control};
+use crate::error::Result;
+use crate::model::light::Lights;
+use crate::output::cache;
+use crate::output::report::{Report, Timings};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Recompute I(P) from an obscurance cache for new lights: no obscurance rays, only shadow
+/// rays against the scene the cache names (whose file must be unchanged). Writes the same
+/// outputs as `bake --lights`.
+pub fn relight(
+    cache_path: &Path,
+    lights: &Lights,
+    out_dir: &Path,
+    opts: &BakeOptions,
+    control: &Control,
+) -> Result<Report> {
+    let t0 = Instant::now();
+    check_output_dir(out_dir)?;
+    let c = cache::read(cache_path)?;
+    let mesh = load_unchanged(&PathBuf::from(&c.scene_path), c.scene_hash, cache_path)?;
+    let t_load = t0.elapsed().as_secs_f64();
+    let (baked, stored) = c.baked(cache_path)?;
+    let t = Instant::now();
+    let tracer = backend::build(opts.backend, &mesh)?;
+    let t_build = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    // What ran comes from this call, what decides the numbers from the cache.
+    let params = BakeParams {
+        threads: opts.params.threads,
+        tile_size: opts.params.tile_size,
+        skip_open: opts.params.skip_open,
+        ..baked.params.clone()
+    };
+    let lit = light(tracer.as_ref(), &mesh, &baked, lights, &params, control)?;
+    let t_light = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let opts = BakeOptions {
+        params,
+        dilate: stored.dilate.unwrap_or(opts.dilate),
+        ..opts.clone()
+    };
+    let mut report = write_outputs(&mesh, tracer.as_ref(), &baked, Some(&lit), &opts, out_dir)?;
+    report.timings = Timings {
+        load: t_load,
+        build: t_build,
+        light: t_light,
+        write: t.elapsed().as_secs_f64(),
+        total: t0.elapsed().as_secs_f64(),
+        ..Timings::default()
+    };
+    report.relit_from = Some(cache_path.display().to_string());
+    report.write(&out_dir.join("report.json"))?;
+    Ok(report)
+}

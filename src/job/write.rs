@@ -1,0 +1,325 @@
+//! The writers' fan-out: every file of a bake, from one [`Baked`] (and its lighting), through
+//! one list, [`WRITERS`]. A new output format is a file in [`crate::output`] plus one entry
+//! here; the list's order is the order of report.json's `outputs`.
+
+use super::render::{self, RENDER_SIZE};
+use super::{BakeOptions, Lit};
+use crate::backend::Backend;
+use crate::error::{Error, Result};
+use crate::model::Baked;
+use crate::output::cache::{self, Cache};
+use crate::output::glb::{self, GlbBake};
+use crate::output::lightmap::{Lightmap, dilate};
+use crate::output::report::{
+    BackendReport, LightmapReport, Report, SampleReport, SkipReport, Timings,
+};
+use crate::output::{exr, png, vertices};
+use crate::patch::Layout;
+use crate::scene::Mesh;
+use glam::Vec3;
+use std::path::{Path, PathBuf};
+
+/// What every writer is given: the bake and what is derived from it once.
+pub struct Outputs<'a> {
+    pub mesh: &'a Mesh,
+    /// For the preview renders.
+    pub tracer: &'a dyn Backend,
+    pub baked: &'a Baked,
+    /// w per patch, as stored (f32).
+    pub w: Vec<f32>,
+    /// The lit result per patch, when lights were given.
+    pub rgb: Option<&'a [[f32; 3]]>,
+    /// The dilated lightmap, for a lightmap layout.
+    pub map: Option<Lightmap>,
+    pub opts: &'a BakeOptions,
+    pub dir: &'a Path,
+}
+
+impl Outputs<'_> {
+    fn path(&self, name: &str) -> PathBuf {
+        self.dir.join(name)
+    }
+
+    /// The vertex normals of a vertex layout.
+    fn normals(&self) -> Option<&[Vec3]> {
+        match &self.baked.layout {
+            Layout::Vertex { normals } => Some(normals),
+            Layout::Lightmap { .. } => None,
+        }
+    }
+
+    /// The lightmap and its UV set, for a lightmap layout.
+    fn lightmap(&self) -> Option<(&Lightmap, usize)> {
+        match (&self.map, &self.baked.layout) {
+            (Some(m), Layout::Lightmap { uv_set, .. }) => Some((m, *uv_set)),
+            _ => None,
+        }
+    }
+}
+
+/// One output file: its name, and how to write it (`Ok(false)`: not part of this bake).
+pub struct Writer {
+    pub file: &'static str,
+    pub write: fn(&Outputs, &Path) -> Result<bool>,
+}
+
+/// Every output file a bake can write, in report order.
+pub const WRITERS: &[Writer] = &[
+    Writer {
+        file: "lightmap.exr",
+        write: |o, path| {
+            o.lightmap()
+                .map(|(m, _)| exr::write_lightmap(path, m))
+                .transpose()
+                .map(|r| r.is_some())
+        },
+    },
+    Writer {
+        file: "vertices.csv",
+        write: |o, path| vertex_file(o, path, vertices::write_csv),
+    },
+    Writer {
+        file: "vertices.ply",
+        write: |o, path| vertex_file(o, path, vertices::write_ply),
+    },
+    Writer {
+        file: "scene.glb",
+        write: write_glb,
+    },
+    Writer {
+        file: "lightmap.png",
+        write: |o, path| match o.lightmap() {
+            Some((m, _)) if o.opts.preview => png::write_lightmap_preview(path, m).map(|_| true),
+            _ => Ok(false),
+        },
+    },
+    Writer {
+        file: "render.png",
+        write: |o, path| match o.opts.preview {
+            true => write_render(
+                path,
+                &render::render_w(o.tracer, o.mesh, &o.baked.layout, &o.w, o.map.as_ref()),
+            ),
+            false => Ok(false),
+        },
+    },
+    Writer {
+        file: "lightmap-lit.png",
+        write: |o, path| match o.lightmap() {
+            Some((m, _)) if o.opts.preview && m.rgb.is_some() => {
+                png::write_lit_preview(path, m).map(|_| true)
+            }
+            _ => Ok(false),
+        },
+    },
+    Writer {
+        file: "render-lit.png",
+        write: |o, path| match render::render_lit(
+            o.tracer,
+            o.mesh,
+            &o.baked.layout,
+            o.rgb,
+            o.map.as_ref(),
+        ) {
+            Some(img) if o.opts.preview => write_render(path, &img),
+            _ => Ok(false),
+        },
+    },
+    Writer {
+        file: "obscurance.cache",
+        write: |o, path| {
+            cache::write(
+                path,
+                &Cache::record(o.mesh, o.baked, Some(o.opts.dilate), None),
+            )
+            .map(|_| true)
+        },
+    },
+];
+
+/// A per-vertex file (`vertices.csv`, `vertices.ply`).
+fn vertex_file(
+    o: &Outputs,
+    path: &Path,
+    write: fn(&Path, &Mesh, &[Vec3], &[f32], Option<&[[f32; 3]]>) -> Result<()>,
+) -> Result<bool> {
+    let Some(normals) = o.normals() else {
+        return Ok(false);
+    };
+    write(path, o.mesh, normals, &o.w, o.rgb)?;
+    Ok(true)
+}
+
+fn write_glb(o: &Outputs, path: &Path) -> Result<bool> {
+    let bake = match (o.lightmap(), o.normals()) {
+        (Some((map, uv_set)), _) => GlbBake::Lightmap { map, uv_set },
+        (None, Some(normals)) => GlbBake::Vertex {
+            w: &o.w,
+            normals,
+            rgb: o.rgb,
+        },
+        (None, None) => return Err(Error::InvalidArgument("no lightmap".into())),
+    };
+    glb::write_glb(path, o.mesh, &bake)?;
+    Ok(true)
+}
+
+fn write_render(path: &Path, img: &[u8]) -> Result<bool> {
+    png::write_rgb8(path, RENDER_SIZE.0, RENDER_SIZE.1, img)?;
+    Ok(true)
+}
+
+/// Assemble the lightmap image (before dilation) from per-patch values.
+pub fn lightmap_image(layout: &Layout, w: &[f32], rgb: Option<&[[f32; 3]]>) -> Option<Lightmap> {
+    let Layout::Lightmap {
+        width,
+        height,
+        texel,
+        ..
+    } = layout
+    else {
+        return None;
+    };
+    let n = (*width as usize) * (*height as usize);
+    let mut map = Lightmap {
+        width: *width,
+        height: *height,
+        w: vec![0.0; n],
+        coverage: vec![0.0; n],
+        rgb: rgb.map(|_| vec![[0.0; 3]; n]),
+    };
+    for (i, &k) in texel.iter().enumerate() {
+        map.w[k as usize] = w[i];
+        map.coverage[k as usize] = 1.0;
+        if let (Some(dst), Some(src)) = (map.rgb.as_mut(), rgb) {
+            dst[k as usize] = src[i];
+        }
+    }
+    Some(map)
+}
+
+/// Write every output of a bake into `out_dir` (each file of [`WRITERS`] that applies) and
+/// return the report (without timings).
+pub fn write_outputs(
+    mesh: &Mesh,
+    tracer: &dyn Backend,
+    baked: &Baked,
+    lit: Option<&Lit>,
+    opts: &BakeOptions,
+    out_dir: &Path,
+) -> Result<Report> {
+    let rgb = lit.map(|l| l.rgb.as_slice());
+    let w = baked.w();
+    let mut warnings = Vec::new();
+    let mut lightmap_report = None;
+    let mut map = None;
+    if let Layout::Lightmap {
+        width,
+        height,
+        uv_set,
+        overlapping_texels,
+        uv_degenerate_triangles,
+        ..
+    } = &baked.layout
+    {
+        if *overlapping_texels > 0 {
+            warnings.push(format!(
+                "{overlapping_texels} texels are claimed by triangles that overlap in UV set {uv_set}: \
+                 their values belong to one of the surfaces only (give the scene a lightmap UV set, or use --per-vertex)"
+            ));
+        }
+        let mut m = lightmap_image(&baked.layout, &w, rgb)
+            .ok_or_else(|| Error::InvalidArgument("no lightmap".into()))?;
+        dilate(&mut m, opts.dilate);
+        map = Some(m);
+        lightmap_report = Some(LightmapReport {
+            width: *width,
+            height: *height,
+            uv_set: *uv_set,
+            covered_texels: baked.patches.len(),
+            overlapping_texels: *overlapping_texels,
+            uv_degenerate_triangles: *uv_degenerate_triangles,
+            dilate: opts.dilate,
+        });
+    }
+    let o = Outputs {
+        mesh,
+        tracer,
+        baked,
+        w,
+        rgb,
+        map,
+        opts,
+        dir: out_dir,
+    };
+    let mut outputs: Vec<String> = Vec::new();
+    for wr in WRITERS {
+        if (wr.write)(&o, &o.path(wr.file))? {
+            outputs.push(wr.file.into());
+        }
+    }
+    outputs.push("report.json".into());
+
+    let stats = &baked.stats;
+    let est = &baked.estimates;
+    let mut params = serde_json::json!({ "bake": serde_json::to_value(baked.params.result_defining()).unwrap_or_default() });
+    if let Some(obj) = params.as_object_mut() {
+        obj.insert("dilate".into(), opts.dilate.into());
+        if let Layout::Lightmap {
+            overlapping_texels,
+            uv_degenerate_triangles,
+            ..
+        } = &baked.layout
+        {
+            obj.insert("overlapping_texels".into(), (*overlapping_texels).into());
+            obj.insert(
+                "uv_degenerate_triangles".into(),
+                (*uv_degenerate_triangles).into(),
+            );
+        }
+    }
+    let samples: Vec<u32> = est.iter().map(|e| e.samples).collect();
+    let lmax = baked.params.lmax_for(mesh);
+    if let Some(obj) = params.as_object_mut() {
+        obj.insert("lmax_used".into(), lmax.into());
+        // What ran, besides what decides the numbers.
+        obj.insert("threads".into(), opts.params.threads.into());
+        obj.insert("tile_size".into(), opts.params.tile_size.into());
+        obj.insert("skip_open".into(), opts.params.skip_open.into());
+    }
+    Ok(Report {
+        obscurance_version: env!("CARGO_PKG_VERSION").into(),
+        scene: mesh.path.display().to_string(),
+        scene_hash: format!("{:016x}", mesh.file_hash),
+        triangles: mesh.triangle_count(),
+        triangles_read: mesh.stats.triangles_read,
+        degenerate_triangles_dropped: mesh.stats.degenerate_dropped,
+        vertices: mesh.vertex_count(),
+        mode: baked.layout.mode().into(),
+        lightmap: lightmap_report,
+        params,
+        backend: BackendReport {
+            name: tracer.name().into(),
+            description: tracer.describe(),
+            packet_width: tracer.packet_width(),
+        },
+        patches: stats.patches,
+        rays_traced: stats.rays_traced,
+        shadow: lit.map(|l| l.stats.clone()),
+        skipped: SkipReport::new(stats, lit.map(|l| &l.stats)),
+        samples_per_patch: SampleReport {
+            mean: if samples.is_empty() {
+                0.0
+            } else {
+                samples.iter().map(|&s| f64::from(s)).sum::<f64>() / samples.len() as f64
+            },
+            min: samples.iter().copied().min().unwrap_or(0),
+            max: samples.iter().copied().max().unwrap_or(0),
+        },
+        timings: Timings::default(),
+        mrays_per_s: stats.mrays_per_s(),
+        outputs,
+        warnings,
+        relit_from: None,
+    })
+}

@@ -1,0 +1,138 @@
+//! What a bake produced, as one value: [`Baked`] (the patch layout, the patches, one estimate
+//! each, the parameters that decided them, and the [`Counters`] of the trace). Every workflow
+//! passes it on: the writers take it, the cache stores it, shards are [`Baked::select`]ions of
+//! it and a merge [`Baked::scatter`]s them back.
+
+use super::{BakeParams, Estimate};
+use crate::error::{Error, Result};
+use crate::patch::{Layout, Patch, Prepared};
+use serde::{Deserialize, Serialize};
+
+/// Counts of a trace. They add up: tiles into a bake, shards into a merge.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Counters {
+    pub patches: u64,
+    pub rays_traced: u64,
+    /// Patches with no normal (a vertex no triangle uses): w = 1, no rays.
+    pub patches_skipped_no_normal: u64,
+    /// Patches with no geometry above their plane within L_max: w = 1 exactly, no rays.
+    pub patches_skipped_open: u64,
+    /// Rays the open patches would have taken at the fixed sample count.
+    pub rays_skipped_open: u64,
+    /// Seconds spent tracing (summed, for shards).
+    #[serde(default)]
+    pub trace_seconds: f64,
+}
+
+impl Counters {
+    pub fn mrays_per_s(&self) -> f64 {
+        if self.trace_seconds > 0.0 {
+            self.rays_traced as f64 / self.trace_seconds / 1e6
+        } else {
+            0.0
+        }
+    }
+}
+
+impl std::ops::AddAssign<&Counters> for Counters {
+    fn add_assign(&mut self, o: &Counters) {
+        self.patches += o.patches;
+        self.rays_traced += o.rays_traced;
+        self.patches_skipped_no_normal += o.patches_skipped_no_normal;
+        self.patches_skipped_open += o.patches_skipped_open;
+        self.rays_skipped_open += o.rays_skipped_open;
+        self.trace_seconds += o.trace_seconds;
+    }
+}
+
+/// The result of a bake, by patch.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Baked {
+    pub layout: Layout,
+    pub patches: Vec<Patch>,
+    /// One per patch.
+    pub estimates: Vec<Estimate>,
+    /// [`BakeParams::result_defining`] of the bake.
+    pub params: BakeParams,
+    pub stats: Counters,
+}
+
+impl Baked {
+    /// A prepared scene with its estimates.
+    pub fn new(
+        prepared: Prepared,
+        estimates: Vec<Estimate>,
+        params: &BakeParams,
+        stats: Counters,
+    ) -> Baked {
+        Baked {
+            layout: prepared.layout,
+            patches: prepared.patches,
+            estimates,
+            params: params.result_defining(),
+            stats,
+        }
+    }
+
+    /// w per patch as the outputs store it (f32).
+    pub fn w(&self) -> Vec<f32> {
+        self.estimates.iter().map(|e| e.w as f32).collect()
+    }
+
+    /// Patches `ids` of this bake, in that order (a shard's part). Counters are not split:
+    /// the part keeps none.
+    pub fn select(&self, ids: &[u32]) -> Baked {
+        Baked {
+            layout: self.layout.select(ids),
+            patches: ids.iter().map(|&i| self.patches[i as usize]).collect(),
+            estimates: ids.iter().map(|&i| self.estimates[i as usize]).collect(),
+            params: self.params.clone(),
+            stats: Counters::default(),
+        }
+    }
+
+    /// Put `part` (a [`select`](Baked::select)ion of patches `ids`) back: its estimates go
+    /// to their patches and its counters are added. Fails naming the first patch of `part`
+    /// that is not the patch it claims to be (another scene or split).
+    pub fn scatter(&mut self, ids: &[u32], part: &Baked) -> Result<()> {
+        if part.patches.len() != ids.len() || part.estimates.len() != ids.len() {
+            return Err(Error::Invalid {
+                param: "part",
+                reason: format!("{} patches for {} ids", part.patches.len(), ids.len()),
+            });
+        }
+        let want = self.layout.select(ids);
+        let texel_of = |l: &Layout| match l {
+            Layout::Lightmap { texel, .. } => Some(texel.clone()),
+            Layout::Vertex { .. } => None,
+        };
+        let (wt, pt) = (texel_of(&want), texel_of(&part.layout));
+        if wt.is_some() != pt.is_some() {
+            return Err(Error::Invalid {
+                param: "part",
+                reason: "it has another layout than the bake".into(),
+            });
+        }
+        for (k, &id) in ids.iter().enumerate() {
+            let p = &self.patches[id as usize];
+            let q = &part.patches[k];
+            let same = p.position == q.position
+                && p.normal == q.normal
+                && wt
+                    .as_ref()
+                    .zip(pt.as_ref())
+                    .is_none_or(|(a, b)| a[k] == b[k]);
+            if !same {
+                return Err(Error::Invalid {
+                    param: "part",
+                    reason: format!(
+                        "its patch {k} is not patch {id} of the scene (baked from another scene or split)"
+                    ),
+                });
+            }
+            self.estimates[id as usize] = part.estimates[k];
+        }
+        self.stats += &part.stats;
+        Ok(())
+    }
+}
