@@ -7,8 +7,8 @@
 
 use obscurance::backend::{self, BackendKind};
 use obscurance::bake::{self, Control};
+use obscurance::baked::Baked;
 use obscurance::job::{self, BakeOptions};
-use obscurance::model::Baked;
 use obscurance::patch::{Target, prepare};
 use obscurance::scene::Mesh;
 use std::path::PathBuf;

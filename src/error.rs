@@ -21,7 +21,7 @@ pub enum Error {
         message: String,
     },
     /// A parameter is out of range. `param` is the library's name for it (a field of
-    /// [`BakeParams`](crate::model::BakeParams) or an argument), never a command-line flag:
+    /// [`BakeParams`](crate::baked::BakeParams) or an argument), never a command-line flag:
     /// the CLI maps names to flags. Displayed as `param reason`.
     #[error("{param} {reason}")]
     Invalid { param: &'static str, reason: String },

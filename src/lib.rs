@@ -6,12 +6,12 @@
 //!
 //! Data flows one way: [`scene`] (load, validate, re-centre) → [`patch`] (points to evaluate)
 //! → [`bake`] (tiles on threads; [`sampling`] gives directions, a [`backend`] traces them,
-//! [`model`] turns distances into w and holds the result, [`model::Baked`]) → [`output`]
+//! [`model`] turns distances into w; the result is one [`baked::Baked`]) → [`output`]
 //! (writers over plain data, files written atomically). [`job`] holds the workflows (bake a
 //! scene, relight, shard and merge) that compose them; the CLI only parses and calls them.
 //!
-//! Import order, no arrow back up: scene → patch → sampling → model → backend → bake →
-//! output → job → (bench) → CLI.
+//! Import order, no arrow back up (`scripts/check-layers`): model → scene → patch → sampling →
+//! baked → backend → bake → output → job → bench → CLI.
 //!
 //! ```no_run
 //! use obscurance::{backend, bake, scene::Mesh, patch::read_points_csv};
@@ -27,6 +27,7 @@
 
 pub mod backend;
 pub mod bake;
+pub mod baked;
 pub mod bench;
 pub mod error;
 pub mod job;

@@ -136,7 +136,7 @@ struct ModelArgs {
     /// Ray backend: auto (= bvh, the fastest measured), bvh or embree
     #[arg(long, default_value = "auto", value_name = "NAME")]
     backend: String,
-    /// Adaptive sampling: sample each point in doubling rounds until the standard error of w
+    /// Adaptive sampling: sample each point in rounds growing by √2 until the standard error of w
     /// is at most E (absolute), with --samples as the cap
     #[arg(long, value_name = "E")]
     error: Option<f64>,

@@ -95,16 +95,94 @@ pub enum BackendKind {
     Embree,
 }
 
+/// One backend of the crate: its kind and name, whether this build has it, how to build it,
+/// and every configuration the conformance tests cover (its packet widths).
+pub struct Entry {
+    pub kind: BackendKind,
+    /// The `--backend` value and [`Backend::name`].
+    pub name: &'static str,
+    /// Compiled into this build.
+    pub available: bool,
+    pub build: fn(&Mesh) -> Result<Box<dyn Backend>, Error>,
+    /// Each configuration that must hold the contract, labelled (e.g. `embree, width 8`).
+    pub variants: fn(&Mesh) -> Result<Vec<(String, Box<dyn Backend>)>, Error>,
+}
+
+/// Every backend, the one list: parsing, building, `bench` and the conformance tests read it.
+/// A new backend is a module plus one entry here (and a [`BackendKind`] variant).
+pub const REGISTRY: &[Entry] = &[
+    Entry {
+        kind: BackendKind::Bvh,
+        name: "bvh",
+        available: true,
+        build: |mesh| Ok(Box::new(bvh::Bvh::build(mesh))),
+        variants: |mesh| {
+            Ok(vec![(
+                "bvh".into(),
+                Box::new(bvh::Bvh::build(mesh)) as Box<dyn Backend>,
+            )])
+        },
+    },
+    Entry {
+        kind: BackendKind::Embree,
+        name: "embree",
+        available: embree::AVAILABLE,
+        build: |mesh| Ok(Box::new(embree::EmbreeBackend::new(mesh)?)),
+        variants: |mesh| {
+            [1, 4, 8, 16]
+                .into_iter()
+                .map(|w| {
+                    let opts = embree::EmbreeOptions {
+                        packet_width: Some(w),
+                        ..embree::EmbreeOptions::default()
+                    };
+                    let b = embree::EmbreeBackend::with_options(mesh, &opts)?;
+                    Ok((
+                        format!("embree, width {w}"),
+                        Box::new(b) as Box<dyn Backend>,
+                    ))
+                })
+                .collect()
+        },
+    },
+];
+
+/// The kinds this build can trace with, in [`REGISTRY`] order.
+pub fn available() -> Vec<BackendKind> {
+    REGISTRY
+        .iter()
+        .filter(|e| e.available)
+        .map(|e| e.kind)
+        .collect()
+}
+
 impl BackendKind {
-    /// Parse `auto`, `bvh` or `embree`.
+    /// Parse `auto` or a [`REGISTRY`] name.
     pub fn parse(s: &str) -> Result<Self, Error> {
-        match s {
-            "auto" => Ok(Self::Auto),
-            "bvh" => Ok(Self::Bvh),
-            "embree" => Ok(Self::Embree),
-            other => Err(Error::InvalidArgument(format!(
-                "unknown backend '{other}' (expected auto, bvh or embree)"
-            ))),
+        if s == "auto" {
+            return Ok(Self::Auto);
+        }
+        REGISTRY
+            .iter()
+            .find(|e| e.name == s)
+            .map(|e| e.kind)
+            .ok_or_else(|| {
+                let names: Vec<&str> = REGISTRY.iter().map(|e| e.name).collect();
+                Error::invalid(
+                    "backend",
+                    format!("'{s}' is unknown (expected auto, {})", names.join(" or ")),
+                )
+            })
+    }
+
+    /// The `--backend` value of this kind.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Auto => "auto",
+            k => REGISTRY
+                .iter()
+                .find(|e| e.kind == k)
+                .map_or("auto", |e| e.name),
         }
     }
 
@@ -119,9 +197,13 @@ impl BackendKind {
 
 /// Build the chosen backend over `mesh`.
 pub fn build(kind: BackendKind, mesh: &Mesh) -> Result<Box<dyn Backend>, Error> {
-    match kind.resolve() {
-        BackendKind::Embree => Ok(Box::new(embree::EmbreeBackend::new(mesh)?)),
-        _ => Ok(Box::new(bvh::Bvh::build(mesh))),
+    let kind = kind.resolve();
+    match REGISTRY.iter().find(|e| e.kind == kind) {
+        Some(e) => (e.build)(mesh),
+        None => Err(Error::invalid(
+            "backend",
+            format!("{kind:?} is not registered"),
+        )),
     }
 }
 

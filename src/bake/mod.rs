@@ -10,8 +10,8 @@
 mod shadow;
 mod skip;
 
+pub use crate::baked::{BakeParams, DEFAULT_LMAX_FRACTION};
 pub use crate::model::light::ShadowStats;
-pub use crate::model::{BakeParams, DEFAULT_LMAX_FRACTION};
 pub use shadow::light_patches;
 
 use crate::backend::{Backend, Hit, Ray, offset_origin};
@@ -28,8 +28,8 @@ use std::time::Instant;
 /// Rays handed to the backend per call: a multiple of every packet width.
 const BATCH: usize = 64;
 
-/// Counts a bake reports (the one counters type, [`crate::model::Counters`]).
-pub type TraceStats = crate::model::Counters;
+/// Counts a bake reports (the one counters type, [`crate::baked::Counters`]).
+pub type TraceStats = crate::baked::Counters;
 
 /// The result of tracing a set of patches.
 #[derive(Clone, Debug)]

@@ -9,8 +9,8 @@
 
 use super::{Control, ray_origin, resolve_triangles, tile_order, with_pool};
 use crate::backend::{Backend, Ray};
+use crate::baked::BakeParams;
 use crate::error::{Error, Result};
-use crate::model::BakeParams;
 use crate::model::light::{Light, LightKind, Lights, ShadowStats, illuminate, unshadowed};
 use crate::patch::Patch;
 use crate::scene::Mesh;

@@ -3,8 +3,8 @@
 use super::{BakeOptions, check_output_dir, light, write_outputs};
 use crate::backend;
 use crate::bake::{Control, trace_patches};
+use crate::baked::Baked;
 use crate::error::Result;
-use crate::model::Baked;
 use crate::output::report::{Report, Timings};
 use crate::patch::prepare;
 use crate::scene::Mesh;

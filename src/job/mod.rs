@@ -7,25 +7,26 @@
 //! - [`shard`]: bake a [`Baked::select`]ion of the patches, and merge the parts back with
 //!   [`Baked::scatter`] → write;
 //! - [`write_outputs`] (`write.rs`): the writers' fan-out, one list entry per output file;
-//! - [`render`]: the preview renders and their shading.
+//! - [`render`] and `preview.rs`: the preview renders and their shading.
 //!
 //! May use: everything below it (`bake`, `output`, `backend`, `model`, `patch`, `scene`).
 
 mod bake;
+mod preview;
 mod relight;
 pub mod render;
 pub mod shard;
 mod write;
 
 pub use bake::bake_scene;
+pub use preview::RENDER_SIZE;
 pub use relight::relight;
-pub use render::RENDER_SIZE;
 pub use write::{WRITERS, Writer, lightmap_image, write_outputs};
 
 use crate::backend::{Backend, BackendKind};
 use crate::bake::{BakeParams, Control, ShadowStats, light_patches};
+use crate::baked::Baked;
 use crate::error::{Error, Result};
-use crate::model::Baked;
 use crate::model::light::Lights;
 use crate::output::lightmap::DEFAULT_DILATE;
 use crate::patch::Target;

@@ -1,4 +1,4 @@
-//! Relight: an obscurance cache → [`Baked`](crate::model::Baked) → shadow rays for new
+//! Relight: an obscurance cache → [`Baked`](crate::baked::Baked) → shadow rays for new
 //! lights → the same files as `bake --lights`. No obscurance ray is traced.
 
 use super::{BakeOptions, check_output_dir, light, load_unchanged, write_outputs};

@@ -22,8 +22,9 @@
 use super::{BakeOptions, check_output_dir, load_unchanged, write_outputs};
 use crate::backend::{self, BackendKind};
 use crate::bake::{BakeParams, Control, tile_order, trace_patch_ids, with_pool};
+use crate::baked::{Baked, Counters};
 use crate::error::{Error, Result};
-use crate::model::{Baked, Counters, Estimate};
+use crate::model::Estimate;
 use crate::output::cache::{self, Cache, ShardRecord};
 use crate::output::report::{Report, Timings};
 use crate::output::write_atomic;

@@ -2,11 +2,11 @@
 //! one list, [`WRITERS`]. A new output format is a file in [`crate::output`] plus one entry
 //! here; the list's order is the order of report.json's `outputs`.
 
-use super::render::{self, RENDER_SIZE};
+use super::preview::{self, RENDER_SIZE};
 use super::{BakeOptions, Lit};
 use crate::backend::Backend;
+use crate::baked::Baked;
 use crate::error::{Error, Result};
-use crate::model::Baked;
 use crate::output::cache::{self, Cache};
 use crate::output::glb::{self, GlbBake};
 use crate::output::lightmap::{Lightmap, dilate};
@@ -98,7 +98,7 @@ pub const WRITERS: &[Writer] = &[
         write: |o, path| match o.opts.preview {
             true => write_render(
                 path,
-                &render::render_w(o.tracer, o.mesh, &o.baked.layout, &o.w, o.map.as_ref()),
+                &preview::render_w(o.tracer, o.mesh, &o.baked.layout, &o.w, o.map.as_ref()),
             ),
             false => Ok(false),
         },
@@ -114,7 +114,7 @@ pub const WRITERS: &[Writer] = &[
     },
     Writer {
         file: "render-lit.png",
-        write: |o, path| match render::render_lit(
+        write: |o, path| match preview::render_lit(
             o.tracer,
             o.mesh,
             &o.baked.layout,

@@ -5,17 +5,9 @@
 //! With cosine-weighted directions (pdf cos α / π), `w = (1/π)∫ρ(L) cos α dω` is simply the
 //! mean of ρ over the samples; an open point has w = 1.
 //!
-//! Also the value of a bake ([`Baked`], [`Counters`]) and the parameters that decide it
-//! ([`BakeParams`]).
-//!
-//! May use: `error`, `scene`, `patch`, `sampling` (plain data only).
+//! May use: nothing else in the crate but `error`.
 
-mod baked;
 pub mod light;
-mod params;
-
-pub use baked::{Baked, Counters};
-pub use params::{BakeParams, DEFAULT_LMAX_FRACTION};
 
 use crate::error::{Error, Result};
 

@@ -28,8 +28,9 @@
 //!
 //! May use: `error`, `scene`, `patch` and `model` (plain data), `output::write_atomic`.
 
+use crate::baked::{BakeParams, Baked, Counters};
 use crate::error::{Error, Result};
-use crate::model::{BakeParams, Baked, Counters, Estimate};
+use crate::model::Estimate;
 use crate::patch::{Layout, Patch};
 use crate::scene::{Mesh, fnv1a};
 use glam::Vec3;

@@ -2,8 +2,8 @@
 //!
 //! May use: `error`, `model` (counters).
 
+use crate::baked::Counters;
 use crate::error::Result;
-use crate::model::Counters;
 use crate::model::light::ShadowStats;
 use serde::Serialize;
 use std::path::Path;

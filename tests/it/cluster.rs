@@ -646,3 +646,48 @@ fn slurm_array_bake_with_a_failed_shard_resubmitted() {
     assert_eq!(r["rays_traced"], report(&full)["rays_traced"]);
     assert_eq!(r["params"]["cluster"]["shards"], 4);
 }
+
+/// Skipping open patches never changes w, so it is not result-defining: shards baked with and
+/// without `--no-skip` merge, into the same w files as one bake (only the cache, which keeps
+/// each patch's sample count, and the report's counts tell them apart).
+#[test]
+fn shards_with_and_without_skipping_merge_into_the_same_w() {
+    let t = tempdir();
+    let full = t.path().join("full");
+    bake(&table(), &full, &VERTEX);
+    let shards = t.path().join("shards");
+    bake(
+        &table(),
+        &shards,
+        &[&VERTEX[..], &["--shard", "0/3"]].concat(),
+    );
+    bake(
+        &table(),
+        &shards,
+        &[&VERTEX[..], &["--shard", "1/3", "--no-skip"]].concat(),
+    );
+    bake(
+        &table(),
+        &shards,
+        &[&VERTEX[..], &["--shard", "2/3"]].concat(),
+    );
+    let merged = t.path().join("merged");
+    ok(merge(&shards, &merged), "merge of mixed --no-skip shards");
+    for name in ["vertices.csv", "vertices.ply", "scene.glb"] {
+        let a = std::fs::read(full.join(name)).unwrap();
+        let b = std::fs::read(merged.join(name)).unwrap();
+        assert!(a == b, "{name} differs from the single bake");
+    }
+    let (a, b) = (report(&full), report(&merged));
+    let open = |r: &serde_json::Value| r["skipped"]["patches_open"].as_u64().unwrap();
+    assert!(
+        open(&a) > 0,
+        "the scene has open patches, or the test proves nothing"
+    );
+    assert!(
+        open(&b) < open(&a),
+        "shard 1 traced its open patches: {} vs {}",
+        open(&b),
+        open(&a)
+    );
+}

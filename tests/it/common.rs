@@ -6,7 +6,7 @@
 #![allow(dead_code)]
 
 use glam::{DMat3, DVec3};
-use obscurance::backend::{self, BackendKind, embree};
+use obscurance::backend::{self, BackendKind};
 use obscurance::bake::{self, BakeParams, Control};
 use obscurance::model::{Estimate, Rho};
 use obscurance::patch::Patch;
@@ -21,20 +21,12 @@ use std::sync::OnceLock;
 
 /// Every backend this build has.
 pub fn backends() -> Vec<BackendKind> {
-    let mut v = vec![BackendKind::Bvh];
-    if embree::AVAILABLE {
-        v.push(BackendKind::Embree);
-    }
-    v
+    obscurance::backend::available()
 }
 
 /// The `--backend` value of a backend kind.
 pub fn backend_name(kind: BackendKind) -> &'static str {
-    match kind {
-        BackendKind::Auto => "auto",
-        BackendKind::Bvh => "bvh",
-        BackendKind::Embree => "embree",
-    }
+    kind.name()
 }
 
 /// Path of the real `obscurance` binary built for these tests.

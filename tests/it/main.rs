@@ -8,6 +8,7 @@ mod bench;
 mod cli;
 mod cluster;
 mod common;
+mod conformance;
 mod convergence;
 mod determinism;
 mod lights;

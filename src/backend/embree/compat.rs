@@ -10,8 +10,7 @@
 //! - A geometry's default mask is `0xFFFF_FFFF` in Embree 3 but `0x1` in Embree 4: rays carry
 //!   [`RAY_MASK`] = all ones, which passes both.
 
-use super::packet::{Aligned, ValidMask};
-use super::sys;
+use super::sys::{self, Aligned, ValidMask};
 
 /// `RTC_INVALID_GEOMETRY_ID` (`(unsigned)-1`, a cast bindgen does not translate).
 pub(super) const INVALID_ID: u32 = u32::MAX;

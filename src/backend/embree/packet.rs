@@ -3,27 +3,31 @@
 //!
 //! Embree reads the valid mask and the packet with aligned SIMD loads (16, 32, 64 bytes for
 //! 4, 8, 16 lanes). bindgen's `*const c_int` for the mask says nothing about alignment and an
-//! unaligned mask segfaulted in our trial, so both travel in [`Aligned`] (64 bytes, enough for
+//! unaligned mask segfaulted in our trial, so both travel in [`Aligned`](sys::Aligned) (64 bytes, enough for
 //! every width). Lanes past the end of a batch are switched off in the mask (0), never filled
 //! with made-up rays.
 
 use super::compat::{self, INVALID_ID, RAY_MASK};
-use super::sys;
+use super::sys::{self, Aligned, ValidMask};
 use crate::backend::{Hit, Ray};
-use std::os::raw::c_int;
 
-/// A value on a 64-byte boundary.
-#[derive(Clone, Copy, Default)]
-#[repr(C, align(64))]
-pub(super) struct Aligned<T>(pub T);
+/// Embree accepts hits with `tnear ≤ t ≤ tfar` (both ends closed); the [`Backend`] contract
+/// is `0 < t < t_max` (both open). The nearest normal f32 inside each end makes them the same
+/// set: `tnear` is the smallest normal positive value (not a subnormal, which a DAZ mode would
+/// read as 0), `tfar` the largest value below `t_max`.
+///
+/// [`Backend`]: crate::backend::Backend
+pub(super) const T_NEAR: f32 = f32::MIN_POSITIVE;
 
-/// One `int` per lane, `-1` = active, `0` = inactive. Sixteen lanes serve every width.
-pub(super) type ValidMask = Aligned<[c_int; 16]>;
-
-const _: () = assert!(std::mem::align_of::<ValidMask>() == 64);
-const _: () = assert!(std::mem::align_of::<Aligned<sys::RTCRayHit4>>() >= 16);
-const _: () = assert!(std::mem::align_of::<Aligned<sys::RTCRayHit16>>() >= 64);
-const _: () = assert!(std::mem::align_of::<Aligned<sys::RTCRay16>>() >= 64);
+/// `tfar` for the open interval ending at `t_max` (see [`T_NEAR`]).
+#[inline(always)]
+pub(super) fn t_far(t_max: f32) -> f32 {
+    if t_max > 0.0 && t_max.is_finite() {
+        f32::from_bits(t_max.to_bits() - 1)
+    } else {
+        t_max
+    }
+}
 
 /// The mask for a packet whose first `active` lanes hold rays.
 #[inline]
@@ -41,7 +45,7 @@ pub(super) trait Packet {
     type RayHit: Default;
     type Ray: Default;
 
-    /// Fill lane `lane` of a closest-hit packet: `tnear = 0`, `tfar = t_max`, no hit yet.
+    /// Fill lane `lane` of a closest-hit packet: the open interval `(0, t_max)` ([`T_NEAR`], [`t_far`]), no hit yet.
     fn set_rayhit(p: &mut Self::RayHit, lane: usize, ray: &Ray, t_max: f32);
     /// The hit of lane `lane` after the query. `t` is Embree's, in units of `ray.dir`.
     fn hit(p: &Self::RayHit, lane: usize) -> Option<Hit>;
@@ -65,12 +69,12 @@ macro_rules! fill_lane {
         r.org_x[l] = ray.origin.x;
         r.org_y[l] = ray.origin.y;
         r.org_z[l] = ray.origin.z;
-        r.tnear[l] = 0.0;
+        r.tnear[l] = T_NEAR;
         r.dir_x[l] = ray.dir.x;
         r.dir_y[l] = ray.dir.y;
         r.dir_z[l] = ray.dir.z;
         r.time[l] = 0.0;
-        r.tfar[l] = $t_max;
+        r.tfar[l] = t_far($t_max);
         r.mask[l] = RAY_MASK;
         r.id[l] = l as u32;
         r.flags[l] = 0;
@@ -172,12 +176,12 @@ pub(super) fn ray1(ray: &Ray, t_max: f32) -> sys::RTCRay {
         org_x: ray.origin.x,
         org_y: ray.origin.y,
         org_z: ray.origin.z,
-        tnear: 0.0,
+        tnear: T_NEAR,
         dir_x: ray.dir.x,
         dir_y: ray.dir.y,
         dir_z: ray.dir.z,
         time: 0.0,
-        tfar: t_max,
+        tfar: t_far(t_max),
         mask: RAY_MASK,
         id: 0,
         flags: 0,

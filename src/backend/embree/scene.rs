@@ -8,8 +8,9 @@
 use super::BuildQuality;
 use super::compat;
 use super::device::Device;
-use super::packet::{self, Aligned, Packet};
+use super::packet::{self, Packet};
 use super::sys;
+use super::sys::Aligned;
 use crate::backend::{Hit, Ray};
 use crate::error::Error;
 use std::sync::Arc;

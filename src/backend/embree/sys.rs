@@ -11,3 +11,19 @@
 #![allow(clippy::all)]
 
 include!(concat!(env!("OUT_DIR"), "/embree_bindings.rs"));
+
+// Aligned storage for what Embree reads with aligned SIMD loads. Here, beside the bindings, so
+// that `compat` and `packet` both use it without importing each other.
+
+/// A value on a 64-byte boundary.
+#[derive(Clone, Copy, Default)]
+#[repr(C, align(64))]
+pub(crate) struct Aligned<T>(pub T);
+
+/// One `int` per lane, `-1` = active, `0` = inactive. Sixteen lanes serve every width.
+pub(crate) type ValidMask = Aligned<[std::os::raw::c_int; 16]>;
+
+const _: () = assert!(std::mem::align_of::<ValidMask>() == 64);
+const _: () = assert!(std::mem::align_of::<Aligned<RTCRayHit4>>() >= 16);
+const _: () = assert!(std::mem::align_of::<Aligned<RTCRayHit16>>() >= 64);
+const _: () = assert!(std::mem::align_of::<Aligned<RTCRay16>>() >= 64);

@@ -1,10 +1,17 @@
 //! What a bake produced, as one value: [`Baked`] (the patch layout, the patches, one estimate
 //! each, the parameters that decided them, and the [`Counters`] of the trace). Every workflow
 //! passes it on: the writers take it, the cache stores it, shards are [`Baked::select`]ions of
-//! it and a merge [`Baked::scatter`]s them back.
+//! it and a merge [`Baked::scatter`]s them back. Also the parameters that decide a bake
+//! ([`BakeParams`]).
+//!
+//! May use: `error`, `model`, `scene`, `patch`, `sampling` (plain data only).
 
-use super::{BakeParams, Estimate};
+mod params;
+
+pub use params::{BakeParams, DEFAULT_LMAX_FRACTION};
+
 use crate::error::{Error, Result};
+use crate::model::Estimate;
 use crate::patch::{Layout, Patch, Prepared};
 use serde::{Deserialize, Serialize};
 

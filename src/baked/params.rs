@@ -1,7 +1,7 @@
 //! Bake parameters, with named presets.
 
-use super::Rho;
 use crate::error::{Error, Result};
+use crate::model::Rho;
 use crate::sampling::{MAX_SAMPLES, Sampler};
 use crate::scene::Mesh;
 

@@ -1,0 +1,139 @@
+//! The backend contract, held by every backend of this build at every packet width
+//! (`backend::REGISTRY`, each entry's `variants`): the interval `0 < t < t_max` is open at both
+//! ends, `t` is in units of the ray's direction (which need not be unit length), and a batch
+//! answers exactly what single rays answer.
+//!
+//! The scene is two axis-aligned squares at z = ±2, symmetric about the origin so the mesh's
+//! re-centring shift is zero and every hit distance is exact in f32.
+
+use glam::{DVec3, Vec3};
+use obscurance::backend::{Backend, Hit, REGISTRY, Ray};
+use obscurance::scene::Mesh;
+
+fn two_squares() -> Mesh {
+    let mut v = Vec::new();
+    let mut t = Vec::new();
+    for z in [-2.0, 2.0] {
+        let b = v.len() as u32;
+        v.extend([
+            DVec3::new(-1.0, -1.0, z),
+            DVec3::new(1.0, -1.0, z),
+            DVec3::new(1.0, 1.0, z),
+            DVec3::new(-1.0, 1.0, z),
+        ]);
+        t.extend([[b, b + 1, b + 2], [b, b + 2, b + 3]]);
+    }
+    let m = Mesh::from_triangles(v, t).expect("two squares");
+    assert_eq!(m.shift, DVec3::ZERO, "the test relies on a zero shift");
+    m
+}
+
+/// Every backend variant of this build, labelled.
+fn variants(mesh: &Mesh) -> Vec<(String, Box<dyn Backend>)> {
+    let mut all = Vec::new();
+    for e in REGISTRY.iter().filter(|e| e.available) {
+        all.extend((e.variants)(mesh).unwrap_or_else(|err| panic!("{}: {err}", e.name)));
+    }
+    assert!(!all.is_empty());
+    all
+}
+
+/// A ray from (0.25, 0.3, z0) along +z with direction length `len`.
+fn up(z0: f32, len: f32) -> Ray {
+    Ray {
+        origin: Vec3::new(0.25, 0.3, z0),
+        dir: Vec3::new(0.0, 0.0, len),
+    }
+}
+
+fn next_up(x: f32) -> f32 {
+    f32::from_bits(x.to_bits() + 1)
+}
+
+#[test]
+fn interval_is_open_at_both_ends_on_every_backend() {
+    let mesh = two_squares();
+    for (name, b) in variants(&mesh) {
+        // The square at z = 2 is 2 units away: t = 2 exactly.
+        let r = up(0.0, 1.0);
+        assert_eq!(
+            b.closest(&r, 2.0),
+            None,
+            "{name}: hit at t = t_max reported"
+        );
+        assert!(!b.occluded(&r, 2.0), "{name}: occluded at t = t_max");
+        let h = b.closest(&r, next_up(2.0));
+        assert_eq!(h.map(|h| h.t), Some(2.0), "{name}: hit just inside t_max");
+        assert!(b.occluded(&r, next_up(2.0)), "{name}");
+        // A ray starting on the square at z = 2 (t = 0) does not hit it; it sees nothing
+        // above.
+        let on = up(2.0, 1.0);
+        assert_eq!(b.closest(&on, 100.0), None, "{name}: hit at t = 0 reported");
+        assert!(!b.occluded(&on, 100.0), "{name}: occluded at t = 0");
+        // Behind the origin (t < 0): the square at z = -2 is not hit by a ray going up.
+        let r = up(-1.0, 1.0);
+        assert_eq!(b.closest(&r, 100.0).map(|h| h.t), Some(3.0), "{name}");
+    }
+}
+
+#[test]
+fn t_is_in_units_of_the_direction_on_every_backend() {
+    let mesh = two_squares();
+    for (name, b) in variants(&mesh) {
+        for (len, want) in [(0.5f32, 4.0f32), (2.0, 1.0), (0.25, 8.0), (4.0, 0.5)] {
+            let r = up(0.0, len);
+            let h = b.closest(&r, 100.0);
+            assert_eq!(h.map(|h| h.t), Some(want), "{name}: |dir| = {len}");
+            // The interval is in the same units: t_max = want is just too short.
+            assert_eq!(
+                b.closest(&r, want),
+                None,
+                "{name}: |dir| = {len}, t_max = t"
+            );
+            assert!(!b.occluded(&r, want), "{name}: |dir| = {len}");
+            assert!(b.occluded(&r, next_up(want)), "{name}: |dir| = {len}");
+        }
+    }
+}
+
+/// Rays in every direction from points between the squares, some just reaching, some not.
+fn mixed_rays(n: usize) -> Vec<Ray> {
+    (0..n)
+        .map(|i| {
+            let a = i as f32 * 2.399_963; // golden angle: spread directions
+            let z = 1.0 - 2.0 * ((i as f32 + 0.5) / n as f32);
+            let s = (1.0 - z * z).sqrt();
+            let len = [1.0, 0.5, 3.0][i % 3];
+            Ray {
+                origin: Vec3::new(0.1 * (i % 7) as f32 - 0.3, 0.05 * (i % 5) as f32, 0.0),
+                dir: Vec3::new(s * a.cos(), s * a.sin(), z) * len,
+            }
+        })
+        .collect()
+}
+
+#[test]
+fn batch_equals_single_at_every_packet_width() {
+    let mesh = two_squares();
+    // 67 rays: full packets of every width plus a ragged tail.
+    let rays = mixed_rays(67);
+    for (name, b) in variants(&mesh) {
+        for t_max in [1.5f32, 2.5, f32::INFINITY] {
+            let single: Vec<Option<Hit>> = rays.iter().map(|r| b.closest(r, t_max)).collect();
+            let mut batch = vec![None; rays.len()];
+            b.closest_batch(&rays, t_max, &mut batch);
+            assert_eq!(batch, single, "{name}, t_max {t_max}: closest");
+            let single_occ: Vec<bool> = rays.iter().map(|r| b.occluded(r, t_max)).collect();
+            let mut occ = vec![false; rays.len()];
+            b.occluded_batch(&rays, t_max, &mut occ);
+            assert_eq!(occ, single_occ, "{name}, t_max {t_max}: occluded");
+            let implied: Vec<bool> = single.iter().map(|h| h.is_some()).collect();
+            assert_eq!(occ, implied, "{name}, t_max {t_max}: occluded vs closest");
+            let hits = implied.iter().filter(|&&h| h).count();
+            assert!(
+                hits > 0 && hits < rays.len(),
+                "{name}: {hits} hits, a weak test"
+            );
+        }
+    }
+}
