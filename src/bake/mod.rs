@@ -234,19 +234,24 @@ pub(crate) fn resolve_triangles(
 }
 
 /// Run `f` on a pool of `threads` workers (0: rayon's global pool, one per core).
-/// The one thread-pool helper of the crate (bake, lighting, merge previews, bench).
-pub fn with_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> Result<T> {
-    if threads == 0 {
-        return Ok(f());
-    }
-    let pool = rayon::ThreadPoolBuilder::new()
+/// A pool of `threads` workers: the one place the crate starts threads (bake, lighting,
+/// merge previews, bench), failing with [`Error::ThreadPool`].
+pub fn thread_pool(threads: usize) -> Result<rayon::ThreadPool> {
+    rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
         .map_err(|e| Error::ThreadPool {
             threads,
             cause: e.to_string(),
-        })?;
-    Ok(pool.install(f))
+        })
+}
+
+/// Run `f` on a [`thread_pool`] of `threads` workers (0: rayon's global pool, one per core).
+pub fn with_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> Result<T> {
+    if threads == 0 {
+        return Ok(f());
+    }
+    Ok(thread_pool(threads)?.install(f))
 }
 
 /// Patch ids in Morton order of their positions (ties by id, so the order is total).

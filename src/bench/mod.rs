@@ -475,14 +475,12 @@ fn best_of(reps: usize, mut f: impl FnMut() -> (f64, usize)) -> (f64, usize) {
 }
 
 fn pool(threads: usize) -> Result<rayon::ThreadPool> {
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .map_err(|e| Error::InvalidArgument(format!("cannot start {threads} threads: {e}")))
+    bake::thread_pool(threads)
 }
 
+/// The bake's default L_max for `mesh`, as the kernels trace it (f32).
 fn lmax32(mesh: &Mesh) -> f32 {
-    (bake::DEFAULT_LMAX_FRACTION * mesh.diagonal()) as f32
+    BakeParams::default().lmax_for(mesh) as f32
 }
 
 /// A backend under test: name, width, single-ray loop, robust, backend, build seconds.
@@ -874,10 +872,7 @@ fn convergence(
 ) -> Result<Vec<ConvergenceRow>> {
     let patches = surface_patches(&s.mesh, opts.conv_patches());
     let reference = reference(s, &patches, opts, log)?;
-    let mut kinds = vec![BackendKind::Bvh];
-    if embree::AVAILABLE {
-        kinds.push(BackendKind::Embree);
-    }
+    let kinds = be::available();
     let mut rows = Vec::new();
     for kind in kinds {
         let tracer = be::build(kind, &s.mesh)?;

@@ -20,6 +20,7 @@
 
 use super::lightmap::Lightmap;
 use crate::error::{Error, Result};
+use crate::patch::area_weighted_normals;
 use crate::scene::Mesh;
 use glam::Vec3;
 use serde_json::{Value, json};
@@ -261,18 +262,6 @@ pub fn unit_normals(mesh: &Mesh, given: Option<&[Vec3]>) -> Option<Vec<[f32; 3]>
         })
         .collect();
     Some(out)
-}
-
-fn area_weighted_normals(mesh: &Mesh) -> Vec<Vec3> {
-    let mut acc = vec![Vec3::ZERO; mesh.vertex_count()];
-    for (t, tri) in mesh.indices().iter().enumerate() {
-        let [a, b, c] = mesh.triangle(t);
-        let n = (b - a).cross(c - a); // length = 2 × area
-        for &i in tri {
-            acc[i as usize] += n;
-        }
-    }
-    acc
 }
 
 /// Clamp to [0, 1] for a vertex colour; NaN → 0.

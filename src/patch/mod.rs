@@ -13,7 +13,7 @@ mod vertex;
 pub use layout::{DEFAULT_LIGHTMAP_RESOLUTION, Layout, Prepared, Target, prepare};
 pub use points::read_points_csv;
 pub use texel::{TexelPatches, default_uv_set, texel_patches};
-pub use vertex::{vertex_normals, vertex_patches};
+pub use vertex::{area_weighted_normals, vertex_normals, vertex_patches};
 
 use glam::Vec3;
 

@@ -13,6 +13,12 @@ pub fn vertex_normals(mesh: &Mesh) -> Vec<Vec3> {
     if let Some(n) = &mesh.normals {
         return n.clone();
     }
+    area_weighted_normals(mesh)
+}
+
+/// Area-weighted vertex normals, unit length (zero for a vertex no triangle uses): the one
+/// computation, for the bake and for the GLB writer's repair of bad file normals.
+pub fn area_weighted_normals(mesh: &Mesh) -> Vec<Vec3> {
     let mut acc = vec![DVec3::ZERO; mesh.vertex_count()];
     for (t, tri) in mesh.indices().iter().enumerate() {
         let [a, b, c] = mesh.triangle(t).map(|v| v.as_dvec3());
