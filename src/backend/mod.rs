@@ -105,8 +105,11 @@ pub struct Entry {
     pub available: bool,
     pub build: fn(&Mesh) -> Result<Box<dyn Backend>, Error>,
     /// Each configuration that must hold the contract, labelled (e.g. `embree, width 8`).
-    pub variants: fn(&Mesh) -> Result<Vec<(String, Box<dyn Backend>)>, Error>,
+    pub variants: fn(&Mesh) -> Result<Vec<Variant>, Error>,
 }
+
+/// A labelled backend configuration (see [`Entry::variants`]).
+pub type Variant = (String, Box<dyn Backend>);
 
 /// Every backend, the one list: parsing, building, `bench` and the conformance tests read it.
 /// A new backend is a module plus one entry here (and a [`BackendKind`] variant).

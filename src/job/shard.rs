@@ -5,7 +5,7 @@
 //! A shard is a contiguous range of the bake's tiles in the scheduler's spatial order
 //! (`bake::tile_order`, Morton order, chunks of `tile_size` patches), with boundaries on the
 //! tile edge nearest to an equal split of the patch count. Each patch is traced with its
-//! global id ([`super::trace_patch_ids`]), so every estimate is bit-identical to the one an
+//! global id ([`crate::bake::trace_patch_ids`]), so every estimate is bit-identical to the one an
 //! unsharded bake computes, and a merge of any N shards is byte-identical to it.
 //!
 //! Shard I of N writes two files into the shared output directory:

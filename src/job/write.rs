@@ -137,12 +137,11 @@ pub const WRITERS: &[Writer] = &[
     },
 ];
 
+/// The signature of the per-vertex writers in [`vertices`].
+type VertexWriter = fn(&Path, &Mesh, &[Vec3], &[f32], Option<&[[f32; 3]]>) -> Result<()>;
+
 /// A per-vertex file (`vertices.csv`, `vertices.ply`).
-fn vertex_file(
-    o: &Outputs,
-    path: &Path,
-    write: fn(&Path, &Mesh, &[Vec3], &[f32], Option<&[[f32; 3]]>) -> Result<()>,
-) -> Result<bool> {
+fn vertex_file(o: &Outputs, path: &Path, write: VertexWriter) -> Result<bool> {
     let Some(normals) = o.normals() else {
         return Ok(false);
     };
