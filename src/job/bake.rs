@@ -1,13 +1,10 @@
 //! Bake one scene file into a folder: load → prepare → trace → light → write, with timings.
 
-use super::{BakeOptions, check_output_dir, light, write_outputs};
-use crate::backend;
+use super::{BakeOptions, Opened, check_output_dir, light, open_scene, write_outputs};
 use crate::bake::{Control, trace_patches};
 use crate::baked::Baked;
 use crate::error::Result;
 use crate::output::report::{Report, Timings};
-use crate::patch::prepare;
-use crate::scene::Mesh;
 use std::path::Path;
 use std::time::Instant;
 
@@ -22,16 +19,12 @@ pub fn bake_scene(
     let t0 = Instant::now();
     opts.params.validate()?;
     check_output_dir(out_dir)?;
-    let mesh = Mesh::load(scene)?;
-    let t_load = t0.elapsed().as_secs_f64();
-
-    let t = Instant::now();
-    let tracer = backend::build(opts.backend, &mesh)?;
-    let t_build = t.elapsed().as_secs_f64();
-
-    let t = Instant::now();
-    let prepared = prepare(&mesh, opts.target, opts.uv_set)?;
-    let t_patches = t.elapsed().as_secs_f64();
+    let Opened {
+        mesh,
+        tracer,
+        prepared,
+        seconds: [t_load, t_build, t_patches],
+    } = open_scene(scene, opts)?;
 
     let traced = trace_patches(
         tracer.as_ref(),

@@ -29,9 +29,10 @@ use crate::baked::Baked;
 use crate::error::{Error, Result};
 use crate::model::light::Lights;
 use crate::output::lightmap::DEFAULT_DILATE;
-use crate::patch::Target;
+use crate::patch::{Prepared, Target, prepare};
 use crate::scene::Mesh;
 use std::path::Path;
+use std::time::Instant;
 
 /// Everything a bake needs besides the scene.
 #[derive(Clone, Debug)]
@@ -79,6 +80,34 @@ pub fn check_output_dir(dir: &Path) -> Result<()> {
     std::fs::write(&probe, b"").map_err(|e| Error::io(dir, e))?;
     let _ = std::fs::remove_file(&probe);
     Ok(())
+}
+
+/// A scene loaded, its backend built and its patches prepared, with the seconds each took.
+pub struct Opened {
+    pub mesh: Mesh,
+    pub tracer: Box<dyn Backend>,
+    pub prepared: Prepared,
+    /// Seconds: load, build, patches.
+    pub seconds: [f64; 3],
+}
+
+/// The first steps of a bake (and of a shard): load `scene`, build `opts.backend`, prepare
+/// `opts.target`.
+pub fn open_scene(scene: &Path, opts: &BakeOptions) -> Result<Opened> {
+    let t = Instant::now();
+    let mesh = Mesh::load(scene)?;
+    let t_load = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let tracer = crate::backend::build(opts.backend, &mesh)?;
+    let t_build = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let prepared = prepare(&mesh, opts.target, opts.uv_set)?;
+    Ok(Opened {
+        mesh,
+        tracer,
+        prepared,
+        seconds: [t_load, t_build, t.elapsed().as_secs_f64()],
+    })
 }
 
 /// Load the scene a file made from it names (`from`: a cache or a shard manifest), refusing

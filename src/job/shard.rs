@@ -19,7 +19,7 @@
 //! Both are thin compositions over [`Baked`]: a shard bakes [`Baked::select`] of the patches,
 //! a merge [`Baked::scatter`]s the parts back and hands the whole to [`write_outputs`].
 
-use super::{BakeOptions, check_output_dir, load_unchanged, write_outputs};
+use super::{BakeOptions, Opened, check_output_dir, load_unchanged, open_scene, write_outputs};
 use crate::backend::{self, BackendKind};
 use crate::bake::{BakeParams, Control, tile_order, trace_patch_ids, with_pool};
 use crate::baked::{Baked, Counters};
@@ -29,7 +29,7 @@ use crate::output::cache::{self, Cache, ShardRecord};
 use crate::output::report::{Report, Timings};
 use crate::output::write_atomic;
 use crate::patch::{Target, prepare};
-use crate::scene::{Mesh, fnv1a};
+use crate::scene::fnv1a;
 use serde::{Deserialize, Serialize};
 use std::ops::Range;
 use std::path::{Path, PathBuf};
@@ -247,14 +247,12 @@ pub fn bake_shard(
         ));
     }
     check_output_dir(out_dir)?;
-    let mesh = Mesh::load(scene)?;
-    let t_load = t0.elapsed().as_secs_f64();
-    let t = Instant::now();
-    let tracer = backend::build(opts.backend, &mesh)?;
-    let t_build = t.elapsed().as_secs_f64();
-    let t = Instant::now();
-    let prepared = prepare(&mesh, opts.target, opts.uv_set)?;
-    let t_patches = t.elapsed().as_secs_f64();
+    let Opened {
+        mesh,
+        tracer,
+        prepared,
+        seconds: [t_load, t_build, t_patches],
+    } = open_scene(scene, opts)?;
 
     let t = Instant::now();
     let tile = opts.params.tile_size.max(1);
