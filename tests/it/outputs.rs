@@ -1089,3 +1089,59 @@ fn cache_inconsistent_lengths_are_errors_without_allocating() {
     let e = cache::write(&path, &c).unwrap_err();
     assert!(matches!(e, Error::InvalidArgument(_)), "{e}");
 }
+
+// ---------------------------------------------------------------- golden bytes
+
+/// The probe CSV (a contract) byte for byte: header, shortest round-trip floats, rgb columns
+/// only with lights.
+#[test]
+fn probe_csv_is_golden() {
+    use obscurance::model::Estimate;
+    let est = [
+        Estimate {
+            w: 0.5,
+            stderr: 0.125,
+            samples: 64,
+        },
+        Estimate {
+            w: 1.0,
+            stderr: 0.0,
+            samples: 0,
+        },
+    ];
+    assert_eq!(
+        obscurance::output::probe::csv(&est, None),
+        "index,w,w_stderr,samples\n0,0.5,0.125,64\n1,1,0,0\n"
+    );
+    let rgb = [[0.25f32, 0.5, 1.0], [2.0, 0.0, 0.1]];
+    assert_eq!(
+        obscurance::output::probe::csv(&est, Some(&rgb)),
+        "index,w,w_stderr,samples,r,g,b\n0,0.5,0.125,64,0.25,0.5,1\n1,1,0,0,2,0,0.1\n"
+    );
+}
+
+/// vertices.csv and vertices.ply of a fixed L-shaped mesh far from the origin, pinned by their
+/// FNV-1a 64 hashes: any change to either format's bytes shows here.
+#[test]
+fn vertex_files_are_golden() {
+    let dir = tmp();
+    let mesh = l_mesh(DVec3::new(1e6, -2e6, 1e6), true);
+    let (normals, w, rgb) = vertex_results(&mesh);
+    let mut got = Vec::new();
+    for lit in [false, true] {
+        let rgb = lit.then_some(rgb.as_slice());
+        let csv = dir.path().join("v.csv");
+        vertices::write_csv(&csv, &mesh, &normals, &w, rgb).unwrap();
+        let ply = dir.path().join("v.ply");
+        vertices::write_ply(&ply, &mesh, &normals, &w, rgb).unwrap();
+        got.push(format!("{:016x}", fnv1a(&std::fs::read(&csv).unwrap())));
+        got.push(format!("{:016x}", fnv1a(&std::fs::read(&ply).unwrap())));
+    }
+    let want = [
+        "37406cd76e28e617",
+        "10ef618db12624e8",
+        "e067cc524984d44e",
+        "8a3ac3914a62301a",
+    ];
+    assert_eq!(got, want, "csv, ply, lit csv, lit ply");
+}
