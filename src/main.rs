@@ -105,6 +105,10 @@ struct RelightArgs {
     /// Skip the PNG previews
     #[arg(long)]
     no_preview: bool,
+    /// The scene file, when it is no longer where the cache names it (relative paths are
+    /// relative to the cache's folder)
+    #[arg(long, value_name = "PATH")]
+    scene: Option<PathBuf>,
 }
 
 /// Options that decide the obscurance numbers, shared by every command that traces.
@@ -228,6 +232,11 @@ struct BakeArgs {
     /// (Kubernetes Indexed Jobs) unless --shard gives it
     #[arg(long, value_name = "N")]
     shards: Option<u32>,
+    /// Update a previous bake (its OUT_DIR or its obscurance.cache) of this scene before an
+    /// edit: re-trace only the patches the changed triangles can reach (same parameters
+    /// required); writes the same files as a full bake
+    #[arg(long, value_name = "PREV")]
+    update: Option<PathBuf>,
     #[command(flatten)]
     model: ModelArgs,
 }
@@ -408,6 +417,9 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
     if let Some(spec) = shard {
         return shard_cmd(&scenes, any_dir, &a.out, &opts, spec);
     }
+    if let Some(prev) = &a.update {
+        return update_cmd(&scenes, any_dir, &a.out, prev, &opts);
+    }
     let batch = any_dir || scenes.len() > 1;
     // Fail on an unwritable OUT_DIR before any scene is loaded or traced.
     job::check_output_dir(&a.out)?;
@@ -539,7 +551,14 @@ fn relight_cmd(a: RelightArgs) -> Result<ExitCode> {
     opts.preview = !a.no_preview;
     opts.params.threads = a.threads;
     let Some(r) = cancellable("", |control| {
-        job::relight(&a.cache, &lights, &a.out, &opts, control)
+        job::relight_scene(
+            &a.cache,
+            a.scene.as_deref(),
+            &lights,
+            &a.out,
+            &opts,
+            control,
+        )
     })?
     else {
         return Ok(ExitCode::from(130));
@@ -552,6 +571,45 @@ fn relight_cmd(a: RelightArgs) -> Result<ExitCode> {
         a.out.display(),
         s.shadow_rays,
         s.rays_skipped(),
+        r.timings.total
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `bake --update PREV`: one scene, re-tracing only what its edit changed.
+fn update_cmd(
+    scenes: &[PathBuf],
+    any_dir: bool,
+    out: &std::path::Path,
+    prev: &std::path::Path,
+    opts: &job::BakeOptions,
+) -> Result<ExitCode> {
+    if scenes.len() != 1 || any_dir {
+        anyhow::bail!("--update bakes one scene file, got {}", scenes.len());
+    }
+    let scene = &scenes[0];
+    let what = format!(" for {}", scene.display());
+    let Some(r) = cancellable(&what, |control| {
+        job::update_scene(scene, out, prev, opts, control)
+    })?
+    else {
+        return Ok(ExitCode::from(130));
+    };
+    for w in &r.warnings {
+        eprintln!("warning: {}: {w}", scene.display());
+    }
+    let u = r.update.clone().unwrap_or_default();
+    eprintln!(
+        "obscurance: updated {} -> {}: {} patches ({}), {} re-traced, {} reused, {} triangles changed, {} rays ({} saved), {:.2} s",
+        scene.display(),
+        out.display(),
+        r.patches,
+        r.mode,
+        u.patches_retraced,
+        u.patches_reused,
+        u.triangles_changed,
+        r.rays_traced,
+        u.rays_saved,
         r.timings.total
     );
     Ok(ExitCode::SUCCESS)

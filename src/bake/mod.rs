@@ -83,29 +83,35 @@ pub fn trace_patches(
     trace_patch_ids(backend, mesh, patches, None, params, control)
 }
 
-/// [`trace_patches`] for a subset of a larger patch set (a cluster shard): patch `i` here is
-/// patch `ids[i]` of the whole set, and its sample sequence is keyed by that global id, so each
-/// estimate equals the one an unsharded bake computes. `None`: ids are the indices (the same as
+/// [`trace_patches`] for a subset of a larger patch set (a cluster shard, the patches an
+/// incremental update re-traces): patch `i` here has sample key `keys[i]`, the key
+/// [`crate::patch::patch_keys`] gave it in the whole set, so each estimate equals the one a
+/// bake of the whole set computes. `None`: the keys of `patches` as a whole set (the same as
 /// [`trace_patches`]). Estimates are returned in the order of `patches`.
 pub fn trace_patch_ids(
     backend: &dyn Backend,
     mesh: &Mesh,
     patches: &[Patch],
-    ids: Option<&[u32]>,
+    keys: Option<&[u64]>,
     params: &BakeParams,
     control: &Control,
 ) -> Result<TraceOutput> {
     params.validate()?;
-    if let Some(g) = ids {
-        if g.len() != patches.len() {
+    let own;
+    let keys = match keys {
+        Some(k) if k.len() != patches.len() => {
             return Err(Error::InvalidArgument(format!(
-                "{} global ids for {} patches",
-                g.len(),
+                "{} sample keys for {} patches",
+                k.len(),
                 patches.len()
             )));
         }
-    }
-    let global_ids = ids;
+        Some(k) => k,
+        None => {
+            own = crate::patch::patch_keys(mesh, patches).keys;
+            &own
+        }
+    };
     let lmax = params.lmax_for(mesh);
     let start = Instant::now();
     control
@@ -149,8 +155,7 @@ pub fn trace_patch_ids(
                             samples: 0,
                         }
                     } else {
-                        let global = global_ids.map_or(id, |g| g[id as usize]);
-                        ctx.evaluate(u64::from(global), p, tris[id as usize])
+                        ctx.evaluate(keys[id as usize], p, tris[id as usize])
                     };
                     rays += u64::from(e.samples);
                     out.push((id, e));

@@ -20,7 +20,7 @@ pub struct BakeParams {
     pub rho: Rho,
     /// Sample directions per patch (a cap when adaptive sampling is on).
     pub samples: u32,
-    /// Seed of every sample sequence; with the patch id and sample index it fixes each ray.
+    /// Seed of every sample sequence; with the patch key ([`crate::patch::patch_keys`]) and sample index it fixes each ray.
     pub seed: u64,
     /// Owen-scrambled Sobol (default) or pseudo-random.
     pub sampler: Sampler,

@@ -4,6 +4,8 @@
 //!
 //! - [`bake_scene`] (`bake.rs`): load → prepare → trace → light → write;
 //! - [`relight`] (`relight.rs`): cache → [`Baked`] → light → write;
+//! - [`update_scene`] (`update.rs`): a previous bake's cache + an edited scene → re-trace only
+//!   the patches the edit can reach → the same files a full bake writes;
 //! - [`shard`]: bake a [`Baked::select`]ion of the patches, and merge the parts back with
 //!   [`Baked::scatter`] → write;
 //! - [`write_outputs`] (`write.rs`): the writers' fan-out, one list entry per output file;
@@ -16,11 +18,13 @@ mod preview;
 mod relight;
 pub mod render;
 pub mod shard;
+mod update;
 mod write;
 
 pub use bake::bake_scene;
 pub use preview::RENDER_SIZE;
-pub use relight::relight;
+pub use relight::{relight, relight_scene, scene_of};
+pub use update::{UpdateSource, update_scene};
 pub use write::{WRITERS, Writer, lightmap_image, write_outputs};
 
 use crate::backend::{Backend, BackendKind};

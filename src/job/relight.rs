@@ -9,6 +9,15 @@ use crate::model::light::Lights;
 use crate::output::cache;
 use crate::output::report::{Report, Timings};
 use std::path::{Path, PathBuf};
+
+/// The scene a cache names: a relative path is relative to the cache's folder.
+pub fn scene_of(c: &cache::Cache, cache_path: &Path) -> PathBuf {
+    let p = PathBuf::from(&c.scene_path);
+    if p.is_absolute() {
+        return p;
+    }
+    cache_path.parent().unwrap_or(Path::new(".")).join(p)
+}
 use std::time::Instant;
 
 /// Recompute I(P) from an obscurance cache for new lights: no obscurance rays, only shadow
@@ -21,10 +30,26 @@ pub fn relight(
     opts: &BakeOptions,
     control: &Control,
 ) -> Result<Report> {
+    relight_scene(cache_path, None, lights, out_dir, opts, control)
+}
+
+/// [`relight`] with the scene at `scene` (`--scene`) instead of where the cache names it.
+pub fn relight_scene(
+    cache_path: &Path,
+    scene: Option<&Path>,
+    lights: &Lights,
+    out_dir: &Path,
+    opts: &BakeOptions,
+    control: &Control,
+) -> Result<Report> {
     let t0 = Instant::now();
     check_output_dir(out_dir)?;
     let c = cache::read(cache_path)?;
-    let mesh = load_unchanged(&PathBuf::from(&c.scene_path), c.scene_hash, cache_path)?;
+    let scene = match scene {
+        Some(s) => s.to_path_buf(),
+        None => scene_of(&c, cache_path),
+    };
+    let mesh = load_unchanged(&scene, c.scene_hash, cache_path)?;
     let t_load = t0.elapsed().as_secs_f64();
     let (baked, stored) = c.baked(cache_path)?;
     let t = Instant::now();

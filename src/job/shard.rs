@@ -4,8 +4,8 @@
 //!
 //! A shard is a contiguous range of the bake's tiles in the scheduler's spatial order
 //! (`bake::tile_order`, Morton order, chunks of `tile_size` patches), with boundaries on the
-//! tile edge nearest to an equal split of the patch count. Each patch is traced with its
-//! global id ([`crate::bake::trace_patch_ids`]), so every estimate is bit-identical to the one an
+//! tile edge nearest to an equal split of the patch count. Each patch is traced with the key
+//! it has in the whole set ([`crate::bake::trace_patch_ids`]), so every estimate is bit-identical to the one an
 //! unsharded bake computes, and a merge of any N shards is byte-identical to it.
 //!
 //! Shard I of N writes two files into the shared output directory:
@@ -28,7 +28,7 @@ use crate::model::Estimate;
 use crate::output::cache::{self, Cache, ShardRecord};
 use crate::output::report::{Report, Timings};
 use crate::output::write_atomic;
-use crate::patch::{Target, prepare};
+use crate::patch::{Target, patch_keys, prepare};
 use crate::scene::fnv1a;
 use serde::{Deserialize, Serialize};
 use std::ops::Range;
@@ -267,13 +267,15 @@ pub fn bake_shard(
         Counters::default(),
     );
     let mut part = whole.select(&ids);
+    let all_keys = patch_keys(&mesh, &whole.patches).keys;
+    let keys: Vec<u64> = ids.iter().map(|&i| all_keys[i as usize]).collect();
     let t_order = t.elapsed().as_secs_f64();
 
     let traced = trace_patch_ids(
         tracer.as_ref(),
         &mesh,
         &part.patches,
-        Some(&ids),
+        Some(&keys),
         &opts.params,
         control,
     )?;

@@ -128,11 +128,11 @@ pub const WRITERS: &[Writer] = &[
     Writer {
         file: "obscurance.cache",
         write: |o, path| {
-            cache::write(
-                path,
-                &Cache::record(o.mesh, o.baked, Some(o.opts.dilate), None),
-            )
-            .map(|_| true)
+            let mut c = Cache::record(o.mesh, o.baked, Some(o.opts.dilate), None);
+            // Relative, so the folder and the scene can move together (`relight` resolves it
+            // against the cache's folder).
+            c.scene_path = cache::relative_scene(&o.mesh.path, o.dir);
+            cache::write(path, &c).map(|_| true)
         },
     },
 ];
@@ -320,5 +320,7 @@ pub fn write_outputs(
         outputs,
         warnings,
         relit_from: None,
+        patch_key_collisions: crate::patch::patch_keys(mesh, &baked.patches).collisions,
+        update: None,
     })
 }

@@ -1,14 +1,14 @@
 //! The obscurance cache: everything `relight` and cluster merges need to reuse a bake without
 //! tracing again, in one binary, versioned, checksummed file.
 //!
-//! Format (version 1), all integers little-endian:
+//! Format (version 2), all integers little-endian:
 //!
 //! | bytes | content |
 //! | --- | --- |
 //! | 8 | magic [`MAGIC`] |
 //! | 4 | u32 format version ([`VERSION`]) |
 //! | 4 | u32 length H of the JSON header |
-//! | H | UTF-8 JSON header: scene path and hash, shift, bake parameters, layout, patch count N, array names |
+//! | H | UTF-8 JSON header: scene path and hash, shift, bake parameters, layout, patch count N, triangle count T, objects (name, triangles, hash), array names |
 //! | 0–7 | zero padding, so the arrays start at a multiple of 8 from the file start |
 //! | 12·N | positions, f32 × 3 per patch (re-centred frame) |
 //! | 12·N | normals, f32 × 3 |
@@ -17,6 +17,10 @@
 //! | 4·N | stderr, f32 |
 //! | 4·N | samples, u32 |
 //! | 4·N | texel, u32 (lightmap layout only) |
+//! | 8·N | keys, u64: each patch's sample key ([`crate::patch::patch_keys`]) |
+//! | 8·N | rays, u64: [`crate::patch::ray_inputs`] of each patch |
+//! | 8·T | tri_hash, u64: [`triangle_hash`] of each triangle of the scene |
+//! | 36·T | tri_corners, f32 × 9: its corners (re-centred frame) |
 //! | 8 | u64 FNV-1a 64 ([`crate::scene::fnv1a`]) of every byte before it |
 //!
 //! Reading checks, in order: size, magic, version, that the header's patch count accounts for
@@ -24,7 +28,13 @@
 //! layout's consistency. Each failure is an [`Error::Parse`] naming the file.
 //!
 //! The header's `params` is a [`CacheParams`] record; [`Cache::record`] builds a cache from
-//! a [`Baked`] and [`Cache::baked`] turns one back, the only two conversions.
+//! a [`Baked`] and [`Cache::baked`] turns one back, the only two conversions. The keys, ray
+//! hashes and triangles are what an incremental update (`bake --update`) compares against.
+//! The scene path is relative to the cache's folder when written by a bake
+//! ([`relative_scene`]), so the folder and the scene can move together.
+//!
+//! Version 1 (before patch keys) is refused with a clear error: its estimates were sampled by
+//! patch index and cannot be reused.
 //!
 //! May use: `error`, `scene`, `patch` and `model` (plain data), `output::write_atomic`.
 
@@ -67,9 +77,10 @@ pub struct ShardRecord {
 /// First bytes of every cache file. The leading non-ASCII byte catches text-mode mangling.
 pub const MAGIC: [u8; 8] = *b"\x89OBSCACH";
 /// The format version this build writes and the newest it reads.
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 
-/// The array names of version 1, in file order, as listed in the header.
+/// The per-patch array names of version 2 in file order (texel only for a lightmap layout),
+/// then the per-triangle ones, as listed in the header.
 const ARRAYS: [&str; 7] = [
     "positions:f32x3",
     "normals:f32x3",
@@ -79,6 +90,67 @@ const ARRAYS: [&str; 7] = [
     "samples:u32",
     "texel:u32",
 ];
+const ARRAYS_TAIL: [&str; 4] = ["keys:u64", "rays:u64", "tri_hash:u64", "tri_corners:f32x9"];
+
+/// One object (source) of the scene, as the cache records it.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ObjectRecord {
+    pub name: String,
+    pub triangles: u64,
+    /// [`crate::patch::mix`] of its triangles' hashes, in file order, hex.
+    pub hash: String,
+}
+
+/// A triangle's identity for an update: its corners in file coordinates (f64 bits, in order).
+pub fn triangle_hash(mesh: &Mesh, t: usize) -> u64 {
+    crate::patch::mix(mesh.triangle(t).iter().flat_map(|&c| {
+        let f = mesh.to_file(c);
+        [f.x.to_bits(), f.y.to_bits(), f.z.to_bits()]
+    }))
+}
+
+/// The objects of `mesh` with their triangle counts and hashes.
+pub fn objects_of(mesh: &Mesh, tri_hash: &[u64]) -> Vec<ObjectRecord> {
+    let mut words: Vec<Vec<u64>> = vec![Vec::new(); mesh.sources.len()];
+    for (t, &h) in tri_hash.iter().enumerate() {
+        if let Some(w) = mesh
+            .tri_source
+            .get(t)
+            .and_then(|&s| words.get_mut(s as usize))
+        {
+            w.push(h);
+        }
+    }
+    mesh.sources
+        .iter()
+        .zip(words)
+        .map(|(name, w)| ObjectRecord {
+            name: name.clone(),
+            triangles: w.len() as u64,
+            hash: format!("{:016x}", crate::patch::mix(w)),
+        })
+        .collect()
+}
+
+/// `scene` as a path relative to `dir` (the folder a cache is written to) when both resolve,
+/// else `scene` as given, absolute if it can be.
+pub fn relative_scene(scene: &Path, dir: &Path) -> String {
+    let abs = |p: &Path| std::fs::canonicalize(p).ok();
+    let (Some(s), Some(d)) = (abs(scene), abs(dir)) else {
+        return scene.display().to_string();
+    };
+    let sc: Vec<_> = s.components().collect();
+    let dc: Vec<_> = d.components().collect();
+    let common = sc.iter().zip(&dc).take_while(|(a, b)| a == b).count();
+    let mut rel = std::path::PathBuf::new();
+    for _ in common..dc.len() {
+        rel.push("..");
+    }
+    for c in &sc[common..] {
+        rel.push(c);
+    }
+    rel.display().to_string()
+}
 
 /// A finished bake, by patch.
 #[derive(Clone, Debug, PartialEq)]
@@ -101,6 +173,15 @@ pub struct Cache {
     pub w: Vec<f32>,
     pub stderr: Vec<f32>,
     pub samples: Vec<u32>,
+    /// Per patch, its sample key.
+    pub keys: Vec<u64>,
+    /// Per patch, [`crate::patch::ray_inputs`].
+    pub rays: Vec<u64>,
+    /// Per triangle of the scene, [`triangle_hash`] (empty in a shard's partial).
+    pub tri_hash: Vec<u64>,
+    /// Per triangle, its corners in the re-centred frame.
+    pub tri_corners: Vec<[f32; 9]>,
+    pub objects: Vec<ObjectRecord>,
 }
 
 /// How the patches of a [`Cache`] map to outputs.
@@ -127,6 +208,8 @@ struct Header {
     params: serde_json::Value,
     layout: LayoutHeader,
     patches: u64,
+    triangles: u64,
+    objects: Vec<ObjectRecord>,
     arrays: Vec<String>,
 }
 
@@ -185,6 +268,7 @@ impl Cache {
         };
         // Only a full bake's header records the lightmap's counts (as it always has).
         let counts = lightmap_counts.filter(|_| shard.is_none());
+        let full = shard.is_none();
         let params = CacheParams {
             bake: baked.params.result_defining(),
             dilate: dilate.filter(|_| shard.is_none()),
@@ -192,8 +276,33 @@ impl Cache {
             shard,
             uv_degenerate_triangles: counts.map(|c| c.1),
         };
-        // Absolute, so `relight` finds the scene from any working directory.
+        // Absolute here; a bake's writer makes it relative to its folder.
         let scene = std::fs::canonicalize(&mesh.path).unwrap_or_else(|_| mesh.path.clone());
+        let keys = crate::patch::patch_keys(mesh, p).keys;
+        let rays = p
+            .iter()
+            .zip(&keys)
+            .map(|(q, &k)| crate::patch::ray_inputs(mesh, q, k))
+            .collect();
+        let (tri_hash, tri_corners): (Vec<u64>, Vec<[f32; 9]>) = if full {
+            (0..mesh.triangle_count())
+                .map(|t| {
+                    let [a, b, c] = mesh.triangle(t);
+                    let mut k = [0f32; 9];
+                    k[..3].copy_from_slice(&a.to_array());
+                    k[3..6].copy_from_slice(&b.to_array());
+                    k[6..].copy_from_slice(&c.to_array());
+                    (triangle_hash(mesh, t), k)
+                })
+                .unzip()
+        } else {
+            (Vec::new(), Vec::new())
+        };
+        let objects = if full {
+            objects_of(mesh, &tri_hash)
+        } else {
+            Vec::new()
+        };
         Cache {
             scene_path: scene.display().to_string(),
             scene_hash: mesh.file_hash,
@@ -207,6 +316,11 @@ impl Cache {
             w: est.iter().map(|e| e.w as f32).collect(),
             stderr: est.iter().map(|e| e.stderr as f32).collect(),
             samples: est.iter().map(|e| e.samples).collect(),
+            keys,
+            rays,
+            tri_hash,
+            tri_corners,
+            objects,
         }
     }
 
@@ -285,10 +399,19 @@ impl Cache {
             ("tris", self.tris.len()),
             ("stderr", self.stderr.len()),
             ("samples", self.samples.len()),
+            ("keys", self.keys.len()),
+            ("rays", self.rays.len()),
         ] {
             if len != n {
                 return Err(format!("{name} has {len} entries but w has {n}"));
             }
+        }
+        if self.tri_corners.len() != self.tri_hash.len() {
+            return Err(format!(
+                "tri_corners has {} entries but tri_hash has {}",
+                self.tri_corners.len(),
+                self.tri_hash.len()
+            ));
         }
         check_layout(&self.layout, n)
     }
@@ -368,16 +491,22 @@ pub fn encode(cache: &Cache) -> std::result::Result<Vec<u8>, String> {
             },
         },
         patches: n as u64,
-        arrays: ARRAYS[..if lightmap { 7 } else { 6 }]
-            .iter()
-            .map(|s| s.to_string())
-            .collect(),
+        triangles: cache.tri_hash.len() as u64,
+        objects: cache.objects.clone(),
+        arrays: array_names(lightmap),
     };
     let json = serde_json::to_vec(&header)
         .map_err(|e| format!("could not serialize the cache header: {e}"))?;
     let json_len =
         u32::try_from(json.len()).map_err(|_| "cache header exceeds 4 GiB".to_string())?;
-    let mut b = Vec::with_capacity(PREFIX + json.len() + 8 + n * per_patch(lightmap) + CHECKSUM);
+    let mut b = Vec::with_capacity(
+        PREFIX
+            + json.len()
+            + 8
+            + n * per_patch(lightmap)
+            + cache.tri_hash.len() * PER_TRIANGLE
+            + CHECKSUM,
+    );
     b.extend_from_slice(&MAGIC);
     b.extend_from_slice(&VERSION.to_le_bytes());
     b.extend_from_slice(&json_len.to_le_bytes());
@@ -400,6 +529,12 @@ pub fn encode(cache: &Cache) -> std::result::Result<Vec<u8>, String> {
             b.extend_from_slice(&v.to_le_bytes());
         }
     }
+    for v in cache.keys.iter().chain(&cache.rays).chain(&cache.tri_hash) {
+        b.extend_from_slice(&v.to_le_bytes());
+    }
+    for v in cache.tri_corners.iter().flatten() {
+        b.extend_from_slice(&v.to_le_bytes());
+    }
     let sum = fnv1a(&b);
     b.extend_from_slice(&sum.to_le_bytes());
     Ok(b)
@@ -407,7 +542,19 @@ pub fn encode(cache: &Cache) -> std::result::Result<Vec<u8>, String> {
 
 /// Bytes per patch in the arrays.
 fn per_patch(lightmap: bool) -> usize {
-    12 + 12 + 4 + 4 + 4 + 4 + if lightmap { 4 } else { 0 }
+    12 + 12 + 4 + 4 + 4 + 4 + if lightmap { 4 } else { 0 } + 8 + 8
+}
+
+/// Bytes per triangle in the arrays.
+const PER_TRIANGLE: usize = 8 + 36;
+
+/// The header's `arrays` for a layout.
+fn array_names(lightmap: bool) -> Vec<String> {
+    ARRAYS[..if lightmap { 7 } else { 6 }]
+        .iter()
+        .chain(&ARRAYS_TAIL)
+        .map(|s| s.to_string())
+        .collect()
 }
 
 /// Read a cache written by [`write()`].
@@ -432,10 +579,15 @@ pub fn decode(bytes: &[u8]) -> std::result::Result<Cache, String> {
         return Err("not an obscurance cache (wrong magic bytes)".into());
     }
     let version = u32_at(bytes, 8);
-    if version == 0 || version > VERSION {
+    if version != VERSION {
+        let why = if version < VERSION && version > 0 {
+            " (it predates patch keys: its samples were keyed by patch index)"
+        } else {
+            ""
+        };
         return Err(format!(
-            "cache format version {version} is not supported: this build reads versions 1 to {VERSION} \
-             (re-bake, or use the obscurance that wrote it)"
+            "cache format version {version} is not supported{why}: this build reads version {VERSION} \
+             only (re-bake, or use the obscurance that wrote it)"
         ));
     }
     let header_len = u32_at(bytes, 12) as usize;
@@ -453,11 +605,12 @@ pub fn decode(bytes: &[u8]) -> std::result::Result<Cache, String> {
         // u128: a corrupt patch count cannot overflow, and nothing is allocated from it.
         let expected = arrays_at as u128
             + u128::from(h.patches) * per_patch(lightmap) as u128
+            + u128::from(h.triangles) * PER_TRIANGLE as u128
             + CHECKSUM as u128;
         if expected != len as u128 {
             return Err(format!(
-                "truncated or corrupt cache: the header describes {} patches ({expected} bytes) but the file has {len} bytes",
-                h.patches
+                "truncated or corrupt cache: the header describes {} patches and {} triangles ({expected} bytes) but the file has {len} bytes",
+                h.patches, h.triangles
             ));
         }
     }
@@ -470,7 +623,7 @@ pub fn decode(bytes: &[u8]) -> std::result::Result<Cache, String> {
     }
     let h = header?;
     let lightmap = matches!(h.layout, LayoutHeader::Lightmap { .. });
-    let want: Vec<&str> = ARRAYS[..if lightmap { 7 } else { 6 }].to_vec();
+    let want = array_names(lightmap);
     if h.arrays != want {
         return Err(format!(
             "cache header lists arrays {:?}, version {version} has {:?}",
@@ -482,9 +635,10 @@ pub fn decode(bytes: &[u8]) -> std::result::Result<Cache, String> {
     // The length check above makes every read below in range.
     let n = h.patches as usize;
     let mut at = arrays_at;
-    let mut take = |bytes_each: usize| {
-        let s = &bytes[at..at + n * bytes_each];
-        at += n * bytes_each;
+    let nt = h.triangles as usize;
+    let mut take_n = |count: usize, bytes_each: usize| {
+        let s = &bytes[at..at + count * bytes_each];
+        at += count * bytes_each;
         s
     };
     let vec3 = |s: &[u8]| -> Vec<[f32; 3]> {
@@ -494,12 +648,12 @@ pub fn decode(bytes: &[u8]) -> std::result::Result<Cache, String> {
     };
     let f32s = |s: &[u8]| -> Vec<f32> { s.chunks_exact(4).map(|c| f32_at(c, 0)).collect() };
     let u32s = |s: &[u8]| -> Vec<u32> { s.chunks_exact(4).map(|c| u32_at(c, 0)).collect() };
-    let positions = vec3(take(12));
-    let normals = vec3(take(12));
-    let tris = u32s(take(4));
-    let w = f32s(take(4));
-    let stderr = f32s(take(4));
-    let samples = u32s(take(4));
+    let positions = vec3(take_n(n, 12));
+    let normals = vec3(take_n(n, 12));
+    let tris = u32s(take_n(n, 4));
+    let w = f32s(take_n(n, 4));
+    let stderr = f32s(take_n(n, 4));
+    let samples = u32s(take_n(n, 4));
     let layout = match h.layout {
         LayoutHeader::Vertex { vertices } => CacheLayout::Vertex { vertices },
         LayoutHeader::Lightmap {
@@ -510,9 +664,21 @@ pub fn decode(bytes: &[u8]) -> std::result::Result<Cache, String> {
             width,
             height,
             uv_set,
-            texel: u32s(take(4)),
+            texel: u32s(take_n(n, 4)),
         },
     };
+    let u64s = |s: &[u8]| -> Vec<u64> {
+        s.chunks_exact(8)
+            .map(|c| u64::from(u32_at(c, 0)) | (u64::from(u32_at(c, 4)) << 32))
+            .collect()
+    };
+    let keys = u64s(take_n(n, 8));
+    let rays = u64s(take_n(n, 8));
+    let tri_hash = u64s(take_n(nt, 8));
+    let tri_corners = take_n(nt, 36)
+        .chunks_exact(36)
+        .map(|c| std::array::from_fn(|k| f32_at(c, 4 * k)))
+        .collect();
     let cache = Cache {
         scene_path: h.scene_path,
         scene_hash,
@@ -525,6 +691,11 @@ pub fn decode(bytes: &[u8]) -> std::result::Result<Cache, String> {
         w,
         stderr,
         samples,
+        keys,
+        rays,
+        tri_hash,
+        tri_corners,
+        objects: h.objects,
     };
     cache
         .check()

@@ -40,6 +40,42 @@ pub struct Report {
     pub warnings: Vec<String>,
     /// The cache this report's lighting was recomputed from (`relight`), if any.
     pub relit_from: Option<String>,
+    /// Patches whose geometry key equalled another's and were re-keyed by rank
+    /// ([`crate::patch::patch_keys`]).
+    pub patch_key_collisions: u64,
+    /// What an incremental update (`bake --update`) reused and re-traced.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub update: Option<UpdateReport>,
+}
+
+/// report.json `update`: how much of a previous bake an update reused.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct UpdateReport {
+    /// The previous bake's cache.
+    pub from: String,
+    /// Patches whose estimate was taken from the previous bake.
+    pub patches_reused: u64,
+    /// Patches traced again: new or moved ones, and those within reach of a changed triangle.
+    pub patches_retraced: u64,
+    /// Of those, patches the previous bake had no identical patch for (new, moved, re-keyed).
+    pub patches_new: u64,
+    /// Triangles added plus triangles removed (a moved triangle counts once each way).
+    pub triangles_changed: u64,
+    pub triangles_added: u64,
+    pub triangles_removed: u64,
+    /// Objects (by name) whose triangles changed, were added or were removed.
+    pub objects_changed: Vec<String>,
+    /// Rays this update traced (as `rays_traced`).
+    pub rays_traced: u64,
+    /// Rays the reused estimates took in the previous bake: what a full bake would trace on
+    /// top of `rays_traced`.
+    pub rays_saved: u64,
+    /// The scene's frame (bounds centre or extent) changed, so every patch's rays changed.
+    pub frame_changed: bool,
+    /// The patch layout (mode, lightmap size or UV set) differs from the previous bake's.
+    pub layout_changed: bool,
+    /// With lights: shadow rays are traced again for every patch (not only changed ones).
+    pub relit_all: bool,
 }
 
 #[derive(Clone, Debug, Default, Serialize)]

@@ -1,15 +1,17 @@
-//! Patches: the surface points at which w is evaluated. Each has a global id (its index), a
-//! position in the mesh's re-centred frame, a unit outward normal and, where known, the
-//! triangle it lies on. The id keys every random sequence, so a patch's result never depends on
-//! threads, tiles or backends.
+//! Patches: the surface points at which w is evaluated. Each has a position in the mesh's
+//! re-centred frame, a unit outward normal and, where known, the triangle it lies on. A key
+//! made from its own geometry ([`patch_keys`]) seeds its random sequence, so a patch's result
+//! never depends on threads, tiles, shards, backends or on its index in the file.
 //!
 //! May use: `scene`, `error`.
 
+mod key;
 mod layout;
 mod points;
 mod texel;
 mod vertex;
 
+pub use key::{PatchKeys, mix, patch_keys, ray_inputs};
 pub use layout::{DEFAULT_LIGHTMAP_RESOLUTION, Layout, Prepared, Target, prepare};
 pub use points::read_points_csv;
 pub use texel::{TexelPatches, default_uv_set, texel_patches};

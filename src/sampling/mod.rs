@@ -1,4 +1,4 @@
-//! Sample directions: (patch id, sample index, seed) → a cosine-weighted direction in the
+//! Sample directions: (patch key, sample index, seed) → a cosine-weighted direction in the
 //! patch's tangent frame. Nothing here depends on threads, tiles or backends, which is what makes
 //! every bake reproducible for any thread count.
 //!

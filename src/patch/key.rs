@@ -1,0 +1,116 @@
+//! Patch keys: what a patch's sample sequence is keyed by. A key is a hash of the patch's own
+//! geometry (its file-space position and its normal), never of its index, so an edit elsewhere
+//! in the file (an object deleted before it, triangles reordered) leaves its samples, and so
+//! its estimate, unchanged. Equal geometry (a UV seam's twin vertices, overlapping texels)
+//! would give equal keys: [`patch_keys`] detects every duplicate and disambiguates it by its
+//! rank among its equals in patch order (a stable tiebreak), counting them.
+//!
+//! [`ray_inputs`] hashes everything besides the geometry around it that fixes a patch's rays
+//! (key, position, normal, its triangle's corners, the frame's shift and scale): two patches
+//! with the same value trace the same rays, which is what an incremental update checks before
+//! it reuses an estimate.
+
+use super::Patch;
+use crate::scene::Mesh;
+use std::collections::{HashMap, HashSet};
+
+/// The key of every patch of a set, and how many duplicates had to be disambiguated.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct PatchKeys {
+    pub keys: Vec<u64>,
+    /// Patches whose geometry key equalled an earlier patch's (re-keyed by rank).
+    pub collisions: u64,
+}
+
+/// A 64-bit mix of a sequence of words (a SplitMix64 finaliser per word): stable across
+/// platforms and builds.
+pub fn mix(words: impl IntoIterator<Item = u64>) -> u64 {
+    let mut h: u64 = 0x6a09_e667_f3bc_c909;
+    for w in words {
+        let mut z = (h ^ w).wrapping_add(0x9e37_79b9_7f4a_7c15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        h = z ^ (z >> 31);
+    }
+    h
+}
+
+/// The raw (not yet disambiguated) key of one patch: its position in file coordinates (f64
+/// bits) and its normal (f32 bits).
+fn raw_key(mesh: &Mesh, p: &Patch) -> u64 {
+    let f = mesh.to_file(p.position);
+    mix([
+        f.x.to_bits(),
+        f.y.to_bits(),
+        f.z.to_bits(),
+        u64::from(p.normal.x.to_bits()),
+        u64::from(p.normal.y.to_bits()),
+        u64::from(p.normal.z.to_bits()),
+    ])
+}
+
+/// The keys of `patches` (a whole bake's set: a shard selects from it). Unique: the k-th
+/// patch (k ≥ 1, in patch order) with an already-seen raw key gets `mix(raw, k)`, re-mixed
+/// until unused.
+pub fn patch_keys(mesh: &Mesh, patches: &[Patch]) -> PatchKeys {
+    let raw: Vec<u64> = patches.iter().map(|p| raw_key(mesh, p)).collect();
+    let mut seen: HashMap<u64, u64> = HashMap::with_capacity(raw.len());
+    for &r in &raw {
+        *seen.entry(r).or_insert(0) += 1;
+    }
+    if seen.len() == raw.len() {
+        return PatchKeys {
+            keys: raw,
+            collisions: 0,
+        };
+    }
+    let mut used: HashSet<u64> = seen.keys().copied().collect();
+    let mut rank: HashMap<u64, u64> = HashMap::new();
+    let mut collisions = 0;
+    let keys = raw
+        .iter()
+        .map(|&r| {
+            if seen[&r] == 1 {
+                return r;
+            }
+            let k = rank.entry(r).or_insert(0);
+            *k += 1;
+            if *k == 1 {
+                return r;
+            }
+            collisions += 1;
+            let mut key = mix([r, *k]);
+            while !used.insert(key) {
+                key = mix([key, *k]);
+            }
+            key
+        })
+        .collect();
+    PatchKeys { keys, collisions }
+}
+
+/// A hash of what fixes the rays of patch `p` keyed `key` in `mesh`'s frame, besides the
+/// geometry they may hit and the bake parameters: equal values trace equal rays.
+pub fn ray_inputs(mesh: &Mesh, p: &Patch, key: u64) -> u64 {
+    let v = |x: glam::Vec3| [x.x, x.y, x.z].map(|c| u64::from(c.to_bits()));
+    let tri: Vec<u64> = match p.tri {
+        Some(t) if (t as usize) < mesh.triangle_count() => mesh
+            .triangle(t as usize)
+            .iter()
+            .flat_map(|&c| v(c))
+            .collect(),
+        _ => vec![u64::MAX],
+    };
+    mix([key]
+        .into_iter()
+        .chain(v(p.position))
+        .chain(v(p.normal))
+        .chain(tri)
+        .chain([
+            mesh.shift.x.to_bits(),
+            mesh.shift.y.to_bits(),
+            mesh.shift.z.to_bits(),
+            u64::from(mesh.radius().to_bits()),
+            mesh.diagonal().to_bits(),
+        ]))
+}
