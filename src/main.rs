@@ -415,7 +415,7 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
     }
     let (scenes, any_dir) = expand_scenes(&a.scenes)?;
     if let Some(spec) = shard {
-        return shard_cmd(&scenes, any_dir, &a.out, &opts, spec);
+        return shard_cmd(&scenes, any_dir, &a.out, &opts, spec, a.update.as_deref());
     }
     if let Some(prev) = &a.update {
         return update_cmd(&scenes, any_dir, &a.out, prev, &opts);
@@ -622,6 +622,7 @@ fn shard_cmd(
     out: &std::path::Path,
     opts: &job::BakeOptions,
     spec: shard::ShardSpec,
+    prev: Option<&std::path::Path>,
 ) -> Result<ExitCode> {
     let [scene] = scenes else {
         anyhow::bail!("--shard bakes one scene file, got {}", scenes.len())
@@ -631,7 +632,7 @@ fn shard_cmd(
     }
     let what = format!(" for shard {spec}");
     let Some(m) = cancellable(&what, |control| {
-        shard::bake_shard(scene, out, opts, spec, control)
+        shard::bake_shard_update(scene, out, opts, spec, prev, control)
     })?
     else {
         return Ok(ExitCode::from(130));

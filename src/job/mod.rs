@@ -24,7 +24,7 @@ mod write;
 pub use bake::bake_scene;
 pub use preview::RENDER_SIZE;
 pub use relight::{relight, relight_scene, scene_of};
-pub use update::{UpdateSource, update_scene};
+pub use update::{UpdateMeasure, UpdateSource, measure_update, update_scene};
 pub use write::{WRITERS, Writer, lightmap_image, write_outputs};
 
 use crate::backend::{Backend, BackendKind};

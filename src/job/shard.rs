@@ -215,6 +215,17 @@ pub struct Manifest {
     pub partial_bytes: u64,
     /// FNV-1a 64 of the partial file's bytes, hex.
     pub partial_checksum: String,
+    /// For `bake --shard --update`: what this shard reused.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub update: Option<UpdateRecord>,
+}
+
+/// A shard manifest's `update`: the previous bake and what of this shard's range came from it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct UpdateRecord {
+    pub from: String,
+    pub patches_reused: u64,
+    pub patches_retraced: u64,
 }
 
 fn outputs_of(opts: &BakeOptions) -> ShardOutputs {
@@ -237,8 +248,26 @@ pub fn bake_shard(
     spec: ShardSpec,
     control: &Control,
 ) -> Result<Manifest> {
+    bake_shard_update(scene, out_dir, opts, spec, None, control)
+}
+
+/// [`bake_shard`] as an incremental update of `prev` (a previous whole bake's folder or
+/// cache, see [`super::update_scene`]): the shard re-traces only the patches of its range
+/// the edit can reach and takes the others' estimates from `prev`, so the merge is still
+/// byte-identical to a full bake of the edited scene.
+pub fn bake_shard_update(
+    scene: &Path,
+    out_dir: &Path,
+    opts: &BakeOptions,
+    spec: ShardSpec,
+    prev: Option<&Path>,
+    control: &Control,
+) -> Result<Manifest> {
     let t0 = Instant::now();
     opts.params.validate()?;
+    let src = prev
+        .map(|p| super::update::UpdateSource::open(p, &opts.params))
+        .transpose()?;
     let spec = ShardSpec::new(spec.index, spec.count)?;
     if opts.lights.is_some() {
         return Err(Error::invalid(
@@ -267,20 +296,44 @@ pub fn bake_shard(
         Counters::default(),
     );
     let mut part = whole.select(&ids);
-    let all_keys = patch_keys(&mesh, &whole.patches).keys;
-    let keys: Vec<u64> = ids.iter().map(|&i| all_keys[i as usize]).collect();
+    let plan = src.as_ref().map(|src| {
+        super::update::plan(
+            src,
+            &mesh,
+            &whole.layout,
+            &whole.patches,
+            opts.params.lmax_for(&mesh),
+        )
+    });
+    let all_keys = match &plan {
+        Some(p) => p.keys.clone(),
+        None => patch_keys(&mesh, &whole.patches).keys,
+    };
+    // Positions in `ids` to trace: all, or those the update cannot reuse.
+    let todo: Vec<usize> = (0..ids.len())
+        .filter(|&k| {
+            plan.as_ref()
+                .is_none_or(|p| p.reuse[ids[k] as usize].is_none())
+        })
+        .collect();
+    let keys: Vec<u64> = todo.iter().map(|&k| all_keys[ids[k] as usize]).collect();
+    let sub: Vec<crate::patch::Patch> = todo.iter().map(|&k| part.patches[k]).collect();
     let t_order = t.elapsed().as_secs_f64();
 
-    let traced = trace_patch_ids(
-        tracer.as_ref(),
-        &mesh,
-        &part.patches,
-        Some(&keys),
-        &opts.params,
-        control,
-    )?;
-    part.estimates = traced.estimates;
-    part.stats = traced.stats;
+    let traced = trace_patch_ids(tracer.as_ref(), &mesh, &sub, Some(&keys), &opts.params, control)?;
+    if let Some(p) = &plan {
+        for (k, &id) in ids.iter().enumerate() {
+            part.estimates[k] = p.reuse[id as usize].unwrap_or_default();
+        }
+    }
+    for (&k, e) in todo.iter().zip(&traced.estimates) {
+        part.estimates[k] = *e;
+    }
+    part.stats = Counters {
+        patches: ids.len() as u64,
+        ..traced.stats
+    };
+    let reused = (ids.len() - todo.len()) as u64;
 
     let t = Instant::now();
     let scene_abs = std::fs::canonicalize(&mesh.path).unwrap_or_else(|_| mesh.path.clone());
@@ -325,6 +378,11 @@ pub fn bake_shard(
         partial: partial_name,
         partial_bytes: bytes.len() as u64,
         partial_checksum: format!("{:016x}", fnv1a(&bytes)),
+        update: src.map(|s| UpdateRecord {
+            from: s.path.display().to_string(),
+            patches_reused: reused,
+            patches_retraced: todo.len() as u64,
+        }),
     };
     manifest.timings.write = t.elapsed().as_secs_f64();
     manifest.timings.total = t0.elapsed().as_secs_f64();

@@ -391,3 +391,56 @@ pub fn update_scene(
     report.write(&out_dir.join("report.json"))?;
     Ok(report)
 }
+
+/// What [`measure_update`] found: a full bake of the edited scene against an update to it.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct UpdateMeasure {
+    pub patches: u64,
+    pub full_rays: u64,
+    pub full_seconds: f64,
+    pub update_rays: u64,
+    pub update_seconds: f64,
+    pub patches_retraced: u64,
+    pub triangles_changed: u64,
+    /// Whether every output but report.json came out byte-identical.
+    pub identical: bool,
+}
+
+/// Bake `before` into `work/prev`, then `after` in full (`work/full`) and as an update of
+/// the first (`work/update`), and compare: the figures of the update row (a bench
+/// can call this with its own scenes and edits).
+pub fn measure_update(
+    before: &Path,
+    after: &Path,
+    work: &Path,
+    opts: &BakeOptions,
+) -> Result<UpdateMeasure> {
+    let control = Control::default();
+    let (prev, full, upd) = (work.join("prev"), work.join("full"), work.join("update"));
+    super::bake_scene(before, &prev, opts, &control)?;
+    let t = Instant::now();
+    let f = super::bake_scene(after, &full, opts, &control)?;
+    let full_seconds = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let u = update_scene(after, &upd, &prev, opts, &control)?;
+    let update_seconds = t.elapsed().as_secs_f64();
+    let mut identical = true;
+    for name in &f.outputs {
+        if name != "report.json" {
+            let a = std::fs::read(full.join(name)).map_err(|e| Error::io(&full.join(name), e))?;
+            let b = std::fs::read(upd.join(name)).map_err(|e| Error::io(&upd.join(name), e))?;
+            identical &= a == b;
+        }
+    }
+    let r = u.update.unwrap_or_default();
+    Ok(UpdateMeasure {
+        patches: f.patches,
+        full_rays: f.rays_traced,
+        full_seconds,
+        update_rays: u.rays_traced,
+        update_seconds,
+        patches_retraced: r.patches_retraced,
+        triangles_changed: r.triangles_changed,
+        identical,
+    })
+}

@@ -438,15 +438,15 @@ fn centroid_patches(mesh: &Mesh, n: usize) -> Vec<Patch> {
         .collect()
 }
 
-/// The rays the bake traces for patch `id` (its origin offset, its sample directions): used to
-/// find which rays make two bakes differ.
-fn bake_rays(mesh: &Mesh, id: usize, patch: &Patch, params: &BakeParams) -> Vec<Ray> {
+/// The rays the bake traces for `patch`, whose sample key is `key` (`patch::patch_keys`; its
+/// origin offset, its sample directions): used to find which rays make two bakes differ.
+fn bake_rays(mesh: &Mesh, key: u64, patch: &Patch, params: &BakeParams) -> Vec<Ray> {
     let frame = Frame::new(patch.normal);
     let origin = offset_origin(patch.position, patch.normal, mesh.radius());
     (0..params.samples)
         .map(|i| Ray {
             origin,
-            dir: frame.to_world(params.sampler.local_direction(id as u64, i, params.seed)),
+            dir: frame.to_world(params.sampler.local_direction(key, i, params.seed)),
         })
         .collect()
 }
@@ -463,6 +463,7 @@ fn bake_gives_the_same_w_on_every_backend() {
     ] {
         let mesh = load(rel);
         let patches = centroid_patches(&mesh, 300);
+        let keys = obscurance::patch::patch_keys(&mesh, &patches).keys;
         let bvh = Bvh::build(&mesh);
         for rho in [Rho::Linear, Rho::Step] {
             let params = BakeParams {
@@ -480,7 +481,7 @@ fn bake_gives_the_same_w_on_every_backend() {
                 "{rel}: {open} open patches: too few occluded to compare"
             );
             // The rays rebuilt here are the bake's: w from them is the bake's w.
-            let rays = bake_rays(&mesh, 7, &patches[7], &params);
+            let rays = bake_rays(&mesh, keys[7], &patches[7], &params);
             let w7 = rays
                 .iter()
                 .map(|r| {
@@ -512,7 +513,7 @@ fn bake_gives_the_same_w_on_every_backend() {
                     }
                     over += 1;
                     let mut differing = 0;
-                    for (i, ray) in bake_rays(&mesh, id, &patches[id], &params)
+                    for (i, ray) in bake_rays(&mesh, keys[id], &patches[id], &params)
                         .iter()
                         .enumerate()
                     {

@@ -15,3 +15,4 @@ mod lights;
 mod outputs;
 mod regression;
 mod stability;
+mod update;

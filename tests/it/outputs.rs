@@ -889,6 +889,17 @@ fn sample_cache(lightmap: bool) -> Cache {
         w: (0..n).map(|i| (i as f32 * 0.618).fract()).collect(),
         stderr: (0..n).map(|i| 1.0 / (i as f32 + 1.0)).collect(),
         samples: (0..n as u32).map(|i| 64 << (i % 4)).collect(),
+        keys: (0..n as u64).map(|i| i.wrapping_mul(0x9e37_79b9_7f4a_7c15)).collect(),
+        rays: (0..n as u64).map(|i| u64::MAX - i).collect(),
+        tri_hash: (0..5u64).map(|i| i << 60 | i).collect(),
+        tri_corners: (0..5)
+            .map(|i| std::array::from_fn(|k| i as f32 + k as f32 / 9.0))
+            .collect(),
+        objects: vec![cache::ObjectRecord {
+            name: "box ü".into(),
+            triangles: 5,
+            hash: "00000000deadbeef".into(),
+        }],
     }
 }
 
@@ -919,6 +930,10 @@ fn cache_round_trips_exactly() {
     c.normals.clear();
     c.w.clear();
     c.stderr.clear();
+    c.keys.clear();
+    c.rays.clear();
+    c.tri_hash.clear();
+    c.tri_corners.clear();
     let path = dir.path().join("empty.cache");
     cache::write(&path, &c).unwrap();
     assert_eq!(cache::read(&path).unwrap(), c);
@@ -993,6 +1008,12 @@ fn cache_corruption_is_a_clear_error() {
     reseal(&mut b);
     std::fs::write(&path, &b).unwrap();
     expect_parse_error(&path, &format!("version {}", cache::VERSION + 1));
+    // An older version: its samples were keyed by patch index, so it is refused clearly.
+    let mut b = good.clone();
+    b[8..12].copy_from_slice(&1u32.to_le_bytes());
+    reseal(&mut b);
+    std::fs::write(&path, &b).unwrap();
+    expect_parse_error(&path, "predates patch keys");
     // A header length beyond the file.
     let mut b = good.clone();
     b[12..16].copy_from_slice(&u32::MAX.to_le_bytes());
@@ -1030,9 +1051,11 @@ fn cache_inconsistent_lengths_are_errors_without_allocating() {
         if lightmap {
             arrays.push("texel:u32");
         }
+        arrays.extend(["keys:u64", "rays:u64", "tri_hash:u64", "tri_corners:f32x9"]);
         serde_json::json!({
             "scene_path": "s.obj", "scene_hash": "00000000000000ff", "shift": [0.0, 0.0, 0.0],
-            "params": {}, "layout": layout, "patches": patches, "arrays": arrays,
+            "params": {}, "layout": layout, "patches": patches, "triangles": 0, "objects": [],
+            "arrays": arrays,
         })
     };
     // A huge patch count: rejected by the size check, nothing allocated from it.
@@ -1042,7 +1065,7 @@ fn cache_inconsistent_lengths_are_errors_without_allocating() {
             serde_json::json!({"kind": "vertex", "vertices": 1}),
             false,
         ),
-        &[0; 40],
+        &[0; 56],
     );
     std::fs::write(&path, &b).unwrap();
     expect_parse_error(&path, "describes");
@@ -1053,12 +1076,12 @@ fn cache_inconsistent_lengths_are_errors_without_allocating() {
             serde_json::json!({"kind": "vertex", "vertices": 3}),
             false,
         ),
-        &[0; 80],
+        &[0; 112],
     );
     std::fs::write(&path, &b).unwrap();
     expect_parse_error(&path, "inconsistent");
     // A texel outside the lightmap.
-    let mut payload = vec![0u8; 44];
+    let mut payload = vec![0u8; 60];
     payload[40..44].copy_from_slice(&16u32.to_le_bytes());
     let lm = serde_json::json!({"kind": "lightmap", "width": 4, "height": 4, "uv_set": 0});
     let b = build(header(1, lm.clone(), true), &payload);
