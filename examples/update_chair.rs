@@ -54,14 +54,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let m = measure_update(&scene, &after, &work, &opts)?;
     println!(
         "table-and-chair, chair moved 40 cm, L_max 50, {samples} samples, {}: {} patches, {} triangles changed",
-        if lightmap { "lightmap 512" } else { "per-vertex" },
+        if lightmap {
+            "lightmap 512"
+        } else {
+            "per-vertex"
+        },
         m.patches,
         m.triangles_changed
     );
-    println!(
-        "full bake: {} rays, {:.3} s",
-        m.full_rays, m.full_seconds
-    );
+    println!("full bake: {} rays, {:.3} s", m.full_rays, m.full_seconds);
     println!(
         "update:    {} rays ({:.2} % of the full bake's, {:.1}x fewer), {} patches re-traced, {:.3} s ({:.1}x)",
         m.update_rays,

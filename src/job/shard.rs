@@ -320,7 +320,14 @@ pub fn bake_shard_update(
     let sub: Vec<crate::patch::Patch> = todo.iter().map(|&k| part.patches[k]).collect();
     let t_order = t.elapsed().as_secs_f64();
 
-    let traced = trace_patch_ids(tracer.as_ref(), &mesh, &sub, Some(&keys), &opts.params, control)?;
+    let traced = trace_patch_ids(
+        tracer.as_ref(),
+        &mesh,
+        &sub,
+        Some(&keys),
+        &opts.params,
+        control,
+    )?;
     if let Some(p) = &plan {
         for (k, &id) in ids.iter().enumerate() {
             part.estimates[k] = p.reuse[id as usize].unwrap_or_default();

@@ -889,7 +889,9 @@ fn sample_cache(lightmap: bool) -> Cache {
         w: (0..n).map(|i| (i as f32 * 0.618).fract()).collect(),
         stderr: (0..n).map(|i| 1.0 / (i as f32 + 1.0)).collect(),
         samples: (0..n as u32).map(|i| 64 << (i % 4)).collect(),
-        keys: (0..n as u64).map(|i| i.wrapping_mul(0x9e37_79b9_7f4a_7c15)).collect(),
+        keys: (0..n as u64)
+            .map(|i| i.wrapping_mul(0x9e37_79b9_7f4a_7c15))
+            .collect(),
         rays: (0..n as u64).map(|i| u64::MAX - i).collect(),
         tri_hash: (0..5u64).map(|i| i << 60 | i).collect(),
         tri_corners: (0..5)

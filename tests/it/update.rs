@@ -147,7 +147,10 @@ fn same_files(full: &Path, upd: &Path) -> usize {
         let a = std::fs::read(&p).unwrap();
         let b = std::fs::read(upd.join(&name))
             .unwrap_or_else(|e| panic!("{name} missing from the update: {e}"));
-        assert!(a == b, "{name} differs between the full bake and the update");
+        assert!(
+            a == b,
+            "{name} differs between the full bake and the update"
+        );
         n += 1;
     }
     n
@@ -484,7 +487,10 @@ fn damaged_foreign_or_mismatched_prev_is_an_error_not_a_full_bake() {
         "partial prev",
     );
     assert!(err.contains("shard"), "{err}");
-    assert!(!out.join("obscurance.cache").exists(), "no output after errors");
+    assert!(
+        !out.join("obscurance.cache").exists(),
+        "no output after errors"
+    );
 }
 
 #[test]
