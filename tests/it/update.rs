@@ -581,3 +581,36 @@ fn sharded_update_merges_to_a_full_bake() {
     let (rf, rm) = (report(&full), report(&merged));
     assert!(rm["rays_traced"].as_u64().unwrap() < rf["rays_traced"].as_u64().unwrap());
 }
+
+#[test]
+fn patches_with_equal_geometry_get_distinct_counted_keys() {
+    use obscurance::patch::{Patch, patch_keys};
+    let mesh = obscurance::scene::Mesh::from_triangles(
+        vec![
+            glam::DVec3::new(0.0, 0.0, 0.0),
+            glam::DVec3::new(1.0, 0.0, 0.0),
+            glam::DVec3::new(0.0, 1.0, 0.0),
+        ],
+        vec![[0, 1, 2]],
+    )
+    .unwrap();
+    let p = |x: f32| Patch {
+        position: glam::Vec3::new(x, 0.1, 0.0),
+        normal: glam::Vec3::Z,
+        tri: Some(0),
+    };
+    // Two twins of patch 0 (a UV seam's split vertices), one of patch 1.
+    let patches = [p(0.1), p(0.2), p(0.1), p(0.1), p(0.2)];
+    let k = patch_keys(&mesh, &patches);
+    assert_eq!(k.collisions, 3);
+    let mut sorted = k.keys.clone();
+    sorted.sort();
+    sorted.dedup();
+    assert_eq!(sorted.len(), patches.len(), "every key is unique");
+    // Deterministic, and the first of each group keeps its plain key (an unrelated patch
+    // removed elsewhere leaves it alone).
+    assert_eq!(patch_keys(&mesh, &patches), k);
+    let alone = patch_keys(&mesh, &patches[..2]);
+    assert_eq!(alone.keys, k.keys[..2]);
+    assert_eq!(alone.collisions, 0);
+}
