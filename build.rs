@@ -38,6 +38,7 @@ fn main() {
     println!("cargo::rustc-check-cfg=cfg(embree)");
     println!("cargo::rustc-check-cfg=cfg(embree4)");
     println!("cargo::rerun-if-changed=build.rs");
+    viewer_bundle();
     for var in [
         "EMBREE_DIR",
         "OBSCURANCE_REQUIRE_EMBREE",
@@ -109,6 +110,27 @@ fn main() {
     println!("cargo::rustc-cfg=embree");
     if install.major == 4 {
         println!("cargo::rustc-cfg=embree4");
+    }
+}
+
+/// Embed the viewer's script (our `assets/viewer/viewer.js` bundled with three.js by
+/// `scripts/setup`) when it is there: `OBSCURANCE_VIEWER_JS`, else `target/viewer/viewer.bundle.js`.
+/// Sets `cfg(viewer_js)`; without it `obscurance view` looks for the file at run time.
+fn viewer_bundle() {
+    println!("cargo::rustc-check-cfg=cfg(viewer_js)");
+    println!("cargo::rerun-if-env-changed=OBSCURANCE_VIEWER_JS");
+    let manifest =
+        PathBuf::from(env::var("CARGO_MANIFEST_DIR").expect("cargo sets CARGO_MANIFEST_DIR"));
+    let path = env::var_os("OBSCURANCE_VIEWER_JS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| manifest.join("target/viewer/viewer.bundle.js"));
+    if !path.is_file() {
+        return;
+    }
+    println!("cargo::rerun-if-changed={}", path.display());
+    let out = PathBuf::from(env::var("OUT_DIR").expect("cargo sets OUT_DIR"));
+    if std::fs::copy(&path, out.join("viewer.js")).is_ok() {
+        println!("cargo::rustc-cfg=viewer_js");
     }
 }
 

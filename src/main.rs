@@ -40,6 +40,31 @@ enum Command {
     /// Benchmark: kernel Mrays/s per backend and packet width, pipeline overhead, convergence
     /// against a cached reference, relight vs bake; writes bench.json and convergence.{svg,png}
     Bench(BenchArgs),
+    /// Write OUT_DIR/index.html: a page showing a bake (scene.glb, the lightmap, report.json)
+    /// that opens from file:// with no server and no network (three.js is inlined). The URL's
+    /// query fixes the view: ?ao=0|1&mode=ao|lit|base|lightmap&camera=default|front|back|left|
+    /// right|top|X,Y,Z[&target=X,Y,Z]
+    View(ViewArgs),
+}
+
+#[derive(Args)]
+struct ViewArgs {
+    /// Output directory of one scene's bake (holds scene.glb)
+    dir: PathBuf,
+    /// Also serve the page on http://127.0.0.1:PORT/ until Ctrl-C (for browsers that refuse
+    /// file:// pages)
+    #[arg(long)]
+    serve: bool,
+    /// Port for --serve; 0 picks a free one
+    #[arg(long, default_value_t = 8000, value_name = "P", requires = "serve")]
+    port: u16,
+    /// Stop serving after N requests
+    #[arg(long, value_name = "N", requires = "serve")]
+    max_requests: Option<u64>,
+    /// The viewer's script (three.js bundle) to inline [default: the one built in, from
+    /// scripts/setup's target/viewer/viewer.bundle.js, or $OBSCURANCE_VIEWER_JS]
+    #[arg(long, value_name = "FILE")]
+    viewer_js: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -237,6 +262,7 @@ fn main() -> ExitCode {
         Command::Relight(a) => relight_cmd(a),
         Command::Merge(a) => merge_cmd(a),
         Command::Bench(a) => bench_cmd(a),
+        Command::View(a) => view_cmd(a),
     };
     match result {
         Ok(code) => code,
@@ -651,5 +677,28 @@ fn bench_cmd(a: BenchArgs) -> Result<ExitCode> {
         report.seconds,
         a.out.join("bench.json").display()
     );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn view_cmd(a: ViewArgs) -> Result<ExitCode> {
+    use obscurance::output::viewer;
+    let script = viewer::script(a.viewer_js.as_deref())?;
+    let path = viewer::write_page(&a.dir, &script)?;
+    eprintln!(
+        "obscurance: wrote {} (open it in a browser)",
+        path.display()
+    );
+    if a.serve {
+        let html = std::fs::read_to_string(&path).with_context(|| path.display().to_string())?;
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        {
+            let s = stop.clone();
+            let _ = ctrlc::set_handler(move || s.store(true, std::sync::atomic::Ordering::Relaxed));
+        }
+        let served = viewer::serve(&html, a.port, a.max_requests, &stop, |addr| {
+            eprintln!("obscurance: serving http://{addr}/ (Ctrl-C stops)");
+        })?;
+        eprintln!("obscurance: served {served} requests");
+    }
     Ok(ExitCode::SUCCESS)
 }

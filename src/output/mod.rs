@@ -11,6 +11,7 @@ pub mod lightmap;
 pub mod png;
 pub mod report;
 pub mod vertices;
+pub mod viewer;
 
 use crate::error::{Error, Result};
 use std::io::Write;

@@ -14,3 +14,4 @@ mod lights;
 mod outputs;
 mod regression;
 mod stability;
+mod viewer;
