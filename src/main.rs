@@ -235,10 +235,19 @@ struct BakeArgs {
     /// No progress bar (it is also off when stderr is not a terminal)
     #[arg(long, short)]
     quiet: bool,
-    /// Skip lightmap.png and render.png
+    /// Skip lightmap.png and render.png. (Previews follow the AO convention: lightmap.png is
+    /// w as its value, 16-bit linear grey with alpha 0 on empty texels, an AO map as is;
+    /// render.png shows w times a soft key light, also as its value; the lit previews are
+    /// sRGB pictures at the exposure report.json states.)
     #[arg(long)]
     no_preview: bool,
-    /// Lights (TOML); also writes the lit result I(P) of eq. (5)
+    /// Size of render.png: WxH pixels, or W (height 3/4 of it) [default: 960x720]
+    #[arg(long, value_name = "WxH", value_parser = parse_preview_size)]
+    preview_size: Option<(u32, u32)>,
+    /// Lights (TOML); also writes the lit result I(P) of eq. (5). Intensities are in the
+    /// scene's units: a point light of intensity I at distance r (scene units) adds
+    /// I·cos α / r² (1/r² falloff; a directional light adds I·cos α). report.json gives the
+    /// ambient and direct terms' ranges, and a warning says when the lights add under 1%.
     #[arg(long, value_name = "FILE")]
     lights: Option<PathBuf>,
     /// Bake only shard I of N (0-based I, e.g. 0/4 … 3/4) into OUT_DIR as shard-I-of-N.cache +
@@ -389,6 +398,7 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
         uv_set: a.uv_set,
         dilate: a.dilate,
         preview: !a.no_preview,
+        preview_size: a.preview_size.unwrap_or(bake::RENDER_SIZE),
         backend: kind,
         lights,
     };
@@ -678,6 +688,24 @@ fn bench_cmd(a: BenchArgs) -> Result<ExitCode> {
         a.out.join("bench.json").display()
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// `--preview-size`: `WxH` or `W` (height 3/4 of W), each 16 to 8192 pixels.
+fn parse_preview_size(s: &str) -> Result<(u32, u32), String> {
+    let num = |t: &str| {
+        t.trim()
+            .parse::<u32>()
+            .ok()
+            .filter(|v| (16..=8192).contains(v))
+            .ok_or_else(|| format!("'{t}' is not a size from 16 to 8192 pixels"))
+    };
+    match s.split_once(['x', 'X']) {
+        Some((w, h)) => Ok((num(w)?, num(h)?)),
+        None => {
+            let w = num(s)?;
+            Ok((w, (w * 3 / 4).max(16)))
+        }
+    }
 }
 
 fn view_cmd(a: ViewArgs) -> Result<ExitCode> {

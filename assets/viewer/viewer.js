@@ -225,9 +225,10 @@ function main() {
     add('w range', report.w && `${num(report.w.min, 3)} … ${num(report.w.max, 3)} (mean ${num(report.w.mean, 3)})`);
     const l = report.lighting;
     if (l) {
-      add('ambient term', `${num(l.ambient_term.min, 4)} … ${num(l.ambient_term.max, 4)}`);
-      add('direct term', `${num(l.direct_term.min, 4)} … ${num(l.direct_term.max, 4)}`);
-      add('lit exposure', `×${num(l.preview_exposure, 3)}`);
+      const rgb = (v) => '[' + v.map((x) => num(x, 4)).join(', ') + ']';
+      add('ambient term I_A·w', `${rgb(l.ambient_term.min)} … ${rgb(l.ambient_term.max)}`);
+      add('direct term I_S·(1+w)', `${rgb(l.direct_term.min)} … ${rgb(l.direct_term.max)}`);
+      add('lit exposure', `×${num(l.preview_exposure, 3)} (${num(l.preview_exposure_stops, 2)} stops)`);
     }
     add('time', report.timings && `${num(report.timings.total, 2)} s`);
     add('Mrays/s', num(report.mrays_per_s, 2));

@@ -12,7 +12,8 @@ use crate::output::cache::{self, Cache, CacheLayout};
 use crate::output::glb::{self, GlbBake};
 use crate::output::lightmap::{DEFAULT_DILATE, Lightmap, dilate};
 use crate::output::report::{
-    BackendReport, LightmapReport, Report, SampleReport, SkipReport, Timings,
+    BackendReport, LightingReport, LightmapReport, Report, SampleReport, SkipReport, Timings,
+    ValueRange,
 };
 use crate::output::{exr, png, vertices};
 use crate::patch::{Patch, default_uv_set, texel_patches, vertex_normals, vertex_patches};
@@ -49,6 +50,8 @@ pub struct BakeOptions {
     pub dilate: u32,
     /// Write `lightmap.png` and `render.png`.
     pub preview: bool,
+    /// Size of `render.png` (and `render-lit.png`), width × height.
+    pub preview_size: (u32, u32),
     pub backend: BackendKind,
     /// Lights for the full model, eq. (5)–(6); `None` bakes obscurances only.
     pub lights: Option<Lights>,
@@ -63,6 +66,7 @@ impl BakeOptions {
             uv_set: None,
             dilate: DEFAULT_DILATE,
             preview: true,
+            preview_size: RENDER_SIZE,
             backend: BackendKind::Auto,
             lights: None,
         }
@@ -223,6 +227,8 @@ pub fn bake_scene(
 pub struct Lit {
     pub rgb: Vec<[f32; 3]>,
     pub stats: ShadowStats,
+    /// I_A of the lights, so the report can split I(P) into its ambient and direct terms.
+    pub ambient: [f64; 3],
 }
 
 /// Light the patches of a traced (or cached) bake.
@@ -237,7 +243,11 @@ pub fn light(
 ) -> Result<Lit> {
     let w: Vec<f32> = estimates.iter().map(|e| e.w as f32).collect();
     let (rgb, stats) = light_patches(tracer, mesh, &prepared.patches, &w, lights, params, control)?;
-    Ok(Lit { rgb, stats })
+    Ok(Lit {
+        rgb,
+        stats,
+        ambient: lights.ambient,
+    })
 }
 
 /// Recompute I(P) from an obscurance cache for new lights: no obscurance rays, only shadow
@@ -415,6 +425,19 @@ pub fn write_outputs(
     let mut warnings = Vec::new();
     let path = |name: &str| -> PathBuf { out_dir.join(name) };
     let mut lightmap_report = None;
+    let size = opts.preview_size;
+    // The lit previews' exposure (stated in report.json): from the baked texels, or vertices.
+    // (A lightmap's patches are its baked texels, so these are the same values.)
+    let exposure = lit.map(|l| exposure_for(l.rgb.iter().copied()));
+    let lighting = lit
+        .zip(exposure)
+        .map(|(l, e)| LightingReport::new(&w, &l.rgb, l.ambient, e));
+    if let Some(note) = lighting
+        .as_ref()
+        .and_then(LightingReport::weak_lights_warning)
+    {
+        warnings.push(note);
+    }
 
     match &prepared.layout {
         Layout::Lightmap {
@@ -453,27 +476,24 @@ pub fn write_outputs(
                     map: &map,
                     uv_set: *uv_set,
                 };
-                let img = render::render(tracer, mesh, &shade, RENDER_SIZE.0, RENDER_SIZE.1);
-                png::write_rgb8(&path("render.png"), RENDER_SIZE.0, RENDER_SIZE.1, &img)?;
+                let img = render::render(tracer, mesh, &shade, size.0, size.1);
+                png::write_rgb8(&path("render.png"), size.0, size.1, &img)?;
                 outputs.push("render.png".into());
-                if let Some(lit_rgb) = &map.rgb {
-                    png::write_lit_preview(&path("lightmap-lit.png"), &map)?;
+                if let (Some(_), Some(exposure)) = (&map.rgb, exposure) {
+                    png::write_lit_preview_exposed(
+                        &path("lightmap-lit.png"),
+                        &map,
+                        exposure.log2(),
+                    )?;
                     outputs.push("lightmap-lit.png".into());
-                    let exposure = exposure_for(
-                        lit_rgb
-                            .iter()
-                            .zip(&map.coverage)
-                            .filter(|(_, c)| **c > 0.0)
-                            .map(|(v, _)| *v),
-                    );
                     let shade = LitLightmapShade {
                         mesh,
                         map: &map,
                         uv_set: *uv_set,
                         exposure,
                     };
-                    let img = render::render(tracer, mesh, &shade, RENDER_SIZE.0, RENDER_SIZE.1);
-                    png::write_rgb8(&path("render-lit.png"), RENDER_SIZE.0, RENDER_SIZE.1, &img)?;
+                    let img = render::render(tracer, mesh, &shade, size.0, size.1);
+                    png::write_rgb8(&path("render-lit.png"), size.0, size.1, &img)?;
                     outputs.push("render-lit.png".into());
                 }
             }
@@ -506,18 +526,17 @@ pub fn write_outputs(
             ]);
             if opts.preview {
                 let shade = VertexShade { mesh, w: &w };
-                let img = render::render(tracer, mesh, &shade, RENDER_SIZE.0, RENDER_SIZE.1);
-                png::write_rgb8(&path("render.png"), RENDER_SIZE.0, RENDER_SIZE.1, &img)?;
+                let img = render::render(tracer, mesh, &shade, size.0, size.1);
+                png::write_rgb8(&path("render.png"), size.0, size.1, &img)?;
                 outputs.push("render.png".into());
-                if let Some(rgb) = rgb {
-                    let exposure = exposure_for(rgb.iter().copied());
+                if let (Some(rgb), Some(exposure)) = (rgb, exposure) {
                     let shade = LitVertexShade {
                         mesh,
                         rgb,
                         exposure,
                     };
-                    let img = render::render(tracer, mesh, &shade, RENDER_SIZE.0, RENDER_SIZE.1);
-                    png::write_rgb8(&path("render-lit.png"), RENDER_SIZE.0, RENDER_SIZE.1, &img)?;
+                    let img = render::render(tracer, mesh, &shade, size.0, size.1);
+                    png::write_rgb8(&path("render-lit.png"), size.0, size.1, &img)?;
                     outputs.push("render-lit.png".into());
                 }
             }
@@ -598,6 +617,8 @@ pub fn write_outputs(
         outputs,
         warnings,
         relit_from: None,
+        w: ValueRange::of(w.iter().map(|&x| f64::from(x))),
+        lighting,
     })
 }
 
@@ -648,6 +669,10 @@ struct VertexShade<'a> {
 }
 
 impl Shade for VertexShade<'_> {
+    fn obscurance(&self) -> bool {
+        true
+    }
+
     fn shade(&self, tri: u32, b: [f32; 3]) -> [f32; 3] {
         let idx = self.mesh.indices()[tri as usize];
         let v = (0..3).map(|k| self.w[idx[k] as usize] * b[k]).sum::<f32>();
@@ -662,6 +687,10 @@ struct LightmapShade<'a> {
 }
 
 impl Shade for LightmapShade<'_> {
+    fn obscurance(&self) -> bool {
+        true
+    }
+
     fn shade(&self, tri: u32, b: [f32; 3]) -> [f32; 3] {
         let (u, v) = interp_uv(self.mesh, self.uv_set, tri, b);
         [bilinear(self.map.width, self.map.height, |k| self.map.w[k], u, v); 3]

@@ -1,11 +1,18 @@
-//! A preview render of the baked scene, shaded by w, so a person sees the result at a glance.
+//! A preview render of the baked scene, so a person sees the result at a glance.
 //!
 //! The camera looks at the scene bounds from the front, above and to the right (+Y up, from
-//! +Z), like a modeller's default view. Faces turned away from the camera are looked through,
-//! so a closed room shows its inside (a cut-away) instead of its outer walls.
+//! +Z), like a modeller's default view, at the nearest distance that keeps the whole bounding
+//! box in the frame (any size, any aspect). Faces turned away from the camera are looked
+//! through, so a closed room shows its inside (a cut-away) instead of its outer walls.
+//!
+//! Two looks ([`Shade::obscurance`]): obscurance is shown in the AO convention, as its value
+//! (code = 255·w·k, no transfer curve, like a "Non-Color" AO map), times a soft key light
+//! k = [`KEY_AMBIENT`] + (1 − [`KEY_AMBIENT`])·max(0, n·key) from above-left-front of the
+//! camera, so faces of equal w (white blocks on white walls) still read apart. Light (the lit
+//! result) is shown as it is, sRGB-encoded.
 
 use crate::backend::{Backend, Ray};
-use crate::output::png::srgb_encode;
+use crate::output::png::{linear_encode, srgb_encode};
 use crate::scene::Mesh;
 use glam::Vec3;
 use rayon::prelude::*;
@@ -14,9 +21,22 @@ use rayon::prelude::*;
 pub trait Shade: Sync {
     /// Linear RGB at barycentric `b` of triangle `tri`.
     fn shade(&self, tri: u32, b: [f32; 3]) -> [f32; 3];
+    /// Whether the values are obscurance (shown as their value times the soft key light)
+    /// rather than light (shown sRGB-encoded, as is).
+    fn obscurance(&self) -> bool {
+        false
+    }
 }
 
-/// Render `width × height` pixels; returns 8-bit sRGB RGB, rows top to bottom.
+/// The key light's floor: a face turned away from the key still shows 60% of its w.
+pub const KEY_AMBIENT: f32 = 0.6;
+
+/// Direction of the key light in the camera's frame (right, up, toward the camera); the
+/// viewer page (assets/viewer/viewer.js) uses the same.
+pub const KEY_DIR: [f32; 3] = [0.4, 1.0, 0.6];
+
+/// Render `width × height` pixels; returns 8-bit RGB, rows top to bottom (see the module doc
+/// for the two looks).
 pub fn render(
     backend: &dyn Backend,
     mesh: &Mesh,
@@ -60,6 +80,8 @@ pub fn render(
     let dist = dist.max(radius * 0.1);
     let eye = centre + view * dist;
     let t_max = 2.0 * dist + 4.0 * radius;
+    let key = (right * KEY_DIR[0] + up * KEY_DIR[1] + view * KEY_DIR[2]).normalize();
+    let obscurance = shade.obscurance();
     let mut px = vec![0u8; (width * height * 3) as usize];
     px.par_chunks_mut((width * 3) as usize)
         .enumerate()
@@ -68,17 +90,25 @@ pub fn render(
                 let sx = (2.0 * (x as f32 + 0.5) / width as f32 - 1.0) * tan * aspect;
                 let sy = (1.0 - 2.0 * (y as f32 + 0.5) / height as f32) * tan;
                 let dir = (fwd + right * sx + up * sy).normalize();
-                let c = trace_front(backend, mesh, shade, eye, dir, t_max)
-                    .unwrap_or([0.08, 0.09, 0.12]);
-                for k in 0..3 {
-                    row[3 * x + k] = srgb_encode(c[k]);
-                }
+                let code = match trace_front(backend, mesh, shade, eye, dir, t_max) {
+                    Some((c, n)) if obscurance => {
+                        let k = KEY_AMBIENT + (1.0 - KEY_AMBIENT) * n.dot(key).max(0.0);
+                        c.map(|v| linear_encode(v * k))
+                    }
+                    Some((c, _)) => c.map(srgb_encode),
+                    None => BACKDROP,
+                };
+                row[3 * x..3 * x + 3].copy_from_slice(&code);
             }
         });
     px
 }
 
-/// The first camera-facing surface along the ray, shaded.
+/// The backdrop where no surface is hit: a dark blue-grey, below any lit w.
+const BACKDROP: [u8; 3] = [20, 23, 31];
+
+/// The first camera-facing surface along the ray: its shade and its unit normal (the file's
+/// vertex normals interpolated when it has them, else the face normal), turned to the camera.
 fn trace_front(
     backend: &dyn Backend,
     mesh: &Mesh,
@@ -86,7 +116,7 @@ fn trace_front(
     eye: Vec3,
     dir: Vec3,
     t_max: f32,
-) -> Option<[f32; 3]> {
+) -> Option<([f32; 3], Vec3)> {
     let mut origin = eye;
     let mut left = t_max;
     for _ in 0..16 {
@@ -95,7 +125,11 @@ fn trace_front(
         let n = (b - a).cross(c - a);
         let p = origin + dir * hit.t;
         if n.dot(dir) < 0.0 {
-            return Some(shade.shade(hit.prim, barycentric(a, b, c, p)));
+            let bary = barycentric(a, b, c, p);
+            return Some((
+                shade.shade(hit.prim, bary),
+                shading_normal(mesh, hit.prim, bary, n, dir),
+            ));
         }
         // Back face: continue just past it.
         let step = hit.t + 1e-4 * mesh.radius();
@@ -106,6 +140,24 @@ fn trace_front(
         }
     }
     None
+}
+
+fn shading_normal(mesh: &Mesh, tri: u32, b: [f32; 3], face: Vec3, dir: Vec3) -> Vec3 {
+    let face = face.normalize_or_zero();
+    let smooth = mesh.normals.as_ref().and_then(|ns| {
+        let idx = mesh.indices().get(tri as usize)?;
+        let mut s = Vec3::ZERO;
+        for k in 0..3 {
+            s += *ns.get(idx[k] as usize)? * b[k];
+        }
+        Some(s.normalize_or_zero())
+    });
+    // A file normal that faces away from the camera (bad normals) would shade black: use the
+    // face's own.
+    match smooth {
+        Some(n) if n.dot(dir) < 0.0 => n,
+        _ => face,
+    }
 }
 
 fn barycentric(a: Vec3, b: Vec3, c: Vec3, p: Vec3) -> [f32; 3] {

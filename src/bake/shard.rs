@@ -762,6 +762,7 @@ pub fn merge(
         uv_set: first.outputs.uv_set,
         dilate: first.outputs.dilate,
         preview: first.outputs.preview && !mopts.no_preview,
+        preview_size: super::RENDER_SIZE,
         backend: kind,
         lights: None,
     };

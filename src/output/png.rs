@@ -1,9 +1,12 @@
-//! 8-bit PNG images: lightmap previews for people, a generic RGB writer for renderers, and the
-//! linear greyscale encoding that the GLB embeds as its occlusion texture.
+//! PNG images: the lightmap as an AO map, lit previews for people, a generic RGB writer for
+//! renderers, and the linear greyscale encoding that the GLB embeds as its occlusion texture.
 //!
-//! Previews are display images: linear values go through the sRGB OETF (IEC 61966-2-1) and the
-//! file carries an `sRGB` chunk. The GLB texture is data, not a picture: glTF reads occlusion
-//! linearly from the R channel, so it is quantised linearly and carries no colour-space chunk.
+//! Obscurance is data, in the AO convention (Blender's "Non-Color", Substance, Marmoset): w is
+//! stored as its value, quantised linearly, no transfer curve and no colour-space chunk. So
+//! `lightmap.png` ([`write_lightmap_preview`]: 16-bit grey = w, alpha 0 on empty texels) is an
+//! AO map an engine takes directly, and so is the GLB's 8-bit occlusion texture. The lit result
+//! is light, a picture: it goes through the sRGB OETF (IEC 61966-2-1) and the file carries an
+//! `sRGB` chunk.
 //!
 //! May use: `error`, `output::lightmap`, `output::write_atomic`.
 
@@ -11,8 +14,9 @@ use super::lightmap::Lightmap;
 use crate::error::{Error, Result};
 use std::path::Path;
 
-/// Colour of empty texels (neither baked nor dilated) in [`write_lightmap_preview`] and
-/// [`write_lit_preview`]: a dark magenta, which no grey value of w can be mistaken for.
+/// Colour of empty texels (neither baked nor dilated) in [`write_lit_preview`]: a dark
+/// magenta, which no lit value can be mistaken for. (The viewer page shows the same colour
+/// behind `lightmap.png`'s transparent empty texels.)
 pub const BACKGROUND: [u8; 3] = [64, 0, 64];
 
 /// The sRGB OETF: linear [0, 1] to an 8-bit code value, rounded to nearest. Values outside
@@ -54,19 +58,40 @@ pub fn write_rgb8(path: &Path, width: u32, height: u32, pixels: &[u8]) -> Result
     super::write_atomic(path, &bytes)
 }
 
-/// A preview of the obscurance for people: grey `srgb_encode(w)` on baked and dilated texels,
-/// [`BACKGROUND`] on empty ones (see [`Lightmap::is_filled`]).
+/// The obscurance as an AO map (`lightmap.png`): 16-bit grey + alpha, grey = w quantised
+/// linearly ([`linear_encode16`]), alpha opaque on baked and dilated texels and 0 on empty
+/// ones (see [`Lightmap::is_filled`]); no colour-space chunk (the values are data).
 pub fn write_lightmap_preview(path: &Path, map: &Lightmap) -> Result<()> {
     map.validate(&path.display().to_string())?;
-    let mut px = Vec::with_capacity(map.texel_count() * 3);
+    let mut px = Vec::with_capacity(map.texel_count() * 4);
     for i in 0..map.texel_count() {
-        if map.is_filled(i) {
-            px.extend([srgb_encode(map.w[i]); 3]);
+        let (g, a) = if map.is_filled(i) {
+            (linear_encode16(map.w[i]), u16::MAX)
         } else {
-            px.extend(BACKGROUND);
-        }
+            (0, 0)
+        };
+        px.extend(g.to_be_bytes());
+        px.extend(a.to_be_bytes());
     }
-    write_rgb8(path, map.width, map.height, &px)
+    let fail = |e: ::png::EncodingError| {
+        Error::InvalidArgument(format!("{}: PNG encoding failed: {e}", path.display()))
+    };
+    let mut out = Vec::new();
+    {
+        let mut enc = ::png::Encoder::new(&mut out, map.width, map.height);
+        enc.set_color(::png::ColorType::GrayscaleAlpha);
+        enc.set_depth(::png::BitDepth::Sixteen);
+        let mut writer = enc.write_header().map_err(fail)?;
+        writer.write_image_data(&px).map_err(fail)?;
+        writer.finish().map_err(fail)?;
+    }
+    super::write_atomic(path, &out)
+}
+
+/// Linear [0, 1] to a 16-bit code value without any transfer curve (clamped, rounded; NaN → 0).
+pub fn linear_encode16(v: f32) -> u16 {
+    let c = if v.is_nan() { 0.0 } else { v.clamp(0.0, 1.0) };
+    (f64::from(c) * 65535.0 + 0.5) as u16
 }
 
 /// A preview of the lit result I(P), at exposure 0 (see [`write_lit_preview_exposed`]).

@@ -36,6 +36,123 @@ pub struct Report {
     pub warnings: Vec<String>,
     /// The cache this report's lighting was recomputed from (`relight`), if any.
     pub relit_from: Option<String>,
+    /// The baked w over all patches.
+    pub w: ValueRange,
+    /// The lit result split into its terms, when lights were given.
+    pub lighting: Option<LightingReport>,
+}
+
+/// Least, greatest and mean of a set of values (0 for an empty set).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct ValueRange {
+    pub min: f64,
+    pub max: f64,
+    pub mean: f64,
+}
+
+impl ValueRange {
+    /// The range of the finite values among `values`.
+    pub fn of(values: impl Iterator<Item = f64>) -> ValueRange {
+        let (mut lo, mut hi, mut sum, mut n) = (f64::INFINITY, f64::NEG_INFINITY, 0.0, 0usize);
+        for v in values.filter(|v| v.is_finite()) {
+            lo = lo.min(v);
+            hi = hi.max(v);
+            sum += v;
+            n += 1;
+        }
+        if n == 0 {
+            return ValueRange::default();
+        }
+        ValueRange {
+            min: lo,
+            max: hi,
+            mean: sum / n as f64,
+        }
+    }
+}
+
+/// Per channel (RGB), the least and greatest value over the patches.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct RgbRange {
+    pub min: [f64; 3],
+    pub max: [f64; 3],
+}
+
+/// The lit result I(P) = (I_A + I_S)·w + I_S of eq. (5) split into its two terms, so a user
+/// sees what the lights add. Intensities are in the scene's units: a point light of intensity
+/// I at distance r (scene units) adds I·cos α / r² to I_S.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct LightingReport {
+    /// The ambient term I_A·w.
+    pub ambient_term: RgbRange,
+    /// The direct term I_S·(1 + w) = I(P) − I_A·w.
+    pub direct_term: RgbRange,
+    /// The greatest ratio direct / ambient term over patches and channels where the ambient
+    /// term is positive (`None` when it is nowhere positive): below 0.01 the lights add less
+    /// than 1% anywhere.
+    pub direct_over_ambient_max: Option<f64>,
+    /// The factor `render-lit.png` and `lightmap-lit.png` scale I(P) by before clamping to 1
+    /// and sRGB-encoding (the 95th percentile of luminance maps to 0.9).
+    pub preview_exposure: f64,
+    /// The same exposure in stops (log2 of the factor).
+    pub preview_exposure_stops: f64,
+}
+
+impl LightingReport {
+    /// The terms of per-patch lit results `rgb` for per-patch `w` and ambient `ambient`.
+    pub fn new(w: &[f32], rgb: &[[f32; 3]], ambient: [f64; 3], exposure: f32) -> LightingReport {
+        let mut amb = RgbRange {
+            min: [f64::INFINITY; 3],
+            max: [f64::NEG_INFINITY; 3],
+        };
+        let mut dir = amb.clone();
+        let mut ratio: Option<f64> = None;
+        for (&wp, c) in w.iter().zip(rgb) {
+            for k in 0..3 {
+                let a = ambient[k] * f64::from(wp);
+                let d = f64::from(c[k]) - a;
+                if !(a.is_finite() && d.is_finite()) {
+                    continue;
+                }
+                amb.min[k] = amb.min[k].min(a);
+                amb.max[k] = amb.max[k].max(a);
+                dir.min[k] = dir.min[k].min(d);
+                dir.max[k] = dir.max[k].max(d);
+                // f32 rounding of I(P) leaves |d| ~ 1e-7·a where the lights add nothing.
+                if a > 0.0 {
+                    let r = (d / a).max(0.0);
+                    ratio = Some(ratio.map_or(r, |m| m.max(r)));
+                }
+            }
+        }
+        for r in [&mut amb, &mut dir] {
+            for k in 0..3 {
+                if r.min[k] > r.max[k] {
+                    (r.min[k], r.max[k]) = (0.0, 0.0);
+                }
+            }
+        }
+        LightingReport {
+            ambient_term: amb,
+            direct_term: dir,
+            direct_over_ambient_max: ratio,
+            preview_exposure: f64::from(exposure),
+            preview_exposure_stops: f64::from(exposure).log2(),
+        }
+    }
+
+    /// The warning for lights that add less than 1% to the ambient term everywhere.
+    pub fn weak_lights_warning(&self) -> Option<String> {
+        let r = self.direct_over_ambient_max?;
+        (r < 0.01).then(|| {
+            format!(
+                "the lights add at most {:.3}% to the ambient term anywhere (direct term up to {:.3e},                  ambient term up to {:.3e}): light intensities are in scene units with 1/r² falloff,                  so a light r scene units away needs an intensity of about r² times the irradiance wanted",
+                100.0 * r,
+                self.direct_term.max.iter().copied().fold(0.0, f64::max),
+                self.ambient_term.max.iter().copied().fold(0.0, f64::max),
+            )
+        })
+    }
 }
 
 #[derive(Clone, Debug, Default, Serialize)]
