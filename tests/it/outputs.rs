@@ -312,7 +312,7 @@ fn srgb_oetf_known_values() {
 }
 
 #[test]
-fn png_preview_decodes_with_srgb_grey_and_background() {
+fn png_lightmap_is_w_as_its_value_16_bit_linear_with_empty_texels_transparent() {
     let dir = tmp();
     let mut m = Lightmap::new(6, 4);
     let vals = [
@@ -332,34 +332,42 @@ fn png_preview_decodes_with_srgb_grey_and_background() {
     opng::write_lightmap_preview(&path, &m).unwrap();
     let (info, px, srgb) = decode_png(&path);
     assert_eq!((info.width, info.height), (6, 4));
-    assert_eq!(info.color_type, ::png::ColorType::Rgb);
-    assert_eq!(info.bit_depth, ::png::BitDepth::Eight);
-    assert!(srgb.is_some(), "preview is tagged sRGB");
+    assert_eq!(info.color_type, ::png::ColorType::GrayscaleAlpha);
+    assert_eq!(info.bit_depth, ::png::BitDepth::Sixteen);
+    assert!(srgb.is_none(), "an AO map is data: no sRGB chunk");
+    // (grey, alpha), big-endian 16-bit.
     let at = |x: usize, y: usize| {
-        [
-            px[(y * 6 + x) * 3],
-            px[(y * 6 + x) * 3 + 1],
-            px[(y * 6 + x) * 3 + 2],
-        ]
+        let k = (y * 6 + x) * 4;
+        (
+            u16::from_be_bytes([px[k], px[k + 1]]),
+            u16::from_be_bytes([px[k + 2], px[k + 3]]),
+        )
     };
-    assert_eq!(at(0, 0), [188; 3]);
-    assert_eq!(at(1, 0), [118; 3]);
-    assert_eq!(at(2, 0), [255; 3]);
-    assert_eq!(at(3, 0), [0; 3], "covered w = 0 is black, not background");
-    assert_eq!(at(4, 0), [3; 3]);
-    assert_eq!(at(5, 0), [3; 3], "dilated from (4,0)");
-    // (0,1) is dilated from (0,0) and (1,0): (0.5 + 0.18) / 2 = 0.34 → 0.6206 → 158.
-    assert_eq!(at(0, 1), [opng::srgb_encode(0.34); 3]);
-    assert_eq!(at(0, 1), [158; 3]);
-    for x in 0..6 {
-        assert_eq!(at(x, 2), opng::BACKGROUND, "({x},2) is empty");
-        assert_eq!(at(x, 3), opng::BACKGROUND);
-    }
-    assert_ne!(
-        opng::BACKGROUND[0],
-        opng::BACKGROUND[1],
-        "background is not a grey"
+    // The code is round(65535·w): 0.5 → 32767.5 → 32768; 0.18 → 11796.3 → 11796.
+    assert_eq!(at(0, 0), (32768, 65535));
+    assert_eq!(at(1, 0), (11796, 65535));
+    assert_eq!(at(2, 0), (65535, 65535));
+    assert_eq!(
+        at(3, 0),
+        (0, 65535),
+        "covered w = 0 is opaque black, not empty"
     );
+    assert_eq!(at(4, 0), (66, 65535), "0.001 → 65.5 → 66");
+    assert_eq!(at(5, 0), (66, 65535), "dilated from (4,0)");
+    // (0,1) is dilated from (0,0) and (1,0): (0.5 + 0.18) / 2 = 0.34 → 22281.9 → 22282.
+    assert_eq!(at(0, 1), (22282, 65535));
+    for x in 0..6 {
+        assert_eq!(at(x, 2), (0, 0), "({x},2) is empty: transparent");
+        assert_eq!(at(x, 3), (0, 0));
+    }
+    // Read back as an engine would (value / 65535), w comes back within half a code.
+    for &(x, y, w) in &vals {
+        let back = f32::from(at(x as usize, y as usize).0) / 65535.0;
+        assert!(
+            (back - w).abs() <= 0.5 / 65535.0 + 1e-7,
+            "({x},{y}): {back} vs {w}"
+        );
+    }
 }
 
 #[test]
