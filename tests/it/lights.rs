@@ -516,3 +516,95 @@ fn bad_light_files_name_the_file_and_key() {
         );
     }
 }
+
+/// A light of intensity [i; 3] at height 2 above the centre vertex of the open floor, and
+/// ambient 0.2: the report's terms have a closed form at that vertex, where w = 1 and
+/// I_S = i·cos 0 / 2² = i/4, so the direct term I_S·(1 + w) peaks at i/2 (every other vertex
+/// is 25 units away or more) and the ambient term I_A·w is 0.2 everywhere.
+fn bake_floor_with_light(i: f64) -> (serde_json::Value, String) {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("floor.obj");
+    floor(None).write_obj(&scene);
+    let lights = Lights {
+        ambient: [0.2; 3],
+        beta: 0.0,
+        lights: vec![point(DVec3::new(0.0, 0.0, 2.0), [i; 3])],
+    };
+    let lfile = dir.path().join("lights.toml");
+    std::fs::write(&lfile, toml(&lights)).unwrap();
+    let out = dir.path().join("out");
+    let o = run_cli(vec![
+        "bake".into(),
+        scene.into_os_string(),
+        "-o".into(),
+        out.clone().into_os_string(),
+        "--quiet".into(),
+        "--per-vertex".into(),
+        "--lmax".into(),
+        "1".into(),
+        "--samples".into(),
+        "64".into(),
+        "--lights".into(),
+        lfile.into_os_string(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    (
+        report(&out),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn report_gives_the_ambient_and_direct_terms_in_scene_units_with_inverse_square_falloff() {
+    let (r, stderr) = bake_floor_with_light(4.0);
+    let l = &r["lighting"];
+    for c in 0..3 {
+        let d = l["direct_term"]["max"][c].as_f64().unwrap();
+        assert!(
+            (d - 2.0).abs() < 1e-5,
+            "direct term max {d}, expected 4/2² · 2 = 2"
+        );
+        for k in ["min", "max"] {
+            let a = l["ambient_term"][k][c].as_f64().unwrap();
+            assert!(
+                (a - 0.2).abs() < 1e-6,
+                "ambient term {k} {a}, expected 0.2 · w = 0.2"
+            );
+        }
+    }
+    let ratio = l["direct_over_ambient_max"].as_f64().unwrap();
+    assert!((ratio - 10.0).abs() < 1e-4, "{ratio}");
+    // The lit preview's exposure is stated, as a factor and in stops.
+    let e = l["preview_exposure"].as_f64().unwrap();
+    let stops = l["preview_exposure_stops"].as_f64().unwrap();
+    assert!(e > 0.0 && (stops - e.log2()).abs() < 1e-9);
+    assert!(!stderr.contains("add at most"), "{stderr}");
+    assert!(
+        r["warnings"].as_array().unwrap().is_empty(),
+        "{}",
+        r["warnings"]
+    );
+    // w's range is reported too: the open floor is unoccluded.
+    assert_eq!(r["w"]["min"].as_f64(), Some(1.0));
+}
+
+#[test]
+fn lights_adding_under_one_percent_to_the_ambient_term_are_warned_about() {
+    // i = 1e-3: direct term at most 1e-3 / 2 = 5e-4, 0.25% of the ambient 0.2.
+    let (r, stderr) = bake_floor_with_light(1e-3);
+    let ratio = r["lighting"]["direct_over_ambient_max"].as_f64().unwrap();
+    assert!((ratio - 0.0025).abs() < 1e-6, "{ratio}");
+    assert!(
+        stderr.contains("warning:") && stderr.contains("add at most 0.250%"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("1/r²"),
+        "the warning states the unit: {stderr}"
+    );
+    let w = r["warnings"].as_array().unwrap();
+    assert!(
+        w.iter().any(|s| s.as_str().unwrap().contains("1/r²")),
+        "{w:?}"
+    );
+}

@@ -1097,3 +1097,83 @@ fn cache_inconsistent_lengths_are_errors_without_allocating() {
     let e = cache::write(&path, &c).unwrap_err();
     assert!(matches!(e, Error::InvalidArgument(_)), "{e}");
 }
+
+/// A cube [-1, 1]³ with its own four vertices per face (so each vertex's normal is its face's)
+/// and outward, counter-clockwise faces.
+fn cube_obj() -> String {
+    let mut s = String::new();
+    let mut f = String::new();
+    let mut k = 1;
+    for axis in 0..3 {
+        for sign in [1.0f64, -1.0] {
+            let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
+            // Corners in (u, v), counter-clockwise seen from outside on the + side.
+            let quad = [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)];
+            for &(a, b) in &quad {
+                let mut p = [0.0; 3];
+                p[axis] = sign;
+                p[u] = a;
+                p[v] = b * sign;
+                s += &format!("v {} {} {}\n", p[0], p[1], p[2]);
+            }
+            f += &format!("f {} {} {}\nf {} {} {}\n", k, k + 1, k + 2, k, k + 2, k + 3);
+            k += 4;
+        }
+    }
+    s + &f
+}
+
+#[test]
+fn render_png_tells_faces_of_equal_w_apart_by_a_soft_key_light() {
+    // Every face of a lone cube is open (w = 1 within a tiny L_max), so shaded by w alone the
+    // three visible faces were one flat white. With the key light each shows as its own grey,
+    // 255·(0.6 + 0.4·max(0, n·key)) with key = normalize(0.4 right + up + 0.6 toward camera)
+    // of the preview camera (which looks along −(0.55, 0.5, 1)): recomputed here.
+    let dir = tmp();
+    let scene = dir.path().join("cube.obj");
+    std::fs::write(&scene, cube_obj()).unwrap();
+    let out = dir.path().join("out");
+    let o = crate::common::run_cli([
+        "bake".as_ref(),
+        scene.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+        "-q".as_ref(),
+        "--per-vertex".as_ref(),
+        "--lmax".as_ref(),
+        "0.001".as_ref(),
+        "--samples".as_ref(),
+        "64".as_ref(),
+        "--preview-size".as_ref(),
+        "320x240".as_ref(),
+    ] as [&std::ffi::OsStr; 12]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (info, px, _) = decode_png(&out.join("render.png"));
+    assert_eq!((info.width, info.height), (320, 240));
+    let view = glam::DVec3::new(0.55, 0.5, 1.0).normalize();
+    let fwd = -view;
+    let right = fwd.cross(glam::DVec3::Y).normalize();
+    let up = right.cross(fwd);
+    let key = (right * 0.4 + up + view * 0.6).normalize();
+    let n = (info.width * info.height) as f64;
+    for face in [glam::DVec3::X, glam::DVec3::Y, glam::DVec3::Z] {
+        let code = (255.0 * (0.6 + 0.4 * face.dot(key).max(0.0))).round() as i32;
+        let share = px
+            .chunks(3)
+            .filter(|c| c.iter().all(|&v| (i32::from(v) - code).abs() <= 2))
+            .count() as f64
+            / n;
+        assert!(
+            share > 0.03,
+            "face {face}: grey {code} covers only {share:.4} of the image"
+        );
+    }
+    // And the codes differ between faces (the shapes read).
+    let codes: Vec<i32> = [glam::DVec3::X, glam::DVec3::Y, glam::DVec3::Z]
+        .map(|f| (255.0 * (0.6 + 0.4 * f.dot(key).max(0.0))).round() as i32)
+        .to_vec();
+    assert!(
+        codes.windows(2).all(|w| (w[0] - w[1]).abs() > 8),
+        "{codes:?}"
+    );
+}
