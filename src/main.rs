@@ -232,9 +232,14 @@ struct BakeArgs {
     /// does not bleed the empty background
     #[arg(long, default_value_t = obscurance::output::lightmap::DEFAULT_DILATE, value_name = "N")]
     dilate: u32,
-    /// No progress bar (it is also off when stderr is not a terminal)
+    /// No progress. (On a terminal a bar names the phase: loading, building, preparing,
+    /// tracing, lighting, writing; otherwise, as in logs, a plain line every
+    /// --progress-every seconds: phase, patches done, Mrays/s, time left.)
     #[arg(long, short)]
     quiet: bool,
+    /// Seconds between progress lines when stderr is not a terminal
+    #[arg(long, default_value_t = 5.0, value_name = "S", value_parser = parse_seconds)]
+    progress_every: f64,
     /// Skip lightmap.png and render.png. (Previews follow the AO convention: lightmap.png is
     /// w as its value, 16-bit linear grey with alpha 0 on empty texels, an AO map as is;
     /// render.png shows w times a soft key light, also as its value; the lit previews are
@@ -375,7 +380,6 @@ fn expand_scenes(args: &[PathBuf]) -> Result<(Vec<PathBuf>, bool)> {
 }
 
 fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
-    use std::io::IsTerminal;
     use std::sync::Arc;
     use std::sync::atomic::Ordering;
 
@@ -407,7 +411,8 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
     }
     let (scenes, any_dir) = expand_scenes(&a.scenes)?;
     if let Some(spec) = shard {
-        return shard_cmd(&scenes, any_dir, &a.out, &opts, spec);
+        let progress = (!a.quiet).then_some(a.progress_every);
+        return shard_cmd(&scenes, any_dir, &a.out, &opts, spec, progress);
     }
     let batch = any_dir || scenes.len() > 1;
     // Fail on an unwritable OUT_DIR before any scene is loaded or traced.
@@ -419,7 +424,7 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
         // A second Ctrl-C while finishing up is ignored: outputs are written atomically anyway.
         let _ = ctrlc::set_handler(move || c.cancel.store(true, Ordering::Relaxed));
     }
-    let show_progress = !a.quiet && std::io::stderr().is_terminal();
+    let show_progress = !a.quiet;
     let mut used = std::collections::HashSet::new();
     let mut rows = Vec::new();
     let mut failed = 0usize;
@@ -440,7 +445,7 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
             a.out.clone()
         };
         control.reset_counters();
-        let progress = show_progress.then(|| spawn_progress(control.clone()));
+        let progress = show_progress.then(|| spawn_progress(control.clone(), a.progress_every));
         let result = bake::bake_scene(scene, &out_dir, &opts, &control);
         if let Some((stop, handle)) = progress {
             stop.store(true, Ordering::Relaxed);
@@ -507,38 +512,113 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
     })
 }
 
-/// A progress bar on stderr fed from the bake's counters; returns its stop flag and thread.
+/// Progress on stderr fed from the bake's counters: a bar naming the phase on a terminal, else
+/// (logs, schedulers) one plain line every `every` seconds. Returns its stop flag and thread.
 fn spawn_progress(
     control: std::sync::Arc<Control>,
+    every: f64,
 ) -> (
     std::sync::Arc<std::sync::atomic::AtomicBool>,
     std::thread::JoinHandle<()>,
 ) {
+    use std::io::IsTerminal;
     use std::sync::atomic::{AtomicBool, Ordering};
     let stop = std::sync::Arc::new(AtomicBool::new(false));
     let s = stop.clone();
+    let terminal = std::io::stderr().is_terminal();
     let handle = std::thread::spawn(move || {
-        let bar = indicatif::ProgressBar::new(0);
-        bar.set_style(
-            indicatif::ProgressStyle::with_template(
-                "{bar:40} {pos}/{len} patches  {msg}  ETA {eta}",
-            )
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-        );
         let start = std::time::Instant::now();
+        let mut rate = Rate::default();
+        if !terminal {
+            let mut last = start;
+            while !s.load(Ordering::Relaxed) {
+                std::thread::sleep(std::time::Duration::from_millis(50));
+                if last.elapsed().as_secs_f64() >= every {
+                    last = std::time::Instant::now();
+                    eprintln!("obscurance: {}", rate.line(&control, start));
+                }
+            }
+            return;
+        }
+        let bar = indicatif::ProgressBar::new(0);
+        let counting = indicatif::ProgressStyle::with_template(
+            "{prefix:>9} {bar:40} {pos}/{len} patches  {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
+        let waiting = indicatif::ProgressStyle::with_template("{prefix:>9} {spinner} {elapsed}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner());
+        let mut shown = None;
         while !s.load(Ordering::Relaxed) {
-            bar.set_length(control.patches_total.load(Ordering::Relaxed));
-            bar.set_position(control.patches_done.load(Ordering::Relaxed));
-            let rays = control.rays_done.load(Ordering::Relaxed) as f64;
-            bar.set_message(format!(
-                "{:.2} Mrays/s",
-                rays / start.elapsed().as_secs_f64().max(1e-9) / 1e6
-            ));
+            let phase = control.phase();
+            if shown != Some(phase) {
+                bar.set_style(if phase.counts_patches() {
+                    counting.clone()
+                } else {
+                    waiting.clone()
+                });
+                bar.set_prefix(phase.name());
+                shown = Some(phase);
+            }
+            if phase.counts_patches() {
+                bar.set_length(control.patches_total.load(Ordering::Relaxed));
+                bar.set_position(control.patches_done.load(Ordering::Relaxed));
+                let (mrays, left) = rate.update(&control);
+                bar.set_message(format!("{mrays:.2} Mrays/s  {left} left"));
+            } else {
+                bar.tick();
+            }
             std::thread::sleep(std::time::Duration::from_millis(100));
         }
         bar.finish_and_clear();
     });
     (stop, handle)
+}
+
+/// Throughput and time left of the trace, measured from when the trace began.
+#[derive(Default)]
+struct Rate {
+    since: Option<(std::time::Instant, u64, u64)>,
+}
+
+impl Rate {
+    /// (Mrays/s, time left as h:mm:ss or "?") of the current trace.
+    fn update(&mut self, control: &Control) -> (f64, String) {
+        use std::sync::atomic::Ordering;
+        let done = control.patches_done.load(Ordering::Relaxed);
+        let rays = control.rays_done.load(Ordering::Relaxed);
+        let total = control.patches_total.load(Ordering::Relaxed);
+        let (t0, d0, r0) = *self
+            .since
+            .get_or_insert((std::time::Instant::now(), done, rays));
+        let dt = t0.elapsed().as_secs_f64().max(1e-9);
+        let mrays = rays.saturating_sub(r0) as f64 / dt / 1e6;
+        let per_s = done.saturating_sub(d0) as f64 / dt;
+        let left = if per_s > 0.0 {
+            let s = (total.saturating_sub(done) as f64 / per_s).round() as u64;
+            format!("{}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
+        } else {
+            "?".into()
+        };
+        (mrays, left)
+    }
+
+    /// One plain progress line for logs.
+    fn line(&mut self, control: &Control, start: std::time::Instant) -> String {
+        use std::sync::atomic::Ordering;
+        let phase = control.phase();
+        let elapsed = start.elapsed().as_secs_f64();
+        if !phase.counts_patches() {
+            return format!("{} ({elapsed:.0} s)", phase.name());
+        }
+        let done = control.patches_done.load(Ordering::Relaxed);
+        let total = control.patches_total.load(Ordering::Relaxed);
+        let (mrays, left) = self.update(control);
+        format!(
+            "{}: {done}/{total} patches ({:.1}%), {mrays:.2} Mrays/s, {left} left ({elapsed:.0} s)",
+            phase.name(),
+            100.0 * done as f64 / total.max(1) as f64
+        )
+    }
 }
 
 fn relight_cmd(a: RelightArgs) -> Result<ExitCode> {
@@ -576,13 +656,14 @@ fn relight_cmd(a: RelightArgs) -> Result<ExitCode> {
     }
 }
 
-/// `bake --shard`: one scene, one shard, no progress bar (schedulers log stderr).
+/// `bake --shard`: one scene, one shard; progress as plain lines (schedulers log stderr).
 fn shard_cmd(
     scenes: &[PathBuf],
     any_dir: bool,
     out: &std::path::Path,
     opts: &bake::BakeOptions,
     spec: bake::shard::ShardSpec,
+    progress: Option<f64>,
 ) -> Result<ExitCode> {
     let [scene] = scenes else {
         anyhow::bail!("--shard bakes one scene file, got {}", scenes.len())
@@ -596,7 +677,13 @@ fn shard_cmd(
         let _ =
             ctrlc::set_handler(move || c.cancel.store(true, std::sync::atomic::Ordering::Relaxed));
     }
-    match bake::shard::bake_shard(scene, out, opts, spec, &control) {
+    let progress = progress.map(|every| spawn_progress(control.clone(), every));
+    let result = bake::shard::bake_shard(scene, out, opts, spec, &control);
+    if let Some((stop, handle)) = progress {
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        let _ = handle.join();
+    }
+    match result {
         Ok(m) => {
             let t = &m.timings;
             eprintln!(
@@ -688,6 +775,14 @@ fn bench_cmd(a: BenchArgs) -> Result<ExitCode> {
         a.out.join("bench.json").display()
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// `--progress-every`: a positive, finite number of seconds.
+fn parse_seconds(s: &str) -> Result<f64, String> {
+    s.parse::<f64>()
+        .ok()
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .ok_or_else(|| format!("'{s}' is not a positive number of seconds"))
 }
 
 /// `--preview-size`: `WxH` or `W` (height 3/4 of W), each 16 to 8192 pixels.

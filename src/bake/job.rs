@@ -165,14 +165,17 @@ pub fn bake_scene(
     let t0 = Instant::now();
     opts.params.validate()?;
     check_output_dir(out_dir)?;
+    control.set_phase(super::Phase::Loading);
     let mesh = Mesh::load(scene)?;
     let t_load = t0.elapsed().as_secs_f64();
 
     let t = Instant::now();
+    control.set_phase(super::Phase::Building);
     let tracer = backend::build(opts.backend, &mesh)?;
     let t_build = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
+    control.set_phase(super::Phase::Preparing);
     let prepared = prepare(&mesh, opts.target, opts.uv_set)?;
     let t_patches = t.elapsed().as_secs_f64();
 
@@ -199,6 +202,7 @@ pub fn bake_scene(
     let t_light = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
+    control.set_phase(super::Phase::Writing);
     let mut report = write_outputs(
         &mesh,
         tracer.as_ref(),

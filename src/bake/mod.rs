@@ -77,6 +77,51 @@ pub struct Control {
     pub rays_done: AtomicU64,
     /// Patches in the current trace (set when it starts).
     pub patches_total: AtomicU64,
+    /// What the bake is doing now ([`Phase`] as u8), for progress displays.
+    pub phase: std::sync::atomic::AtomicU8,
+}
+
+/// The steps of a bake, as progress displays name them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+pub enum Phase {
+    Starting = 0,
+    Loading,
+    Building,
+    Preparing,
+    Tracing,
+    Lighting,
+    Writing,
+}
+
+impl Phase {
+    const ALL: [Phase; 7] = [
+        Phase::Starting,
+        Phase::Loading,
+        Phase::Building,
+        Phase::Preparing,
+        Phase::Tracing,
+        Phase::Lighting,
+        Phase::Writing,
+    ];
+
+    /// The word a progress line shows.
+    pub fn name(self) -> &'static str {
+        match self {
+            Phase::Starting => "starting",
+            Phase::Loading => "loading",
+            Phase::Building => "building",
+            Phase::Preparing => "preparing",
+            Phase::Tracing => "tracing",
+            Phase::Lighting => "lighting",
+            Phase::Writing => "writing",
+        }
+    }
+
+    /// Whether the patch counters describe this phase (shadow rays are not counted).
+    pub fn counts_patches(self) -> bool {
+        self == Phase::Tracing
+    }
 }
 
 impl Control {
@@ -85,6 +130,20 @@ impl Control {
         self.patches_done.store(0, Ordering::Relaxed);
         self.rays_done.store(0, Ordering::Relaxed);
         self.patches_total.store(0, Ordering::Relaxed);
+        self.set_phase(Phase::Starting);
+    }
+
+    /// Enter `phase` (progress displays read it).
+    pub fn set_phase(&self, phase: Phase) {
+        self.phase.store(phase as u8, Ordering::Relaxed);
+    }
+
+    /// The current phase.
+    pub fn phase(&self) -> Phase {
+        Phase::ALL
+            .get(usize::from(self.phase.load(Ordering::Relaxed)))
+            .copied()
+            .unwrap_or(Phase::Starting)
     }
 }
 
@@ -128,6 +187,7 @@ pub fn trace_patch_ids(
     control
         .patches_total
         .store(patches.len() as u64, Ordering::Relaxed);
+    control.set_phase(Phase::Tracing);
     let order = tile_order(mesh, patches);
     let tile = params.tile_size.max(1);
     let prox = params.skip_open.then(|| skip::Proximity::build(mesh));

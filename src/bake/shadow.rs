@@ -64,6 +64,7 @@ pub fn light_patches(
             patches.len()
         )));
     }
+    control.set_phase(super::Phase::Lighting);
     // Lights in the mesh's re-centred frame, in f64.
     let local: Vec<Light> = lights
         .lights

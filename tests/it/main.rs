@@ -12,6 +12,7 @@ mod convergence;
 mod determinism;
 mod lights;
 mod outputs;
+mod progress;
 mod regression;
 mod stability;
 mod viewer;
