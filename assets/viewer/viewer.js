@@ -122,8 +122,8 @@ function main() {
   renderer.setPixelRatio(window.devicePixelRatio || 1);
   const scene = new THREE.Scene();
   scene.background = new THREE.Color(0x14171f);
-  scene.add(new THREE.HemisphereLight(0xffffff, 0x444444, 2.0));
-  const sun = new THREE.DirectionalLight(0xffffff, 1.5);
+  scene.add(new THREE.HemisphereLight(0xffffff, 0x555555, 1.7));
+  const sun = new THREE.DirectionalLight(0xffffff, 0.7);
   scene.add(sun);
   const camera = new THREE.PerspectiveCamera(40, 1, 0.01, 1000);
   const controls = new OrbitControls(camera, canvas);

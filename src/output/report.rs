@@ -110,7 +110,8 @@ impl LightingReport {
         for (&wp, c) in w.iter().zip(rgb) {
             for k in 0..3 {
                 let a = ambient[k] * f64::from(wp);
-                let d = f64::from(c[k]) - a;
+                // Non-negative by eq. (5); f32 rounding of I(P) can leave −1e-8.
+                let d = (f64::from(c[k]) - a).max(0.0);
                 if !(a.is_finite() && d.is_finite()) {
                     continue;
                 }
