@@ -54,14 +54,8 @@ fn view_page_embeds_the_bake_itself_and_loads_nothing_from_elsewhere() {
     let out = dir.path().join("cb");
     bake_cornell(&out, &["--lightmap", "64"]);
     let js = dummy_script(dir.path());
-    let st = Command::new(bin())
-        .arg("view")
-        .arg(&out)
-        .arg("--viewer-js")
-        .arg(&js)
-        .status()
-        .unwrap();
-    assert!(st.success());
+    let (ok, err) = view(&out, &js);
+    assert!(ok, "{err}");
     let html = std::fs::read_to_string(out.join("index.html")).unwrap();
     let b64 = base64::engine::general_purpose::STANDARD;
     // The GLB and the lightmap preview inside are byte for byte the files of the bake.
@@ -98,35 +92,36 @@ fn view_page_embeds_the_bake_itself_and_loads_nothing_from_elsewhere() {
     assert!(html.contains("document.title = 'dummy <\\/script> inside';"));
 }
 
+/// `view DIR --viewer-js JS`: (success, stderr).
+fn view(dir: &Path, js: &Path) -> (bool, String) {
+    let out = Command::new(bin())
+        .arg("view")
+        .arg(dir)
+        .arg("--viewer-js")
+        .arg(js)
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
 #[test]
 fn view_of_a_folder_without_a_bake_fails_naming_it_and_writes_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let js = dummy_script(dir.path());
     let empty = dir.path().join("empty");
     std::fs::create_dir(&empty).unwrap();
-    let out = Command::new(bin())
-        .arg("view")
-        .arg(&empty)
-        .arg("--viewer-js")
-        .arg(&js)
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let (ok, err) = view(&empty, &js);
+    assert!(!ok);
     assert!(err.contains("no scene.glb"), "{err}");
     assert!(err.contains(&empty.display().to_string()), "{err}");
     assert!(!empty.join("index.html").exists());
     // A file that is not a GLB is refused with its name.
     std::fs::write(empty.join("scene.glb"), b"not a glb at all").unwrap();
-    let out = Command::new(bin())
-        .arg("view")
-        .arg(&empty)
-        .arg("--viewer-js")
-        .arg(&js)
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let (ok, err) = view(&empty, &js);
+    assert!(!ok);
     assert!(err.contains("scene.glb") && err.contains("GLB"), "{err}");
     assert!(!empty.join("index.html").exists());
 }
