@@ -191,8 +191,12 @@ function main() {
       el.classList.toggle('on', el.dataset.mode === state.mode);
     }
     document.getElementById('ao').checked = state.ao;
+    // A per-vertex --lights bake's GLB carries the lit result as COLOR_0, not w.
+    const vertexLit = report.mode === 'vertex' && hasLit;
     document.getElementById('lit-note').textContent =
-      state.mode === 'lit' && !hasLit ? 'no lights in this bake (bake with --lights)' : '';
+      state.mode === 'lit' && !hasLit ? 'no lights in this bake (bake with --lights)'
+        : state.mode === 'ao' && vertexLit ? 'this per-vertex bake stores the lit result in COLOR_0: shown here times the key light'
+          : '';
     const q = new URLSearchParams(window.location.search);
     q.set('ao', state.ao ? '1' : '0');
     q.set('mode', state.mode);

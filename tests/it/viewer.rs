@@ -389,6 +389,24 @@ fn browser_shows_a_lightmap_bake_with_ao_on_and_off_and_its_atlas() {
     );
     assert!(empty / n > 0.05, "no empty atlas background shown");
     assert!(charts / n > 0.2, "no charts shown");
+    // The query's camera is honoured: from the top the same bake looks different.
+    let top = screenshot(
+        &chromium,
+        &out.join("index.html"),
+        "ao=1&mode=ao&camera=top",
+        dir.path(),
+    );
+    let default = screenshot(
+        &chromium,
+        &out.join("index.html"),
+        "ao=1&mode=ao",
+        dir.path(),
+    );
+    assert!(content(&top).0 > 0.2, "the top view shows the scene");
+    assert!(
+        mean_diff(&top, &default) > 5.0,
+        "camera=top looks like the default view"
+    );
 }
 
 #[test]
