@@ -42,8 +42,8 @@ enum Command {
     Bench(BenchArgs),
     /// Write OUT_DIR/index.html: a page showing a bake (scene.glb, the lightmap, report.json)
     /// that opens from file:// with no server and no network (three.js is inlined). The URL's
-    /// query fixes the view: ?ao=0|1&mode=ao|lit|base|lightmap&camera=default|front|back|left|
-    /// right|top|X,Y,Z[&target=X,Y,Z]
+    /// query fixes the view: ?ao=0|1 &mode=ao|lit|base|lightmap
+    /// &camera=default|front|back|left|right|top|X,Y,Z &target=X,Y,Z &panel=0
     View(ViewArgs),
 }
 
@@ -455,6 +455,15 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
             Ok(r) => {
                 for w in &r.warnings {
                     eprintln!("warning: {}: {w}", scene.display());
+                }
+                if let Some(l) = &r.lighting {
+                    eprintln!(
+                        "obscurance: lit previews at exposure x{:.4} ({:+.2} stops); direct term up to {:.4e}, ambient term up to {:.4e}",
+                        l.preview_exposure,
+                        l.preview_exposure_stops,
+                        l.direct_term.max.iter().copied().fold(0.0, f64::max),
+                        l.ambient_term.max.iter().copied().fold(0.0, f64::max),
+                    );
                 }
                 eprintln!(
                     "obscurance: {} -> {}: {} patches ({}), {} rays, {:.2} s, {:.2} Mrays/s, backend {}",
