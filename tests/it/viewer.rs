@@ -419,3 +419,76 @@ fn browser_shows_a_per_vertex_bake_with_ao_on_and_off() {
     assert!(st.success());
     assert_shows_the_bake(&chromium, &out, dir.path(), "per-vertex bake");
 }
+
+/// A wavy height field of `n × n` vertices over [-1, 1]² (2(n−1)² triangles), as OBJ text:
+/// troughs between crests, so w varies.
+fn wavy_obj(n: usize) -> String {
+    let mut s = String::with_capacity(n * n * 40);
+    for j in 0..n {
+        for i in 0..n {
+            let x = -1.0 + 2.0 * i as f64 / (n - 1) as f64;
+            let z = -1.0 + 2.0 * j as f64 / (n - 1) as f64;
+            let y = 0.15 * (9.0 * x).sin() * (7.0 * z).cos();
+            s += &format!("v {x:.6} {y:.6} {z:.6}\n");
+        }
+    }
+    for j in 0..n - 1 {
+        for i in 0..n - 1 {
+            let a = j * n + i + 1;
+            let (b, c, d) = (a + 1, a + n, a + n + 1);
+            // Counter-clockwise seen from +y (the side the camera sees).
+            s += &format!("f {a} {c} {b}\nf {b} {c} {d}\n");
+        }
+    }
+    s
+}
+
+#[test]
+fn browser_loads_a_page_with_a_25_mb_glb() {
+    let Some(chromium) = browser() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("wavy.obj");
+    std::fs::write(&scene, wavy_obj(670)).unwrap();
+    let out = dir.path().join("wavy");
+    let st = Command::new(bin())
+        .arg("bake")
+        .arg(&scene)
+        .arg("-o")
+        .arg(&out)
+        .args([
+            "--per-vertex",
+            "--samples",
+            "8",
+            "--lmax",
+            "0.3",
+            "-q",
+            "--no-preview",
+        ])
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let glb = std::fs::metadata(out.join("scene.glb")).unwrap().len();
+    assert!(glb > 25_000_000, "the GLB is only {glb} bytes");
+    let st = Command::new(bin()).arg("view").arg(&out).status().unwrap();
+    assert!(st.success());
+    let page = out.join("index.html");
+    let on = screenshot(
+        &chromium,
+        &page,
+        "ao=1&mode=ao&camera=0,2.2,2.2",
+        dir.path(),
+    );
+    let off = screenshot(
+        &chromium,
+        &page,
+        "ao=0&mode=ao&camera=0,2.2,2.2",
+        dir.path(),
+    );
+    let (cover, sd) = content(&on);
+    eprintln!(
+        "{glb} byte GLB: covers {cover:.3}, luma sd {sd:.1}, mean |on − off| {:.2}",
+        mean_diff(&on, &off)
+    );
+    assert!(cover > 0.2 && sd > 5.0, "the big scene did not render");
+    assert!(mean_diff(&on, &off) > 4.0, "AO on and off look alike");
+}
