@@ -10,6 +10,8 @@
 //! k = [`KEY_AMBIENT`] + (1 − [`KEY_AMBIENT`])·max(0, n·key) from above-left-front of the
 //! camera, so faces of equal w (white blocks on white walls) still read apart. Light (the lit
 //! result) is shown as it is, sRGB-encoded.
+//!
+//! What the pixels show (w, or the lit result) is in `preview.rs`.
 
 use crate::backend::{Backend, Ray};
 use crate::output::png::{linear_encode, srgb_encode};
