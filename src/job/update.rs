@@ -332,7 +332,7 @@ pub fn update_scene(
         tracer,
         prepared,
         seconds: [t_load, t_build, t_patches],
-    } = open_scene(scene, opts)?;
+    } = open_scene(scene, opts, control)?;
     let lmax = opts.params.lmax_for(&mesh);
     let mut plan = plan(&src, &mesh, &prepared.layout, &prepared.patches, lmax);
 
@@ -377,6 +377,7 @@ pub fn update_scene(
     };
     let t_light = t.elapsed().as_secs_f64();
     let t = Instant::now();
+    control.set_phase(crate::bake::Phase::Writing);
     let mut report = write_outputs(&mesh, tracer.as_ref(), &baked, lit.as_ref(), opts, out_dir)?;
     report.timings = Timings {
         load: t_load,

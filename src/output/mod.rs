@@ -15,6 +15,7 @@ pub mod png;
 pub mod probe;
 pub mod report;
 pub mod vertices;
+pub mod viewer;
 
 use crate::error::{Error, Result};
 use std::io::Write;

@@ -13,6 +13,8 @@ mod convergence;
 mod determinism;
 mod lights;
 mod outputs;
+mod progress;
 mod regression;
 mod stability;
 mod update;
+mod viewer;
