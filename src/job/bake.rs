@@ -4,7 +4,7 @@ use super::{BakeOptions, Opened, check_output_dir, light, open_scene, write_outp
 use crate::bake::{Control, trace_patches};
 use crate::baked::Baked;
 use crate::error::Result;
-use crate::output::report::{Report, Timings};
+use crate::output::report::{Report, Timings, UpdateReport};
 use std::path::Path;
 use std::time::Instant;
 
@@ -34,23 +34,46 @@ pub fn bake_scene(
         control,
     )?;
     let baked = Baked::new(prepared, traced.estimates, &opts.params, traced.stats);
+    finish(
+        &mesh,
+        tracer.as_ref(),
+        &baked,
+        opts,
+        out_dir,
+        control,
+        (t0, [t_load, t_build, t_patches]),
+        None,
+    )
+}
+
+/// The end of a bake (and of an update): light if asked, write every output, then
+/// report.json with the timings (`t0` and the load, build and patch seconds) and `update`.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn finish(
+    mesh: &crate::scene::Mesh,
+    tracer: &dyn crate::backend::Backend,
+    baked: &Baked,
+    opts: &BakeOptions,
+    out_dir: &Path,
+    control: &Control,
+    (t0, [t_load, t_build, t_patches]): (Instant, [f64; 3]),
+    mut update: Option<UpdateReport>,
+) -> Result<Report> {
     let t = Instant::now();
     let lit = match &opts.lights {
-        Some(lights) => Some(light(
-            tracer.as_ref(),
-            &mesh,
-            &baked,
-            lights,
-            &opts.params,
-            control,
-        )?),
+        Some(lights) => {
+            if let Some(u) = update.as_mut() {
+                u.relit_all = true;
+            }
+            Some(light(tracer, mesh, baked, lights, &opts.params, control)?)
+        }
         None => None,
     };
     let t_light = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
     control.set_phase(crate::bake::Phase::Writing);
-    let mut report = write_outputs(&mesh, tracer.as_ref(), &baked, lit.as_ref(), opts, out_dir)?;
+    let mut report = write_outputs(mesh, tracer, baked, lit.as_ref(), opts, out_dir)?;
     report.timings = Timings {
         load: t_load,
         build: t_build,
@@ -60,6 +83,7 @@ pub fn bake_scene(
         write: t.elapsed().as_secs_f64(),
         total: t0.elapsed().as_secs_f64(),
     };
+    report.update = update;
     report.write(&out_dir.join("report.json"))?;
     Ok(report)
 }

@@ -21,7 +21,7 @@
 
 use super::{BakeOptions, Opened, check_output_dir, load_unchanged, open_scene, write_outputs};
 use crate::backend::{self, BackendKind};
-use crate::bake::{BakeParams, Control, tile_order, trace_patch_ids, with_pool};
+use crate::bake::{BakeParams, Control, tile_order, with_pool};
 use crate::baked::{Baked, Counters};
 use crate::error::{Error, Result};
 use crate::model::Estimate;
@@ -309,38 +309,25 @@ pub fn bake_shard_update(
         Some(p) => p.keys.clone(),
         None => patch_keys(&mesh, &whole.patches).keys,
     };
-    // Positions in `ids` to trace: all, or those the update cannot reuse.
-    let todo: Vec<usize> = (0..ids.len())
-        .filter(|&k| {
-            plan.as_ref()
-                .is_none_or(|p| p.reuse[ids[k] as usize].is_none())
-        })
-        .collect();
-    let keys: Vec<u64> = todo.iter().map(|&k| all_keys[ids[k] as usize]).collect();
-    let sub: Vec<crate::patch::Patch> = todo.iter().map(|&k| part.patches[k]).collect();
+    let keys: Vec<u64> = ids.iter().map(|&i| all_keys[i as usize]).collect();
+    let reuse: Vec<Option<Estimate>> = match &plan {
+        Some(p) => ids.iter().map(|&i| p.reuse[i as usize]).collect(),
+        None => Vec::new(),
+    };
     let t_order = t.elapsed().as_secs_f64();
 
-    let traced = trace_patch_ids(
+    let (estimates, stats) = super::update::trace_missing(
         tracer.as_ref(),
         &mesh,
-        &sub,
-        Some(&keys),
+        &part.patches,
+        &keys,
+        &reuse,
         &opts.params,
         control,
     )?;
-    if let Some(p) = &plan {
-        for (k, &id) in ids.iter().enumerate() {
-            part.estimates[k] = p.reuse[id as usize].unwrap_or_default();
-        }
-    }
-    for (&k, e) in todo.iter().zip(&traced.estimates) {
-        part.estimates[k] = *e;
-    }
-    part.stats = Counters {
-        patches: ids.len() as u64,
-        ..traced.stats
-    };
-    let reused = (ids.len() - todo.len()) as u64;
+    part.estimates = estimates;
+    part.stats = stats;
+    let reused = reuse.iter().flatten().count() as u64;
 
     let t = Instant::now();
     let scene_abs = std::fs::canonicalize(&mesh.path).unwrap_or_else(|_| mesh.path.clone());
@@ -388,7 +375,7 @@ pub fn bake_shard_update(
         update: src.map(|s| UpdateRecord {
             from: s.path.display().to_string(),
             patches_reused: reused,
-            patches_retraced: todo.len() as u64,
+            patches_retraced: ids.len() as u64 - reused,
         }),
     };
     manifest.timings.write = t.elapsed().as_secs_f64();

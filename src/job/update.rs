@@ -18,13 +18,13 @@
 //!
 //! May use: what `job` may use.
 
-use super::{BakeOptions, Opened, check_output_dir, light, open_scene, write_outputs};
+use super::{BakeOptions, Opened, check_output_dir, open_scene};
 use crate::bake::{BakeParams, Control, trace_patch_ids};
 use crate::baked::{Baked, Counters};
 use crate::error::{Error, Result};
 use crate::model::Estimate;
 use crate::output::cache::{self, Cache, triangle_hash};
-use crate::output::report::{Report, Timings, UpdateReport};
+use crate::output::report::{Report, UpdateReport};
 use crate::patch::{Layout, Patch, patch_keys, ray_inputs};
 use crate::scene::Mesh;
 use glam::DVec3;
@@ -336,61 +336,57 @@ pub fn update_scene(
     let lmax = opts.params.lmax_for(&mesh);
     let mut plan = plan(&src, &mesh, &prepared.layout, &prepared.patches, lmax);
 
-    let ids: Vec<usize> = (0..plan.reuse.len())
-        .filter(|&i| plan.reuse[i].is_none())
-        .collect();
-    let sub: Vec<Patch> = ids.iter().map(|&i| prepared.patches[i]).collect();
-    let keys: Vec<u64> = ids.iter().map(|&i| plan.keys[i]).collect();
-    let traced = trace_patch_ids(
+    let (estimates, stats) = trace_missing(
         tracer.as_ref(),
         &mesh,
-        &sub,
-        Some(&keys),
+        &prepared.patches,
+        &plan.keys,
+        &plan.reuse,
         &opts.params,
         control,
     )?;
-    let mut estimates: Vec<Estimate> = plan.reuse.iter().map(|e| e.unwrap_or_default()).collect();
-    for (&i, e) in ids.iter().zip(&traced.estimates) {
+    plan.report.rays_traced = stats.rays_traced;
+    let baked = Baked::new(prepared, estimates, &opts.params, stats);
+    super::bake::finish(
+        &mesh,
+        tracer.as_ref(),
+        &baked,
+        opts,
+        out_dir,
+        control,
+        (t0, [t_load, t_build, t_patches]),
+        Some(plan.report),
+    )
+}
+
+/// Estimates for `patches` (sample keys `keys`): `reuse[i]` where given, else traced; with
+/// the counters of what was traced (`patches`: all of them).
+pub(super) fn trace_missing(
+    tracer: &dyn crate::backend::Backend,
+    mesh: &Mesh,
+    patches: &[Patch],
+    keys: &[u64],
+    reuse: &[Option<Estimate>],
+    params: &BakeParams,
+    control: &Control,
+) -> Result<(Vec<Estimate>, Counters)> {
+    let todo: Vec<usize> = (0..patches.len())
+        .filter(|&i| reuse.get(i).is_none_or(|r| r.is_none()))
+        .collect();
+    let sub: Vec<Patch> = todo.iter().map(|&i| patches[i]).collect();
+    let sub_keys: Vec<u64> = todo.iter().map(|&i| keys[i]).collect();
+    let traced = trace_patch_ids(tracer, mesh, &sub, Some(&sub_keys), params, control)?;
+    let mut estimates: Vec<Estimate> = (0..patches.len())
+        .map(|i| reuse.get(i).copied().flatten().unwrap_or_default())
+        .collect();
+    for (&i, e) in todo.iter().zip(&traced.estimates) {
         estimates[i] = *e;
     }
     let stats = Counters {
-        patches: prepared.patches.len() as u64,
+        patches: patches.len() as u64,
         ..traced.stats
     };
-    plan.report.rays_traced = stats.rays_traced;
-    let baked = Baked::new(prepared, estimates, &opts.params, stats);
-
-    let t = Instant::now();
-    let lit = match &opts.lights {
-        Some(lights) => {
-            plan.report.relit_all = true;
-            Some(light(
-                tracer.as_ref(),
-                &mesh,
-                &baked,
-                lights,
-                &opts.params,
-                control,
-            )?)
-        }
-        None => None,
-    };
-    let t_light = t.elapsed().as_secs_f64();
-    let t = Instant::now();
-    control.set_phase(crate::bake::Phase::Writing);
-    let mut report = write_outputs(&mesh, tracer.as_ref(), &baked, lit.as_ref(), opts, out_dir)?;
-    report.timings = Timings {
-        load: t_load,
-        build: t_build,
-        patches: t_patches,
-        trace: baked.stats.trace_seconds,
-        light: t_light,
-        write: t.elapsed().as_secs_f64(),
-        total: t0.elapsed().as_secs_f64(),
-    };
-    report.update = Some(plan.report);
-    report.write(&out_dir.join("report.json"))?;
-    Ok(report)
+    Ok((estimates, stats))
 }
 
 /// What [`measure_update`] found: a full bake of the edited scene against an update to it.
