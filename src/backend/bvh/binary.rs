@@ -5,6 +5,7 @@
 //!
 //! May use: `scene`, and the scalar watertight test in `triangle`.
 
+use super::builder::Aabb;
 use super::triangle::{self, RayPre, Tri};
 use crate::backend::{Backend, Hit, Ray};
 use crate::scene::Mesh;
@@ -36,35 +37,6 @@ pub struct BinaryBvh {
     tris: Vec<Tri>,
     /// Original triangle index of each entry of `tris`.
     prim_ids: Vec<u32>,
-}
-
-#[derive(Clone, Copy)]
-struct Aabb {
-    min: Vec3,
-    max: Vec3,
-}
-
-impl Aabb {
-    const EMPTY: Aabb = Aabb {
-        min: Vec3::splat(f32::INFINITY),
-        max: Vec3::splat(f32::NEG_INFINITY),
-    };
-    fn grow(&mut self, p: Vec3) {
-        self.min = self.min.min(p);
-        self.max = self.max.max(p);
-    }
-    fn merge(&mut self, b: &Aabb) {
-        self.min = self.min.min(b.min);
-        self.max = self.max.max(b.max);
-    }
-    fn area(&self) -> f32 {
-        let d = self.max - self.min;
-        if d.x < 0.0 {
-            0.0
-        } else {
-            d.x * d.y + d.y * d.z + d.z * d.x
-        }
-    }
 }
 
 impl BinaryBvh {

@@ -35,6 +35,7 @@ pub(super) struct Settings {
     pub split_budget: f32,
 }
 
+/// An axis-aligned box, shared by this builder and the binary reference BVH (`binary.rs`).
 #[derive(Clone, Copy, Debug)]
 pub(super) struct Aabb {
     pub min: Vec3,
@@ -47,13 +48,18 @@ impl Aabb {
         max: Vec3::splat(f32::NEG_INFINITY),
     };
     #[inline]
-    fn grow(&mut self, p: Vec3) {
+    pub(super) fn grow(&mut self, p: Vec3) {
         self.min = self.min.min(p);
         self.max = self.max.max(p);
     }
+    #[inline]
+    pub(super) fn merge(&mut self, b: &Aabb) {
+        self.min = self.min.min(b.min);
+        self.max = self.max.max(b.max);
+    }
     /// Half the surface area (the SAH only compares ratios).
     #[inline]
-    fn area(&self) -> f32 {
+    pub(super) fn area(&self) -> f32 {
         let d = self.max - self.min;
         if d.x < 0.0 {
             0.0
