@@ -48,9 +48,14 @@ pub fn write_lightmap(path: &Path, map: &Lightmap) -> Result<()> {
     );
     let image = Image::from_layer(layer);
     let mut bytes = Cursor::new(Vec::new());
-    image.write().to_buffered(&mut bytes).map_err(|e| {
-        Error::InvalidArgument(format!("{}: could not encode EXR: {e}", path.display()))
-    })?;
+    image
+        .write()
+        .to_buffered(&mut bytes)
+        .map_err(|e| Error::Encode {
+            path: path.to_path_buf(),
+            format: "EXR",
+            reason: e.to_string(),
+        })?;
     super::write_atomic(path, bytes.get_ref())
 }
 

@@ -139,8 +139,10 @@ fn encode(
             pixels.len()
         )));
     }
-    let fail = |e: ::png::EncodingError| {
-        Error::InvalidArgument(format!("{}: PNG encoding failed: {e}", path.display()))
+    let fail = |e: ::png::EncodingError| Error::Encode {
+        path: path.to_path_buf(),
+        format: "PNG",
+        reason: e.to_string(),
     };
     let mut out = Vec::new();
     {
