@@ -1,8 +1,10 @@
-//! Finds an installed Embree (4 or 3), generates FFI bindings from *its* headers with bindgen
-//! and links it. Sets `cfg(embree)` (and `cfg(embree4)` for Embree 4) when it succeeds; without
-//! Embree the crate still builds, with the pure-Rust BVH only.
+//! With the cargo feature `embree` (default on): finds an installed Embree (4 or 3), generates
+//! FFI bindings from *its* headers with bindgen and links it. Sets `cfg(embree)` (and
+//! `cfg(embree4)` for Embree 4) when it succeeds; when Embree is missing it warns and the crate
+//! builds with the pure-Rust BVH only. Without the feature (`--no-default-features`) it does
+//! nothing: a BVH-only build that needs neither Embree nor libclang.
 //!
-//! Environment:
+//! Environment (read with the feature on):
 //! - `EMBREE_DIR`: an install prefix (`$EMBREE_DIR/include/embree4|embree3/rtcore.h`, the
 //!   library in `$EMBREE_DIR/lib` or `$EMBREE_DIR/lib/<multiarch>`). Set explicitly, it must
 //!   hold Embree: a wrong prefix fails the build instead of silently falling back.
@@ -48,6 +50,15 @@ fn main() {
     }
 
     let require = flag("OBSCURANCE_REQUIRE_EMBREE");
+    if env::var_os("CARGO_FEATURE_EMBREE").is_none() {
+        if require {
+            fail(
+                "OBSCURANCE_REQUIRE_EMBREE=1 but the `embree` feature is off (--no-default-features); \
+                 enable it or unset OBSCURANCE_REQUIRE_EMBREE",
+            );
+        }
+        return;
+    }
     if flag("OBSCURANCE_NO_EMBREE") {
         if require {
             fail(
@@ -199,8 +210,16 @@ fn multiarch() -> String {
     format!("{arch}-linux-gnu")
 }
 
+/// Without the feature there is no bindgen (an optional build-dependency).
+#[cfg(not(feature = "embree"))]
+fn generate(_install: &Install, _out: &Path) -> Result<(), String> {
+    // Never called: `main` returns before looking for Embree without the feature.
+    Err("the `embree` feature is off".into())
+}
+
 /// Run bindgen over the install's `rtcore.h`. bindgen panics when libclang cannot be loaded;
 /// that is caught and reported like any other failure.
+#[cfg(feature = "embree")]
 fn generate(install: &Install, out: &Path) -> Result<(), String> {
     let header = install.header_dir.join("rtcore.h");
     // The major version must agree with the directory it came from, or the cfg would lie.

@@ -12,7 +12,8 @@
 //! `cargo bench --bench kernels -- --warm-up-time 1 --measurement-time 3`
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
-use obscurance::backend::embree::{self, BuildQuality, EmbreeBackend, EmbreeOptions};
+#[cfg(embree)]
+use obscurance::backend::embree::{BuildQuality, EmbreeBackend, EmbreeOptions};
 use obscurance::backend::{Backend, Hit, Ray, bvh::Bvh, offset_origin};
 use obscurance::bake::DEFAULT_LMAX_FRACTION;
 use obscurance::sampling::{Frame, Sampler};
@@ -59,10 +60,18 @@ fn rays(mesh: &Mesh) -> Vec<Ray> {
 /// Every backend to compare: the BVH, then Embree at each forced width and on auto.
 fn backends(mesh: &Mesh) -> Vec<(String, Box<dyn Backend>)> {
     let mut v: Vec<(String, Box<dyn Backend>)> = vec![("bvh".into(), Box::new(Bvh::build(mesh)))];
-    if !embree::AVAILABLE {
-        eprintln!("kernels: this build has no Embree; measuring the BVH only");
-        return v;
-    }
+    embree_backends(mesh, &mut v);
+    v
+}
+
+#[cfg(not(embree))]
+fn embree_backends(_mesh: &Mesh, _v: &mut [(String, Box<dyn Backend>)]) {
+    eprintln!("kernels: this build has no Embree; measuring the BVH only");
+}
+
+/// Embree at each forced width and on auto.
+#[cfg(embree)]
+fn embree_backends(mesh: &Mesh, v: &mut Vec<(String, Box<dyn Backend>)>) {
     for width in [Some(1), Some(4), Some(8), Some(16), None] {
         let opts = EmbreeOptions {
             packet_width: width,
@@ -79,7 +88,6 @@ fn backends(mesh: &Mesh) -> Vec<(String, Box<dyn Backend>)> {
             Err(e) => eprintln!("kernels: skipping Embree width {width:?}: {e}"),
         }
     }
-    v
 }
 
 fn closest_all(b: &dyn Backend, rays: &[Ray], lmax: f32, out: &mut [Option<Hit>]) {
@@ -128,9 +136,34 @@ fn kernels(c: &mut Criterion) {
     }
     g.finish();
 
-    if !embree::AVAILABLE {
-        return;
-    }
+    embree_options(c, &mesh, &rays, lmax, &mut hits);
+
+    let mut g = c.benchmark_group("build");
+    g.throughput(Throughput::Elements(mesh.triangle_count() as u64));
+    g.bench_function("bvh", |bench| bench.iter(|| Bvh::build(black_box(&mesh))));
+    #[cfg(embree)]
+    embree_builds(&mut g, &mesh);
+    g.finish();
+}
+
+#[cfg(not(embree))]
+fn embree_options(
+    _c: &mut Criterion,
+    _mesh: &Mesh,
+    _rays: &[Ray],
+    _lmax: f32,
+    _hits: &mut [Option<Hit>],
+) {
+}
+
+#[cfg(embree)]
+fn embree_options(
+    c: &mut Criterion,
+    mesh: &Mesh,
+    rays: &[Ray],
+    lmax: f32,
+    hits: &mut [Option<Hit>],
+) {
     // The build options behind `EmbreeOptions::default()`: trace speed per quality and
     // robustness (at the automatic width), and what each build costs.
     let mut g = c.benchmark_group("embree-options-closest");
@@ -142,20 +175,24 @@ fn kernels(c: &mut Criterion) {
                 robust,
                 packet_width: None,
             };
-            let Ok(e) = EmbreeBackend::with_options(&mesh, &opts) else {
+            let Ok(e) = EmbreeBackend::with_options(mesh, &opts) else {
                 continue;
             };
             let name = format!("{quality:?}{}", if robust { "-robust" } else { "" });
             g.bench_function(BenchmarkId::from_parameter(name), |bench| {
-                bench.iter(|| closest_all(&e, black_box(&rays), lmax, &mut hits))
+                bench.iter(|| closest_all(&e, black_box(rays), lmax, hits))
             });
         }
     }
     g.finish();
+}
 
-    let mut g = c.benchmark_group("build");
-    g.throughput(Throughput::Elements(mesh.triangle_count() as u64));
-    g.bench_function("bvh", |bench| bench.iter(|| Bvh::build(black_box(&mesh))));
+/// Embree's build cost per quality.
+#[cfg(embree)]
+fn embree_builds(
+    g: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    mesh: &Mesh,
+) {
     for quality in [BuildQuality::Low, BuildQuality::Medium, BuildQuality::High] {
         let opts = EmbreeOptions {
             quality,
@@ -165,18 +202,21 @@ fn kernels(c: &mut Criterion) {
             BenchmarkId::new("embree", format!("{quality:?}")),
             |bench| {
                 bench.iter(|| {
-                    EmbreeBackend::with_options(black_box(&mesh), &opts).map(|e| e.packet_width())
+                    EmbreeBackend::with_options(black_box(mesh), &opts).map(|e| e.packet_width())
                 })
             },
         );
     }
-    g.finish();
 }
 
 /// plotters is built with `ab_glyph` (for `obscurance bench`): criterion's plots need its font
 /// registered, else they are skipped.
 fn config() -> Criterion {
-    if obscurance::bench::plot::font_ready() {
+    #[cfg(embree)]
+    let font = obscurance::bench::plot::font_ready();
+    #[cfg(not(embree))]
+    let font = false;
+    if font {
         Criterion::default()
     } else {
         Criterion::default().without_plots()

@@ -2,13 +2,12 @@
 //! patches, a small sample count so one iteration takes well under a second) and the
 //! acceleration-structure builds (BVH, and Embree when this build has it).
 //!
-//! Compiles and runs without Embree too (`OBSCURANCE_NO_EMBREE=1`): then the Embree cases are
+//! Compiles and runs without Embree too (`--no-default-features`): then the Embree cases are
 //! skipped with a note.
 //!
 //! `cargo bench --bench pipeline -- --warm-up-time 1 --measurement-time 5`
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use obscurance::backend::embree::{self, EmbreeBackend};
 use obscurance::backend::{self, BackendKind, bvh::Bvh};
 use obscurance::bake::{self, BakeParams, Control};
 use obscurance::patch::{vertex_normals, vertex_patches};
@@ -30,10 +29,8 @@ fn bake(c: &mut Criterion) {
     let mut g = c.benchmark_group("bake-table-and-chair-16spp");
     g.sample_size(10);
     g.throughput(Throughput::Elements(patches.len() as u64));
-    let mut kinds = vec![BackendKind::Bvh];
-    if embree::AVAILABLE {
-        kinds.push(BackendKind::Embree);
-    } else {
+    let kinds = backend::available();
+    if !kinds.contains(&BackendKind::Embree) {
         eprintln!("pipeline: this build has no Embree; baking with the BVH only");
     }
     for kind in kinds {
@@ -62,10 +59,13 @@ fn build(c: &mut Criterion) {
     g.sample_size(10);
     g.throughput(Throughput::Elements(mesh.triangle_count() as u64));
     g.bench_function("bvh", |b| b.iter(|| black_box(Bvh::build(&mesh))));
-    if embree::AVAILABLE {
+    if backend::available().contains(&BackendKind::Embree) {
         g.bench_function("embree", |b| {
             b.iter(|| {
-                black_box(EmbreeBackend::new(&mesh).unwrap_or_else(|e| panic!("embree build: {e}")))
+                black_box(
+                    backend::build(BackendKind::Embree, &mesh)
+                        .unwrap_or_else(|e| panic!("embree build: {e}")),
+                )
             })
         });
     }
@@ -74,6 +74,7 @@ fn build(c: &mut Criterion) {
 
 /// plotters is built with `ab_glyph` (for `obscurance bench`), so criterion's plots need the
 /// font registered; without it they are skipped rather than panicking.
+#[cfg(embree)]
 fn config() -> Criterion {
     if obscurance::bench::plot::font_ready() {
         Criterion::default()
@@ -84,6 +85,12 @@ fn config() -> Criterion {
         );
         Criterion::default().without_plots()
     }
+}
+
+/// Without Embree this build has no `bench` module (for now), so no plot font either.
+#[cfg(not(embree))]
+fn config() -> Criterion {
+    Criterion::default().without_plots()
 }
 
 criterion_group! {

@@ -50,6 +50,14 @@ pub enum Error {
     /// The Embree backend is missing from this build or failed.
     #[error("embree: {0}")]
     Embree(String),
+
+    /// A backend that exists but is not compiled into this build (e.g. Embree without the
+    /// `embree` feature or without the library at build time).
+    #[error("this build of obscurance has no {backend} backend: {how_to_get}")]
+    Unavailable {
+        backend: &'static str,
+        how_to_get: &'static str,
+    },
     /// The bake was cancelled (Ctrl-C); no output was written.
     #[error("cancelled")]
     Cancelled,

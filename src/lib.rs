@@ -28,6 +28,9 @@
 pub mod backend;
 pub mod bake;
 pub mod baked;
+// For now `bench` needs Embree in the build (it compares against it directly); it is to move
+// behind its own feature, which will gate its Embree rows instead.
+#[cfg(embree)]
 pub mod bench;
 pub mod error;
 pub mod job;

@@ -56,14 +56,15 @@ struct MergeArgs {
     #[arg(long, default_value_t = 0, value_name = "T")]
     threads: usize,
     /// Ray backend for the previews [default: the shards' backend]
-    #[arg(long, value_name = "NAME")]
-    backend: Option<String>,
+    #[arg(long, value_name = "NAME", value_parser = parse_backend)]
+    backend: Option<BackendKind>,
     /// Skip the PNG previews
     #[arg(long)]
     no_preview: bool,
 }
 
 #[derive(Args)]
+#[cfg_attr(not(embree), allow(dead_code))]
 struct BenchArgs {
     /// Smoke run: small ray sets, one convergence scene (under 30 s)
     #[arg(long)]
@@ -100,8 +101,8 @@ struct RelightArgs {
     #[arg(long, default_value_t = 0, value_name = "T")]
     threads: usize,
     /// Ray backend for shadow rays: auto, bvh or embree
-    #[arg(long, default_value = "auto", value_name = "NAME")]
-    backend: String,
+    #[arg(long, default_value = "auto", value_name = "NAME", value_parser = parse_backend)]
+    backend: BackendKind,
     /// Skip the PNG previews
     #[arg(long)]
     no_preview: bool,
@@ -116,7 +117,8 @@ struct ModelArgs {
     lmax: Option<f64>,
     /// The mapping ρ(L): step (classic AO), linear L/L_max, sqrt √(L/L_max), or exp
     /// (1−e^(−L/τ))/(1−e^(−L_max/τ)), which needs --tau
-    #[arg(long, default_value = "linear", value_name = "RHO")]
+    #[arg(long, default_value = "linear", value_name = "RHO",
+          value_parser = clap::builder::PossibleValuesParser::new(Rho::NAMES))]
     rho: String,
     /// τ for --rho exp, in scene units
     #[arg(long, value_name = "T")]
@@ -128,14 +130,14 @@ struct ModelArgs {
     #[arg(long, default_value_t = 0, value_name = "S")]
     seed: u64,
     /// Sampler: sobol (Owen-scrambled Sobol) or random (pseudo-random baseline)
-    #[arg(long, default_value = "sobol", value_name = "NAME")]
-    sampler: String,
+    #[arg(long, default_value = "sobol", value_name = "NAME", value_parser = parse_sampler)]
+    sampler: Sampler,
     /// Worker threads; 0 uses every core. Results do not depend on it.
     #[arg(long, default_value_t = 0, value_name = "T")]
     threads: usize,
     /// Ray backend: auto (= bvh, the fastest measured), bvh or embree
-    #[arg(long, default_value = "auto", value_name = "NAME")]
-    backend: String,
+    #[arg(long, default_value = "auto", value_name = "NAME", value_parser = parse_backend)]
+    backend: BackendKind,
     /// Adaptive sampling: sample each point in rounds growing by √2 until the standard error of w
     /// is at most E (absolute), with --samples as the cap
     #[arg(long, value_name = "E")]
@@ -150,19 +152,14 @@ struct ModelArgs {
 
 impl ModelArgs {
     fn params(&self) -> Result<(BakeParams, BackendKind)> {
+        // The name is checked by clap; whether it needs --tau only now, with --tau known.
         let rho = Rho::parse(&self.rho, self.tau)?;
-        let sampler = Sampler::parse(&self.sampler).with_context(|| {
-            format!(
-                "unknown sampler '{}' (expected sobol or random)",
-                self.sampler
-            )
-        })?;
         let params = BakeParams {
             lmax: self.lmax,
             rho,
             samples: self.samples,
             seed: self.seed,
-            sampler,
+            sampler: self.sampler,
             threads: self.threads,
             error: self.error,
             min_samples: self.min_samples,
@@ -170,8 +167,22 @@ impl ModelArgs {
             ..BakeParams::production()
         };
         params.validate()?;
-        Ok((params, BackendKind::parse(&self.backend)?))
+        Ok((params, self.backend))
     }
+}
+
+// Value parsers: clap calls these while parsing, so a bad value is a usage error that names its
+// flag; the reason comes from the library's own parser.
+
+fn parse_backend(s: &str) -> std::result::Result<BackendKind, String> {
+    BackendKind::parse(s).map_err(|e| match e {
+        obscurance::Error::Invalid { reason, .. } => reason,
+        e => e.to_string(),
+    })
+}
+
+fn parse_sampler(s: &str) -> std::result::Result<Sampler, String> {
+    Sampler::parse(s).ok_or_else(|| format!("'{s}' is unknown (expected sobol or random)"))
 }
 
 #[derive(Args)]
@@ -401,9 +412,7 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
         backend: kind,
         lights,
     };
-    if kind == BackendKind::Embree && !obscurance::backend::embree::AVAILABLE {
-        anyhow::bail!("{}", obscurance::backend::embree::HOW_TO_GET);
-    }
+    backend::require(kind)?;
     let (scenes, any_dir) = expand_scenes(&a.scenes)?;
     if let Some(spec) = shard {
         return shard_cmd(&scenes, any_dir, &a.out, &opts, spec);
@@ -532,7 +541,7 @@ fn spawn_progress(
 }
 
 fn relight_cmd(a: RelightArgs) -> Result<ExitCode> {
-    let kind = BackendKind::parse(&a.backend)?;
+    let kind = a.backend;
     let lights = Lights::load(&a.lights)?;
     let mut opts = job::BakeOptions::production();
     opts.backend = kind;
@@ -600,7 +609,7 @@ fn shard_cmd(
 fn merge_cmd(a: MergeArgs) -> Result<ExitCode> {
     let mopts = shard::MergeOptions {
         threads: a.threads,
-        backend: a.backend.as_deref().map(BackendKind::parse).transpose()?,
+        backend: a.backend,
         no_preview: a.no_preview,
     };
     let Some(r) = cancellable("", |control| shard::merge(&a.dir, &a.out, &mopts, control))? else {
@@ -618,6 +627,14 @@ fn merge_cmd(a: MergeArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+#[cfg(not(embree))]
+fn bench_cmd(_a: BenchArgs) -> Result<ExitCode> {
+    // Until `bench` has a feature of its own it compares against Embree directly.
+    backend::require(BackendKind::Embree)?;
+    anyhow::bail!("`obscurance bench` needs the Embree backend in this build")
+}
+
+#[cfg(embree)]
 fn bench_cmd(a: BenchArgs) -> Result<ExitCode> {
     // The bundled scenes: the current directory when it is a checkout, else the source tree
     // this binary was built from.

@@ -8,10 +8,9 @@
 //! May use: `scene` (the mesh it is built from). Nothing else.
 
 pub mod bvh;
+// Only in a build that has Embree (cargo feature `embree`, and build.rs found the library):
+// everything else reaches it through the [`REGISTRY`], which knows whether it is there.
 #[cfg(embree)]
-pub mod embree;
-#[cfg(not(embree))]
-#[path = "embree_absent.rs"]
 pub mod embree;
 
 use crate::error::Error;
@@ -103,6 +102,8 @@ pub struct Entry {
     pub name: &'static str,
     /// Compiled into this build.
     pub available: bool,
+    /// How to get a build that has it (said when it is asked for and not [`available`](Self::available)).
+    pub how_to_get: &'static str,
     pub build: fn(&Mesh) -> Result<Box<dyn Backend>, Error>,
     /// Each configuration that must hold the contract, labelled (e.g. `embree, width 8`).
     pub variants: fn(&Mesh) -> Result<Vec<Variant>, Error>,
@@ -118,6 +119,7 @@ pub const REGISTRY: &[Entry] = &[
         kind: BackendKind::Bvh,
         name: "bvh",
         available: true,
+        how_to_get: "",
         build: |mesh| Ok(Box::new(bvh::Bvh::build(mesh))),
         variants: |mesh| {
             Ok(vec![(
@@ -129,24 +131,12 @@ pub const REGISTRY: &[Entry] = &[
     Entry {
         kind: BackendKind::Embree,
         name: "embree",
-        available: embree::AVAILABLE,
-        build: |mesh| Ok(Box::new(embree::EmbreeBackend::new(mesh)?)),
-        variants: |mesh| {
-            [1, 4, 8, 16]
-                .into_iter()
-                .map(|w| {
-                    let opts = embree::EmbreeOptions {
-                        packet_width: Some(w),
-                        ..embree::EmbreeOptions::default()
-                    };
-                    let b = embree::EmbreeBackend::with_options(mesh, &opts)?;
-                    Ok((
-                        format!("embree, width {w}"),
-                        Box::new(b) as Box<dyn Backend>,
-                    ))
-                })
-                .collect()
-        },
+        available: cfg!(embree),
+        how_to_get: "install Embree and libclang (Debian 12: `apt-get install libembree-dev \
+libclang-dev`; Debian 13 ships Embree 4 under the same package name), or point EMBREE_DIR at an \
+Embree install prefix, then rebuild with the `embree` feature (on by default: `cargo build --release`)",
+        build: embree_entry::build,
+        variants: embree_entry::variants,
     },
 ];
 
@@ -198,15 +188,73 @@ impl BackendKind {
     }
 }
 
+/// The registry entry `kind` resolves to, if this build has it; otherwise an error that says
+/// how to get it ([`Error::Unavailable`]).
+pub fn require(kind: BackendKind) -> Result<&'static Entry, Error> {
+    let kind = kind.resolve();
+    let e = REGISTRY
+        .iter()
+        .find(|e| e.kind == kind)
+        .ok_or_else(|| Error::invalid("backend", format!("{kind:?} is not registered")))?;
+    if !e.available {
+        return Err(Error::Unavailable {
+            backend: e.name,
+            how_to_get: e.how_to_get,
+        });
+    }
+    Ok(e)
+}
+
 /// Build the chosen backend over `mesh`.
 pub fn build(kind: BackendKind, mesh: &Mesh) -> Result<Box<dyn Backend>, Error> {
-    let kind = kind.resolve();
-    match REGISTRY.iter().find(|e| e.kind == kind) {
-        Some(e) => (e.build)(mesh),
-        None => Err(Error::invalid(
-            "backend",
-            format!("{kind:?} is not registered"),
-        )),
+    (require(kind)?.build)(mesh)
+}
+
+/// The Embree entry's functions: the real ones in a build with Embree, empty ones without
+/// (never called for building: [`require`] refuses an unavailable backend first).
+#[cfg(embree)]
+mod embree_entry {
+    use super::{Backend, Error, Mesh, Variant, embree};
+
+    pub fn build(mesh: &Mesh) -> Result<Box<dyn Backend>, Error> {
+        Ok(Box::new(embree::EmbreeBackend::new(mesh)?))
+    }
+
+    pub fn variants(mesh: &Mesh) -> Result<Vec<Variant>, Error> {
+        [1, 4, 8, 16]
+            .into_iter()
+            .map(|w| {
+                let opts = embree::EmbreeOptions {
+                    packet_width: Some(w),
+                    ..embree::EmbreeOptions::default()
+                };
+                let b = embree::EmbreeBackend::with_options(mesh, &opts)?;
+                Ok((
+                    format!("embree, width {w}"),
+                    Box::new(b) as Box<dyn Backend>,
+                ))
+            })
+            .collect()
+    }
+}
+
+#[cfg(not(embree))]
+mod embree_entry {
+    use super::{Backend, BackendKind, Error, Mesh, Variant, require};
+
+    /// The entry is not available in this build, so `require` refuses it with the how-to-get.
+    pub fn build(_mesh: &Mesh) -> Result<Box<dyn Backend>, Error> {
+        Err(match require(BackendKind::Embree) {
+            Err(e) => e,
+            Ok(e) => Error::Unavailable {
+                backend: e.name,
+                how_to_get: e.how_to_get,
+            },
+        })
+    }
+
+    pub fn variants(_mesh: &Mesh) -> Result<Vec<Variant>, Error> {
+        Ok(Vec::new())
     }
 }
 

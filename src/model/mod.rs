@@ -27,6 +27,9 @@ pub enum Rho {
 }
 
 impl Rho {
+    /// The names [`Rho::parse`] accepts.
+    pub const NAMES: [&'static str; 4] = ["step", "linear", "sqrt", "exp"];
+
     /// Parse `step`, `linear`, `sqrt` or `exp` (which takes `tau`, required positive).
     pub fn parse(name: &str, tau: Option<f64>) -> Result<Rho> {
         match name {

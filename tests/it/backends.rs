@@ -1,12 +1,16 @@
 //! Backends agree with each other on real meshes: Embree (every packet width) against the BVH
 //! on identical rays, the bake's w through either, and Embree's resource safety.
 //!
-//! The Embree tests compile in every build; in a build without Embree they check that asking
-//! for it is a clear error instead (CI always has Embree, so there they run in full).
+//! The Embree tests are compiled only in a build with Embree (`cfg(embree)`); a build without
+//! it checks instead that asking for it is a clear error (CI always has Embree).
+
+// In a build without Embree the parity helpers have no caller.
+#![cfg_attr(not(embree), allow(dead_code, unused_imports))]
 
 use crate::common;
 use glam::Vec3;
 use obscurance::Error;
+#[cfg(embree)]
 use obscurance::backend::embree::{self, EmbreeBackend, EmbreeOptions};
 use obscurance::backend::{self, Backend, BackendKind, Hit, Ray, bvh::Bvh, offset_origin};
 use obscurance::bake::{BakeParams, Control, DEFAULT_LMAX_FRACTION, trace_patches};
@@ -37,23 +41,28 @@ fn load(rel: &str) -> Mesh {
     Mesh::load(&p).unwrap_or_else(|e| panic!("loading {}: {e}", p.display()))
 }
 
-/// In a build without Embree, asking for it must fail with the how-to-get message. Returns
-/// whether the Embree tests can run.
-fn embree_or_explain(mesh: &Mesh) -> bool {
-    if embree::AVAILABLE {
-        return true;
+/// In a build without Embree, asking for it is an error that says how to get it.
+#[cfg(not(embree))]
+#[test]
+fn asking_for_embree_without_it_says_how_to_get_it() {
+    let mesh = load("teapot/teapot.obj");
+    for r in [
+        backend::require(BackendKind::Embree).map(|_| ()),
+        backend::build(BackendKind::Embree, &mesh).map(|_| ()),
+    ] {
+        match r {
+            Err(Error::Unavailable {
+                backend,
+                how_to_get,
+            }) => {
+                assert_eq!(backend, "embree");
+                assert!(how_to_get.contains("libembree-dev"), "{how_to_get}");
+            }
+            Err(e) => panic!("expected Error::Unavailable, got {e}"),
+            Ok(()) => panic!("a build without Embree built an Embree backend"),
+        }
     }
-    match EmbreeBackend::new(mesh) {
-        Err(Error::Embree(m)) => assert!(m.contains("libembree-dev"), "{m}"),
-        Err(e) => panic!("expected Error::Embree, got {e}"),
-        Ok(_) => panic!("a build without Embree built an Embree backend"),
-    }
-    assert!(matches!(
-        backend::build(BackendKind::Embree, mesh),
-        Err(Error::Embree(_))
-    ));
-    eprintln!("this build has no Embree: Embree parity skipped (CI always has Embree)");
-    false
+    assert_eq!(backend::available(), vec![BackendKind::Bvh]);
 }
 
 fn unit(h: u64) -> f32 {
@@ -328,11 +337,9 @@ fn batched_occluded(b: &dyn Backend, rays: &[Ray], t_max: f32) -> Vec<bool> {
 
 /// Embree at every packet width against the BVH, on 4000 rays, with t_max = the default L_max
 /// and with t_max beyond the whole scene.
+#[cfg(embree)]
 fn parity_on(rel: &str) {
     let mesh = load(rel);
-    if !embree_or_explain(&mesh) {
-        return;
-    }
     let bvh = Bvh::build(&mesh);
     let rays = parity_rays(&mesh, 4000, 11);
     let lmax = (DEFAULT_LMAX_FRACTION * mesh.diagonal()) as f32;
@@ -379,28 +386,29 @@ fn parity_on(rel: &str) {
     }
 }
 
+#[cfg(embree)]
 #[test]
 fn embree_matches_bvh_on_the_chair_at_every_packet_width() {
     parity_on("table-and-chair/chair/chair.obj");
 }
 
+#[cfg(embree)]
 #[test]
 fn embree_matches_bvh_on_the_teapot_at_every_packet_width() {
     parity_on("teapot/teapot.obj");
 }
 
 /// The table is made of long slivers (235 × 0.12 units): the hardest case for both.
+#[cfg(embree)]
 #[test]
 fn embree_matches_bvh_on_the_table_at_every_packet_width() {
     parity_on("table-and-chair/table/table.obj");
 }
 
+#[cfg(embree)]
 #[test]
 fn auto_packet_width_is_one_embree_offers() {
     let mesh = load("teapot/teapot.obj");
-    if !embree_or_explain(&mesh) {
-        return;
-    }
     let e = EmbreeBackend::new(&mesh).unwrap();
     assert!([1, 4, 8, 16].contains(&e.packet_width()));
     let d = e.describe();
@@ -575,6 +583,7 @@ const RSS_CYCLES: usize = 200;
 
 /// Run by `embree_build_and_drop_keeps_rss_flat` in a child process, so no other test's
 /// allocations share its resident set. Prints `rss_probe before=<kB> after=<kB>`.
+#[cfg(embree)]
 #[test]
 #[ignore = "run in a child process by embree_build_and_drop_keeps_rss_flat"]
 fn rss_probe() {
@@ -604,12 +613,10 @@ fn rss_probe() {
 
 /// Building and dropping device + scene 200 times must not leak: a scene of the chair holds
 /// about 1 MB, so a leak would add ~200 MB; 16 MB of slack covers allocator noise.
+#[cfg(embree)]
 #[test]
 fn embree_build_and_drop_keeps_rss_flat() {
     let mesh = load("teapot/teapot.obj");
-    if !embree_or_explain(&mesh) {
-        return;
-    }
     let exe = std::env::current_exe().expect("test binary path");
     let out = std::process::Command::new(exe)
         .args([
@@ -648,6 +655,7 @@ fn embree_build_and_drop_keeps_rss_flat() {
 
 /// Embree silently skips triangles with a coordinate beyond ±1.844e18 (its documented valid
 /// range); the backend refuses such a mesh with a clear error instead of missing hits.
+#[cfg(embree)]
 #[test]
 fn embree_refuses_coordinates_it_would_silently_ignore() {
     let big = 1e20;
@@ -660,9 +668,6 @@ fn embree_refuses_coordinates_it_would_silently_ignore() {
         vec![[0, 1, 2]],
     )
     .unwrap();
-    if !embree_or_explain(&mesh) {
-        return;
-    }
     match EmbreeBackend::new(&mesh) {
         Err(Error::Embree(m)) => assert!(m.contains("1.8e18") && m.contains("bvh"), "{m}"),
         Err(e) => panic!("expected Error::Embree, got {e}"),
@@ -740,12 +745,10 @@ fn closed_sphere(nu: u32, nv: u32) -> Mesh {
 /// through (measured: 36 of 9024 on this sphere, 0.4%, every packet width alike), which the
 /// parity tests' edge excuse covers. Non-robust Embree's counts are printed: the measurement
 /// behind `EmbreeOptions::default().robust`.
+#[cfg(embree)]
 #[test]
 fn embree_default_is_watertight_on_shared_edges() {
     let mesh = closed_sphere(96, 48);
-    if !embree_or_explain(&mesh) {
-        return;
-    }
     let centre = (mesh.bounds_min + mesh.bounds_max) * 0.5;
     // Per triangle: its first vertex, then its three edge midpoints.
     let mut rays = Vec::new();

@@ -5,7 +5,7 @@
 
 use crate::common::*;
 use glam::DVec3;
-use obscurance::backend::{BackendKind, embree};
+use obscurance::backend::{self, BackendKind};
 use obscurance::bake::BakeParams;
 use obscurance::model::Rho;
 use obscurance::patch::read_points_csv;
@@ -407,7 +407,10 @@ fn bad_options_fail_cleanly() {
         (vec!["--lmax", "one"], vec!["one"]),
         (vec!["--lmax", "1", "--samples", "0"], vec!["--samples"]),
         (vec!["--lmax", "1", "--samples", "many"], vec!["many"]),
-        (vec!["--lmax", "1", "--rho", "bogus"], vec!["bogus"]),
+        (
+            vec!["--lmax", "1", "--rho", "bogus"],
+            vec!["--rho", "bogus"],
+        ),
         (vec!["--lmax", "1", "--rho", "exp"], vec!["--tau"]),
         (
             vec!["--lmax", "1", "--rho", "exp", "--tau", "0"],
@@ -421,9 +424,12 @@ fn bad_options_fail_cleanly() {
             vec!["--lmax", "1", "--rho", "exp", "--tau", "nan"],
             vec!["--tau"],
         ),
-        (vec!["--lmax", "1", "--sampler", "bogus"], vec!["bogus"]),
+        (
+            vec!["--lmax", "1", "--sampler", "bogus"],
+            vec!["--sampler", "bogus"],
+        ),
     ];
-    if !embree::AVAILABLE {
+    if !backend::available().contains(&BackendKind::Embree) {
         cases.push((vec!["--lmax", "1", "--backend", "embree"], vec!["Embree"]));
     }
     for kind in backends() {
@@ -447,7 +453,7 @@ fn bad_options_fail_cleanly() {
             BackendKind::Bvh,
             &["--lmax", "1", "--backend", "bogus"],
         ),
-        &["bogus".to_string()],
+        &["--backend".to_string(), "bogus".to_string()],
     );
     // Options are checked before any work: a bad option wins over a missing scene.
     let missing = dir.path().join("missing.obj");
@@ -560,7 +566,7 @@ fn bad_options_fail_cleanly() {
             );
         }
     }
-    if !embree::AVAILABLE {
+    if !backend::available().contains(&BackendKind::Embree) {
         expect_lib_error(
             &mut checks,
             "building Embree in a build without it",

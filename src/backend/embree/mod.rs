@@ -8,8 +8,9 @@
 //!   only a committed scene be queried, and aligned ray packets;
 //! - this file: [`EmbreeBackend`], choosing the packet width.
 //!
-//! May use: `scene` (the mesh), `error`, the `backend` trait and types. The public items here
-//! match `embree_absent.rs` exactly, so callers compile with or without Embree.
+//! May use: `scene` (the mesh), `error`, the `backend` trait and types. The module exists only
+//! in a build with Embree (`cfg(embree)`, set by `build.rs` under the `embree` feature); code
+//! that must compile without it goes through [`backend::REGISTRY`](crate::backend::REGISTRY).
 
 mod compat;
 mod device;
@@ -30,11 +31,8 @@ use packet::{P4, P8, P16};
 use scene::{CommittedScene, Geometry, SceneBuilder};
 use std::sync::OnceLock;
 
-/// Whether this build has the Embree backend.
+/// Always true where this module exists (`src/bench` still reads it; others ask the registry).
 pub const AVAILABLE: bool = true;
-
-/// How to get a build with Embree (this one has it; kept so the API matches the stand-in).
-pub const HOW_TO_GET: &str = "this build of obscurance has the Embree backend (`--backend embree`)";
 
 /// Embree's valid vertex range (`FLT_LARGE` in its sources, documented for triangle meshes).
 const EMBREE_COORD_LIMIT: f32 = 1.844e18;
