@@ -12,7 +12,7 @@ use glam::Vec3;
 use obscurance::Error;
 #[cfg(embree)]
 use obscurance::backend::embree::{self, EmbreeBackend, EmbreeOptions};
-use obscurance::backend::{self, Backend, BackendKind, Hit, Ray, bvh::Bvh, offset_origin};
+use obscurance::backend::{self, Backend, Hit, Ray, bvh::Bvh, offset_origin};
 use obscurance::bake::{BakeParams, Control, DEFAULT_LMAX_FRACTION, trace_patches};
 use obscurance::model::Rho;
 use obscurance::patch::Patch;
@@ -47,8 +47,8 @@ fn load(rel: &str) -> Mesh {
 fn asking_for_embree_without_it_says_how_to_get_it() {
     let mesh = load("teapot/teapot.obj");
     for r in [
-        backend::require(BackendKind::Embree).map(|_| ()),
-        backend::build(BackendKind::Embree, &mesh).map(|_| ()),
+        backend::require(backend::BackendKind::Embree).map(|_| ()),
+        backend::build(backend::BackendKind::Embree, &mesh).map(|_| ()),
     ] {
         match r {
             Err(Error::Unavailable {
@@ -62,7 +62,7 @@ fn asking_for_embree_without_it_says_how_to_get_it() {
             Ok(()) => panic!("a build without Embree built an Embree backend"),
         }
     }
-    assert_eq!(backend::available(), vec![BackendKind::Bvh]);
+    assert_eq!(backend::available(), vec![backend::BackendKind::Bvh]);
 }
 
 fn unit(h: u64) -> f32 {
@@ -616,7 +616,6 @@ fn rss_probe() {
 #[cfg(embree)]
 #[test]
 fn embree_build_and_drop_keeps_rss_flat() {
-    let mesh = load("teapot/teapot.obj");
     let exe = std::env::current_exe().expect("test binary path");
     let out = std::process::Command::new(exe)
         .args([
