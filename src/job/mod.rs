@@ -24,7 +24,7 @@ pub use relight::relight;
 pub use write::{WRITERS, Writer, lightmap_image, write_outputs};
 
 use crate::backend::{Backend, BackendKind};
-use crate::bake::{BakeParams, Control, ShadowStats, light_patches};
+use crate::bake::{BakeParams, Control, Phase, ShadowStats, light_patches};
 use crate::baked::Baked;
 use crate::error::{Error, Result};
 use crate::model::light::Lights;
@@ -45,6 +45,8 @@ pub struct BakeOptions {
     pub dilate: u32,
     /// Write `lightmap.png` and `render.png`.
     pub preview: bool,
+    /// Size of `render.png` (and `render-lit.png`), width × height.
+    pub preview_size: (u32, u32),
     pub backend: BackendKind,
     /// Lights for the full model, eq. (5)–(6); `None` bakes obscurances only.
     pub lights: Option<Lights>,
@@ -59,6 +61,7 @@ impl BakeOptions {
             uv_set: None,
             dilate: DEFAULT_DILATE,
             preview: true,
+            preview_size: RENDER_SIZE,
             backend: BackendKind::Auto,
             lights: None,
         }
@@ -92,15 +95,18 @@ pub struct Opened {
 }
 
 /// The first steps of a bake (and of a shard): load `scene`, build `opts.backend`, prepare
-/// `opts.target`.
-pub fn open_scene(scene: &Path, opts: &BakeOptions) -> Result<Opened> {
+/// `opts.target`; `control` names each phase for progress displays.
+pub fn open_scene(scene: &Path, opts: &BakeOptions, control: &Control) -> Result<Opened> {
     let t = Instant::now();
+    control.set_phase(Phase::Loading);
     let mesh = Mesh::load(scene)?;
     let t_load = t.elapsed().as_secs_f64();
     let t = Instant::now();
+    control.set_phase(Phase::Building);
     let tracer = crate::backend::build(opts.backend, &mesh)?;
     let t_build = t.elapsed().as_secs_f64();
     let t = Instant::now();
+    control.set_phase(Phase::Preparing);
     let prepared = prepare(&mesh, opts.target, opts.uv_set)?;
     Ok(Opened {
         mesh,
@@ -131,6 +137,8 @@ pub fn load_unchanged(scene: &Path, hash: u64, from: &Path) -> Result<Mesh> {
 pub struct Lit {
     pub rgb: Vec<[f32; 3]>,
     pub stats: ShadowStats,
+    /// I_A of the lights, so the report can split I(P) into its ambient and direct terms.
+    pub ambient: [f64; 3],
 }
 
 /// Light the patches of a traced (or cached) bake.
@@ -151,5 +159,9 @@ pub fn light(
         params,
         control,
     )?;
-    Ok(Lit { rgb, stats })
+    Ok(Lit {
+        rgb,
+        stats,
+        ambient: lights.ambient,
+    })
 }

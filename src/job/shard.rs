@@ -252,7 +252,7 @@ pub fn bake_shard(
         tracer,
         prepared,
         seconds: [t_load, t_build, t_patches],
-    } = open_scene(scene, opts)?;
+    } = open_scene(scene, opts, control)?;
 
     let t = Instant::now();
     let tile = opts.params.tile_size.max(1);
@@ -683,6 +683,7 @@ pub fn merge(
         uv_set: first.outputs.uv_set,
         dilate: first.outputs.dilate,
         preview: first.outputs.preview && !mopts.no_preview,
+        preview_size: super::RENDER_SIZE,
         backend: kind,
         lights: None,
     };

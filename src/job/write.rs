@@ -2,7 +2,7 @@
 //! one list, [`WRITERS`]. A new output format is a file in [`crate::output`] plus one entry
 //! here; the list's order is the order of report.json's `outputs`.
 
-use super::preview::{self, RENDER_SIZE};
+use super::preview;
 use super::{BakeOptions, Lit};
 use crate::backend::Backend;
 use crate::baked::Baked;
@@ -11,7 +11,8 @@ use crate::output::cache::{self, Cache};
 use crate::output::glb::{self, GlbBake};
 use crate::output::lightmap::{Lightmap, dilate};
 use crate::output::report::{
-    BackendReport, LightmapReport, Report, SampleReport, SkipReport, Timings,
+    BackendReport, LightingReport, LightmapReport, Report, SampleReport, SkipReport, Timings,
+    ValueRange,
 };
 use crate::output::{exr, png, vertices};
 use crate::patch::Layout;
@@ -31,6 +32,8 @@ pub struct Outputs<'a> {
     pub rgb: Option<&'a [[f32; 3]]>,
     /// The dilated lightmap, for a lightmap layout.
     pub map: Option<Lightmap>,
+    /// The lit previews' exposure factor (stated in report.json), when lights were given.
+    pub exposure: Option<f32>,
     pub opts: &'a BakeOptions,
     pub dir: &'a Path,
 }
@@ -98,7 +101,15 @@ pub const WRITERS: &[Writer] = &[
         write: |o, path| match o.opts.preview {
             true => write_render(
                 path,
-                &preview::render_w(o.tracer, o.mesh, &o.baked.layout, &o.w, o.map.as_ref()),
+                o.opts.preview_size,
+                &preview::render_w(
+                    o.tracer,
+                    o.mesh,
+                    &o.baked.layout,
+                    &o.w,
+                    o.map.as_ref(),
+                    o.opts.preview_size,
+                ),
             ),
             false => Ok(false),
         },
@@ -107,22 +118,28 @@ pub const WRITERS: &[Writer] = &[
         file: "lightmap-lit.png",
         write: |o, path| match o.lightmap() {
             Some((m, _)) if o.opts.preview && m.rgb.is_some() => {
-                png::write_lit_preview(path, m).map(|_| true)
+                let stops = o.exposure.unwrap_or(1.0).log2();
+                png::write_lit_preview_exposed(path, m, stops).map(|_| true)
             }
             _ => Ok(false),
         },
     },
     Writer {
         file: "render-lit.png",
-        write: |o, path| match preview::render_lit(
-            o.tracer,
-            o.mesh,
-            &o.baked.layout,
-            o.rgb,
-            o.map.as_ref(),
-        ) {
-            Some(img) if o.opts.preview => write_render(path, &img),
-            _ => Ok(false),
+        write: |o, path| match o.opts.preview {
+            true => match preview::render_lit(
+                o.tracer,
+                o.mesh,
+                &o.baked.layout,
+                o.rgb,
+                o.map.as_ref(),
+                o.exposure.unwrap_or(1.0),
+                o.opts.preview_size,
+            ) {
+                Some(img) => write_render(path, o.opts.preview_size, &img),
+                None => Ok(false),
+            },
+            false => Ok(false),
         },
     },
     Writer {
@@ -163,8 +180,8 @@ fn write_glb(o: &Outputs, path: &Path) -> Result<bool> {
     Ok(true)
 }
 
-fn write_render(path: &Path, img: &[u8]) -> Result<bool> {
-    png::write_rgb8(path, RENDER_SIZE.0, RENDER_SIZE.1, img)?;
+fn write_render(path: &Path, (wd, ht): (u32, u32), img: &[u8]) -> Result<bool> {
+    png::write_rgb8(path, wd, ht, img)?;
     Ok(true)
 }
 
@@ -241,6 +258,18 @@ pub fn write_outputs(
             dilate: opts.dilate,
         });
     }
+    // The lit previews' exposure, from the patches' lit values (a lightmap's patches are its
+    // baked texels), and the lit result split into its terms for the report.
+    let exposure = rgb.map(|c| preview::exposure_for(c.iter().copied()));
+    let lighting = lit
+        .zip(exposure)
+        .map(|(l, e)| LightingReport::new(&w, &l.rgb, l.ambient, e));
+    if let Some(note) = lighting
+        .as_ref()
+        .and_then(LightingReport::weak_lights_warning)
+    {
+        warnings.push(note);
+    }
     let o = Outputs {
         mesh,
         tracer,
@@ -248,6 +277,7 @@ pub fn write_outputs(
         w,
         rgb,
         map,
+        exposure,
         opts,
         dir: out_dir,
     };
@@ -320,5 +350,7 @@ pub fn write_outputs(
         outputs,
         warnings,
         relit_from: None,
+        w: ValueRange::of(o.w.iter().map(|&x| f64::from(x))),
+        lighting,
     })
 }
