@@ -102,6 +102,8 @@ struct RelightArgs {
     /// Skip the PNG previews
     #[arg(long)]
     no_preview: bool,
+    #[command(flatten)]
+    load: LoadArgs,
 }
 
 /// Options that decide the obscurance numbers, shared by every command that traces.
@@ -171,6 +173,34 @@ impl ModelArgs {
     }
 }
 
+/// Trust and limits for reading scenes that come from strangers.
+#[derive(Args, Clone)]
+struct LoadArgs {
+    /// Also trust DIR (repeatable): a scene's external files (glTF buffers, …) must otherwise
+    /// lie inside the scene file's own folder
+    #[arg(long = "allow-path", value_name = "DIR")]
+    allow_path: Vec<PathBuf>,
+    /// Refuse, before building, a scene whose estimated peak memory exceeds SIZE (bytes, or
+    /// with K, M, G, T) [default: the machine's memory]
+    #[arg(long, value_name = "SIZE")]
+    max_memory: Option<String>,
+}
+
+impl LoadArgs {
+    fn options(&self) -> Result<obscurance::scene::LoadOptions> {
+        let max_memory = self
+            .max_memory
+            .as_deref()
+            .map(obscurance::scene::parse_size)
+            .transpose()
+            .map_err(|e| anyhow::anyhow!("--max-memory: {e}"))?;
+        Ok(obscurance::scene::LoadOptions {
+            allow_paths: self.allow_path.clone(),
+            max_memory,
+        })
+    }
+}
+
 #[derive(Args)]
 struct ProbeArgs {
     /// Scene file (.obj, .gltf or .glb)
@@ -183,6 +213,8 @@ struct ProbeArgs {
     lights: Option<PathBuf>,
     #[command(flatten)]
     model: ModelArgs,
+    #[command(flatten)]
+    load: LoadArgs,
 }
 
 #[derive(Args)]
@@ -227,6 +259,20 @@ struct BakeArgs {
     shards: Option<u32>,
     #[command(flatten)]
     model: ModelArgs,
+    #[command(flatten)]
+    load: LoadArgs,
+}
+
+/// Run `f` writing into a staging directory beside `out`, and move its outputs into `out` only
+/// if it succeeded (`output::outdir`): a failed command leaves `out` as it was.
+fn staged(
+    out: &std::path::Path,
+    f: impl FnOnce(&std::path::Path) -> obscurance::Result<obscurance::output::report::Report>,
+) -> obscurance::Result<obscurance::output::report::Report> {
+    let stage = obscurance::output::outdir::Staged::begin(out)?;
+    let report = f(stage.path())?;
+    stage.commit(&report.outputs)?;
+    Ok(report)
 }
 
 fn main() -> ExitCode {
@@ -250,8 +296,9 @@ fn main() -> ExitCode {
 fn probe(a: ProbeArgs) -> Result<ExitCode> {
     // Options first: a bad option must fail before any work.
     let (params, kind) = a.model.params()?;
+    let load = a.load.options()?;
     let lights = a.lights.as_deref().map(Lights::load).transpose()?;
-    let mesh = Mesh::load(&a.scene)?;
+    let mesh = Mesh::load_with(&a.scene, &load)?;
     let points = read_points_csv(&a.points, &mesh)?;
     let tracer = backend::build(kind, &mesh)?;
     let lmax = params.lmax_for(&mesh);
@@ -365,6 +412,7 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
         preview: !a.no_preview,
         backend: kind,
         lights,
+        load: a.load.options()?,
     };
     if kind == BackendKind::Embree && !obscurance::backend::embree::AVAILABLE {
         anyhow::bail!("{}", obscurance::backend::embree::HOW_TO_GET);
@@ -374,8 +422,9 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
         return shard_cmd(&scenes, any_dir, &a.out, &opts, spec);
     }
     let batch = any_dir || scenes.len() > 1;
-    // Fail on an unwritable OUT_DIR before any scene is loaded or traced.
-    bake::check_output_dir(&a.out)?;
+    // Fail on an unwritable OUT_DIR (or one that is a file) before any scene is loaded or
+    // traced, without creating it: a failed bake leaves no directory behind.
+    obscurance::output::outdir::check(&a.out)?;
 
     let control = Arc::new(Control::default());
     {
@@ -405,7 +454,9 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
         };
         control.reset_counters();
         let progress = show_progress.then(|| spawn_progress(control.clone()));
-        let result = bake::bake_scene(scene, &out_dir, &opts, &control);
+        let result = staged(&out_dir, |dir| {
+            bake::bake_scene(scene, dir, &opts, &control)
+        });
         if let Some((stop, handle)) = progress {
             stop.store(true, Ordering::Relaxed);
             let _ = handle.join();
@@ -512,13 +563,16 @@ fn relight_cmd(a: RelightArgs) -> Result<ExitCode> {
     opts.backend = kind;
     opts.preview = !a.no_preview;
     opts.params.threads = a.threads;
+    opts.load = a.load.options()?;
     let control = std::sync::Arc::new(Control::default());
     {
         let c = control.clone();
         let _ =
             ctrlc::set_handler(move || c.cancel.store(true, std::sync::atomic::Ordering::Relaxed));
     }
-    match bake::relight(&a.cache, &lights, &a.out, &opts, &control) {
+    match staged(&a.out, |dir| {
+        bake::relight(&a.cache, &lights, dir, &opts, &control)
+    }) {
         Ok(r) => {
             let s = r.shadow.clone().unwrap_or_default();
             eprintln!(
@@ -595,7 +649,9 @@ fn merge_cmd(a: MergeArgs) -> Result<ExitCode> {
         no_preview: a.no_preview,
     };
     let control = Control::default();
-    let r = bake::shard::merge(&a.dir, &a.out, &mopts, &control)?;
+    let r = staged(&a.out, |dir| {
+        bake::shard::merge(&a.dir, dir, &mopts, &control)
+    })?;
     eprintln!(
         "obscurance: merged {} -> {}: {} patches ({}), {} rays, {:.2} s summed over shards",
         a.dir.display(),

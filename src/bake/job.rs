@@ -52,6 +52,8 @@ pub struct BakeOptions {
     pub backend: BackendKind,
     /// Lights for the full model, eq. (5)–(6); `None` bakes obscurances only.
     pub lights: Option<Lights>,
+    /// Trusted folders and the memory budget for loading the scene.
+    pub load: crate::scene::LoadOptions,
 }
 
 impl BakeOptions {
@@ -65,6 +67,7 @@ impl BakeOptions {
             preview: true,
             backend: BackendKind::Auto,
             lights: None,
+            load: Default::default(),
         }
     }
 
@@ -161,7 +164,7 @@ pub fn bake_scene(
     let t0 = Instant::now();
     opts.params.validate()?;
     check_output_dir(out_dir)?;
-    let mesh = Mesh::load(scene)?;
+    let mesh = Mesh::load_with(scene, &opts.load)?;
     let t_load = t0.elapsed().as_secs_f64();
 
     let t = Instant::now();
@@ -254,7 +257,7 @@ pub fn relight(
     check_output_dir(out_dir)?;
     let c = cache::read(cache_path)?;
     let scene = PathBuf::from(&c.scene_path);
-    let mesh = Mesh::load(&scene)?;
+    let mesh = Mesh::load_with(&scene, &opts.load)?;
     if mesh.file_hash != c.scene_hash {
         return Err(Error::parse(
             cache_path,

@@ -272,7 +272,7 @@ pub fn bake_shard(
         ));
     }
     check_output_dir(out_dir)?;
-    let mesh = Mesh::load(scene)?;
+    let mesh = Mesh::load_with(scene, &opts.load)?;
     let t_load = t0.elapsed().as_secs_f64();
     let t = Instant::now();
     let tracer = backend::build(opts.backend, &mesh)?;
@@ -408,6 +408,40 @@ impl Found {
     }
 }
 
+/// The most shards one bake may be split into: the merge allocates per shard, so a manifest
+/// must not make it allocate without bound.
+pub const MAX_SHARDS: u32 = 1 << 20;
+
+/// Parse one shard manifest's bytes (`path` is for messages): the kind, the format and the
+/// shard spec (`index < count ≤ MAX_SHARDS`) are checked.
+pub fn parse_manifest(path: &Path, bytes: &[u8]) -> Result<Manifest> {
+    let m: Manifest = serde_json::from_slice(bytes)
+        .map_err(|e| Error::parse(path, Some(e.line()), format!("not a shard manifest: {e}")))?;
+    if m.kind != MANIFEST_KIND || m.format != MANIFEST_FORMAT {
+        return Err(Error::parse(
+            path,
+            None,
+            format!(
+                "not a shard manifest of format {MANIFEST_FORMAT} (kind '{}', format {})",
+                m.kind, m.format
+            ),
+        ));
+    }
+    ShardSpec::new(m.shard.index, m.shard.count)
+        .map_err(|e| Error::parse(path, None, e.to_string()))?;
+    if m.shard.count > MAX_SHARDS {
+        return Err(Error::parse(
+            path,
+            None,
+            format!(
+                "shard count {} exceeds the supported {MAX_SHARDS}",
+                m.shard.count
+            ),
+        ));
+    }
+    Ok(m)
+}
+
 /// The shard manifests (`shard-*.json`) in `dir`, by file name.
 fn read_manifests(dir: &Path) -> Result<Vec<Found>> {
     let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
@@ -433,19 +467,7 @@ fn read_manifests(dir: &Path) -> Result<Vec<Found>> {
         .into_iter()
         .map(|path| {
             let text = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
-            let m: Manifest = serde_json::from_slice(&text).map_err(|e| {
-                Error::parse(&path, Some(e.line()), format!("not a shard manifest: {e}"))
-            })?;
-            if m.kind != MANIFEST_KIND || m.format != MANIFEST_FORMAT {
-                return Err(Error::parse(
-                    &path,
-                    None,
-                    format!(
-                        "not a shard manifest of format {MANIFEST_FORMAT} (kind '{}', format {})",
-                        m.kind, m.format
-                    ),
-                ));
-            }
+            let m = parse_manifest(&path, &text)?;
             Ok(Found { path, m })
         })
         .collect()
@@ -764,6 +786,7 @@ pub fn merge(
         preview: first.outputs.preview && !mopts.no_preview,
         backend: kind,
         lights: None,
+        load: Default::default(),
     };
     let t = Instant::now();
     let mut report = super::with_pool(mopts.threads, || {

@@ -8,6 +8,7 @@ pub mod cache;
 pub mod exr;
 pub mod glb;
 pub mod lightmap;
+pub mod outdir;
 pub mod png;
 pub mod report;
 pub mod vertices;

@@ -9,7 +9,7 @@ mod points;
 mod texel;
 mod vertex;
 
-pub use points::read_points_csv;
+pub use points::{parse_points_csv, read_points_csv};
 pub use texel::{TexelPatches, default_uv_set, texel_patches};
 pub use vertex::{vertex_normals, vertex_patches};
 

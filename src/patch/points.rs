@@ -20,9 +20,21 @@ pub fn read_points_csv(path: &Path, mesh: &Mesh) -> Result<Vec<Patch>> {
             "is a directory, expected a CSV file",
         ));
     }
+    if !meta.is_file() {
+        return Err(Error::parse(
+            path,
+            None,
+            "is not a regular file (a device, FIFO or socket), expected a CSV file",
+        ));
+    }
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    parse_points_csv(path, &bytes, mesh)
+}
+
+/// [`read_points_csv`] over the file's bytes (`path` is for messages).
+pub fn parse_points_csv(path: &Path, bytes: &[u8], mesh: &Mesh) -> Result<Vec<Patch>> {
     let text =
-        std::str::from_utf8(&bytes).map_err(|_| Error::parse(path, None, "not UTF-8 text"))?;
+        std::str::from_utf8(bytes).map_err(|_| Error::parse(path, None, "not UTF-8 text"))?;
     let mut lines = text
         .lines()
         .enumerate()

@@ -29,12 +29,25 @@ pub fn vertex_normals(mesh: &Mesh) -> Vec<Vec3> {
 /// One patch per vertex, id = vertex index. Vertices with a zero normal (unused by any
 /// triangle) still get a patch, with a zero normal, so ids stay vertex indices; the bake skips
 /// them.
+///
+/// A patch's triangle is the incident triangle facing most nearly along the vertex normal: the
+/// bake steps the ray origin into it (`bake::ray_origin`), so at a crease where the object
+/// stands on another (a chair leg's bottom edge on the floor) the step must go up the leg's
+/// side, not into the leg's bottom face, which lies in the floor's plane and would leave the
+/// origin on the floor.
 pub fn vertex_patches(mesh: &Mesh, normals: &[Vec3]) -> Vec<Patch> {
     let mut tri_of = vec![u32::MAX; mesh.vertex_count()];
+    let mut best = vec![f32::NEG_INFINITY; mesh.vertex_count()];
     for (t, tri) in mesh.indices().iter().enumerate() {
+        let [a, b, c] = mesh.triangle(t);
+        let face = (b - a).cross(c - a).normalize_or_zero();
         for &i in tri {
-            if tri_of[i as usize] == u32::MAX {
-                tri_of[i as usize] = t as u32;
+            let i = i as usize;
+            let along = face.dot(normals[i]);
+            // Strictly greater: the first of equally aligned triangles, as before.
+            if tri_of[i] == u32::MAX || along > best[i] {
+                tri_of[i] = t as u32;
+                best[i] = along;
             }
         }
     }

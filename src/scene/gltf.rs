@@ -1,18 +1,163 @@
 //! glTF 2.0 (.gltf with external or data-URI buffers) and GLB through the `gltf` crate.
 //! Every triangle primitive of every node of the default scene is taken, with node transforms
 //! applied in f64, so instanced meshes are expanded.
+//!
+//! The file is hostile until validated: external buffers are read through
+//! [`Resources`](super::confine::Resources) (inside the scene's folder, at most `byteLength`
+//! bytes); every accessor we read is checked against its buffer view and the buffer's bytes
+//! before the crate's readers touch it ([`check_accessor`]); and the crate is fenced
+//! ([`fenced`]) so a panic it still has on malformed input becomes a parse error naming the file.
 
 use super::RawMesh;
+use super::confine::Resources;
 use crate::error::{Error, Result};
 use base64::Engine;
 use glam::{DMat4, DVec3};
+use gltf::accessor::{DataType, Dimensions};
 use gltf::mesh::Mode;
 use std::path::Path;
 
-pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
-    let doc = gltf::Gltf::from_slice(bytes)
+/// Parse `bytes` (the file at `path`) into a raw mesh, reading external buffers through `res`.
+pub(super) fn load(path: &Path, bytes: &[u8], res: &Resources) -> Result<RawMesh> {
+    let doc = gltf::Gltf::from_slice_without_validation(bytes)
         .map_err(|e| Error::parse(path, None, format!("invalid glTF: {e}")))?;
-    let buffers = load_buffers(path, &doc)?;
+    precheck(path, &doc)?;
+    let gltf::Gltf { document, blob } = doc;
+    let json = document.into_json();
+    let document = fenced(path, "validating", || gltf::Document::from_json(json))?
+        .map_err(|e| Error::parse(path, None, format!("invalid glTF: {e}")))?;
+    let doc = gltf::Gltf { document, blob };
+    let buffers = load_buffers(path, &doc, res)?;
+    fenced(path, "reading", || read(path, &doc, &buffers))?
+}
+
+/// Run `f` (a call into the `gltf` crate); a panic in it becomes a parse error naming the file.
+/// A last resort: [`precheck`] and [`check_accessor`] keep known panics from being reached.
+fn fenced<T>(path: &Path, what: &str, f: impl FnOnce() -> T) -> Result<T> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).map_err(|p| {
+        let msg = p
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| p.downcast_ref::<String>().cloned())
+            .unwrap_or_default();
+        Error::parse(
+            path,
+            None,
+            format!("invalid glTF: the gltf crate failed while {what} it ({msg})"),
+        )
+    })
+}
+
+/// What the crate's validation indexes without checking first (gltf-json 1.4 `mesh.rs:151`:
+/// a primitive's POSITION accessor index): checked here so validation cannot panic.
+fn precheck(path: &Path, doc: &gltf::Gltf) -> Result<()> {
+    let json = doc.document.as_json();
+    let n = json.accessors.len();
+    for (m, mesh) in json.meshes.iter().enumerate() {
+        for (p, prim) in mesh.primitives.iter().enumerate() {
+            for (sem, idx) in &prim.attributes {
+                if idx.value() >= n {
+                    return Err(Error::parse(
+                        path,
+                        None,
+                        format!(
+                            "invalid glTF: meshes[{m}].primitives[{p}].attributes.{} refers to accessor {} but the file has {n}",
+                            match sem {
+                                gltf::json::validation::Checked::Valid(s) => s.to_string(),
+                                _ => "?".into(),
+                            },
+                            idx.value()
+                        ),
+                    ));
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Bytes one element of `a` occupies, and whether it is what we read it as: `want` lists
+/// the acceptable (component type, dimensions) pairs.
+fn check_accessor(
+    path: &Path,
+    a: &gltf::Accessor,
+    want: &[(DataType, Dimensions)],
+    what: &str,
+    buffers: &[Vec<u8>],
+) -> Result<()> {
+    let bad = |m: String| {
+        Error::parse(
+            path,
+            None,
+            format!("invalid glTF: accessor {} ({what}): {m}", a.index()),
+        )
+    };
+    if !want.contains(&(a.data_type(), a.dimensions())) {
+        return Err(bad(format!(
+            "has type {:?} {:?}, which {what} cannot be",
+            a.dimensions(),
+            a.data_type()
+        )));
+    }
+    let size = (a.data_type().size() * a.dimensions().multiplicity()) as u128;
+    let count = a.count() as u128;
+    if count == 0 {
+        return Err(bad("has count 0 (glTF requires at least 1)".into()));
+    }
+    let total: u128 = buffers.iter().map(|b| b.len() as u128).sum();
+    // Declared sizes against the bytes the file holds, before anything is allocated: an
+    // accessor yields `count` elements even where sparse storage or zeros stand in for data.
+    if count * size > total.max(1) * 16 {
+        return Err(bad(format!(
+            "declares {count} elements ({} bytes), but the file's buffers hold {total} bytes",
+            count * size
+        )));
+    }
+    let view_fits = |v: &gltf::buffer::View, offset: u128, count: u128, size: u128| -> Result<()> {
+        let stride = v.stride().map_or(size, |s| s as u128);
+        if stride < size {
+            return Err(bad(format!(
+                "buffer view {} has stride {stride}, below the element size {size}",
+                v.index()
+            )));
+        }
+        let end = offset + stride * (count - 1) + size;
+        if end > v.length() as u128 {
+            return Err(bad(format!(
+                "needs {end} bytes of buffer view {}, which has {}",
+                v.index(),
+                v.length()
+            )));
+        }
+        let have = buffers.get(v.buffer().index()).map_or(0, |b| b.len()) as u128;
+        let vend = v.offset() as u128 + v.length() as u128;
+        if vend > have {
+            return Err(bad(format!(
+                "buffer view {} ends at byte {vend} of buffer {}, which holds {have}",
+                v.index(),
+                v.buffer().index()
+            )));
+        }
+        Ok(())
+    };
+    if let Some(v) = a.view() {
+        view_fits(&v, a.offset() as u128, count, size)?;
+    }
+    if let Some(s) = a.sparse() {
+        let sc = s.count() as u128;
+        if sc == 0 || sc > count {
+            return Err(bad(format!(
+                "has {sc} sparse elements for {count} elements"
+            )));
+        }
+        let isize = s.indices().index_type().size() as u128;
+        view_fits(&s.indices().view(), s.indices().offset() as u128, sc, isize)?;
+        view_fits(&s.values().view(), s.values().offset() as u128, sc, size)?;
+    }
+    Ok(())
+}
+
+fn read(path: &Path, doc: &gltf::Gltf, buffers: &[Vec<u8>]) -> Result<RawMesh> {
     let mut raw = RawMesh::default();
     let mut uv0 = Vec::new();
     let mut uv1 = Vec::new();
@@ -43,6 +188,32 @@ pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
         let Some(mesh) = node.mesh() else { continue };
         let normal_m = world.inverse().transpose();
         for prim in mesh.primitives() {
+            use gltf::Semantic as S;
+            let f32x = |d| (DataType::F32, d);
+            let uv_types = [
+                f32x(Dimensions::Vec2),
+                (DataType::U8, Dimensions::Vec2),
+                (DataType::U16, Dimensions::Vec2),
+            ];
+            let index_types = [
+                (DataType::U8, Dimensions::Scalar),
+                (DataType::U16, Dimensions::Scalar),
+                (DataType::U32, Dimensions::Scalar),
+            ];
+            let attrs: [(S, &[(DataType, Dimensions)], &str); 4] = [
+                (S::Positions, &[f32x(Dimensions::Vec3)], "POSITION"),
+                (S::Normals, &[f32x(Dimensions::Vec3)], "NORMAL"),
+                (S::TexCoords(0), &uv_types, "TEXCOORD_0"),
+                (S::TexCoords(1), &uv_types, "TEXCOORD_1"),
+            ];
+            for (sem, want, what) in attrs {
+                if let Some(a) = prim.get(&sem) {
+                    check_accessor(path, &a, want, what, buffers)?;
+                }
+            }
+            if let Some(a) = prim.indices() {
+                check_accessor(path, &a, &index_types, "indices", buffers)?;
+            }
             let reader = prim.reader(|b| buffers.get(b.index()).map(|v| v.as_slice()));
             let Some(pos) = reader.read_positions() else {
                 continue;
@@ -126,7 +297,7 @@ pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
     Ok(raw)
 }
 
-fn load_buffers(path: &Path, doc: &gltf::Gltf) -> Result<Vec<Vec<u8>>> {
+fn load_buffers(path: &Path, doc: &gltf::Gltf, res: &Resources) -> Result<Vec<Vec<u8>>> {
     let mut out = Vec::new();
     for buffer in doc.buffers() {
         let data = match buffer.source() {
@@ -144,11 +315,7 @@ fn load_buffers(path: &Path, doc: &gltf::Gltf) -> Result<Vec<Vec<u8>>> {
                         .decode(b64)
                         .map_err(|e| Error::parse(path, None, format!("bad base64 buffer: {e}")))?
                 } else {
-                    let file = path
-                        .parent()
-                        .unwrap_or(Path::new("."))
-                        .join(percent_decode(uri));
-                    std::fs::read(&file).map_err(|e| Error::io(&file, e))?
+                    res.read(uri, Some(buffer.length() as u64))?
                 }
             }
         };
@@ -167,23 +334,4 @@ fn load_buffers(path: &Path, doc: &gltf::Gltf) -> Result<Vec<Vec<u8>>> {
         out.push(data);
     }
     Ok(out)
-}
-
-fn percent_decode(s: &str) -> String {
-    let b = s.as_bytes();
-    let hex = |c: u8| (c as char).to_digit(16).map(|d| d as u8);
-    let mut out = Vec::with_capacity(b.len());
-    let mut i = 0;
-    while i < b.len() {
-        if b[i] == b'%' && i + 2 < b.len() {
-            if let (Some(h), Some(l)) = (hex(b[i + 1]), hex(b[i + 2])) {
-                out.push(h * 16 + l);
-                i += 3;
-                continue;
-            }
-        }
-        out.push(b[i]);
-        i += 1;
-    }
-    String::from_utf8_lossy(&out).into_owned()
 }

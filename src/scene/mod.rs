@@ -5,8 +5,16 @@
 //! then rounds to f32. Every query point goes through the same shift ([`Mesh::to_local`]), so a
 //! scene far from the origin loses no precision.
 //!
+//! Scenes come from strangers: external resources are read only through [`confine`]; declared
+//! sizes are checked against the file before anything is allocated; a scene whose estimated
+//! peak memory exceeds [`LoadOptions::max_memory`] is refused before it is built; and
+//! coordinates outside the supported range ([`MAX_EXTENT`]) are refused before any backend
+//! sees them. [`Mesh::parse`] takes the file's bytes (the path is for messages and for
+//! resolving references), so the parsers can be fuzzed without a filesystem.
+//!
 //! May use: `error`, and `model`'s plain light types (which `lights` parses into).
 
+pub mod confine;
 mod gltf;
 pub mod lights;
 mod obj;
@@ -30,6 +38,104 @@ pub struct RawMesh {
     pub sources: Vec<String>,
     /// For OBJ: the 1-based line of each vertex's `v` statement, for error messages.
     pub vertex_lines: Option<Vec<usize>>,
+}
+
+/// The largest supported distance of any vertex from the scene's centre, and the largest
+/// bounding-box diagonal, in scene units: 2⁴⁰ ≈ 1.1e12. Rays and triangles are tested in f32
+/// (re-centred), where the watertight triangle test multiplies three coordinates and sums such
+/// products: (2⁴⁰)³ = 2¹²⁰ keeps that within f32's range (3.4e38 ≈ 2¹²⁸) with room for the sums
+/// and for the ray lengths, and Embree's own limit (±1.8e18) is far above. Beyond it a scene
+/// would not bake correctly (products overflow to ∞), so it is refused before building.
+pub const MAX_EXTENT: f64 = (1u64 << 40) as f64;
+/// The smallest supported bounding-box diagonal, 2⁻⁴⁰ ≈ 9.1e-13: the same products of three
+/// lengths must stay above f32's smallest normal number (1.2e-38 ≈ 2⁻¹²⁶), or hits are lost.
+pub const MIN_EXTENT: f64 = 1.0 / (1u64 << 40) as f64;
+
+/// Limits and trust for loading a scene from a file.
+#[derive(Clone, Debug, Default)]
+pub struct LoadOptions {
+    /// More folders (besides the scene file's own) that its external resources may lie in
+    /// (`--allow-path DIR`).
+    pub allow_paths: Vec<PathBuf>,
+    /// Refuse scenes whose estimated peak memory ([`estimate_peak_bytes`]) exceeds this many
+    /// bytes (`--max-memory`); `None`: what the machine has ([`machine_memory`]).
+    pub max_memory: Option<u64>,
+}
+
+impl LoadOptions {
+    /// The budget in bytes: [`LoadOptions::max_memory`], else the machine's memory, else none.
+    pub fn budget(&self) -> Option<u64> {
+        self.max_memory.or_else(machine_memory)
+    }
+}
+
+/// The machine's memory (`MemTotal` of /proc/meminfo), if it can be read.
+pub fn machine_memory() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemTotal:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    kib.checked_mul(1024)
+}
+
+/// A rough upper bound of a bake's peak memory for a scene of `vertices` and `triangles`:
+/// the loader's f64 copy and the validated f32 mesh (≈ 100 B per vertex with normals and UVs),
+/// the BVH with its spatial-split references and the triangle blocks (≈ 300 B per triangle),
+/// and per-vertex patches, estimates and output rows (≈ 200 B per vertex).
+pub fn estimate_peak_bytes(vertices: u64, triangles: u64) -> u64 {
+    vertices
+        .saturating_mul(300)
+        .saturating_add(triangles.saturating_mul(300))
+}
+
+/// `n` bytes for messages: "1.5 GiB".
+pub fn human_bytes(n: u64) -> String {
+    let units = ["B", "KiB", "MiB", "GiB", "TiB", "PiB", "EiB"];
+    let mut v = n as f64;
+    let mut u = 0;
+    while v >= 1024.0 && u + 1 < units.len() {
+        v /= 1024.0;
+        u += 1;
+    }
+    if u == 0 {
+        format!("{n} B")
+    } else {
+        format!("{v:.1} {}", units[u])
+    }
+}
+
+/// A size as `--max-memory` takes it: bytes, or with a suffix K, M, G, T (powers of 1024;
+/// `KiB`, `KB`, `k` … are read the same).
+pub fn parse_size(s: &str) -> std::result::Result<u64, String> {
+    let t = s.trim();
+    let split = t
+        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+        .unwrap_or(t.len());
+    let (num, unit) = t.split_at(split);
+    let v: f64 = num
+        .parse()
+        .map_err(|_| format!("'{s}' is not a size (expected e.g. 512M, 8G, 1000000)"))?;
+    let mul = match unit
+        .trim()
+        .to_ascii_lowercase()
+        .trim_end_matches("ib")
+        .trim_end_matches('b')
+    {
+        "" => 1u64,
+        "k" => 1 << 10,
+        "m" => 1 << 20,
+        "g" => 1 << 30,
+        "t" => 1 << 40,
+        _ => {
+            return Err(format!(
+                "'{s}': unknown size unit '{unit}' (use K, M, G or T)"
+            ));
+        }
+    };
+    let bytes = v * mul as f64;
+    if !(bytes.is_finite() && bytes >= 1.0 && bytes < 1.8e19) {
+        return Err(format!("'{s}' is not a usable size"));
+    }
+    Ok(bytes as u64)
 }
 
 /// What loading found and dropped.
@@ -72,8 +178,15 @@ pub struct Mesh {
 }
 
 impl Mesh {
-    /// Load an OBJ, glTF or GLB file. The extension decides the format.
+    /// Load an OBJ, glTF or GLB file with the default [`LoadOptions`]. The extension decides
+    /// the format.
     pub fn load(path: &Path) -> Result<Mesh> {
+        Mesh::load_with(path, &LoadOptions::default())
+    }
+
+    /// Load an OBJ, glTF or GLB file: only a regular file is read, and its size counts
+    /// against the memory budget before it is read.
+    pub fn load_with(path: &Path, opts: &LoadOptions) -> Result<Mesh> {
         let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
         if meta.is_dir() {
             return Err(Error::parse(
@@ -82,15 +195,49 @@ impl Mesh {
                 "is a directory, expected a scene file",
             ));
         }
+        if !meta.is_file() {
+            return Err(Error::parse(
+                path,
+                None,
+                "is not a regular file (a device, FIFO or socket), expected a scene file",
+            ));
+        }
+        if let Some(budget) = opts.budget() {
+            if meta.len() > budget {
+                return Err(Error::parse(
+                    path,
+                    None,
+                    format!(
+                        "the file is {} but the memory budget is {} (--max-memory)",
+                        human_bytes(meta.len()),
+                        human_bytes(budget)
+                    ),
+                ));
+            }
+        }
         let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let res = confine::Resources::new(path, &opts.allow_paths);
+        Mesh::parse(path, &bytes, &res, opts.budget())
+    }
+
+    /// Parse a scene file's `bytes`: `path` names it in messages and its extension decides
+    /// the format; external resources are read through `res` ([`confine::Resources::none`]
+    /// reads none); a scene whose [`estimate_peak_bytes`] exceeds `budget` is refused before
+    /// it is built.
+    pub fn parse(
+        path: &Path,
+        bytes: &[u8],
+        res: &confine::Resources,
+        budget: Option<u64>,
+    ) -> Result<Mesh> {
         let ext = path
             .extension()
             .and_then(|e| e.to_str())
             .map(|e| e.to_ascii_lowercase())
             .unwrap_or_default();
         let raw = match ext.as_str() {
-            "obj" => obj::load(path, &bytes)?,
-            "gltf" | "glb" => gltf::load(path, &bytes)?,
+            "obj" => obj::load(path, bytes, budget)?,
+            "gltf" | "glb" => gltf::load(path, bytes, res)?,
             other => {
                 return Err(Error::parse(
                     path,
@@ -102,8 +249,14 @@ impl Mesh {
                 ));
             }
         };
+        check_budget(
+            path,
+            raw.positions.len() as u64,
+            raw.triangles.len() as u64,
+            budget,
+        )?;
         let mut mesh = Mesh::from_raw(path, raw)?;
-        mesh.file_hash = fnv1a(&bytes);
+        mesh.file_hash = fnv1a(bytes);
         Ok(mesh)
     }
 
@@ -186,7 +339,9 @@ impl Mesh {
                 hi = hi.max(positions[i as usize]);
             }
         }
-        let shift = (lo + hi) * 0.5;
+        // Halves first: the sum of two large coordinates must not overflow (same bits else).
+        let shift = lo * 0.5 + hi * 0.5;
+        check_extent(path, &positions, lo, hi, shift, &line_of)?;
         let mut pos_storage: Vec<[f32; 3]> = Vec::with_capacity(positions.len() + 1);
         pos_storage.extend(positions.iter().map(|p| (*p - shift).as_vec3().to_array()));
         pos_storage.push([0.0; 3]);
@@ -289,6 +444,72 @@ impl Mesh {
     pub fn to_file(&self, p: Vec3) -> DVec3 {
         p.as_dvec3() + self.shift
     }
+}
+
+/// Refuse a scene of `vertices` and `triangles` whose estimated peak exceeds `budget`.
+pub fn check_budget(path: &Path, vertices: u64, triangles: u64, budget: Option<u64>) -> Result<()> {
+    let est = estimate_peak_bytes(vertices, triangles);
+    match budget {
+        Some(b) if est > b => Err(Error::parse(
+            path,
+            None,
+            format!(
+                "the scene ({vertices} vertices, {triangles} triangles) needs an estimated {} at its peak, above the memory budget of {} (--max-memory SIZE raises it)",
+                human_bytes(est),
+                human_bytes(b)
+            ),
+        )),
+        _ => Ok(()),
+    }
+}
+
+/// The supported coordinate range ([`MAX_EXTENT`], [`MIN_EXTENT`]), checked in f64.
+fn check_extent(
+    path: &Path,
+    positions: &[DVec3],
+    lo: DVec3,
+    hi: DVec3,
+    shift: DVec3,
+    line_of: &dyn Fn(usize) -> Option<usize>,
+) -> Result<()> {
+    let why = "rays and triangles are tested in f32 around the scene's centre, where products of three coordinates must stay finite and normal";
+    let diag = (hi - lo).length();
+    if !(diag <= MAX_EXTENT) {
+        return Err(Error::parse(
+            path,
+            None,
+            format!(
+                "the scene spans {diag:e} units (bounds ({:e}, {:e}, {:e}) to ({:e}, {:e}, {:e})); supported are scenes up to {MAX_EXTENT:e} units across (2^40): {why}; scale it down",
+                lo.x, lo.y, lo.z, hi.x, hi.y, hi.z
+            ),
+        ));
+    }
+    if diag < MIN_EXTENT {
+        return Err(Error::parse(
+            path,
+            None,
+            format!(
+                "the scene spans only {diag:e} units; supported are scenes at least {MIN_EXTENT:e} units across (2^-40): {why}; scale it up"
+            ),
+        ));
+    }
+    for (i, p) in positions.iter().enumerate() {
+        let d = (*p - shift).abs().max_element();
+        if !(d <= MAX_EXTENT) {
+            return Err(Error::parse(
+                path,
+                line_of(i),
+                format!(
+                    "vertex {} ({}, {}, {}) lies {d:e} units from the scene's centre; supported are up to {MAX_EXTENT:e} (2^40): {why}",
+                    i + 1,
+                    p.x,
+                    p.y,
+                    p.z
+                ),
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// FNV-1a, 64 bit: a dependency-free content hash for the cache's scene check.

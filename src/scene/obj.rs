@@ -8,10 +8,13 @@ use crate::error::{Error, Result};
 use glam::DVec3;
 use std::path::Path;
 
-pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
+/// Parse OBJ `bytes`; the declared size (the `v` and `f` statements counted by the pre-scan)
+/// is checked against `budget` before `tobj` allocates anything.
+pub(super) fn load(path: &Path, bytes: &[u8], budget: Option<u64>) -> Result<RawMesh> {
     let text = std::str::from_utf8(bytes)
         .map_err(|e| Error::parse(path, None, format!("not a text OBJ file ({e})")))?;
-    prescan(path, text)?;
+    let (vertices, triangles) = prescan(path, text)?;
+    super::check_budget(path, vertices, triangles, budget)?;
     let opts = tobj::LoadOptions {
         single_index: true,
         triangulate: true,
@@ -73,8 +76,10 @@ pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
     Ok(raw)
 }
 
-/// Check every `v` and `f` statement so that errors carry a line number.
-fn prescan(path: &Path, text: &str) -> Result<()> {
+/// Check every `v` and `f` statement so that errors carry a line number; returns the number
+/// of vertices and of triangles (after fan triangulation) the file declares.
+fn prescan(path: &Path, text: &str) -> Result<(u64, u64)> {
+    let mut triangles = 0u64;
     let (mut nv, mut nvt, mut nvn) = (0i64, 0i64, 0i64);
     for line in text.lines() {
         match line.split_whitespace().next() {
@@ -115,6 +120,7 @@ fn prescan(path: &Path, text: &str) -> Result<()> {
                 if corners.len() < 3 {
                     return Err(Error::parse(path, lineno, "face needs at least 3 vertices"));
                 }
+                triangles += corners.len() as u64 - 2;
                 for c in corners {
                     for (k, part) in c.split('/').enumerate() {
                         if part.is_empty() {
@@ -149,5 +155,5 @@ fn prescan(path: &Path, text: &str) -> Result<()> {
             _ => {}
         }
     }
-    Ok(())
+    Ok((nv as u64, triangles))
 }

@@ -647,11 +647,13 @@ fn embree_build_and_drop_keeps_rss_flat() {
 }
 
 /// Embree silently skips triangles with a coordinate beyond ±1.844e18 (its documented valid
-/// range); the backend refuses such a mesh with a clear error instead of missing hits.
+/// range), and f32 products of such coordinates overflow in the BVH: the scene layer refuses a
+/// mesh beyond the supported range (2^40 across) before any backend sees it, with the range
+/// and the reason in the message.
 #[test]
-fn embree_refuses_coordinates_it_would_silently_ignore() {
+fn scenes_beyond_the_supported_range_are_refused_before_any_backend() {
     let big = 1e20;
-    let mesh = Mesh::from_triangles(
+    let err = Mesh::from_triangles(
         vec![
             glam::DVec3::new(-big, 0.0, 0.0),
             glam::DVec3::new(big, 0.0, 0.0),
@@ -659,15 +661,9 @@ fn embree_refuses_coordinates_it_would_silently_ignore() {
         ],
         vec![[0, 1, 2]],
     )
-    .unwrap();
-    if !embree_or_explain(&mesh) {
-        return;
-    }
-    match EmbreeBackend::new(&mesh) {
-        Err(Error::Embree(m)) => assert!(m.contains("1.8e18") && m.contains("bvh"), "{m}"),
-        Err(e) => panic!("expected Error::Embree, got {e}"),
-        Ok(_) => panic!("Embree accepted coordinates it ignores"),
-    }
+    .expect_err("a scene 2e20 across is beyond the supported range");
+    let m = err.to_string();
+    assert!(m.contains("2^40") && m.contains("f32"), "{m}");
 }
 
 /// On the table's 235 × 0.12 slivers the conservative "t provably > 0" bound (pbrt-v4 §6.8.4)
@@ -809,4 +805,103 @@ fn embree_default_is_watertight_on_shared_edges() {
     eprintln!(
         "non-robust Embree: {v} of {n_vertex} vertex rays and {e} of {n_edge} edge rays slip through"
     );
+}
+
+/// Vertices where one object stands on another: in `file`, the vertices of objects other than
+/// `floor_source` whose height (`axis`, file coordinates) is `floor`.
+fn contact_vertices(mesh: &Mesh, floor_source: &str, axis: usize, floor: f64) -> Vec<u32> {
+    let mut on = vec![false; mesh.vertex_count()];
+    for (t, tri) in mesh.indices().iter().enumerate() {
+        let src = &mesh.sources[mesh.tri_source[t] as usize];
+        if src == floor_source {
+            continue;
+        }
+        for &v in tri {
+            let p = mesh.to_file(mesh.vertex(v));
+            if (p[axis] - floor).abs() < 1e-9 {
+                on[v as usize] = true;
+            }
+        }
+    }
+    (0..mesh.vertex_count() as u32)
+        .filter(|&v| on[v as usize])
+        .collect()
+}
+
+/// Where chair and table feet touch the floor (and the Cornell box's blocks stand on its
+/// floor), both backends give the same w. A foot's bottom-edge vertex has a near-horizontal
+/// normal and lay, with its first incident triangle being the foot's bottom face, exactly in
+/// the floor's plane after the origin offset: Embree (tnear = 0) counted the floor at t = 0 in
+/// every direction (w = 0), the BVH (hits in (0, t)) in none (w ≈ 0.75, issue 14). Now the
+/// origin steps into the incident face best aligned with the normal (up the leg's side) and
+/// Embree's tnear excludes t = 0 too. An independent bound: the floor blocks the lower half of
+/// a horizontal normal's hemisphere (half the cosine-weighted measure) at distance ~0, so w
+/// at such a vertex is at most about 1/2.
+#[test]
+fn backends_agree_where_objects_touch() {
+    let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    for (rel, floor_source, axis, floor, named) in [
+        (
+            "scenes/table-and-chair.obj",
+            "floor",
+            1,
+            0.0,
+            &[14512u32, 14514, 14600, 14602, 19270][..],
+        ),
+        ("scenes/cornell-box.obj", "floor", 1, -1.0, &[][..]),
+    ] {
+        let path = repo.join(rel);
+        let mesh = Mesh::load(&path).unwrap_or_else(|e| panic!("{rel}: {e}"));
+        let ids = contact_vertices(&mesh, floor_source, axis, floor);
+        assert!(ids.len() >= 8, "{rel}: only {} contact vertices", ids.len());
+        for v in named {
+            assert!(ids.contains(v), "{rel}: vertex {v} is not a contact vertex");
+        }
+        let normals = obscurance::patch::vertex_normals(&mesh);
+        let all = obscurance::patch::vertex_patches(&mesh, &normals);
+        let patches: Vec<Patch> = ids.iter().map(|&v| all[v as usize]).collect();
+        let params = BakeParams {
+            samples: 64,
+            ..BakeParams::preview()
+        };
+        let bvh = Bvh::build(&mesh);
+        let reference = trace_patches(&bvh, &mesh, &patches, &params, &Control::default()).unwrap();
+        for (k, e) in reference.estimates.iter().enumerate() {
+            let n = patches[k].normal;
+            if n[axis].abs() < 0.1 {
+                assert!(
+                    e.w <= 0.5 + 0.1,
+                    "{rel}: vertex {} (normal {n}) beside the floor has w = {} (the floor blocks half)",
+                    ids[k],
+                    e.w
+                );
+            }
+        }
+        for kind in common::backends() {
+            let b = backend::build(kind, &mesh).unwrap();
+            let out =
+                trace_patches(b.as_ref(), &mesh, &patches, &params, &Control::default()).unwrap();
+            let worst = reference
+                .estimates
+                .iter()
+                .zip(&out.estimates)
+                .enumerate()
+                .map(|(k, (r, o))| ((r.w - o.w).abs(), ids[k]))
+                .fold((0.0, 0), |a, b| if b.0 > a.0 { b } else { a });
+            eprintln!(
+                "{rel}: {} contact vertices, {}: max |Δw| = {:.6} (vertex {})",
+                ids.len(),
+                b.describe(),
+                worst.0,
+                worst.1
+            );
+            // One ray of 64 landing differently at a rounding boundary moves w by 1/64.
+            assert!(
+                worst.0 <= 1.0 / 64.0 + 1e-9,
+                "{rel}, {kind:?}: vertex {} differs by {}",
+                worst.1,
+                worst.0
+            );
+        }
+    }
 }

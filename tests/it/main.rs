@@ -10,6 +10,7 @@ mod cluster;
 mod common;
 mod convergence;
 mod determinism;
+mod hostile;
 mod lights;
 mod outputs;
 mod regression;

@@ -264,8 +264,9 @@ unsafe fn trace<K: Kernel, const ANY: bool>(bvh: &Bvh, ray: &Ray, t_max: f32) ->
                 cur = node.child[lane(keys[c - 1])];
                 continue;
             }
-        } else {
-            let b = &bvh.blocks[(cur & !LEAF) as usize];
+        } else if let Some(b) = bvh.blocks.get((cur & !LEAF) as usize) {
+            // (`get`: an empty child slot, `EMPTY`, is reached only when a non-finite ray
+            // makes the box test pass for an empty box; it holds nothing.)
             // SAFETY: as above.
             let m = unsafe { K::block(b, &pre, t, &mut tl) };
             if m != 0 {
@@ -373,8 +374,8 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
                 (cur, mask) = (node.child[i], cm[i]);
                 continue;
             }
-        } else {
-            let b = &bvh.blocks[(cur & !LEAF) as usize];
+        } else if let Some(b) = bvh.blocks.get((cur & !LEAF) as usize) {
+            // (`get`: see `trace`; an empty child slot holds nothing.)
             if mask.count_ones() as usize >= K::LEAF_SOA_MIN_RAYS {
                 // SAFETY: as above.
                 hit |= unsafe { K::block_packet_soa(b, org, &pre, &soa, t, prim, mask) };

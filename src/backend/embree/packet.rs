@@ -58,6 +58,13 @@ pub(super) trait Packet {
     unsafe fn occluded(valid: &ValidMask, scene: sys::RTCScene, p: &mut Aligned<Self::Ray>);
 }
 
+/// Embree reports hits with `tnear ≤ t`, so `tnear = 0` counts a surface through the origin
+/// (t = 0, even t = −0) as a hit, where the BVH and the trait promise hits in (0, t_max): at
+/// an origin lying in another object's plane (a foot on a floor) Embree then saw the floor in
+/// every direction (w = 0) and the BVH in none. The smallest normal f32 excludes t = 0 alike
+/// and nothing else a scene can resolve (and survives flush-to-zero, which a subnormal would not).
+const TNEAR: f32 = f32::MIN_POSITIVE;
+
 /// Fill one lane of an SoA `RTCRayN`.
 macro_rules! fill_lane {
     ($r:expr, $lane:expr, $ray:expr, $t_max:expr) => {{
@@ -65,7 +72,7 @@ macro_rules! fill_lane {
         r.org_x[l] = ray.origin.x;
         r.org_y[l] = ray.origin.y;
         r.org_z[l] = ray.origin.z;
-        r.tnear[l] = 0.0;
+        r.tnear[l] = TNEAR;
         r.dir_x[l] = ray.dir.x;
         r.dir_y[l] = ray.dir.y;
         r.dir_z[l] = ray.dir.z;
@@ -172,7 +179,7 @@ pub(super) fn ray1(ray: &Ray, t_max: f32) -> sys::RTCRay {
         org_x: ray.origin.x,
         org_y: ray.origin.y,
         org_z: ray.origin.z,
-        tnear: 0.0,
+        tnear: TNEAR,
         dir_x: ray.dir.x,
         dir_y: ray.dir.y,
         dir_z: ray.dir.z,

@@ -1,0 +1,3 @@
+#![no_main]
+mod scene_common;
+libfuzzer_sys::fuzz_target!(|data: &[u8]| scene_common::run("fuzz.obj", data));

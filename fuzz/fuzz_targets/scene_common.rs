@@ -1,0 +1,37 @@
+// Shared by the scene targets: what a bake does with a scene that parsed (build the BVH, trace
+// a few rays per vertex, render a tiny preview), so that a parse that lets through geometry the
+// backend or the renderer cannot handle is found too.
+use obscurance::backend::{self, BackendKind};
+use obscurance::bake::{self, BakeParams, render};
+use obscurance::patch::{vertex_normals, vertex_patches};
+use obscurance::scene::{Mesh, confine::Resources};
+use std::path::Path;
+
+struct Flat;
+impl render::Shade for Flat {
+    fn shade(&self, _tri: u32, b: [f32; 3]) -> [f32; 3] {
+        b
+    }
+}
+
+pub fn run(name: &str, data: &[u8]) {
+    let path = Path::new(name);
+    let res = Resources::none(path);
+    // A small budget keeps a declared-huge scene from eating the fuzzer's memory.
+    let Ok(mesh) = Mesh::parse(path, data, &res, Some(256 << 20)) else {
+        return;
+    };
+    if mesh.triangle_count() > 512 {
+        return;
+    }
+    let Ok(tracer) = backend::build(BackendKind::Bvh, &mesh) else {
+        return;
+    };
+    let normals = vertex_normals(&mesh);
+    let patches = vertex_patches(&mesh, &normals);
+    let mut params = BakeParams::preview();
+    params.samples = 4;
+    params.threads = 1;
+    let _ = bake::trace_patches(tracer.as_ref(), &mesh, &patches, &params, &Default::default());
+    let _ = render::render(tracer.as_ref(), &mesh, &Flat, 8, 6);
+}

@@ -1,0 +1,605 @@
+//! Files from strangers: every class of hostile input is refused with a clear error naming the
+//! file (and the URI and the rule), through the real binary, and nothing of a file outside the
+//! scene's folder reaches any output. Also the regression inputs the fuzzers found
+//! (fuzz/README.md).
+
+use crate::common::*;
+use obscurance::scene::{Mesh, confine::Resources};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// Run the binary, killing it (and failing) if it takes longer than `limit`: a device named as
+/// a buffer used to make it read forever.
+fn run_limited(args: &[&std::ffi::OsStr], limit: Duration) -> Output {
+    let mut child = Command::new(bin())
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("running {}: {e}", bin().display()));
+    let t0 = Instant::now();
+    loop {
+        if child.try_wait().expect("waiting for the binary").is_some() {
+            return child.wait_with_output().expect("collecting output");
+        }
+        if t0.elapsed() > limit {
+            let _ = child.kill();
+            let out = child.wait_with_output().expect("collecting output");
+            panic!(
+                "obscurance {args:?} still running after {limit:?} (stderr: {})",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Three vertices no real scene has: if any output holds "4242.5", the outside file leaked.
+const SECRET: [[f32; 3]; 3] = [[4242.5, 0.0, 0.0], [0.0, 4242.5, 0.0], [0.0, 0.0, 4242.5]];
+
+fn secret_bytes() -> Vec<u8> {
+    SECRET
+        .iter()
+        .flatten()
+        .flat_map(|c| c.to_le_bytes())
+        .collect()
+}
+
+/// A .gltf naming `uri` as its one buffer of `len` bytes: three positions, no indices.
+fn gltf_with_buffer(uri: &str, len: usize) -> String {
+    serde_json::to_string_pretty(&serde_json::json!({
+        "asset": {"version": "2.0"},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"mesh": 0}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "mode": 4}]}],
+        "accessors": [{"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3",
+                       "min": [0.0, 0.0, 0.0], "max": [4242.5, 4242.5, 4242.5]}],
+        "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": len}],
+        "buffers": [{"byteLength": len, "uri": uri}]
+    }))
+    .expect("serialising glTF")
+}
+
+/// `root/scene/` (the scene's folder) and `root/outside/secret.bin` beside it.
+struct Layout {
+    _tmp: tempfile::TempDir,
+    root: PathBuf,
+    scene_dir: PathBuf,
+    secret: PathBuf,
+}
+
+fn layout() -> Layout {
+    let tmp = tempdir();
+    let root = tmp.path().canonicalize().expect("temp dir");
+    let scene_dir = root.join("scene");
+    let outside = root.join("outside");
+    std::fs::create_dir_all(&scene_dir).unwrap();
+    std::fs::create_dir_all(&outside).unwrap();
+    let secret = outside.join("secret.bin");
+    std::fs::write(&secret, secret_bytes()).unwrap();
+    Layout {
+        _tmp: tmp,
+        root,
+        scene_dir,
+        secret,
+    }
+}
+
+/// Every file under `dir` that mentions the secret coordinates (as text or as f32 bytes).
+fn leaks(dir: &Path) -> Vec<PathBuf> {
+    let needle_bin = 4242.5f32.to_le_bytes();
+    let mut out = Vec::new();
+    let Ok(rd) = std::fs::read_dir(dir) else {
+        return out;
+    };
+    for e in rd.flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            out.extend(leaks(&p));
+        } else if let Ok(b) = std::fs::read(&p) {
+            let text = String::from_utf8_lossy(&b);
+            if text.contains("4242.5") || b.windows(4).any(|w| w == needle_bin) {
+                out.push(p);
+            }
+        }
+    }
+    out
+}
+
+/// Bake `scene` into `root/out` with `extra` flags; returns the output and `root/out`.
+fn bake(l: &Layout, scene: &Path, extra: &[&str]) -> (Output, PathBuf) {
+    let out = l.root.join("out");
+    let mut args: Vec<&std::ffi::OsStr> = vec![
+        "bake".as_ref(),
+        scene.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+        "--samples".as_ref(),
+        "4".as_ref(),
+        "--no-preview".as_ref(),
+    ];
+    args.extend(extra.iter().map(|s| std::ffi::OsStr::new(*s)));
+    (run_limited(&args, Duration::from_secs(120)), out)
+}
+
+/// The bake of a .gltf naming `uri` is refused: non-zero exit, the message names the file,
+/// the URI and `rule`, nothing was written, nothing panicked.
+fn assert_refused(l: &Layout, uri: &str, len: usize, rule: &str, extra: &[&str]) {
+    let scene = l.scene_dir.join("scene.gltf");
+    std::fs::write(&scene, gltf_with_buffer(uri, len)).unwrap();
+    let (o, out) = bake(l, &scene, extra);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "URI {uri} was accepted: {err}");
+    assert!(!err.contains("panicked"), "URI {uri}: {err}");
+    assert!(
+        err.contains("scene.gltf") && err.contains(uri) && err.contains(rule),
+        "URI {uri}: expected the file, the URI and '{rule}' in: {err}"
+    );
+    assert!(leaks(&l.root.join("out")).is_empty(), "{uri} leaked");
+    assert!(
+        !out.exists(),
+        "a refused bake left {} behind",
+        out.display()
+    );
+}
+
+#[test]
+fn a_buffer_uri_climbing_out_of_the_scene_folder_is_refused() {
+    let l = layout();
+    assert_refused(
+        &l,
+        "../outside/secret.bin",
+        36,
+        "outside the scene's folder",
+        &[],
+    );
+    assert_refused(
+        &l,
+        "sub/../../outside/secret.bin",
+        36,
+        "outside the scene's folder",
+        &[],
+    );
+    // Percent-encoded dots are still dots once decoded.
+    assert_refused(
+        &l,
+        "%2e%2e/outside/secret.bin",
+        36,
+        "outside the scene's folder",
+        &[],
+    );
+}
+
+#[test]
+fn an_absolute_buffer_path_outside_the_scene_folder_is_refused() {
+    let l = layout();
+    let abs = l.secret.to_string_lossy().into_owned();
+    assert_refused(&l, &abs, 36, "outside the scene's folder", &[]);
+}
+
+#[test]
+fn a_symlink_inside_the_folder_pointing_outside_is_refused() {
+    let l = layout();
+    std::os::unix::fs::symlink(&l.secret, l.scene_dir.join("link.bin")).unwrap();
+    assert_refused(&l, "link.bin", 36, "through a symlink", &[]);
+    // A symlinked directory inside the folder is the same escape.
+    std::os::unix::fs::symlink(l.secret.parent().unwrap(), l.scene_dir.join("dir")).unwrap();
+    assert_refused(&l, "dir/secret.bin", 36, "through a symlink", &[]);
+}
+
+#[test]
+fn devices_are_refused_without_hanging() {
+    let l = layout();
+    for dev in ["/dev/zero", "/dev/urandom"] {
+        // By path: outside the folder.
+        assert_refused(&l, dev, 36, "outside the scene's folder", &[]);
+        // Trusted folder, still a device: only regular files are read.
+        assert_refused(&l, dev, 36, "not a regular file", &["--allow-path", "/dev"]);
+        // Through a symlink in the folder.
+        let link = l.scene_dir.join("dev.bin");
+        let _ = std::fs::remove_file(&link);
+        std::os::unix::fs::symlink(dev, &link).unwrap();
+        assert_refused(&l, "dev.bin", 36, "through a symlink", &[]);
+    }
+}
+
+#[test]
+fn a_fifo_inside_the_folder_is_refused_without_blocking() {
+    let l = layout();
+    let fifo = l.scene_dir.join("pipe.bin");
+    let ok = Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(ok, "mkfifo failed");
+    assert_refused(&l, "pipe.bin", 36, "not a regular file", &[]);
+}
+
+#[test]
+fn uri_schemes_other_than_file_are_refused() {
+    let l = layout();
+    for uri in [
+        "http://example.com/secret.bin",
+        "https://example.com/secret.bin",
+        "ftp://example.com/secret.bin",
+        "smb://server/share/secret.bin",
+        "javascript:alert(1)",
+    ] {
+        assert_refused(&l, uri, 36, "is not allowed", &[]);
+    }
+}
+
+#[test]
+fn file_uris_follow_the_same_rule() {
+    let l = layout();
+    let outside = format!("file://{}", l.secret.display());
+    assert_refused(&l, &outside, 36, "outside the scene's folder", &[]);
+    assert_refused(
+        &l,
+        "file://otherhost/etc/passwd",
+        36,
+        "must name a local file",
+        &[],
+    );
+    // Inside the folder a file:// URI is read like a relative one.
+    std::fs::write(l.scene_dir.join("inside.bin"), secret_bytes()).unwrap();
+    let inside = format!("file://{}", l.scene_dir.join("inside.bin").display());
+    let scene = l.scene_dir.join("scene.gltf");
+    std::fs::write(&scene, gltf_with_buffer(&inside, 36)).unwrap();
+    let (o, out) = bake(&l, &scene, &[]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!leaks(&out).is_empty(), "the inside buffer was not baked");
+}
+
+#[test]
+fn allow_path_trusts_another_folder() {
+    let l = layout();
+    let scene = l.scene_dir.join("scene.gltf");
+    std::fs::write(&scene, gltf_with_buffer("../outside/secret.bin", 36)).unwrap();
+    let outside = l.secret.parent().unwrap().to_string_lossy().into_owned();
+    let (o, out) = bake(&l, &scene, &["--allow-path", &outside]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!leaks(&out).is_empty(), "the trusted buffer was not baked");
+}
+
+#[test]
+fn no_more_bytes_than_the_declared_byte_length_are_read() {
+    // The library reader: a 36-byte buffer declared as 12 bytes yields 12 bytes.
+    let l = layout();
+    std::fs::write(l.scene_dir.join("b.bin"), secret_bytes()).unwrap();
+    let res = Resources::new(&l.scene_dir.join("s.gltf"), &[]);
+    assert_eq!(res.read("b.bin", Some(12)).unwrap().len(), 12);
+    assert_eq!(res.read("b.bin", None).unwrap().len(), 36);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Extreme coordinates
+// ---------------------------------------------------------------------------------------------
+
+/// An OBJ: a unit tetrahedron with one vertex moved to `far`.
+fn tetra_obj(far: &str) -> String {
+    format!("v 0 0 0\nv 1 0 0\nv 0 1 0\nv {far} 1 1\nv 0 0 1\nf 1 2 3\nf 1 2 4\nf 1 3 5\nf 2 3 5\n")
+}
+
+#[test]
+fn coordinates_beyond_the_supported_range_are_refused_before_the_bvh_is_built() {
+    // 1e38 made the BVH index out of bounds during the preview render (issue 14).
+    let l = layout();
+    for far in ["1e38", "-3.4e38", "1e300", "2e12"] {
+        let scene = l.scene_dir.join("far.obj");
+        std::fs::write(&scene, tetra_obj(far)).unwrap();
+        for backend in backends() {
+            let (o, out) = bake(&l, &scene, &["--backend", backend_name(backend)]);
+            let err = String::from_utf8_lossy(&o.stderr);
+            assert!(!o.status.success(), "{far}: accepted");
+            assert!(!err.contains("panicked"), "{far}: {err}");
+            assert!(
+                err.contains("far.obj") && err.contains("2^40") && err.contains("f32"),
+                "{far}: the message should give the range and why: {err}"
+            );
+            assert!(!out.exists());
+        }
+    }
+}
+
+#[test]
+fn large_but_supported_coordinates_bake_on_every_backend_with_the_preview() {
+    let l = layout();
+    for far in ["1e11", "-5e11"] {
+        let scene = l.scene_dir.join("far.obj");
+        std::fs::write(&scene, tetra_obj(far)).unwrap();
+        for backend in backends() {
+            let out = l.root.join("out");
+            let o = run_limited(
+                &[
+                    "bake".as_ref(),
+                    scene.as_os_str(),
+                    "-o".as_ref(),
+                    out.as_os_str(),
+                    "--samples".as_ref(),
+                    "16".as_ref(),
+                    "--backend".as_ref(),
+                    backend_name(backend).as_ref(),
+                ],
+                Duration::from_secs(120),
+            );
+            let err = String::from_utf8_lossy(&o.stderr);
+            assert!(o.status.success(), "{far} on {backend:?}: {err}");
+            assert!(out.join("render.png").is_file());
+            std::fs::remove_dir_all(&out).unwrap();
+        }
+    }
+}
+
+#[test]
+fn a_scene_too_small_for_f32_is_refused() {
+    let obj = "v 0 0 0\nv 1e-14 0 0\nv 0 1e-14 0\nf 1 2 3\n";
+    let err = Mesh::parse(
+        Path::new("tiny.obj"),
+        obj.as_bytes(),
+        &Resources::none(Path::new("tiny.obj")),
+        None,
+    )
+    .expect_err("a scene 1e-14 across is below the supported range");
+    let m = err.to_string();
+    assert!(m.contains("tiny.obj") && m.contains("2^-40"), "{m}");
+}
+
+#[test]
+fn coordinates_far_from_the_origin_but_compact_still_bake() {
+    // The shift is f64: 1e200 away from the origin is fine when the scene itself is small,
+    // and (lo + hi) / 2 must not overflow near f64's maximum.
+    for base in [1e200, 1.7e308, -1.7e308] {
+        let obj = format!("v {base} 0 0\nv {base} 1 0\nv {base} 0 1\nf 1 2 3\n");
+        let r = Mesh::parse(
+            Path::new("far.obj"),
+            obj.as_bytes(),
+            &Resources::none(Path::new("far.obj")),
+            None,
+        );
+        // The triangle's x extent collapses, but y and z keep their unit size.
+        let mesh = r.unwrap_or_else(|e| panic!("{base}: {e}"));
+        assert!(mesh.shift.x.is_finite() && mesh.diagonal() > 1.0, "{base}");
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Third-party parsers and declared sizes
+// ---------------------------------------------------------------------------------------------
+
+fn parse(name: &str, bytes: &[u8], budget: Option<u64>) -> Result<Mesh, String> {
+    Mesh::parse(
+        Path::new(name),
+        bytes,
+        &Resources::none(Path::new(name)),
+        budget,
+    )
+    .map_err(|e| e.to_string())
+}
+
+#[test]
+fn a_position_accessor_index_out_of_range_is_an_error_not_a_panic() {
+    // gltf-json 1.4's validation indexes `accessors[POSITION]` unchecked (mesh.rs:151).
+    let doc = gltf_json(
+        &UNIT_SQUARE,
+        &[0, 1, 2],
+        serde_json::json!([{"mesh": 0}]),
+        &[0],
+    );
+    let doc = doc.replace("\"POSITION\": 0", "\"POSITION\": 99");
+    let m = parse("bad.gltf", doc.as_bytes(), None).expect_err("accepted");
+    assert!(m.contains("bad.gltf") && m.contains("accessor 99"), "{m}");
+}
+
+#[test]
+fn accessors_larger_than_their_buffers_are_refused_before_reading() {
+    let doc = gltf_json(
+        &UNIT_SQUARE,
+        &[0, 1, 2],
+        serde_json::json!([{"mesh": 0}]),
+        &[0],
+    );
+    for (from, to, want) in [
+        ("\"count\": 4", "\"count\": 4000000000", "declares"),
+        ("\"count\": 4", "\"count\": 5", "needs"),
+        ("\"count\": 4", "\"count\": 0", "count 0"),
+        ("\"type\": \"VEC3\"", "\"type\": \"VEC2\"", "cannot be"),
+    ] {
+        let bad = doc.replacen(from, to, 1);
+        assert_ne!(bad, doc, "{from}");
+        let m = parse("bad.gltf", bad.as_bytes(), None).expect_err(to);
+        assert!(m.contains("bad.gltf") && m.contains(want), "{to}: {m}");
+    }
+}
+
+#[test]
+fn the_memory_budget_refuses_before_building_with_the_estimate() {
+    let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/cornell-box.obj");
+    let l = layout();
+    let (o, out) = bake(&l, &scene, &["--max-memory", "100K"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(
+        err.contains("cornell-box.obj")
+            && err.contains("estimated")
+            && err.contains("100.0 KiB")
+            && err.contains("--max-memory"),
+        "{err}"
+    );
+    assert!(!out.exists());
+    // A budget that fits bakes.
+    let (o, _) = bake(&l, &scene, &["--max-memory", "4G"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // A bad size is a clear error.
+    let (o, _) = bake(&l, &scene, &["--max-memory", "lots"]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--max-memory"));
+}
+
+#[test]
+fn obj_statement_counts_are_checked_against_the_budget_before_parsing() {
+    let mut obj = String::new();
+    for i in 0..20_000 {
+        obj.push_str(&format!("v {i} 0 0\nv {i} 1 0\nv {i} 0 1\nf -3 -2 -1\n"));
+    }
+    let m = parse("many.obj", obj.as_bytes(), Some(1 << 20)).expect_err("over budget");
+    assert!(
+        m.contains("many.obj") && m.contains("60000 vertices") && m.contains("estimated"),
+        "{m}"
+    );
+    assert!(parse("many.obj", obj.as_bytes(), Some(1 << 30)).is_ok());
+}
+
+// ---------------------------------------------------------------------------------------------
+// Outputs: nothing lost, nothing stale
+// ---------------------------------------------------------------------------------------------
+
+fn cornell() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/cornell-box.obj")
+}
+
+/// Names and contents of the files directly in `dir`.
+fn snapshot(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
+        .map(|rd| {
+            rd.flatten()
+                .map(|e| {
+                    (
+                        e.file_name().to_string_lossy().into_owned(),
+                        std::fs::read(e.path()).unwrap_or_default(),
+                    )
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+fn bake_into(out: &Path, scene: &Path, extra: &[&str]) -> Output {
+    let mut args: Vec<&std::ffi::OsStr> = vec![
+        "bake".as_ref(),
+        scene.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+        "--samples".as_ref(),
+        "4".as_ref(),
+    ];
+    args.extend(extra.iter().map(|s| std::ffi::OsStr::new(*s)));
+    run_limited(&args, Duration::from_secs(180))
+}
+
+#[test]
+fn a_failed_bake_creates_no_output_directory() {
+    let l = layout();
+    let scene = l.scene_dir.join("bad.obj");
+    std::fs::write(&scene, "v 0 0 0\nf 1 2 3\n").unwrap();
+    let out = l.root.join("new/deeper/out");
+    let o = bake_into(&out, &scene, &[]);
+    assert!(!o.status.success());
+    assert!(
+        !l.root.join("new").exists(),
+        "a failed bake left directories behind"
+    );
+    // Nor a staging directory beside it.
+    assert_eq!(
+        snapshot(&l.root)
+            .iter()
+            .map(|(n, _)| n.as_str())
+            .collect::<Vec<_>>(),
+        ["outside", "scene"]
+    );
+}
+
+#[test]
+fn a_failed_bake_leaves_an_existing_output_directory_as_it_was() {
+    let l = layout();
+    let out = l.root.join("out");
+    let o = bake_into(&out, &cornell(), &["--per-vertex"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    std::fs::write(out.join("notes.txt"), "mine").unwrap();
+    let before = snapshot(&out);
+    let bad = l.scene_dir.join("bad.obj");
+    std::fs::write(&bad, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n").unwrap();
+    let o = bake_into(&out, &bad, &["--per-vertex"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("bad.obj"));
+    assert!(
+        snapshot(&out) == before,
+        "the failed bake changed the output directory"
+    );
+}
+
+#[test]
+fn a_bake_of_another_mode_removes_the_stale_files_of_the_earlier_one_and_nothing_else() {
+    let l = layout();
+    let out = l.root.join("out");
+    let o = bake_into(&out, &cornell(), &["--lightmap", "32"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(out.join("lightmap.exr").is_file());
+    std::fs::write(out.join("notes.txt"), "mine").unwrap();
+    std::fs::write(out.join("lightmap.exr.bak"), "mine too").unwrap();
+    let o = bake_into(&out, &cornell(), &["--per-vertex"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let names: Vec<String> = snapshot(&out).into_iter().map(|(n, _)| n).collect();
+    for stale in ["lightmap.exr", "lightmap.png"] {
+        assert!(
+            !names.contains(&stale.to_string()),
+            "{stale} is stale: {names:?}"
+        );
+    }
+    for kept in [
+        "notes.txt",
+        "lightmap.exr.bak",
+        "vertices.csv",
+        "report.json",
+    ] {
+        assert!(
+            names.contains(&kept.to_string()),
+            "{kept} missing: {names:?}"
+        );
+    }
+    // The report lists what this bake wrote, each of which exists, and what it removed.
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    let outputs: Vec<&str> = report["outputs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|v| v.as_str())
+        .collect();
+    for f in &outputs {
+        assert!(out.join(f).is_file(), "{f} listed but missing");
+    }
+    let removed: Vec<&str> = report["stale_removed"]
+        .as_array()
+        .expect("stale_removed in report.json")
+        .iter()
+        .filter_map(|v| v.as_str())
+        .collect();
+    assert!(removed.contains(&"lightmap.exr"), "{removed:?}");
+}
+
+#[test]
+fn an_output_path_that_is_a_file_gets_a_clear_message() {
+    let l = layout();
+    let file = l.root.join("out.txt");
+    std::fs::write(&file, "keep me").unwrap();
+    let o = bake_into(&file, &cornell(), &[]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("out.txt") && err.contains("existing file, not a directory"),
+        "{err}"
+    );
+    assert!(!err.contains("os error"), "{err}");
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "keep me");
+    // Below a file: also named, nothing created.
+    let o = bake_into(&file.join("sub"), &cornell(), &[]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("out.txt") && err.contains("is a file"),
+        "{err}"
+    );
+}
