@@ -836,7 +836,7 @@ fn contact_vertices(mesh: &Mesh, floor_source: &str, axis: usize, floor: f64) ->
 /// origin steps into the incident face best aligned with the normal (up the leg's side) and
 /// Embree's tnear excludes t = 0 too. An independent bound: the floor blocks the lower half of
 /// a horizontal normal's hemisphere (half the cosine-weighted measure) at distance ~0, so w
-/// at such a vertex is at most about 1/2.
+/// at such a vertex is at most about 1/2 (before the fix: 0.49 to 0.75 from the BVH).
 #[test]
 fn backends_agree_where_objects_touch() {
     let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
@@ -866,9 +866,11 @@ fn backends_agree_where_objects_touch() {
         };
         let bvh = Bvh::build(&mesh);
         let reference = trace_patches(&bvh, &mesh, &patches, &params, &Control::default()).unwrap();
+        // (The bound holds away from the floor's edges; at the Cornell box's open front a
+        // corner vertex also sees past the floor, so it is checked on the named feet only.)
         for (k, e) in reference.estimates.iter().enumerate() {
             let n = patches[k].normal;
-            if n[axis].abs() < 0.1 {
+            if named.contains(&ids[k]) && n[axis].abs() < 0.1 {
                 assert!(
                     e.w <= 0.5 + 0.1,
                     "{rel}: vertex {} (normal {n}) beside the floor has w = {} (the floor blocks half)",

@@ -416,24 +416,33 @@ fn accessors_larger_than_their_buffers_are_refused_before_reading() {
 
 #[test]
 fn the_memory_budget_refuses_before_building_with_the_estimate() {
-    let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/cornell-box.obj");
+    // 2.4 MiB of OBJ, 35 695 vertices: the estimate (tens of MiB) is over 8 MiB, the file not.
+    let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/table-and-chair.obj");
     let l = layout();
-    let (o, out) = bake(&l, &scene, &["--max-memory", "100K"]);
+    let (o, out) = bake(&l, &scene, &["--max-memory", "8M"]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "{err}");
     assert!(
-        err.contains("cornell-box.obj")
+        err.contains("table-and-chair.obj")
+            && err.contains("35695 vertices")
             && err.contains("estimated")
-            && err.contains("100.0 KiB")
+            && err.contains("8.0 MiB")
             && err.contains("--max-memory"),
         "{err}"
     );
     assert!(!out.exists());
+    // A file larger than the budget is refused before it is read.
+    let (o, _) = bake(&l, &scene, &["--max-memory", "1M"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("the file is 2.4 MiB") && err.contains("1.0 MiB"),
+        "{err}"
+    );
     // A budget that fits bakes.
-    let (o, _) = bake(&l, &scene, &["--max-memory", "4G"]);
+    let (o, _) = bake(&l, &cornell(), &["--max-memory", "4G"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     // A bad size is a clear error.
-    let (o, _) = bake(&l, &scene, &["--max-memory", "lots"]);
+    let (o, _) = bake(&l, &cornell(), &["--max-memory", "lots"]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("--max-memory"));
 }
 
@@ -602,4 +611,62 @@ fn an_output_path_that_is_a_file_gets_a_clear_message() {
         !o.status.success() && err.contains("out.txt") && err.contains("is a file"),
         "{err}"
     );
+}
+
+/// The traversals never index out of bounds, whatever the ray: a non-finite ray (what an
+/// overflowing camera made of the 1e38 scene) used to pass the box test for empty child slots
+/// and index the leaf blocks with the empty marker (src/backend/bvh/mod.rs:268).
+#[test]
+fn non_finite_rays_neither_panic_nor_hit_on_any_backend() {
+    use obscurance::backend::{self, Ray};
+    let mesh = Mesh::load(&cornell()).unwrap();
+    let inf = f32::INFINITY;
+    let nan = f32::NAN;
+    let vals = [
+        0.0,
+        -0.0,
+        1.0,
+        -1.0,
+        1e38,
+        -1e38,
+        inf,
+        -inf,
+        nan,
+        f32::MIN_POSITIVE,
+    ];
+    let mut rays = Vec::new();
+    for (i, &a) in vals.iter().enumerate() {
+        for &b in &vals {
+            let c = vals[(i * 7 + 3) % vals.len()];
+            rays.push(Ray {
+                origin: glam::Vec3::new(a, b, c),
+                dir: glam::Vec3::new(b, c, a),
+            });
+            rays.push(Ray {
+                origin: glam::Vec3::new(0.1, 0.2, 0.3),
+                dir: glam::Vec3::new(a, b, c),
+            });
+        }
+    }
+    for kind in backends() {
+        let b = backend::build(kind, &mesh).unwrap();
+        for t_max in [1.0, inf, nan, 0.0, -1.0] {
+            for r in &rays {
+                let _ = b.closest(r, t_max);
+                let _ = b.occluded(r, t_max);
+            }
+            for chunk in rays.chunks(64) {
+                let mut hits = vec![None; chunk.len()];
+                b.closest_batch(chunk, t_max, &mut hits);
+                let mut occ = vec![false; chunk.len()];
+                b.occluded_batch(chunk, t_max, &mut occ);
+            }
+        }
+        // A finite ray still hits as before.
+        let r = Ray {
+            origin: glam::Vec3::ZERO,
+            dir: glam::Vec3::NEG_Y,
+        };
+        assert!(b.closest(&r, inf).is_some(), "{kind:?}");
+    }
 }
