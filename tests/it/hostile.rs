@@ -617,7 +617,7 @@ fn an_output_path_that_is_a_file_gets_a_clear_message() {
 /// overflowing camera made of the 1e38 scene) used to pass the box test for empty child slots
 /// and index the leaf blocks with the empty marker (src/backend/bvh/mod.rs:268).
 #[test]
-fn non_finite_rays_neither_panic_nor_hit_on_any_backend() {
+fn non_finite_rays_do_not_panic_on_any_backend() {
     use obscurance::backend::{self, Ray};
     let mesh = Mesh::load(&cornell()).unwrap();
     let inf = f32::INFINITY;

@@ -63,7 +63,23 @@ pub(super) trait Packet {
 /// an origin lying in another object's plane (a foot on a floor) Embree then saw the floor in
 /// every direction (w = 0) and the BVH in none. The smallest normal f32 excludes t = 0 alike
 /// and nothing else a scene can resolve (and survives flush-to-zero, which a subnormal would not).
-const TNEAR: f32 = f32::MIN_POSITIVE;
+pub(super) const TNEAR: f32 = f32::MIN_POSITIVE;
+
+/// Whether Embree takes the ray at all: its `ray.valid()` (an assertion in Debian's build,
+/// undefined otherwise) wants origin and direction within ±`FLT_LARGE` and no NaN bound. A
+/// ray it would refuse hits nothing, as in the BVH (a non-finite ray finds no hit there).
+#[inline(always)]
+pub(super) fn accepts(ray: &Ray, t_max: f32) -> bool {
+    // `cmple`, not `max_element`: a NaN lane must compare false (`f32::max` skips NaN).
+    let large = glam::Vec3::splat(super::EMBREE_COORD_LIMIT);
+    ray.origin.abs().cmple(large).all() && ray.dir.abs().cmple(large).all() && t_max >= TNEAR
+}
+
+/// What a lane Embree would refuse is filled with instead (and masked off).
+pub(super) const INERT: Ray = Ray {
+    origin: glam::Vec3::ZERO,
+    dir: glam::Vec3::X,
+};
 
 /// Fill one lane of an SoA `RTCRayN`.
 macro_rules! fill_lane {

@@ -265,6 +265,9 @@ impl CommittedScene {
     /// The closest hit with `0 ≤ t ≤ t_max` (Embree's segment is closed; `t` in units of dir).
     #[inline]
     pub(super) fn intersect1(&self, ray: &Ray, t_max: f32) -> Option<Hit> {
+        if !packet::accepts(ray, t_max) {
+            return None;
+        }
         let mut rh = packet::rayhit1(ray, t_max);
         // SAFETY: the scene is committed and alive as long as `self`; its buffers too.
         unsafe { compat::intersect1(self.scene.raw, &mut rh) };
@@ -276,6 +279,9 @@ impl CommittedScene {
 
     #[inline]
     pub(super) fn occluded1(&self, ray: &Ray, t_max: f32) -> bool {
+        if !packet::accepts(ray, t_max) {
+            return false;
+        }
         let mut r = packet::ray1(ray, t_max);
         // SAFETY: as for `intersect1`.
         unsafe { compat::occluded1(self.scene.raw, &mut r) };
@@ -289,10 +295,21 @@ impl CommittedScene {
         t_max: f32,
         out: &mut [Option<Hit>],
     ) {
+        if !(t_max >= packet::TNEAR) {
+            // No ray can hit (and a NaN bound is one Embree refuses even in masked lanes).
+            out.fill(None);
+            return;
+        }
         let mut p = Aligned(P::RayHit::default());
         for (rc, oc) in rays.chunks(P::WIDTH).zip(out.chunks_mut(P::WIDTH)) {
-            let valid = packet::mask(rc.len());
+            let mut valid = packet::mask(rc.len());
             for (lane, ray) in rc.iter().enumerate() {
+                let ray = if packet::accepts(ray, t_max) {
+                    ray
+                } else {
+                    valid.0[lane] = 0;
+                    &packet::INERT
+                };
                 P::set_rayhit(&mut p.0, lane, ray, t_max);
             }
             // SAFETY: as for `intersect1`; mask and packet are 64-byte aligned.
@@ -305,10 +322,20 @@ impl CommittedScene {
 
     /// Occlusion for `rays` in packets of `P::WIDTH`.
     pub(super) fn occluded_packets<P: Packet>(&self, rays: &[Ray], t_max: f32, out: &mut [bool]) {
+        if !(t_max >= packet::TNEAR) {
+            out.fill(false);
+            return;
+        }
         let mut p = Aligned(P::Ray::default());
         for (rc, oc) in rays.chunks(P::WIDTH).zip(out.chunks_mut(P::WIDTH)) {
-            let valid = packet::mask(rc.len());
+            let mut valid = packet::mask(rc.len());
             for (lane, ray) in rc.iter().enumerate() {
+                let ray = if packet::accepts(ray, t_max) {
+                    ray
+                } else {
+                    valid.0[lane] = 0;
+                    &packet::INERT
+                };
                 P::set_ray(&mut p.0, lane, ray, t_max);
             }
             // SAFETY: as for `intersect1`; mask and packet are 64-byte aligned.
