@@ -14,7 +14,23 @@ impl render::Shade for Flat {
     }
 }
 
+/// One worker: a panic on a second thread at the same moment kept libFuzzer from saving the
+/// crashing input (it did, once, for the gltf target).
+fn pool() -> &'static rayon::ThreadPool {
+    static POOL: std::sync::OnceLock<rayon::ThreadPool> = std::sync::OnceLock::new();
+    POOL.get_or_init(|| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .expect("a one-thread pool")
+    })
+}
+
 pub fn run(name: &str, data: &[u8]) {
+    pool().install(|| run_here(name, data))
+}
+
+fn run_here(name: &str, data: &[u8]) {
     let path = Path::new(name);
     let res = Resources::none(path);
     // A small budget keeps a declared-huge scene from eating the fuzzer's memory.
@@ -31,7 +47,13 @@ pub fn run(name: &str, data: &[u8]) {
     let patches = vertex_patches(&mesh, &normals);
     let mut params = BakeParams::preview();
     params.samples = 4;
-    params.threads = 1;
-    let _ = bake::trace_patches(tracer.as_ref(), &mesh, &patches, &params, &Default::default());
+    params.threads = 0; // the pool installed around this
+    let _ = bake::trace_patches(
+        tracer.as_ref(),
+        &mesh,
+        &patches,
+        &params,
+        &Default::default(),
+    );
     let _ = render::render(tracer.as_ref(), &mesh, &Flat, 8, 6);
 }

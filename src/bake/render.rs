@@ -116,7 +116,13 @@ fn barycentric(a: Vec3, b: Vec3, c: Vec3, p: Vec3) -> [f32; 3] {
     if den == 0.0 {
         return [1.0 / 3.0; 3];
     }
-    let v = ((d11 * d20 - d01 * d21) / den).clamp(0.0, 1.0);
-    let w = ((d00 * d21 - d01 * d20) / den).clamp(0.0, 1.0 - v);
+    let v = (d11 * d20 - d01 * d21) / den;
+    let w = (d00 * d21 - d01 * d20) / den;
+    // A sliver's tiny `den` can overflow these to ∞ or NaN; `clamp` panics on a NaN bound.
+    if !(v.is_finite() && w.is_finite()) {
+        return [1.0 / 3.0; 3];
+    }
+    let v = v.clamp(0.0, 1.0);
+    let w = w.clamp(0.0, 1.0 - v);
     [1.0 - v - w, v, w]
 }

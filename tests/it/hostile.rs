@@ -287,7 +287,7 @@ fn tetra_obj(far: &str) -> String {
 fn coordinates_beyond_the_supported_range_are_refused_before_the_bvh_is_built() {
     // 1e38 made the BVH index out of bounds during the preview render (issue 14).
     let l = layout();
-    for far in ["1e38", "-3.4e38", "1e300", "2e12"] {
+    for far in ["1e38", "-3.4e38", "1e300", "2e9"] {
         let scene = l.scene_dir.join("far.obj");
         std::fs::write(&scene, tetra_obj(far)).unwrap();
         for backend in backends() {
@@ -296,7 +296,7 @@ fn coordinates_beyond_the_supported_range_are_refused_before_the_bvh_is_built() 
             assert!(!o.status.success(), "{far}: accepted");
             assert!(!err.contains("panicked"), "{far}: {err}");
             assert!(
-                err.contains("far.obj") && err.contains("2^40") && err.contains("f32"),
+                err.contains("far.obj") && err.contains("2^30") && err.contains("f32"),
                 "{far}: the message should give the range and why: {err}"
             );
             assert!(!out.exists());
@@ -307,7 +307,7 @@ fn coordinates_beyond_the_supported_range_are_refused_before_the_bvh_is_built() 
 #[test]
 fn large_but_supported_coordinates_bake_on_every_backend_with_the_preview() {
     let l = layout();
-    for far in ["1e11", "-5e11"] {
+    for far in ["1e9", "-5e8"] {
         let scene = l.scene_dir.join("far.obj");
         std::fs::write(&scene, tetra_obj(far)).unwrap();
         for backend in backends() {
@@ -335,16 +335,16 @@ fn large_but_supported_coordinates_bake_on_every_backend_with_the_preview() {
 
 #[test]
 fn a_scene_too_small_for_f32_is_refused() {
-    let obj = "v 0 0 0\nv 1e-14 0 0\nv 0 1e-14 0\nf 1 2 3\n";
+    let obj = "v 0 0 0\nv 1e-10 0 0\nv 0 1e-10 0\nf 1 2 3\n";
     let err = Mesh::parse(
         Path::new("tiny.obj"),
         obj.as_bytes(),
         &Resources::none(Path::new("tiny.obj")),
         None,
     )
-    .expect_err("a scene 1e-14 across is below the supported range");
+    .expect_err("a scene 1.4e-10 across is below the supported range");
     let m = err.to_string();
-    assert!(m.contains("tiny.obj") && m.contains("2^-40"), "{m}");
+    assert!(m.contains("tiny.obj") && m.contains("2^-30"), "{m}");
 }
 
 #[test]
@@ -668,5 +668,39 @@ fn non_finite_rays_do_not_panic_on_any_backend() {
             dir: glam::Vec3::NEG_Y,
         };
         assert!(b.closest(&r, inf).is_some(), "{kind:?}");
+    }
+}
+
+/// Found by the gltf fuzz target: a scene 1e12 across was inside the first supported range
+/// (2^40), but the preview's barycentrics multiply four lengths, overflowed f32 to ∞ − ∞ = NaN
+/// and `clamp` panicked (src/bake/render.rs). The range is now 2^30, and the barycentrics
+/// fall back to the centroid on a non-finite value.
+#[test]
+fn a_scene_whose_preview_overflowed_f32_is_refused_and_the_largest_supported_renders() {
+    let l = layout();
+    for (scale, ok) in [(1e12f32, false), (5e11, false), (1e9, true)] {
+        let pos: Vec<[f32; 3]> = UNIT_SQUARE
+            .iter()
+            .map(|p| [p[0] * scale, p[1] * scale * 1e-3, p[2] + p[0]])
+            .collect();
+        let doc = gltf_json(
+            &pos,
+            &[0, 1, 2, 0, 2, 3],
+            serde_json::json!([{"mesh": 0}]),
+            &[0],
+        );
+        let scene = l.scene_dir.join("wide.gltf");
+        std::fs::write(&scene, doc).unwrap();
+        let out = l.root.join("out");
+        let o = bake_into(&out, &scene, &[]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!err.contains("panicked"), "{scale}: {err}");
+        assert_eq!(o.status.success(), ok, "{scale}: {err}");
+        if ok {
+            assert!(out.join("render.png").is_file());
+            std::fs::remove_dir_all(&out).unwrap();
+        } else {
+            assert!(err.contains("2^30") && !out.exists(), "{scale}: {err}");
+        }
     }
 }
