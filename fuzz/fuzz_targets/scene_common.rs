@@ -2,7 +2,8 @@
 // a few rays per vertex, render a tiny preview), so that a parse that lets through geometry the
 // backend or the renderer cannot handle is found too.
 use obscurance::backend::{self, BackendKind};
-use obscurance::bake::{self, BakeParams, render};
+use obscurance::bake::{self, BakeParams};
+use obscurance::job::render;
 use obscurance::patch::{vertex_normals, vertex_patches};
 use obscurance::scene::{Mesh, confine::Resources};
 use std::path::Path;

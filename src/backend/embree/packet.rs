@@ -3,27 +3,31 @@
 //!
 //! Embree reads the valid mask and the packet with aligned SIMD loads (16, 32, 64 bytes for
 //! 4, 8, 16 lanes). bindgen's `*const c_int` for the mask says nothing about alignment and an
-//! unaligned mask segfaulted in our trial, so both travel in [`Aligned`] (64 bytes, enough for
+//! unaligned mask segfaulted in our trial, so both travel in [`Aligned`](sys::Aligned) (64 bytes, enough for
 //! every width). Lanes past the end of a batch are switched off in the mask (0), never filled
 //! with made-up rays.
 
 use super::compat::{self, INVALID_ID, RAY_MASK};
-use super::sys;
+use super::sys::{self, Aligned, ValidMask};
 use crate::backend::{Hit, Ray};
-use std::os::raw::c_int;
 
-/// A value on a 64-byte boundary.
-#[derive(Clone, Copy, Default)]
-#[repr(C, align(64))]
-pub(super) struct Aligned<T>(pub T);
+/// Embree accepts hits with `tnear ≤ t ≤ tfar` (both ends closed); the [`Backend`] contract
+/// is `0 < t < t_max` (both open). The nearest normal f32 inside each end makes them the same
+/// set: `tnear` is the smallest normal positive value (not a subnormal, which a DAZ mode would
+/// read as 0), `tfar` the largest value below `t_max`.
+///
+/// [`Backend`]: crate::backend::Backend
+pub(super) const T_NEAR: f32 = f32::MIN_POSITIVE;
 
-/// One `int` per lane, `-1` = active, `0` = inactive. Sixteen lanes serve every width.
-pub(super) type ValidMask = Aligned<[c_int; 16]>;
-
-const _: () = assert!(std::mem::align_of::<ValidMask>() == 64);
-const _: () = assert!(std::mem::align_of::<Aligned<sys::RTCRayHit4>>() >= 16);
-const _: () = assert!(std::mem::align_of::<Aligned<sys::RTCRayHit16>>() >= 64);
-const _: () = assert!(std::mem::align_of::<Aligned<sys::RTCRay16>>() >= 64);
+/// `tfar` for the open interval ending at `t_max` (see [`T_NEAR`]).
+#[inline(always)]
+pub(super) fn t_far(t_max: f32) -> f32 {
+    if t_max > 0.0 && t_max.is_finite() {
+        f32::from_bits(t_max.to_bits() - 1)
+    } else {
+        t_max
+    }
+}
 
 /// The mask for a packet whose first `active` lanes hold rays.
 #[inline]
@@ -41,7 +45,7 @@ pub(super) trait Packet {
     type RayHit: Default;
     type Ray: Default;
 
-    /// Fill lane `lane` of a closest-hit packet: `tnear = 0`, `tfar = t_max`, no hit yet.
+    /// Fill lane `lane` of a closest-hit packet: the open interval `(0, t_max)` ([`T_NEAR`], [`t_far`]), no hit yet.
     fn set_rayhit(p: &mut Self::RayHit, lane: usize, ray: &Ray, t_max: f32);
     /// The hit of lane `lane` after the query. `t` is Embree's, in units of `ray.dir`.
     fn hit(p: &Self::RayHit, lane: usize) -> Option<Hit>;
@@ -58,13 +62,6 @@ pub(super) trait Packet {
     unsafe fn occluded(valid: &ValidMask, scene: sys::RTCScene, p: &mut Aligned<Self::Ray>);
 }
 
-/// Embree reports hits with `tnear ≤ t`, so `tnear = 0` counts a surface through the origin
-/// (t = 0, even t = −0) as a hit, where the BVH and the trait promise hits in (0, t_max): at
-/// an origin lying in another object's plane (a foot on a floor) Embree then saw the floor in
-/// every direction (w = 0) and the BVH in none. The smallest normal f32 excludes t = 0 alike
-/// and nothing else a scene can resolve (and survives flush-to-zero, which a subnormal would not).
-pub(super) const TNEAR: f32 = f32::MIN_POSITIVE;
-
 /// Whether Embree takes the ray at all: its `ray.valid()` (an assertion in Debian's build,
 /// undefined otherwise) wants origin and direction within ±`FLT_LARGE` and no NaN bound. A
 /// ray it would refuse hits nothing, as in the BVH (a non-finite ray finds no hit there).
@@ -72,7 +69,7 @@ pub(super) const TNEAR: f32 = f32::MIN_POSITIVE;
 pub(super) fn accepts(ray: &Ray, t_max: f32) -> bool {
     // `cmple`, not `max_element`: a NaN lane must compare false (`f32::max` skips NaN).
     let large = glam::Vec3::splat(super::EMBREE_COORD_LIMIT);
-    ray.origin.abs().cmple(large).all() && ray.dir.abs().cmple(large).all() && t_max >= TNEAR
+    ray.origin.abs().cmple(large).all() && ray.dir.abs().cmple(large).all() && t_max >= T_NEAR
 }
 
 /// What a lane Embree would refuse is filled with instead (and masked off).
@@ -88,12 +85,12 @@ macro_rules! fill_lane {
         r.org_x[l] = ray.origin.x;
         r.org_y[l] = ray.origin.y;
         r.org_z[l] = ray.origin.z;
-        r.tnear[l] = TNEAR;
+        r.tnear[l] = T_NEAR;
         r.dir_x[l] = ray.dir.x;
         r.dir_y[l] = ray.dir.y;
         r.dir_z[l] = ray.dir.z;
         r.time[l] = 0.0;
-        r.tfar[l] = $t_max;
+        r.tfar[l] = t_far($t_max);
         r.mask[l] = RAY_MASK;
         r.id[l] = l as u32;
         r.flags[l] = 0;
@@ -195,12 +192,12 @@ pub(super) fn ray1(ray: &Ray, t_max: f32) -> sys::RTCRay {
         org_x: ray.origin.x,
         org_y: ray.origin.y,
         org_z: ray.origin.z,
-        tnear: TNEAR,
+        tnear: T_NEAR,
         dir_x: ray.dir.x,
         dir_y: ray.dir.y,
         dir_z: ray.dir.z,
         time: 0.0,
-        tfar: t_max,
+        tfar: t_far(t_max),
         mask: RAY_MASK,
         id: 0,
         flags: 0,

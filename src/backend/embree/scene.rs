@@ -8,8 +8,9 @@
 use super::BuildQuality;
 use super::compat;
 use super::device::Device;
-use super::packet::{self, Aligned, Packet};
+use super::packet::{self, Packet};
 use super::sys;
+use super::sys::Aligned;
 use crate::backend::{Hit, Ray};
 use crate::error::Error;
 use std::sync::Arc;
@@ -295,7 +296,7 @@ impl CommittedScene {
         t_max: f32,
         out: &mut [Option<Hit>],
     ) {
-        if !(t_max >= packet::TNEAR) {
+        if !(t_max >= packet::T_NEAR) {
             // No ray can hit (and a NaN bound is one Embree refuses even in masked lanes).
             out.fill(None);
             return;
@@ -322,7 +323,7 @@ impl CommittedScene {
 
     /// Occlusion for `rays` in packets of `P::WIDTH`.
     pub(super) fn occluded_packets<P: Packet>(&self, rays: &[Ray], t_max: f32, out: &mut [bool]) {
-        if !(t_max >= packet::TNEAR) {
+        if !(t_max >= packet::T_NEAR) {
             out.fill(false);
             return;
         }

@@ -3,6 +3,8 @@
 //! The camera looks at the scene bounds from the front, above and to the right (+Y up, from
 //! +Z), like a modeller's default view. Faces turned away from the camera are looked through,
 //! so a closed room shows its inside (a cut-away) instead of its outer walls.
+//!
+//! What the pixels show (w, or the lit result) is in `preview.rs`.
 
 use crate::backend::{Backend, Ray};
 use crate::output::png::srgb_encode;

@@ -1,0 +1,64 @@
+//! Bake one scene file into a folder: load → prepare → trace → light → write, with timings.
+
+use super::{BakeOptions, Opened, check_output_dir, light, open_scene, write_outputs};
+use crate::bake::{Control, trace_patches};
+use crate::baked::Baked;
+use crate::error::Result;
+use crate::output::report::{Report, Timings};
+use std::path::Path;
+use std::time::Instant;
+
+/// Bake one scene file into `out_dir`: the whole pipeline, with timings, returning the report
+/// that was also written as `report.json`.
+pub fn bake_scene(
+    scene: &Path,
+    out_dir: &Path,
+    opts: &BakeOptions,
+    control: &Control,
+) -> Result<Report> {
+    let t0 = Instant::now();
+    opts.params.validate()?;
+    check_output_dir(out_dir)?;
+    let Opened {
+        mesh,
+        tracer,
+        prepared,
+        seconds: [t_load, t_build, t_patches],
+    } = open_scene(scene, opts)?;
+
+    let traced = trace_patches(
+        tracer.as_ref(),
+        &mesh,
+        &prepared.patches,
+        &opts.params,
+        control,
+    )?;
+    let baked = Baked::new(prepared, traced.estimates, &opts.params, traced.stats);
+    let t = Instant::now();
+    let lit = match &opts.lights {
+        Some(lights) => Some(light(
+            tracer.as_ref(),
+            &mesh,
+            &baked,
+            lights,
+            &opts.params,
+            control,
+        )?),
+        None => None,
+    };
+    let t_light = t.elapsed().as_secs_f64();
+
+    let t = Instant::now();
+    let mut report = write_outputs(&mesh, tracer.as_ref(), &baked, lit.as_ref(), opts, out_dir)?;
+    report.timings = Timings {
+        load: t_load,
+        build: t_build,
+        patches: t_patches,
+        trace: baked.stats.trace_seconds,
+        light: t_light,
+        write: t.elapsed().as_secs_f64(),
+        total: t0.elapsed().as_secs_f64(),
+    };
+    report.write(&out_dir.join("report.json"))?;
+    Ok(report)
+}
