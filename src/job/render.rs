@@ -111,20 +111,19 @@ fn trace_front(
 }
 
 fn barycentric(a: Vec3, b: Vec3, c: Vec3, p: Vec3) -> [f32; 3] {
+    // In f64: the products of four lengths overflow f32 on a scene 1e10 across (∞ − ∞ = NaN,
+    // and `clamp` panics on a NaN bound).
+    let (a, b, c, p) = (a.as_dvec3(), b.as_dvec3(), c.as_dvec3(), p.as_dvec3());
     let (v0, v1, v2) = (b - a, c - a, p - a);
     let (d00, d01, d11) = (v0.dot(v0), v0.dot(v1), v1.dot(v1));
     let (d20, d21) = (v2.dot(v0), v2.dot(v1));
     let den = d00 * d11 - d01 * d01;
-    if den == 0.0 {
-        return [1.0 / 3.0; 3];
-    }
     let v = (d11 * d20 - d01 * d21) / den;
     let w = (d00 * d21 - d01 * d20) / den;
-    // A sliver's tiny `den` can overflow these to ∞ or NaN; `clamp` panics on a NaN bound.
     if !(v.is_finite() && w.is_finite()) {
         return [1.0 / 3.0; 3];
     }
     let v = v.clamp(0.0, 1.0);
     let w = w.clamp(0.0, 1.0 - v);
-    [1.0 - v - w, v, w]
+    [(1.0 - v - w) as f32, v as f32, w as f32]
 }

@@ -41,16 +41,15 @@ pub struct RawMesh {
 }
 
 /// The largest supported distance of any vertex from the scene's centre, and the largest
-/// bounding-box diagonal, in scene units: 2³⁰ ≈ 1.07e9. Rays and triangles are tested in f32
-/// (re-centred), where the watertight triangle test multiplies three coordinates and the
-/// preview's barycentrics four: (2³⁰)⁴ = 2¹²⁰ keeps that within f32's range (3.4e38 ≈ 2¹²⁸)
-/// with room for the sums; Embree's own limit (±1.8e18) is far above. Beyond it products
-/// overflow to ∞ (the BVH once indexed out of bounds on such a scene), so it is refused before
-/// anything is built. A city in millimetres (1000 km) still fits.
-pub const MAX_EXTENT: f64 = (1u64 << 30) as f64;
-/// The smallest supported bounding-box diagonal, 2⁻³⁰ ≈ 9.3e-10: the same products of four
-/// lengths must stay above f32's smallest normal number (1.2e-38 ≈ 2⁻¹²⁶), or hits are lost.
-pub const MIN_EXTENT: f64 = 1.0 / (1u64 << 30) as f64;
+/// bounding-box diagonal, in scene units: 2⁶⁰ ≈ 1.15e18. Embree silently drops triangles with
+/// a coordinate beyond ±1.844e18 (its `FLT_LARGE`), so both backends take the same scenes only
+/// within it; squared lengths (dot products, areas) stay finite in f32 (2¹²⁰ < 3.4e38); the BVH
+/// is tested against brute force on scenes 1e16 across. Beyond it a scene is refused before
+/// anything is built (a 1e38 vertex once made the BVH index out of bounds).
+pub const MAX_EXTENT: f64 = (1u64 << 60) as f64;
+/// The smallest supported bounding-box diagonal, 2⁻⁶⁰ ≈ 8.7e-19: squared lengths must stay
+/// above f32's smallest normal number (1.2e-38 ≈ 2⁻¹²⁶), or hits and normals are lost.
+pub const MIN_EXTENT: f64 = 1.0 / (1u64 << 60) as f64;
 
 /// Limits and trust for loading a scene from a file.
 #[derive(Clone, Debug, Default)]
@@ -473,14 +472,14 @@ fn check_extent(
     shift: DVec3,
     line_of: &dyn Fn(usize) -> Option<usize>,
 ) -> Result<()> {
-    let why = "rays and triangles are tested in f32 around the scene's centre, where products of up to four coordinates must stay finite and normal";
+    let why = "rays and triangles are tested in f32 around the scene's centre, where squared lengths must stay finite and normal, and Embree drops triangles beyond ±1.8e18";
     let diag = (hi - lo).length();
     if !(diag <= MAX_EXTENT) {
         return Err(Error::parse(
             path,
             None,
             format!(
-                "the scene spans {diag:e} units (bounds ({:e}, {:e}, {:e}) to ({:e}, {:e}, {:e})); supported are scenes up to {MAX_EXTENT:e} units across (2^30): {why}; scale it down",
+                "the scene spans {diag:e} units (bounds ({:e}, {:e}, {:e}) to ({:e}, {:e}, {:e})); supported are scenes up to {MAX_EXTENT:e} units across (2^60): {why}; scale it down",
                 lo.x, lo.y, lo.z, hi.x, hi.y, hi.z
             ),
         ));
@@ -490,7 +489,7 @@ fn check_extent(
             path,
             None,
             format!(
-                "the scene spans only {diag:e} units; supported are scenes at least {MIN_EXTENT:e} units across (2^-30): {why}; scale it up"
+                "the scene spans only {diag:e} units; supported are scenes at least {MIN_EXTENT:e} units across (2^-60): {why}; scale it up"
             ),
         ));
     }
@@ -501,7 +500,7 @@ fn check_extent(
                 path,
                 line_of(i),
                 format!(
-                    "vertex {} ({}, {}, {}) lies {d:e} units from the scene's centre; supported are up to {MAX_EXTENT:e} (2^30): {why}",
+                    "vertex {} ({}, {}, {}) lies {d:e} units from the scene's centre; supported are up to {MAX_EXTENT:e} (2^60): {why}",
                     i + 1,
                     p.x,
                     p.y,

@@ -648,7 +648,7 @@ fn embree_build_and_drop_keeps_rss_flat() {
 
 /// Embree silently skips triangles with a coordinate beyond ±1.844e18 (its documented valid
 /// range), and f32 products of such coordinates overflow in the BVH: the scene layer refuses a
-/// mesh beyond the supported range (2^30 across) before any backend sees it, with the range
+/// mesh beyond the supported range (2^60 across) before any backend sees it, with the range
 /// and the reason in the message.
 #[test]
 fn scenes_beyond_the_supported_range_are_refused_before_any_backend() {
@@ -663,7 +663,7 @@ fn scenes_beyond_the_supported_range_are_refused_before_any_backend() {
     )
     .expect_err("a scene 2e20 across is beyond the supported range");
     let m = err.to_string();
-    assert!(m.contains("2^30") && m.contains("f32"), "{m}");
+    assert!(m.contains("2^60") && m.contains("f32"), "{m}");
 }
 
 /// On the table's 235 × 0.12 slivers the conservative "t provably > 0" bound (pbrt-v4 §6.8.4)

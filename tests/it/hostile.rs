@@ -287,7 +287,7 @@ fn tetra_obj(far: &str) -> String {
 fn coordinates_beyond_the_supported_range_are_refused_before_the_bvh_is_built() {
     // 1e38 made the BVH index out of bounds during the preview render (issue 14).
     let l = layout();
-    for far in ["1e38", "-3.4e38", "1e300", "2e9"] {
+    for far in ["1e38", "-3.4e38", "1e300", "2e18"] {
         let scene = l.scene_dir.join("far.obj");
         std::fs::write(&scene, tetra_obj(far)).unwrap();
         for backend in backends() {
@@ -296,7 +296,7 @@ fn coordinates_beyond_the_supported_range_are_refused_before_the_bvh_is_built() 
             assert!(!o.status.success(), "{far}: accepted");
             assert!(!err.contains("panicked"), "{far}: {err}");
             assert!(
-                err.contains("far.obj") && err.contains("2^30") && err.contains("f32"),
+                err.contains("far.obj") && err.contains("2^60") && err.contains("f32"),
                 "{far}: the message should give the range and why: {err}"
             );
             assert!(!out.exists());
@@ -307,7 +307,7 @@ fn coordinates_beyond_the_supported_range_are_refused_before_the_bvh_is_built() 
 #[test]
 fn large_but_supported_coordinates_bake_on_every_backend_with_the_preview() {
     let l = layout();
-    for far in ["1e9", "-5e8"] {
+    for far in ["1e11", "-1e15"] {
         let scene = l.scene_dir.join("far.obj");
         std::fs::write(&scene, tetra_obj(far)).unwrap();
         for backend in backends() {
@@ -335,16 +335,10 @@ fn large_but_supported_coordinates_bake_on_every_backend_with_the_preview() {
 
 #[test]
 fn a_scene_too_small_for_f32_is_refused() {
-    let obj = "v 0 0 0\nv 1e-10 0 0\nv 0 1e-10 0\nf 1 2 3\n";
-    let err = Mesh::parse(
-        Path::new("tiny.obj"),
-        obj.as_bytes(),
-        &Resources::none(Path::new("tiny.obj")),
-        None,
-    )
-    .expect_err("a scene 1.4e-10 across is below the supported range");
-    let m = err.to_string();
-    assert!(m.contains("tiny.obj") && m.contains("2^-30"), "{m}");
+    let obj = "v 0 0 0\nv 1e-20 0 0\nv 0 1e-20 0\nf 1 2 3\n";
+    let m = parse("tiny.obj", obj.as_bytes(), None)
+        .expect_err("a scene 1.4e-20 across is below the supported range");
+    assert!(m.contains("tiny.obj") && m.contains("2^-60"), "{m}");
 }
 
 #[test]
@@ -353,14 +347,8 @@ fn coordinates_far_from_the_origin_but_compact_still_bake() {
     // and (lo + hi) / 2 must not overflow near f64's maximum.
     for base in [1e200, 1.7e308, -1.7e308] {
         let obj = format!("v {base} 0 0\nv {base} 1 0\nv {base} 0 1\nf 1 2 3\n");
-        let r = Mesh::parse(
-            Path::new("far.obj"),
-            obj.as_bytes(),
-            &Resources::none(Path::new("far.obj")),
-            None,
-        );
         // The triangle's x extent collapses, but y and z keep their unit size.
-        let mesh = r.unwrap_or_else(|e| panic!("{base}: {e}"));
+        let mesh = parse("far.obj", obj.as_bytes(), None).unwrap_or_else(|e| panic!("{base}: {e}"));
         assert!(mesh.shift.x.is_finite() && mesh.diagonal() > 1.0, "{base}");
     }
 }
@@ -379,15 +367,20 @@ fn parse(name: &str, bytes: &[u8], budget: Option<u64>) -> Result<Mesh, String> 
     .map_err(|e| e.to_string())
 }
 
-#[test]
-fn a_position_accessor_index_out_of_range_is_an_error_not_a_panic() {
-    // gltf-json 1.4's validation indexes `accessors[POSITION]` unchecked (mesh.rs:151).
-    let doc = gltf_json(
+/// A valid .gltf: one triangle of the unit square, u32 indices, a data-URI buffer.
+fn one_triangle_gltf() -> String {
+    gltf_json(
         &UNIT_SQUARE,
         &[0, 1, 2],
         serde_json::json!([{"mesh": 0}]),
         &[0],
-    );
+    )
+}
+
+#[test]
+fn a_position_accessor_index_out_of_range_is_an_error_not_a_panic() {
+    // gltf-json 1.4's validation indexes `accessors[POSITION]` unchecked (mesh.rs:151).
+    let doc = one_triangle_gltf();
     let doc = doc.replace("\"POSITION\": 0", "\"POSITION\": 99");
     let m = parse("bad.gltf", doc.as_bytes(), None).expect_err("accepted");
     assert!(m.contains("bad.gltf") && m.contains("accessor 99"), "{m}");
@@ -395,12 +388,7 @@ fn a_position_accessor_index_out_of_range_is_an_error_not_a_panic() {
 
 #[test]
 fn accessors_larger_than_their_buffers_are_refused_before_reading() {
-    let doc = gltf_json(
-        &UNIT_SQUARE,
-        &[0, 1, 2],
-        serde_json::json!([{"mesh": 0}]),
-        &[0],
-    );
+    let doc = one_triangle_gltf();
     for (from, to, want) in [
         ("\"count\": 4", "\"count\": 4000000000", "declares"),
         ("\"count\": 4", "\"count\": 5", "needs"),
@@ -671,14 +659,13 @@ fn non_finite_rays_do_not_panic_on_any_backend() {
     }
 }
 
-/// Found by the gltf fuzz target: a scene 1e12 across was inside the first supported range
-/// (2^40), but the preview's barycentrics multiply four lengths, overflowed f32 to ∞ − ∞ = NaN
-/// and `clamp` panicked (src/bake/render.rs). The range is now 2^30, and the barycentrics
-/// fall back to the centroid on a non-finite value.
+/// Found by the gltf fuzz target: on a scene 1e12 across the preview's barycentrics multiplied
+/// four lengths in f32, overflowed to ∞ − ∞ = NaN and `clamp` panicked (src/job/render.rs).
+/// They are computed in f64 now; such a scene renders, one beyond the range is refused.
 #[test]
-fn a_scene_whose_preview_overflowed_f32_is_refused_and_the_largest_supported_renders() {
+fn a_scene_whose_preview_overflowed_f32_renders_and_one_beyond_the_range_is_refused() {
     let l = layout();
-    for (scale, ok) in [(1e12f32, false), (5e11, false), (1e9, true)] {
+    for (scale, ok) in [(1e12f32, true), (1e16, true), (1e19, false)] {
         let pos: Vec<[f32; 3]> = UNIT_SQUARE
             .iter()
             .map(|p| [p[0] * scale, p[1] * scale * 1e-3, p[2] + p[0]])
@@ -700,7 +687,7 @@ fn a_scene_whose_preview_overflowed_f32_is_refused_and_the_largest_supported_ren
             assert!(out.join("render.png").is_file());
             std::fs::remove_dir_all(&out).unwrap();
         } else {
-            assert!(err.contains("2^30") && !out.exists(), "{scale}: {err}");
+            assert!(err.contains("2^60") && !out.exists(), "{scale}: {err}");
         }
     }
 }
