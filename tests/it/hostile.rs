@@ -108,20 +108,13 @@ fn leaks(dir: &Path) -> Vec<PathBuf> {
     out
 }
 
-/// Bake `scene` into `root/out` with `extra` flags; returns the output and `root/out`.
+/// Bake `scene` into `root/out` with `extra` flags, no previews; returns the output and
+/// `root/out`.
 fn bake(l: &Layout, scene: &Path, extra: &[&str]) -> (Output, PathBuf) {
     let out = l.root.join("out");
-    let mut args: Vec<&std::ffi::OsStr> = vec![
-        "bake".as_ref(),
-        scene.as_os_str(),
-        "-o".as_ref(),
-        out.as_os_str(),
-        "--samples".as_ref(),
-        "4".as_ref(),
-        "--no-preview".as_ref(),
-    ];
-    args.extend(extra.iter().map(|s| std::ffi::OsStr::new(*s)));
-    (run_limited(&args, Duration::from_secs(120)), out)
+    let mut flags = vec!["--no-preview"];
+    flags.extend_from_slice(extra);
+    (bake_into(&out, scene, &flags), out)
 }
 
 /// The bake of a .gltf naming `uri` is refused: non-zero exit, the message names the file,
