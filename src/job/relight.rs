@@ -24,7 +24,12 @@ pub fn relight(
     let t0 = Instant::now();
     check_output_dir(out_dir)?;
     let c = cache::read(cache_path)?;
-    let mesh = load_unchanged(&PathBuf::from(&c.scene_path), c.scene_hash, cache_path)?;
+    let mesh = load_unchanged(
+        &PathBuf::from(&c.scene_path),
+        c.scene_hash,
+        cache_path,
+        &opts.load,
+    )?;
     let t_load = t0.elapsed().as_secs_f64();
     let (baked, stored) = c.baked(cache_path)?;
     let t = Instant::now();

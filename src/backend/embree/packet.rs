@@ -62,6 +62,22 @@ pub(super) trait Packet {
     unsafe fn occluded(valid: &ValidMask, scene: sys::RTCScene, p: &mut Aligned<Self::Ray>);
 }
 
+/// Whether Embree takes the ray at all: its `ray.valid()` (an assertion in Debian's build,
+/// undefined otherwise) wants origin and direction within ±`FLT_LARGE` and no NaN bound. A
+/// ray it would refuse hits nothing, as in the BVH (a non-finite ray finds no hit there).
+#[inline(always)]
+pub(super) fn accepts(ray: &Ray, t_max: f32) -> bool {
+    // `cmple`, not `max_element`: a NaN lane must compare false (`f32::max` skips NaN).
+    let large = glam::Vec3::splat(super::EMBREE_COORD_LIMIT);
+    ray.origin.abs().cmple(large).all() && ray.dir.abs().cmple(large).all() && t_max >= T_NEAR
+}
+
+/// What a lane Embree would refuse is filled with instead (and masked off).
+pub(super) const INERT: Ray = Ray {
+    origin: glam::Vec3::ZERO,
+    dir: glam::Vec3::X,
+};
+
 /// Fill one lane of an SoA `RTCRayN`.
 macro_rules! fill_lane {
     ($r:expr, $lane:expr, $ray:expr, $t_max:expr) => {{
