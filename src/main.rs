@@ -135,6 +135,8 @@ struct RelightArgs {
     /// relative to the cache's folder)
     #[arg(long, value_name = "PATH")]
     scene: Option<PathBuf>,
+    #[command(flatten)]
+    load: LoadArgs,
 }
 
 /// Options that decide the obscurance numbers, shared by every command that traces.
@@ -214,6 +216,34 @@ fn parse_sampler(s: &str) -> std::result::Result<Sampler, String> {
     Sampler::parse(s).ok_or_else(|| format!("'{s}' is unknown (expected sobol or random)"))
 }
 
+/// Trust and limits for reading scenes that come from strangers.
+#[derive(Args, Clone)]
+struct LoadArgs {
+    /// Also trust DIR (repeatable): a scene's external files (glTF buffers, …) must otherwise
+    /// lie inside the scene file's own folder
+    #[arg(long = "allow-path", value_name = "DIR")]
+    allow_path: Vec<PathBuf>,
+    /// Refuse, before building, a scene whose estimated peak memory exceeds SIZE (bytes, or
+    /// with K, M, G, T) [default: the machine's memory]
+    #[arg(long, value_name = "SIZE")]
+    max_memory: Option<String>,
+}
+
+impl LoadArgs {
+    fn options(&self) -> Result<obscurance::scene::LoadOptions> {
+        let max_memory = self
+            .max_memory
+            .as_deref()
+            .map(obscurance::scene::parse_size)
+            .transpose()
+            .map_err(|e| anyhow::anyhow!("--max-memory: {e}"))?;
+        Ok(obscurance::scene::LoadOptions {
+            allow_paths: self.allow_path.clone(),
+            max_memory,
+        })
+    }
+}
+
 #[derive(Args)]
 struct ProbeArgs {
     /// Scene file (.obj, .gltf or .glb)
@@ -226,6 +256,8 @@ struct ProbeArgs {
     lights: Option<PathBuf>,
     #[command(flatten)]
     model: ModelArgs,
+    #[command(flatten)]
+    load: LoadArgs,
 }
 
 #[derive(Args)]
@@ -289,6 +321,20 @@ struct BakeArgs {
     update: Option<PathBuf>,
     #[command(flatten)]
     model: ModelArgs,
+    #[command(flatten)]
+    load: LoadArgs,
+}
+
+/// Run `f` writing into a staging directory beside `out`, and move its outputs into `out` only
+/// if it succeeded (`output::outdir`): a failed command leaves `out` as it was.
+fn staged(
+    out: &std::path::Path,
+    f: impl FnOnce(&std::path::Path) -> obscurance::Result<obscurance::output::report::Report>,
+) -> obscurance::Result<obscurance::output::report::Report> {
+    let stage = obscurance::output::outdir::Staged::begin(out)?;
+    let report = f(stage.path())?;
+    stage.commit(&report.outputs)?;
+    Ok(report)
 }
 
 fn main() -> ExitCode {
@@ -353,8 +399,9 @@ fn cancellable<T>(
 fn probe(a: ProbeArgs) -> Result<ExitCode> {
     // Options first: a bad option must fail before any work.
     let (params, kind) = a.model.params()?;
+    let load = a.load.options()?;
     let lights = a.lights.as_deref().map(Lights::load).transpose()?;
-    let mesh = Mesh::load(&a.scene)?;
+    let mesh = Mesh::load_with(&a.scene, &load)?;
     let points = read_points_csv(&a.points, &mesh)?;
     let tracer = backend::build(kind, &mesh)?;
     let lmax = params.lmax_for(&mesh);
@@ -460,6 +507,7 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
         preview_size: a.preview_size.unwrap_or(job::RENDER_SIZE),
         backend: kind,
         lights,
+        load: a.load.options()?,
     };
     backend::require(kind)?;
     let (scenes, any_dir) = expand_scenes(&a.scenes)?;
@@ -479,8 +527,9 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
         return update_cmd(&scenes, any_dir, &a.out, prev, &opts);
     }
     let batch = any_dir || scenes.len() > 1;
-    // Fail on an unwritable OUT_DIR before any scene is loaded or traced.
-    job::check_output_dir(&a.out)?;
+    // Fail on an unwritable OUT_DIR (or one that is a file) before any scene is loaded or
+    // traced, without creating it: a failed bake leaves no directory behind.
+    obscurance::output::outdir::check(&a.out)?;
 
     let show_progress = !a.quiet;
     let mut used = std::collections::HashSet::new();
@@ -505,7 +554,7 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
         let result = cancellable(&format!(" for {}", scene.display()), |control| {
             control.reset_counters();
             let progress = show_progress.then(|| spawn_progress(control.clone(), a.progress_every));
-            let result = job::bake_scene(scene, &out_dir, &opts, control);
+            let result = staged(&out_dir, |dir| job::bake_scene(scene, dir, &opts, control));
             if let Some((stop, handle)) = progress {
                 stop.store(true, Ordering::Relaxed);
                 let _ = handle.join();
@@ -692,15 +741,11 @@ fn relight_cmd(a: RelightArgs) -> Result<ExitCode> {
     opts.backend = kind;
     opts.preview = !a.no_preview;
     opts.params.threads = a.threads;
+    opts.load = a.load.options()?;
     let Some(r) = cancellable("", |control| {
-        job::relight_scene(
-            &a.cache,
-            a.scene.as_deref(),
-            &lights,
-            &a.out,
-            &opts,
-            control,
-        )
+        staged(&a.out, |dir| {
+            job::relight_scene(&a.cache, a.scene.as_deref(), &lights, dir, &opts, control)
+        })
     })?
     else {
         return Ok(ExitCode::from(130));
@@ -732,7 +777,9 @@ fn update_cmd(
     let scene = &scenes[0];
     let what = format!(" for {}", scene.display());
     let Some(r) = cancellable(&what, |control| {
-        job::update_scene(scene, out, prev, opts, control)
+        staged(out, |dir| {
+            job::update_scene(scene, dir, prev, opts, control)
+        })
     })?
     else {
         return Ok(ExitCode::from(130));
@@ -811,7 +858,10 @@ fn merge_cmd(a: MergeArgs) -> Result<ExitCode> {
         backend: a.backend,
         no_preview: a.no_preview,
     };
-    let Some(r) = cancellable("", |control| shard::merge(&a.dir, &a.out, &mopts, control))? else {
+    let Some(r) = cancellable("", |control| {
+        staged(&a.out, |dir| shard::merge(&a.dir, dir, &mopts, control))
+    })?
+    else {
         return Ok(ExitCode::from(130));
     };
     eprintln!(

@@ -49,7 +49,7 @@ pub fn relight_scene(
         Some(s) => s.to_path_buf(),
         None => scene_of(&c, cache_path),
     };
-    let mesh = load_unchanged(&scene, c.scene_hash, cache_path)?;
+    let mesh = load_unchanged(&scene, c.scene_hash, cache_path, &opts.load)?;
     let t_load = t0.elapsed().as_secs_f64();
     let (baked, stored) = c.baked(cache_path)?;
     let t = Instant::now();
