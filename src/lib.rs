@@ -28,6 +28,7 @@
 pub mod backend;
 pub mod bake;
 pub mod baked;
+#[cfg(feature = "bench")]
 pub mod bench;
 pub mod error;
 pub mod job;

@@ -40,8 +40,10 @@ enum Command {
     Relight(RelightArgs),
     /// Combine the shards of a cluster bake (`bake --shard I/N`) into the files one bake writes.
     Merge(MergeArgs),
-    /// Benchmark: kernel Mrays/s per backend and packet width, pipeline overhead, convergence
-    /// against a cached reference, relight vs bake; writes bench.json and convergence.{svg,png}
+    /// Benchmark your scenes (or the bundled ones): kernel Mrays/s per backend and packet
+    /// width, builds, agreement, pipeline overhead, error against time versus a cached
+    /// reference, relight vs bake; writes bench.json, report.html and convergence.{svg,png}.
+    /// `bench compare OLD.json NEW.json` checks two runs for regressions.
     Bench(BenchArgs),
 }
 
@@ -64,26 +66,60 @@ struct MergeArgs {
 }
 
 #[derive(Args)]
+#[command(args_conflicts_with_subcommands = true)]
 struct BenchArgs {
+    #[command(subcommand)]
+    action: Option<BenchAction>,
+    /// Scene files or folders (any format `bake` reads) to measure instead of the bundled set
+    #[arg(value_name = "SCENE")]
+    paths: Vec<PathBuf>,
     /// Smoke run: small ray sets, one convergence scene (under 30 s)
     #[arg(long)]
     quick: bool,
-    /// Output directory for bench.json, the plots and the reference cache (.bench-cache/)
+    /// Output directory for bench.json, report.html, the plots and the reference cache
+    /// (.bench-cache/)
     #[arg(short = 'o', long = "out", default_value = ".", value_name = "DIR")]
     out: PathBuf,
     /// Triangles of the procedural scene [default: 1000000, or 50000 with --quick]
     #[arg(long, value_name = "N")]
     triangles: Option<usize>,
-    /// The shared scenes folder [default: <repo>/../shared/scenes]
+    /// The shared scenes folder (teapot, table, chair, oakChair); measured only when given
     #[arg(long, value_name = "DIR")]
     shared: Option<PathBuf>,
     /// Run only these parts (comma-separated: kernels, pipeline, convergence, relight)
     #[arg(long, value_name = "PARTS", value_delimiter = ',')]
     only: Option<Vec<String>>,
-    /// Measure only these scenes (comma-separated names: cornell-box, table-and-chair, teapot,
-    /// table, chair, oakChair, bunny, procedural)
+    /// Measure only these scenes (comma-separated names: the stems of the SCENE files, or
+    /// cornell-box, table-and-chair, teapot, table, chair, oakChair, bunny, procedural)
     #[arg(long, value_name = "NAMES", value_delimiter = ',')]
     scenes: Option<Vec<String>>,
+    /// L_max, in scene units, as in `bake` [default: 0.1 × the scene's bounding-box diagonal]
+    #[arg(long, value_name = "L")]
+    lmax: Option<f64>,
+    /// The mapping ρ(L), as in `bake`: step, linear, sqrt or exp (needs --tau)
+    #[arg(long, default_value = "linear", value_name = "RHO")]
+    rho: String,
+    /// τ for --rho exp, in scene units
+    #[arg(long, value_name = "T")]
+    tau: Option<f64>,
+}
+
+#[derive(Subcommand)]
+enum BenchAction {
+    /// Compare two bench.json files: per-row ratios; exits 1 when a throughput row got slower
+    /// or an error row worse beyond the threshold
+    Compare(BenchCompareArgs),
+}
+
+#[derive(Args)]
+struct BenchCompareArgs {
+    /// The baseline bench.json
+    old: PathBuf,
+    /// The bench.json to judge
+    new: PathBuf,
+    /// Relative change that counts as a regression (0.1 = 10 %)
+    #[arg(long, default_value_t = 0.1, value_name = "F")]
+    threshold: f64,
 }
 
 #[derive(Args)]
@@ -619,47 +655,78 @@ fn merge_cmd(a: MergeArgs) -> Result<ExitCode> {
 }
 
 fn bench_cmd(a: BenchArgs) -> Result<ExitCode> {
-    // The bundled scenes: the current directory when it is a checkout, else the source tree
-    // this binary was built from.
-    let repo = if std::path::Path::new("scenes/cornell-box.obj").is_file() {
-        PathBuf::from(".")
-    } else {
-        PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+    use obscurance::bench;
+    use std::io::IsTerminal;
+    if let Some(BenchAction::Compare(c)) = a.action {
+        if !(c.threshold.is_finite() && c.threshold >= 0.0) {
+            anyhow::bail!("--threshold must be a number >= 0, got {}", c.threshold);
+        }
+        let old = bench::compare::read(&c.old)?;
+        let new = bench::compare::read(&c.new)?;
+        let cmp = bench::compare::compare(&old, &new, c.threshold);
+        std::io::stdout()
+            .lock()
+            .write_all(bench::compare::text(&cmp, c.threshold).as_bytes())
+            .context("writing to stdout")?;
+        return Ok(if cmp.regressed() {
+            ExitCode::FAILURE
+        } else {
+            ExitCode::SUCCESS
+        });
+    }
+    let params = BakeParams {
+        lmax: a.lmax,
+        rho: Rho::parse(&a.rho, a.tau)?,
+        ..BakeParams::production()
     };
-    let opts = obscurance::bench::BenchOptions {
+    params.validate()?;
+    let opts = bench::BenchOptions {
         quick: a.quick,
         out: a.out.clone(),
         triangles: a.triangles,
-        repo,
+        paths: a.paths,
+        bundled: None,
         shared: a.shared,
+        params,
         parts: a
             .only
-            .map(|ps| {
-                ps.iter()
-                    .map(|p| obscurance::bench::Part::parse(p))
-                    .collect()
-            })
+            .map(|ps| ps.iter().map(|p| bench::Part::parse(p)).collect())
             .transpose()?,
         scenes: a.scenes,
     };
     job::check_output_dir(&a.out)?;
     let start = std::time::Instant::now();
-    let report = obscurance::bench::run(&opts, &mut |m| {
-        eprintln!("bench [{:6.1} s] {m}", start.elapsed().as_secs_f64())
-    })?;
-    let notes = obscurance::bench::write_outputs(&report, &a.out)?;
+    // A TTY gets one status line rewritten in place; anything else plain lines.
+    let bar = std::io::stderr().is_terminal().then(|| {
+        let b = indicatif::ProgressBar::new_spinner();
+        b.enable_steady_tick(std::time::Duration::from_millis(200));
+        b
+    });
+    let report = bench::run(&opts, &mut |m| {
+        let line = format!("bench [{:6.1} s] {m}", start.elapsed().as_secs_f64());
+        match &bar {
+            Some(b) => b.set_message(line),
+            None => eprintln!("{line}"),
+        }
+    });
+    if let Some(b) = &bar {
+        b.finish_and_clear();
+    }
+    let report = report?;
+    let notes = bench::write_outputs(&report, &a.out)?;
     let mut stdout = std::io::stdout().lock();
     stdout
-        .write_all(obscurance::bench::table(&report).as_bytes())
+        .write_all(bench::table(&report).as_bytes())
         .context("writing to stdout")?;
     for n in notes {
         eprintln!("note: {n}");
     }
     eprintln!(
-        "obscurance: bench ({}) in {:.1} s -> {}",
+        "obscurance: bench ({}) in {:.1} s -> {} and {}",
         report.mode,
         report.seconds,
-        a.out.join("bench.json").display()
+        a.out.join("bench.json").display(),
+        a.out.join("report.html").display()
     );
     Ok(ExitCode::SUCCESS)
 }

@@ -42,21 +42,10 @@ pub fn write_convergence(rows: &[ConvergenceRow], dir: &Path) -> Result<Vec<Stri
             "font {FONT} not found or unreadable (fonts-dejavu-core): plots drawn without text"
         ));
     }
-    let mut scenes: Vec<&str> = Vec::new();
-    for r in rows {
-        if !scenes.contains(&r.scene.as_str()) {
-            scenes.push(&r.scene);
-        }
-    }
+    let scenes = scenes_of(rows);
     let width = PANEL_W * scenes.len().max(1) as u32;
     let svg_path = dir.join("convergence.svg");
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, (width, HEIGHT)).into_drawing_area();
-        draw(&root, rows, &scenes, text).map_err(|e| plot_error(&svg_path, e))?;
-        root.present()
-            .map_err(|e| plot_error(&svg_path, e.to_string()))?;
-    }
+    let svg = convergence_svg(rows).map_err(|e| plot_error(&svg_path, e))?;
     crate::output::write_atomic(&svg_path, svg.as_bytes())?;
 
     let png_path = dir.join("convergence.png");
@@ -80,6 +69,32 @@ pub fn write_convergence(rows: &[ConvergenceRow], dir: &Path) -> Result<Vec<Stri
     }
     crate::output::write_atomic(&png_path, &bytes)?;
     Ok(notes)
+}
+
+/// The scenes of `rows`, in order of first appearance.
+fn scenes_of(rows: &[ConvergenceRow]) -> Vec<&str> {
+    let mut scenes: Vec<&str> = Vec::new();
+    for r in rows {
+        if !scenes.contains(&r.scene.as_str()) {
+            scenes.push(&r.scene);
+        }
+    }
+    scenes
+}
+
+/// The error-versus-time plot as an SVG document (what `convergence.svg` holds, and what
+/// `report.html` inlines).
+pub fn convergence_svg(rows: &[ConvergenceRow]) -> std::result::Result<String, String> {
+    let text = font_ready();
+    let scenes = scenes_of(rows);
+    let width = PANEL_W * scenes.len().max(1) as u32;
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (width, HEIGHT)).into_drawing_area();
+        draw(&root, rows, &scenes, text)?;
+        root.present().map_err(|e| e.to_string())?;
+    }
+    Ok(svg)
 }
 
 fn plot_error(path: &Path, msg: String) -> Error {

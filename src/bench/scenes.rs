@@ -1,109 +1,268 @@
-//! The benchmark's scenes: bundled, shared, the Stanford bunny when installed, and a procedural
+//! The benchmark's scenes: the user's (files or folders given on the command line), else the
+//! bundled ones (found beside the executable, never through a build-time path), the shared
+//! ones when `--shared DIR` names them, the Stanford bunny when installed, and a procedural
 //! scene of a chosen size built in memory.
 
 use super::BenchOptions;
-use crate::error::Result;
+use crate::bake::BakeParams;
+use crate::error::{Error, Result};
 use crate::sampling::hash3;
 use crate::scene::Mesh;
 use glam::DVec3;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Where Debian's glmark2-data puts the Stanford bunny.
 pub const BUNNY: &str = "/usr/share/glmark2/models/bunny.obj";
 
-/// A loaded scene and whether the convergence study uses it.
+/// The extensions `Mesh::load` reads: what a folder given to `bench` is searched for.
+const SCENE_EXTENSIONS: [&str; 3] = ["obj", "gltf", "glb"];
+
+/// The bundled scenes, relative to the bundled folder.
+const BUNDLED: [(&str, &str); 2] = [
+    ("cornell-box", "cornell-box.obj"),
+    ("table-and-chair", "table-and-chair.obj"),
+];
+
+/// The shared scenes, relative to `--shared DIR`. The shared Cornell box is the bundled one's
+/// source: not measured twice.
+const SHARED: [(&str, &str); 4] = [
+    ("teapot", "teapot/teapot.obj"),
+    ("table", "table-and-chair/table/table.obj"),
+    ("chair", "table-and-chair/chair/chair.obj"),
+    ("oakChair", "table-and-chair/oakChair/oakChair.obj"),
+];
+
+/// A loaded scene and which parts use it.
 pub struct BenchScene {
+    /// The file stem (or `procedural-<N/1000>k`).
     pub name: String,
+    /// The file, absolute when it resolves; `None` for the procedural scene.
+    pub path: Option<String>,
     pub mesh: Mesh,
+    /// L_max and ρ of every trace (the options' parameters).
+    pub params: BakeParams,
+    /// The convergence study measures it.
     pub convergence: bool,
+    /// The relight part measures it.
+    pub relight: bool,
 }
 
-/// Every scene found; missing optional ones become notes. A scene that exists but fails to
-/// load is an error (it names the file).
+impl BenchScene {
+    /// L_max of this scene as the kernels trace it (f32): the bake's, from the same params.
+    pub fn t_max(&self) -> f32 {
+        self.params.lmax_for(&self.mesh) as f32
+    }
+}
+
+/// The bundled scenes' folder: `<exe dir>/../share/obscurance/scenes` (an install), else the
+/// `scenes/` of the nearest ancestor of the executable that has `scenes/cornell-box.obj` (a
+/// checkout's `target/<profile>/obscurance`).
+pub fn bundled_dir() -> Option<PathBuf> {
+    let exe = std::env::current_exe().ok()?;
+    let exe = exe.canonicalize().unwrap_or(exe);
+    let dir = exe.parent()?;
+    let installed = dir.join("../share/obscurance/scenes");
+    if installed.join(BUNDLED[0].1).is_file() {
+        return Some(installed);
+    }
+    dir.ancestors()
+        .map(|a| a.join("scenes"))
+        .find(|s| s.join(BUNDLED[0].1).is_file())
+}
+
+/// The scene files under `path`: itself if a file, else the scene files directly in the
+/// folder (sorted). A path that does not exist, or a folder without scenes, is an error.
+fn expand(path: &Path) -> Result<Vec<PathBuf>> {
+    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    if !meta.is_dir() {
+        return Ok(vec![path.to_path_buf()]);
+    }
+    let mut files: Vec<PathBuf> = std::fs::read_dir(path)
+        .map_err(|e| Error::io(path, e))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.is_file()
+                && p.extension()
+                    .and_then(|e| e.to_str())
+                    .is_some_and(|e| SCENE_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str()))
+        })
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        return Err(Error::io(
+            path,
+            std::io::Error::other(format!(
+                "no scene files ({}) in this folder",
+                SCENE_EXTENSIONS.map(|e| format!(".{e}")).join(", ")
+            )),
+        ));
+    }
+    Ok(files)
+}
+
+fn stem(path: &Path) -> String {
+    path.file_stem().map_or_else(
+        || path.display().to_string(),
+        |s| s.to_string_lossy().into_owned(),
+    )
+}
+
+/// A candidate scene: name, file (`None`: the procedural scene), whether it must exist (given
+/// by the user), convergence in full mode, in quick mode, relight.
+struct Candidate {
+    name: String,
+    path: Option<PathBuf>,
+    required: bool,
+    conv: [bool; 2],
+    relight: bool,
+}
+
+/// Every scene selected, loaded. The user's paths must exist and load; a name in
+/// `--scenes` must name a candidate (else the error lists them) that exists; optional scenes
+/// that are missing become notes.
 pub(super) fn collect(
     opts: &BenchOptions,
     notes: &mut Vec<String>,
     log: &mut dyn FnMut(&str),
 ) -> Result<Vec<BenchScene>> {
-    let shared = opts
-        .shared
-        .clone()
-        .unwrap_or_else(|| default_shared(&opts.repo));
-    // (name, path, used for convergence in full mode, in quick mode)
-    let mut list: Vec<(String, PathBuf, bool, bool)> = vec![
-        (
-            "cornell-box".into(),
-            opts.repo.join("scenes/cornell-box.obj"),
-            true,
-            true,
-        ),
-        (
-            "table-and-chair".into(),
-            opts.repo.join("scenes/table-and-chair.obj"),
-            true,
-            false,
-        ),
-    ];
-    // The shared Cornell box is the bundled one's source: not measured twice.
-    for (name, rel, conv) in [
-        ("teapot", "teapot/teapot.obj", false),
-        ("table", "table-and-chair/table/table.obj", false),
-        ("chair", "table-and-chair/chair/chair.obj", true),
-        ("oakChair", "table-and-chair/oakChair/oakChair.obj", false),
-    ] {
-        list.push((name.into(), shared.join(rel), conv, false));
-    }
-    list.push(("bunny".into(), PathBuf::from(BUNNY), false, false));
-    let mut out = Vec::new();
-    for (name, path, conv_full, conv_quick) in list {
-        if !opts.wants(&name) {
-            continue;
+    let mut list: Vec<Candidate> = Vec::new();
+    if !opts.paths.is_empty() {
+        for p in &opts.paths {
+            for f in expand(p)? {
+                list.push(Candidate {
+                    name: stem(&f),
+                    path: Some(f),
+                    required: true,
+                    conv: [true, true],
+                    relight: true,
+                });
+            }
         }
+    } else {
+        let bundled = opts.bundled.clone().or_else(bundled_dir);
+        match &bundled {
+            Some(dir) => {
+                for (i, (name, rel)) in BUNDLED.iter().enumerate() {
+                    list.push(Candidate {
+                        name: (*name).into(),
+                        path: Some(dir.join(rel)),
+                        required: false,
+                        conv: [true, i == 0],
+                        relight: *name == "table-and-chair",
+                    });
+                }
+            }
+            None => notes.push(
+                "bundled scenes not found (looked in <exe>/../share/obscurance/scenes and the \
+                 executable's ancestors' scenes/)"
+                    .into(),
+            ),
+        }
+        if let Some(shared) = &opts.shared {
+            for (name, rel) in SHARED {
+                list.push(Candidate {
+                    name: name.into(),
+                    path: Some(shared.join(rel)),
+                    required: false,
+                    conv: [name == "chair", false],
+                    relight: false,
+                });
+            }
+        }
+        list.push(Candidate {
+            name: "bunny".into(),
+            path: Some(PathBuf::from(BUNNY)),
+            required: false,
+            conv: [false, false],
+            relight: false,
+        });
+        list.push(Candidate {
+            name: "procedural".into(),
+            path: None,
+            required: false,
+            conv: [false, false],
+            relight: false,
+        });
+    }
+    if let Some(names) = &opts.scenes {
+        let known: Vec<&str> = list.iter().map(|c| c.name.as_str()).collect();
+        let mut all: Vec<&str> = known.clone();
+        if opts.paths.is_empty() {
+            // Named in the error even when their folder was not given or found.
+            for n in BUNDLED.map(|b| b.0).into_iter().chain(SHARED.map(|s| s.0)) {
+                if !all.contains(&n) {
+                    all.push(n);
+                }
+            }
+        }
+        if let Some(bad) = names.iter().find(|n| !known.contains(&n.as_str())) {
+            let hint = if all.contains(&bad.as_str()) && opts.shared.is_none() {
+                " (a shared scene: give --shared DIR)"
+            } else {
+                ""
+            };
+            return Err(Error::InvalidArgument(format!(
+                "unknown bench scene `{bad}`{hint}: expected one of {} (or give scene files as arguments)",
+                all.join(", ")
+            )));
+        }
+        list.retain(|c| names.contains(&c.name));
+        for c in &mut list {
+            c.required = true;
+        }
+    }
+    let mut out = Vec::new();
+    let quick = usize::from(opts.quick);
+    for c in list {
+        let Some(path) = c.path else {
+            let n = opts.procedural_triangles();
+            log(&format!("generating the procedural scene ({n} triangles)"));
+            out.push(BenchScene {
+                name: format!("procedural-{}k", n / 1000),
+                path: None,
+                mesh: procedural_scene(n)?,
+                params: opts.params.clone(),
+                convergence: false,
+                relight: false,
+            });
+            continue;
+        };
         if !path.is_file() {
-            let hint = if name == "bunny" {
+            if c.required {
+                // Mesh::load names the path and says why (not found, a folder, ...).
+                Mesh::load(&path)?;
+            }
+            let hint = if c.name == "bunny" {
                 " (apt-get install glmark2-data)"
             } else {
                 ""
             };
             notes.push(format!(
-                "{name}: {} not found, skipped{hint}",
+                "{}: {} not found, skipped{hint}",
+                c.name,
                 path.display()
             ));
             continue;
         }
         log(&format!("loading {}", path.display()));
+        let mesh = Mesh::load(&path)?;
+        let abs = path.canonicalize().unwrap_or_else(|_| path.clone());
         out.push(BenchScene {
-            name,
-            mesh: Mesh::load(&path)?,
-            convergence: if opts.quick { conv_quick } else { conv_full },
+            name: c.name,
+            path: Some(abs.display().to_string()),
+            mesh,
+            params: opts.params.clone(),
+            convergence: c.conv[quick],
+            relight: c.relight,
         });
     }
-    let n = opts.procedural_triangles();
-    if !opts.wants("procedural") {
-        return Ok(out);
+    if out.is_empty() {
+        return Err(Error::InvalidArgument(format!(
+            "bench: no scene to measure ({})",
+            notes.join("; ")
+        )));
     }
-    log(&format!("generating the procedural scene ({n} triangles)"));
-    out.push(BenchScene {
-        name: format!("procedural-{}k", n / 1000),
-        mesh: procedural_scene(n)?,
-        convergence: false,
-    });
     Ok(out)
-}
-
-/// `shared/scenes` beside the repository (CI), else beside the nearest ancestor that has one
-/// (a git worktree nested below the checkout's parent).
-fn default_shared(repo: &std::path::Path) -> PathBuf {
-    let beside = repo.join("../shared/scenes");
-    if beside.is_dir() {
-        return beside;
-    }
-    let abs = repo.canonicalize().unwrap_or_else(|_| repo.to_path_buf());
-    abs.ancestors()
-        .skip(1)
-        .map(|a| a.join("shared/scenes"))
-        .find(|p| p.is_dir())
-        .unwrap_or(beside)
 }
 
 fn unit(h: u64) -> f64 {

@@ -1,0 +1,268 @@
+use super::*;
+
+/// One kernel measurement: `rays` identical rays, best of the repetitions.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct KernelRow {
+    pub scene: String,
+    /// The scene file measured (absolute when it could be resolved); `null` for the
+    /// procedural scene. Extends the schema: `scene` stays its name (the file stem).
+    pub scene_path: Option<String>,
+    pub triangles: usize,
+    pub backend: String,
+    /// `closest` or `occluded`.
+    pub query: String,
+    /// 1 (single-ray loop, or the BVH's batch call), 4, 8 or 16 (Embree packets).
+    pub width: usize,
+    pub threads: usize,
+    /// Embree: `RTC_SCENE_FLAG_ROBUST` set (what the backend runs); the BVH is always
+    /// watertight (`true`).
+    pub robust: bool,
+    /// BVH build preset (`fast`, `balanced`, `quality`); `null` for Embree.
+    pub preset: Option<String>,
+    pub rays: usize,
+    pub mrays_per_s: f64,
+    /// Fraction of the rays that hit something before t_max (equal across backends up to
+    /// rounding at grazing hits: a correctness check on the timed work).
+    pub hit_fraction: f64,
+    pub build_seconds: f64,
+}
+
+#[derive(Clone, Copy, PartialEq)]
+pub(super) enum Query {
+    Closest,
+    Occluded,
+}
+
+impl Query {
+    fn name(self) -> &'static str {
+        match self {
+            Query::Closest => "closest",
+            Query::Occluded => "occluded",
+        }
+    }
+}
+
+/// Trace `rays` once; returns (seconds, rays that hit). `single` loops the one-ray queries;
+/// otherwise the batch calls get [`BATCH`] rays each. `pool`: run chunks on it, else inline.
+pub(super) fn trace_once(
+    b: &dyn Backend,
+    rays: &[Ray],
+    t_max: f32,
+    q: Query,
+    single: bool,
+    pool: Option<&rayon::ThreadPool>,
+) -> (f64, usize) {
+    const CHUNK: usize = BATCH * 64;
+    let chunk = |rs: &[Ray]| -> usize {
+        let mut hits = 0;
+        let mut hit_buf: [Option<Hit>; BATCH] = [None; BATCH];
+        let mut occ_buf = [false; BATCH];
+        for r in rs.chunks(BATCH) {
+            let m = r.len();
+            hits += match (q, single) {
+                (Query::Closest, true) => {
+                    r.iter().filter(|r| b.closest(r, t_max).is_some()).count()
+                }
+                (Query::Occluded, true) => r.iter().filter(|r| b.occluded(r, t_max)).count(),
+                (Query::Closest, false) => {
+                    b.closest_batch(r, t_max, &mut hit_buf[..m]);
+                    hit_buf[..m].iter().filter(|h| h.is_some()).count()
+                }
+                (Query::Occluded, false) => {
+                    b.occluded_batch(r, t_max, &mut occ_buf[..m]);
+                    occ_buf[..m].iter().filter(|&&o| o).count()
+                }
+            };
+        }
+        hits
+    };
+    let t = Instant::now();
+    let hits = match pool {
+        Some(pool) => pool.install(|| rays.par_chunks(CHUNK).map(chunk).sum()),
+        None => chunk(rays),
+    };
+    (t.elapsed().as_secs_f64(), hits)
+}
+
+/// Best time of `reps` runs, and the hit count (checked equal across repetitions).
+pub(super) fn best_of(reps: usize, mut f: impl FnMut() -> (f64, usize)) -> (f64, usize) {
+    let mut best = f64::INFINITY;
+    let mut hits = 0;
+    for _ in 0..reps.max(1) {
+        let (s, h) = f();
+        best = best.min(s);
+        hits = h;
+    }
+    (best, hits)
+}
+
+/// A backend under test: name, width, single-ray loop, robust, backend, build seconds.
+struct KernelCase {
+    name: &'static str,
+    /// BVH build preset (`None` for Embree).
+    preset: Option<BuildPreset>,
+    width: usize,
+    single: bool,
+    robust: bool,
+    backend: Arc<dyn Backend>,
+    build: f64,
+}
+
+pub(super) fn kernels(
+    s: &BenchScene,
+    rays: &[Ray],
+    thread_counts: &[usize],
+    reps: usize,
+    notes: &mut Vec<String>,
+) -> Result<Vec<KernelRow>> {
+    let mesh = &s.mesh;
+    let t_max = s.t_max();
+    let mut set: Vec<KernelCase> = Vec::new();
+    // The default preset at width 1 (the one-ray queries) and 64 (the batch calls with one
+    // origin's rays); the other presets in batches only, for their trace gain.
+    for preset in [
+        BuildPreset::default(),
+        BuildPreset::Fast,
+        BuildPreset::Quality,
+    ] {
+        let t = Instant::now();
+        let bvh: Arc<dyn Backend> = Arc::new(Bvh::build_with(mesh, preset));
+        let build = t.elapsed().as_secs_f64();
+        let widths: &[(usize, bool)] = if preset == BuildPreset::default() {
+            &[(1, true), (BATCH, false)]
+        } else {
+            &[(BATCH, false)]
+        };
+        for &(width, single) in widths {
+            set.push(KernelCase {
+                name: "bvh",
+                preset: Some(preset),
+                width,
+                single,
+                robust: true,
+                backend: bvh.clone(),
+                build,
+            });
+        }
+    }
+    if embree::AVAILABLE {
+        // Robust is what the Embree backend runs (watertight, like the BVH); the fast mode
+        // is measured too, so the comparison does not rest on a handicapped Embree.
+        for robust in [true, false] {
+            for w in [1, 4, 8, 16] {
+                let opts = EmbreeOptions {
+                    packet_width: Some(w),
+                    robust,
+                    ..EmbreeOptions::default()
+                };
+                let t = Instant::now();
+                match EmbreeBackend::with_options(mesh, &opts) {
+                    Ok(e) => set.push(KernelCase {
+                        name: "embree",
+                        preset: None,
+                        width: w,
+                        single: w == 1,
+                        robust,
+                        backend: Arc::new(e),
+                        build: t.elapsed().as_secs_f64(),
+                    }),
+                    Err(e) => notes.push(format!("{}: embree width {w} unavailable: {e}", s.name)),
+                }
+            }
+        }
+    }
+    let pools: Vec<(usize, Option<rayon::ThreadPool>)> = thread_counts
+        .iter()
+        .map(|&n| Ok((n, if n > 1 { Some(pool(n)?) } else { None })))
+        .collect::<Result<_>>()?;
+    // Every configuration once per round, best over the rounds: a slow spell on a shared
+    // machine then hits all configurations alike instead of one.
+    let mut configs = Vec::new();
+    for c in &set {
+        for q in [Query::Closest, Query::Occluded] {
+            for (n, p) in &pools {
+                configs.push((c, q, *n, p.as_ref(), f64::INFINITY, 0usize));
+            }
+        }
+    }
+    for _ in 0..reps.max(1) {
+        for (c, q, _, p, best, hits) in configs.iter_mut() {
+            let (secs, h) = trace_once(c.backend.as_ref(), rays, t_max, *q, c.single, *p);
+            *best = best.min(secs);
+            *hits = h;
+        }
+    }
+    Ok(configs
+        .into_iter()
+        .map(|(c, q, n, _, secs, hits)| KernelRow {
+            scene: s.name.clone(),
+            scene_path: s.path.clone(),
+            triangles: mesh.triangle_count(),
+            backend: c.name.into(),
+            query: q.name().into(),
+            width: c.width,
+            threads: n,
+            robust: c.robust,
+            preset: c.preset.map(preset_name),
+            rays: rays.len(),
+            mrays_per_s: rays.len() as f64 / secs.max(1e-12) / 1e6,
+            hit_fraction: hits as f64 / rays.len().max(1) as f64,
+            build_seconds: c.build,
+        })
+        .collect())
+}
+
+pub(super) fn preset_name(p: BuildPreset) -> String {
+    format!("{p:?}").to_lowercase()
+}
+
+/// One line of the BVH-versus-Embree summary.
+pub struct Versus<'a> {
+    pub scene: &'a str,
+    pub query: &'a str,
+    pub threads: usize,
+    /// The fastest BVH row of the default preset (any width).
+    pub bvh: &'a KernelRow,
+    /// The fastest robust Embree row (what the Embree backend runs).
+    pub embree: &'a KernelRow,
+    /// The fastest non-robust Embree row, if measured.
+    pub embree_fast: Option<&'a KernelRow>,
+}
+
+/// Per (scene, query, threads): the fastest BVH row against the fastest Embree rows.
+pub fn versus(r: &Report) -> Vec<Versus<'_>> {
+    let best = |k: &KernelRow, backend: &str, robust: bool| {
+        r.kernels
+            .iter()
+            .filter(|x| {
+                x.backend == backend
+                    && x.robust == robust
+                    && (backend != "bvh"
+                        || x.preset.as_deref() == Some(&preset_name(BuildPreset::default())))
+                    && x.scene == k.scene
+                    && x.query == k.query
+                    && x.threads == k.threads
+            })
+            .max_by(|a, b| a.mrays_per_s.total_cmp(&b.mrays_per_s))
+    };
+    let mut out: Vec<Versus> = Vec::new();
+    for k in &r.kernels {
+        let seen = out
+            .iter()
+            .any(|o| o.scene == k.scene && o.query == k.query && o.threads == k.threads);
+        if seen {
+            continue;
+        }
+        if let (Some(bvh), Some(embree)) = (best(k, "bvh", true), best(k, "embree", true)) {
+            out.push(Versus {
+                scene: &k.scene,
+                query: &k.query,
+                threads: k.threads,
+                bvh,
+                embree,
+                embree_fast: best(k, "embree", false),
+            });
+        }
+    }
+    out
+}
