@@ -292,3 +292,190 @@ fn bench_runs_only_what_is_asked() {
         "unclear error: {stderr}"
     );
 }
+
+/// The Stanford bunny (Debian glmark2-data, installed by scripts/setup): a mesh the project
+/// does not ship.
+const BUNNY: &str = "/usr/share/glmark2/models/bunny.obj";
+
+fn run_bench(args: &[&std::ffi::OsStr]) -> std::process::Output {
+    std::process::Command::new(bin())
+        .arg("bench")
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| panic!("running obscurance bench: {e}"))
+}
+
+#[test]
+fn bench_measures_a_users_scene_in_every_part_with_a_report_and_compare() {
+    assert!(
+        std::path::Path::new(BUNNY).is_file(),
+        "{BUNNY} missing: run scripts/setup (apt-get install glmark2-data)"
+    );
+    // The scene under a name of the user's, given as a folder: rows are named by file stem.
+    let dir = tempdir();
+    let scenes = dir.path().join("mine");
+    std::fs::create_dir_all(&scenes).unwrap();
+    let scene = scenes.join("my-bunny.obj");
+    std::fs::copy(BUNNY, &scene).unwrap();
+    let out_dir = dir.path().join("out");
+    let out = run_bench(&[
+        "--quick".as_ref(),
+        scenes.as_os_str(),
+        "-o".as_ref(),
+        out_dir.as_os_str(),
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "bench failed: {stderr}");
+    assert!(
+        stderr.contains("step 1/") && stderr.contains("s left"),
+        "no progress lines (part, step, time left): {stderr}"
+    );
+    let json = out_dir.join("bench.json");
+    let j: Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let mut sections = vec!["kernels", "builds", "pipeline", "convergence", "relight"];
+    if backends().len() > 1 {
+        sections.push("agreement");
+    }
+    for section in sections {
+        let rows = list(&j, section);
+        assert!(!rows.is_empty(), "{section}: no rows");
+        for r in rows {
+            assert_eq!(text(r, "scene", section), "my-bunny", "{section}: {r}");
+            let path = text(r, "scene_path", section);
+            assert!(
+                path.ends_with("my-bunny.obj"),
+                "{section}: scene_path {path}"
+            );
+        }
+    }
+    // No bundled or procedural scene slipped in.
+    assert!(
+        list(&j, "kernels")
+            .iter()
+            .all(|k| text(k, "scene", "") == "my-bunny")
+    );
+    // Convergence: Owen-Sobol, random and adaptive on every backend, against a reference kept
+    // as an ordinary obscurance cache.
+    let conv = list(&j, "convergence");
+    for kind in backends() {
+        for sampler in ["random", "sobol", "adaptive"] {
+            assert!(
+                conv.iter()
+                    .any(|c| text(c, "backend", "") == backend_name(kind)
+                        && text(c, "sampler", "") == sampler),
+                "no {sampler} convergence rows for {}",
+                backend_name(kind)
+            );
+        }
+    }
+    let cache: Vec<_> = std::fs::read_dir(out_dir.join(".bench-cache"))
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .collect();
+    assert_eq!(cache.len(), 1, "reference cache: {cache:?}");
+    let head = std::fs::read(&cache[0]).unwrap();
+    assert_eq!(
+        &head[..8],
+        b"\x89OBSCACH",
+        "reference is not an obscurance cache"
+    );
+
+    // report.html: one self-contained page naming the scene, with inline SVG plots.
+    let html = std::fs::read_to_string(out_dir.join("report.html")).unwrap();
+    assert!(
+        html.contains("my-bunny"),
+        "report.html does not name the scene"
+    );
+    assert!(
+        html.matches("<svg").count() >= 2,
+        "report.html: expected the width bars and the error-against-time plot inline"
+    );
+    for needle in ["<script", "<link", "<img", "src=", "url(", "@import"] {
+        assert!(
+            !html.contains(needle),
+            "report.html is not self-contained: {needle}"
+        );
+    }
+    for heading in [
+        "Kernels",
+        "Builds",
+        "Pipeline efficiency",
+        "Error against time",
+        "CPU",
+    ] {
+        assert!(html.contains(heading), "report.html: no {heading}");
+    }
+    assert!(html.contains("How to read this"));
+
+    // compare: against itself nothing regressed; a copy with one kernel row twice as slow
+    // (and one build row dropped) fails and says which.
+    let same = run_bench(&["compare".as_ref(), json.as_os_str(), json.as_os_str()]);
+    assert!(
+        same.status.success(),
+        "compare against itself: {}",
+        String::from_utf8_lossy(&same.stdout)
+    );
+    let mut slow = j.clone();
+    let k0 = &mut slow["kernels"][0];
+    let m = k0["mrays_per_s"].as_f64().unwrap();
+    k0["mrays_per_s"] = serde_json::json!(m / 2.0);
+    slow["builds"].as_array_mut().unwrap().pop();
+    let slow_path = dir.path().join("slow.json");
+    std::fs::write(&slow_path, serde_json::to_vec(&slow).unwrap()).unwrap();
+    let cmp = run_bench(&["compare".as_ref(), json.as_os_str(), slow_path.as_os_str()]);
+    let stdout = String::from_utf8_lossy(&cmp.stdout);
+    assert!(
+        !cmp.status.success(),
+        "a slowed row passed compare: {stdout}"
+    );
+    assert_eq!(stdout.matches("SLOWER").count(), 1, "{stdout}");
+    assert!(stdout.contains("only in old: builds"), "{stdout}");
+    // A generous threshold lets the halved row pass.
+    let lax = run_bench(&[
+        "compare".as_ref(),
+        json.as_os_str(),
+        slow_path.as_os_str(),
+        "--threshold".as_ref(),
+        "0.6".as_ref(),
+    ]);
+    assert!(
+        lax.status.success(),
+        "{}",
+        String::from_utf8_lossy(&lax.stdout)
+    );
+}
+
+#[test]
+fn bench_refuses_an_unknown_scene_name_or_a_missing_path() {
+    let dir = tempdir();
+    let out = run_bench(&[
+        "--quick".as_ref(),
+        "--scenes".as_ref(),
+        "mything".as_ref(),
+        "-o".as_ref(),
+        dir.path().as_os_str(),
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "unknown scene accepted: {stderr}");
+    assert!(
+        stderr.contains("mything"),
+        "error does not name it: {stderr}"
+    );
+    let missing = dir.path().join("not-here.obj");
+    let out = run_bench(&[
+        "--quick".as_ref(),
+        missing.as_os_str(),
+        "-o".as_ref(),
+        dir.path().as_os_str(),
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "missing path accepted: {stderr}");
+    assert!(
+        stderr.contains("not-here.obj"),
+        "error does not name it: {stderr}"
+    );
+    assert!(
+        !dir.path().join("bench.json").exists(),
+        "bench.json written for a failed run"
+    );
+}
