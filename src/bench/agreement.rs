@@ -1,3 +1,6 @@
+//! Ray-by-ray agreement of the default BVH with Embree on the kernel rays: hit or miss, and
+//! the largest hit-distance difference.
+
 use super::*;
 
 /// Per-ray agreement of the default BVH with Embree (default options) on the kernel rays.

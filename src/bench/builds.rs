@@ -1,3 +1,6 @@
+//! Acceleration-structure builds: each BVH preset (with its bytes per triangle) and Embree's
+//! default build, best of the repetitions, on all threads.
+
 use super::kernels::preset_name;
 use super::*;
 

@@ -1,3 +1,6 @@
+//! Error against time: w from Owen-Sobol, random and adaptive (`error`) sampling against a
+//! high-sample reference of the scene, cached as an ordinary obscurance cache.
+
 use super::*;
 use crate::baked::{Baked, Counters};
 use crate::output::cache::{self, Cache};

@@ -1,7 +1,7 @@
 //! `report.html`: one self-contained page over a [`Report`] (no scripts, no network, no
 //! external assets): the machine, the scenes, the kernel table, Mrays/s per width as inline
 //! SVG bars, builds, agreement, the pipeline's efficiency, the error-against-time curves (the
-//! [`plot`](super::plot) SVG, inlined) and relighting, each with a short "how to read this".
+//! [`plot`] SVG, inlined) and relighting, each with a short "how to read this".
 
 use super::{KernelRow, Report, plot};
 use crate::error::{Error, Result};

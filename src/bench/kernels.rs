@@ -1,3 +1,8 @@
+//! Kernel throughput: every backend of the registry on one fixed ray set per scene, at every
+//! width (one-ray loop, Embree packets, the BVH's batch call), robust and non-robust Embree,
+//! the BVH's build presets, on 1 thread and all; plus the BVH-versus-Embree summary
+//! ([`versus`]).
+
 use super::*;
 
 /// One kernel measurement: `rays` identical rays, best of the repetitions.
@@ -96,30 +101,9 @@ pub(super) fn best_of(reps: usize, mut f: impl FnMut() -> (f64, usize)) -> (f64,
     (best, hits)
 }
 
-/// A backend under test: name, width, single-ray loop, robust, backend, build seconds.
-struct KernelCase {
-    name: &'static str,
-    /// BVH build preset (`None` for Embree).
-    preset: Option<BuildPreset>,
-    width: usize,
-    single: bool,
-    robust: bool,
-    backend: Arc<dyn Backend>,
-    build: f64,
-}
-
-pub(super) fn kernels(
-    s: &BenchScene,
-    rays: &[Ray],
-    thread_counts: &[usize],
-    reps: usize,
-    notes: &mut Vec<String>,
-) -> Result<Vec<KernelRow>> {
-    let mesh = &s.mesh;
-    let t_max = s.t_max();
-    let mut set: Vec<KernelCase> = Vec::new();
-    // The default preset at width 1 (the one-ray queries) and 64 (the batch calls with one
-    // origin's rays); the other presets in batches only, for their trace gain.
+/// The BVH: the default preset at width 1 (the one-ray queries) and 64 (the batch calls with
+/// one origin's rays); the other presets in batches only, for their trace gain.
+fn bvh_cases(mesh: &Mesh, set: &mut Vec<KernelCase>) {
     for preset in [
         BuildPreset::default(),
         BuildPreset::Fast,
@@ -145,28 +129,77 @@ pub(super) fn kernels(
             });
         }
     }
-    if embree::AVAILABLE {
-        // Robust is what the Embree backend runs (watertight, like the BVH); the fast mode
-        // is measured too, so the comparison does not rest on a handicapped Embree.
-        for robust in [true, false] {
-            for w in [1, 4, 8, 16] {
-                let opts = EmbreeOptions {
-                    packet_width: Some(w),
+}
+
+/// Embree at every packet width, robust (what the Embree backend runs: watertight, like the
+/// BVH) and non-robust, so the comparison does not rest on a handicapped Embree.
+fn embree_cases(s: &BenchScene, set: &mut Vec<KernelCase>, notes: &mut Vec<String>) {
+    for robust in [true, false] {
+        for w in [1, 4, 8, 16] {
+            let opts = EmbreeOptions {
+                packet_width: Some(w),
+                robust,
+                ..EmbreeOptions::default()
+            };
+            let t = Instant::now();
+            match EmbreeBackend::with_options(&s.mesh, &opts) {
+                Ok(e) => set.push(KernelCase {
+                    name: "embree",
+                    preset: None,
+                    width: w,
+                    single: w == 1,
                     robust,
-                    ..EmbreeOptions::default()
-                };
+                    backend: Arc::new(e),
+                    build: t.elapsed().as_secs_f64(),
+                }),
+                Err(e) => notes.push(format!("{}: embree width {w} unavailable: {e}", s.name)),
+            }
+        }
+    }
+}
+
+/// A backend under test: name, width, single-ray loop, robust, backend, build seconds.
+struct KernelCase {
+    name: &'static str,
+    /// BVH build preset (`None` for Embree).
+    preset: Option<BuildPreset>,
+    width: usize,
+    single: bool,
+    robust: bool,
+    backend: Arc<dyn Backend>,
+    build: f64,
+}
+
+pub(super) fn kernels(
+    s: &BenchScene,
+    rays: &[Ray],
+    thread_counts: &[usize],
+    reps: usize,
+    notes: &mut Vec<String>,
+) -> Result<Vec<KernelRow>> {
+    let mesh = &s.mesh;
+    let t_max = s.t_max();
+    let mut set: Vec<KernelCase> = Vec::new();
+    // Every backend this build has, from the registry; the two known ones with the options
+    // the registry's variants do not cover (BVH presets, non-robust Embree).
+    for entry in be::REGISTRY.iter().filter(|e| e.available) {
+        match entry.kind {
+            BackendKind::Bvh => bvh_cases(mesh, &mut set),
+            BackendKind::Embree => embree_cases(s, &mut set, notes),
+            _ => {
                 let t = Instant::now();
-                match EmbreeBackend::with_options(mesh, &opts) {
-                    Ok(e) => set.push(KernelCase {
-                        name: "embree",
+                let variants = (entry.variants)(mesh)?;
+                let build = t.elapsed().as_secs_f64() / variants.len().max(1) as f64;
+                for (_, b) in variants {
+                    set.push(KernelCase {
+                        name: entry.name,
                         preset: None,
-                        width: w,
-                        single: w == 1,
-                        robust,
-                        backend: Arc::new(e),
-                        build: t.elapsed().as_secs_f64(),
-                    }),
-                    Err(e) => notes.push(format!("{}: embree width {w} unavailable: {e}", s.name)),
+                        width: BATCH,
+                        single: false,
+                        robust: true,
+                        backend: Arc::from(b),
+                        build,
+                    });
                 }
             }
         }

@@ -1,3 +1,6 @@
+//! Pipeline efficiency: `bake::trace_patches` against the raw batch kernel on exactly the
+//! rays it traces.
+
 use super::kernels::{Query, best_of, trace_once};
 use super::*;
 

@@ -1,3 +1,5 @@
+//! Relighting the stored w with moved lights against a full bake (trace and light).
+
 use super::*;
 
 /// A full bake against relighting from its stored w.

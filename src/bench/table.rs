@@ -1,3 +1,5 @@
+//! The report as plain-text tables for the terminal.
+
 use super::*;
 
 /// The report as plain-text tables for the terminal.
