@@ -45,6 +45,31 @@ enum Command {
     /// reference, relight vs bake; writes bench.json, report.html and convergence.{svg,png}.
     /// `bench compare OLD.json NEW.json` checks two runs for regressions.
     Bench(BenchArgs),
+    /// Write OUT_DIR/index.html: a page showing a bake (scene.glb, the lightmap, report.json)
+    /// that opens from file:// with no server and no network (three.js is inlined). The URL's
+    /// query fixes the view: ?ao=0|1 &mode=ao|lit|base|lightmap
+    /// &camera=default|front|back|left|right|top|X,Y,Z &target=X,Y,Z &panel=0
+    View(ViewArgs),
+}
+
+#[derive(Args)]
+struct ViewArgs {
+    /// Output directory of one scene's bake (holds scene.glb)
+    dir: PathBuf,
+    /// Also serve the page on http://127.0.0.1:PORT/ until Ctrl-C (for browsers that refuse
+    /// file:// pages)
+    #[arg(long)]
+    serve: bool,
+    /// Port for --serve; 0 picks a free one
+    #[arg(long, default_value_t = 8000, value_name = "P", requires = "serve")]
+    port: u16,
+    /// Stop serving after N requests
+    #[arg(long, value_name = "N", requires = "serve")]
+    max_requests: Option<u64>,
+    /// The viewer's script (three.js bundle) to inline [default: the one built in, from
+    /// scripts/setup's target/viewer/viewer.bundle.js, or $OBSCURANCE_VIEWER_JS]
+    #[arg(long, value_name = "FILE")]
+    viewer_js: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -246,13 +271,27 @@ struct BakeArgs {
     /// does not bleed the empty background
     #[arg(long, default_value_t = obscurance::output::lightmap::DEFAULT_DILATE, value_name = "N")]
     dilate: u32,
-    /// No progress bar (it is also off when stderr is not a terminal)
+    /// No progress. (On a terminal a bar names the phase: loading, building, preparing,
+    /// tracing, lighting, writing; otherwise, as in logs, a plain line every
+    /// --progress-every seconds: phase, patches done, Mrays/s, time left.)
     #[arg(long, short)]
     quiet: bool,
-    /// Skip lightmap.png and render.png
+    /// Seconds between progress lines when stderr is not a terminal
+    #[arg(long, default_value_t = 5.0, value_name = "S", value_parser = parse_seconds)]
+    progress_every: f64,
+    /// Skip lightmap.png and render.png. (Previews follow the AO convention: lightmap.png is
+    /// w as its value, 16-bit linear grey with alpha 0 on empty texels, an AO map as is;
+    /// render.png shows w times a soft key light, also as its value; the lit previews are
+    /// sRGB pictures at the exposure report.json states.)
     #[arg(long)]
     no_preview: bool,
-    /// Lights (TOML); also writes the lit result I(P) of eq. (5)
+    /// Size of render.png: WxH pixels, or W (height 3/4 of it) [default: 960x720]
+    #[arg(long, value_name = "WxH", value_parser = parse_preview_size)]
+    preview_size: Option<(u32, u32)>,
+    /// Lights (TOML); also writes the lit result I(P) of eq. (5). Intensities are in the
+    /// scene's units: a point light of intensity I at distance r (scene units) adds
+    /// I·cos α / r² (1/r² falloff; a directional light adds I·cos α). report.json gives the
+    /// ambient and direct terms' ranges, and a warning says when the lights add under 1%.
     #[arg(long, value_name = "FILE")]
     lights: Option<PathBuf>,
     /// Bake only shard I of N (0-based I, e.g. 0/4 … 3/4) into OUT_DIR as shard-I-of-N.cache +
@@ -276,6 +315,7 @@ fn main() -> ExitCode {
         Command::Relight(a) => relight_cmd(a),
         Command::Merge(a) => merge_cmd(a),
         Command::Bench(a) => bench_cmd(a),
+        Command::View(a) => view_cmd(a),
     };
     match result {
         Ok(code) => code,
@@ -414,7 +454,6 @@ fn expand_scenes(args: &[PathBuf]) -> Result<(Vec<PathBuf>, bool)> {
 }
 
 fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
-    use std::io::IsTerminal;
     use std::sync::atomic::Ordering;
 
     let (params, kind) = a.model.params()?;
@@ -434,6 +473,7 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
         uv_set: a.uv_set,
         dilate: a.dilate,
         preview: !a.no_preview,
+        preview_size: a.preview_size.unwrap_or(job::RENDER_SIZE),
         backend: kind,
         lights,
     };
@@ -442,13 +482,14 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
     }
     let (scenes, any_dir) = expand_scenes(&a.scenes)?;
     if let Some(spec) = shard {
-        return shard_cmd(&scenes, any_dir, &a.out, &opts, spec);
+        let progress = (!a.quiet).then_some(a.progress_every);
+        return shard_cmd(&scenes, any_dir, &a.out, &opts, spec, progress);
     }
     let batch = any_dir || scenes.len() > 1;
     // Fail on an unwritable OUT_DIR before any scene is loaded or traced.
     job::check_output_dir(&a.out)?;
 
-    let show_progress = !a.quiet && std::io::stderr().is_terminal();
+    let show_progress = !a.quiet;
     let mut used = std::collections::HashSet::new();
     let mut rows = Vec::new();
     let mut failed = 0usize;
@@ -470,7 +511,7 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
         };
         let result = cancellable(&format!(" for {}", scene.display()), |control| {
             control.reset_counters();
-            let progress = show_progress.then(|| spawn_progress(control.clone()));
+            let progress = show_progress.then(|| spawn_progress(control.clone(), a.progress_every));
             let result = job::bake_scene(scene, &out_dir, &opts, control);
             if let Some((stop, handle)) = progress {
                 stop.store(true, Ordering::Relaxed);
@@ -482,6 +523,15 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
             Ok(Some(r)) => {
                 for w in &r.warnings {
                     eprintln!("warning: {}: {w}", scene.display());
+                }
+                if let Some(l) = &r.lighting {
+                    eprintln!(
+                        "obscurance: lit previews at exposure x{:.4} ({:+.2} stops); direct term up to {:.4e}, ambient term up to {:.4e}",
+                        l.preview_exposure,
+                        l.preview_exposure_stops,
+                        l.direct_term.max.iter().copied().fold(0.0, f64::max),
+                        l.ambient_term.max.iter().copied().fold(0.0, f64::max),
+                    );
                 }
                 eprintln!(
                     "obscurance: {} -> {}: {} patches ({}), {} rays, {:.2} s, {:.2} Mrays/s, backend {}",
@@ -533,38 +583,113 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
     })
 }
 
-/// A progress bar on stderr fed from the bake's counters; returns its stop flag and thread.
+/// Progress on stderr fed from the bake's counters: a bar naming the phase on a terminal, else
+/// (logs, schedulers) one plain line every `every` seconds. Returns its stop flag and thread.
 fn spawn_progress(
     control: std::sync::Arc<Control>,
+    every: f64,
 ) -> (
     std::sync::Arc<std::sync::atomic::AtomicBool>,
     std::thread::JoinHandle<()>,
 ) {
+    use std::io::IsTerminal;
     use std::sync::atomic::{AtomicBool, Ordering};
     let stop = std::sync::Arc::new(AtomicBool::new(false));
     let s = stop.clone();
+    let terminal = std::io::stderr().is_terminal();
     let handle = std::thread::spawn(move || {
-        let bar = indicatif::ProgressBar::new(0);
-        bar.set_style(
-            indicatif::ProgressStyle::with_template(
-                "{bar:40} {pos}/{len} patches  {msg}  ETA {eta}",
-            )
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-        );
         let start = std::time::Instant::now();
+        let mut rate = Rate::default();
+        if !terminal {
+            let mut last = start;
+            while !s.load(Ordering::Relaxed) {
+                std::thread::sleep(std::time::Duration::from_millis(50));
+                if last.elapsed().as_secs_f64() >= every {
+                    last = std::time::Instant::now();
+                    eprintln!("obscurance: {}", rate.line(&control, start));
+                }
+            }
+            return;
+        }
+        let bar = indicatif::ProgressBar::new(0);
+        let counting = indicatif::ProgressStyle::with_template(
+            "{prefix:>9} {bar:40} {pos}/{len} patches  {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
+        let waiting = indicatif::ProgressStyle::with_template("{prefix:>9} {spinner} {elapsed}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner());
+        let mut shown = None;
         while !s.load(Ordering::Relaxed) {
-            bar.set_length(control.patches_total.load(Ordering::Relaxed));
-            bar.set_position(control.patches_done.load(Ordering::Relaxed));
-            let rays = control.rays_done.load(Ordering::Relaxed) as f64;
-            bar.set_message(format!(
-                "{:.2} Mrays/s",
-                rays / start.elapsed().as_secs_f64().max(1e-9) / 1e6
-            ));
+            let phase = control.phase();
+            if shown != Some(phase) {
+                bar.set_style(if phase.counts_patches() {
+                    counting.clone()
+                } else {
+                    waiting.clone()
+                });
+                bar.set_prefix(phase.name());
+                shown = Some(phase);
+            }
+            if phase.counts_patches() {
+                bar.set_length(control.patches_total.load(Ordering::Relaxed));
+                bar.set_position(control.patches_done.load(Ordering::Relaxed));
+                let (mrays, left) = rate.update(&control);
+                bar.set_message(format!("{mrays:.2} Mrays/s  {left} left"));
+            } else {
+                bar.tick();
+            }
             std::thread::sleep(std::time::Duration::from_millis(100));
         }
         bar.finish_and_clear();
     });
     (stop, handle)
+}
+
+/// Throughput and time left of the trace, measured from when the trace began.
+#[derive(Default)]
+struct Rate {
+    since: Option<(std::time::Instant, u64, u64)>,
+}
+
+impl Rate {
+    /// (Mrays/s, time left as h:mm:ss or "?") of the current trace.
+    fn update(&mut self, control: &Control) -> (f64, String) {
+        use std::sync::atomic::Ordering;
+        let done = control.patches_done.load(Ordering::Relaxed);
+        let rays = control.rays_done.load(Ordering::Relaxed);
+        let total = control.patches_total.load(Ordering::Relaxed);
+        let (t0, d0, r0) = *self
+            .since
+            .get_or_insert((std::time::Instant::now(), done, rays));
+        let dt = t0.elapsed().as_secs_f64().max(1e-9);
+        let mrays = rays.saturating_sub(r0) as f64 / dt / 1e6;
+        let per_s = done.saturating_sub(d0) as f64 / dt;
+        let left = if per_s > 0.0 {
+            let s = (total.saturating_sub(done) as f64 / per_s).round() as u64;
+            format!("{}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
+        } else {
+            "?".into()
+        };
+        (mrays, left)
+    }
+
+    /// One plain progress line for logs.
+    fn line(&mut self, control: &Control, start: std::time::Instant) -> String {
+        use std::sync::atomic::Ordering;
+        let phase = control.phase();
+        let elapsed = start.elapsed().as_secs_f64();
+        if !phase.counts_patches() {
+            return format!("{} ({elapsed:.0} s)", phase.name());
+        }
+        let done = control.patches_done.load(Ordering::Relaxed);
+        let total = control.patches_total.load(Ordering::Relaxed);
+        let (mrays, left) = self.update(control);
+        format!(
+            "{}: {done}/{total} patches ({:.1}%), {mrays:.2} Mrays/s, {left} left ({elapsed:.0} s)",
+            phase.name(),
+            100.0 * done as f64 / total.max(1) as f64
+        )
+    }
 }
 
 fn relight_cmd(a: RelightArgs) -> Result<ExitCode> {
@@ -593,13 +718,14 @@ fn relight_cmd(a: RelightArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// `bake --shard`: one scene, one shard, no progress bar (schedulers log stderr).
+/// `bake --shard`: one scene, one shard; progress as plain lines (schedulers log stderr).
 fn shard_cmd(
     scenes: &[PathBuf],
     any_dir: bool,
     out: &std::path::Path,
     opts: &job::BakeOptions,
     spec: shard::ShardSpec,
+    progress: Option<f64>,
 ) -> Result<ExitCode> {
     let [scene] = scenes else {
         anyhow::bail!("--shard bakes one scene file, got {}", scenes.len())
@@ -609,7 +735,13 @@ fn shard_cmd(
     }
     let what = format!(" for shard {spec}");
     let Some(m) = cancellable(&what, |control| {
-        shard::bake_shard(scene, out, opts, spec, control)
+        let progress = progress.map(|every| spawn_progress(control.clone(), every));
+        let result = shard::bake_shard(scene, out, opts, spec, control);
+        if let Some((stop, handle)) = progress {
+            stop.store(true, std::sync::atomic::Ordering::Relaxed);
+            let _ = handle.join();
+        }
+        result
     })?
     else {
         return Ok(ExitCode::from(130));
@@ -728,5 +860,54 @@ fn bench_cmd(a: BenchArgs) -> Result<ExitCode> {
         a.out.join("bench.json").display(),
         a.out.join("report.html").display()
     );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `--progress-every`: a positive, finite number of seconds.
+fn parse_seconds(s: &str) -> Result<f64, String> {
+    s.parse::<f64>()
+        .ok()
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .ok_or_else(|| format!("'{s}' is not a positive number of seconds"))
+}
+
+/// `--preview-size`: `WxH` or `W` (height 3/4 of W), each 16 to 8192 pixels.
+fn parse_preview_size(s: &str) -> Result<(u32, u32), String> {
+    let num = |t: &str| {
+        t.trim()
+            .parse::<u32>()
+            .ok()
+            .filter(|v| (16..=8192).contains(v))
+            .ok_or_else(|| format!("'{t}' is not a size from 16 to 8192 pixels"))
+    };
+    match s.split_once(['x', 'X']) {
+        Some((w, h)) => Ok((num(w)?, num(h)?)),
+        None => {
+            let w = num(s)?;
+            Ok((w, (w * 3 / 4).max(16)))
+        }
+    }
+}
+
+fn view_cmd(a: ViewArgs) -> Result<ExitCode> {
+    use obscurance::output::viewer;
+    let script = viewer::script(a.viewer_js.as_deref())?;
+    let path = viewer::write_page(&a.dir, &script)?;
+    eprintln!(
+        "obscurance: wrote {} (open it in a browser)",
+        path.display()
+    );
+    if a.serve {
+        let html = std::fs::read_to_string(&path).with_context(|| path.display().to_string())?;
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        {
+            let s = stop.clone();
+            let _ = ctrlc::set_handler(move || s.store(true, std::sync::atomic::Ordering::Relaxed));
+        }
+        let served = viewer::serve(&html, a.port, a.max_requests, &stop, |addr| {
+            eprintln!("obscurance: serving http://{addr}/ (Ctrl-C stops)");
+        })?;
+        eprintln!("obscurance: served {served} requests");
+    }
     Ok(ExitCode::SUCCESS)
 }

@@ -10,15 +10,16 @@ use crate::scene::Mesh;
 /// Size of `render.png`.
 pub const RENDER_SIZE: (u32, u32) = (960, 720);
 
-/// `render.png`: the scene shaded by w (per vertex, or from the dilated lightmap `map`).
+/// `render.png`, `size` pixels: the scene shaded by w (per vertex, or from the dilated
+/// lightmap `map`), in the AO convention ([`Shade::obscurance`]).
 pub fn render_w(
     tracer: &dyn Backend,
     mesh: &Mesh,
     layout: &Layout,
     w: &[f32],
     map: Option<&Lightmap>,
+    (wd, ht): (u32, u32),
 ) -> Vec<u8> {
-    let (wd, ht) = RENDER_SIZE;
     match (layout, map) {
         (Layout::Lightmap { uv_set, .. }, Some(map)) => {
             let shade = LightmapShade {
@@ -32,26 +33,20 @@ pub fn render_w(
     }
 }
 
-/// `render-lit.png`: the lit result, exposed for people ([`exposure_for`]); `None` without
-/// lights.
+/// `render-lit.png`, `size` pixels: the lit result scaled by `exposure` ([`exposure_for`]);
+/// `None` without lights.
 pub fn render_lit(
     tracer: &dyn Backend,
     mesh: &Mesh,
     layout: &Layout,
     rgb: Option<&[[f32; 3]]>,
     map: Option<&Lightmap>,
+    exposure: f32,
+    (wd, ht): (u32, u32),
 ) -> Option<Vec<u8>> {
-    let (wd, ht) = RENDER_SIZE;
     match (layout, map) {
         (Layout::Lightmap { uv_set, .. }, Some(map)) => {
-            let lit_rgb = map.rgb.as_ref()?;
-            let exposure = exposure_for(
-                lit_rgb
-                    .iter()
-                    .zip(&map.coverage)
-                    .filter(|(_, c)| **c > 0.0)
-                    .map(|(v, _)| *v),
-            );
+            map.rgb.as_ref()?;
             let shade = LitLightmapShade {
                 mesh,
                 map,
@@ -62,7 +57,6 @@ pub fn render_lit(
         }
         _ => {
             let rgb = rgb?;
-            let exposure = exposure_for(rgb.iter().copied());
             let shade = LitVertexShade {
                 mesh,
                 rgb,
@@ -79,6 +73,10 @@ struct VertexShade<'a> {
 }
 
 impl Shade for VertexShade<'_> {
+    fn obscurance(&self) -> bool {
+        true
+    }
+
     fn shade(&self, tri: u32, b: [f32; 3]) -> [f32; 3] {
         let idx = self.mesh.indices()[tri as usize];
         let v = (0..3).map(|k| self.w[idx[k] as usize] * b[k]).sum::<f32>();
@@ -93,6 +91,10 @@ struct LightmapShade<'a> {
 }
 
 impl Shade for LightmapShade<'_> {
+    fn obscurance(&self) -> bool {
+        true
+    }
+
     fn shade(&self, tri: u32, b: [f32; 3]) -> [f32; 3] {
         let (u, v) = interp_uv(self.mesh, self.uv_set, tri, b);
         [bilinear(self.map.width, self.map.height, |k| self.map.w[k], u, v); 3]
@@ -116,7 +118,7 @@ fn bilinear(width: u32, height: u32, at: impl Fn(usize) -> f32, u: f32, v: f32) 
 
 /// Exposure for lit previews: the 95th percentile of luminance maps to 0.9, so a bright light
 /// does not wash out the image. Documented in README (previews are for people, not data).
-fn exposure_for(values: impl Iterator<Item = [f32; 3]>) -> f32 {
+pub fn exposure_for(values: impl Iterator<Item = [f32; 3]>) -> f32 {
     let mut lum: Vec<f32> = values
         .map(|c| 0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2])
         .filter(|l| l.is_finite())

@@ -312,7 +312,7 @@ fn srgb_oetf_known_values() {
 }
 
 #[test]
-fn png_preview_decodes_with_srgb_grey_and_background() {
+fn png_lightmap_is_w_as_its_value_16_bit_linear_with_empty_texels_transparent() {
     let dir = tmp();
     let mut m = Lightmap::new(6, 4);
     let vals = [
@@ -332,34 +332,42 @@ fn png_preview_decodes_with_srgb_grey_and_background() {
     opng::write_lightmap_preview(&path, &m).unwrap();
     let (info, px, srgb) = decode_png(&path);
     assert_eq!((info.width, info.height), (6, 4));
-    assert_eq!(info.color_type, ::png::ColorType::Rgb);
-    assert_eq!(info.bit_depth, ::png::BitDepth::Eight);
-    assert!(srgb.is_some(), "preview is tagged sRGB");
+    assert_eq!(info.color_type, ::png::ColorType::GrayscaleAlpha);
+    assert_eq!(info.bit_depth, ::png::BitDepth::Sixteen);
+    assert!(srgb.is_none(), "an AO map is data: no sRGB chunk");
+    // (grey, alpha), big-endian 16-bit.
     let at = |x: usize, y: usize| {
-        [
-            px[(y * 6 + x) * 3],
-            px[(y * 6 + x) * 3 + 1],
-            px[(y * 6 + x) * 3 + 2],
-        ]
+        let k = (y * 6 + x) * 4;
+        (
+            u16::from_be_bytes([px[k], px[k + 1]]),
+            u16::from_be_bytes([px[k + 2], px[k + 3]]),
+        )
     };
-    assert_eq!(at(0, 0), [188; 3]);
-    assert_eq!(at(1, 0), [118; 3]);
-    assert_eq!(at(2, 0), [255; 3]);
-    assert_eq!(at(3, 0), [0; 3], "covered w = 0 is black, not background");
-    assert_eq!(at(4, 0), [3; 3]);
-    assert_eq!(at(5, 0), [3; 3], "dilated from (4,0)");
-    // (0,1) is dilated from (0,0) and (1,0): (0.5 + 0.18) / 2 = 0.34 → 0.6206 → 158.
-    assert_eq!(at(0, 1), [opng::srgb_encode(0.34); 3]);
-    assert_eq!(at(0, 1), [158; 3]);
-    for x in 0..6 {
-        assert_eq!(at(x, 2), opng::BACKGROUND, "({x},2) is empty");
-        assert_eq!(at(x, 3), opng::BACKGROUND);
-    }
-    assert_ne!(
-        opng::BACKGROUND[0],
-        opng::BACKGROUND[1],
-        "background is not a grey"
+    // The code is round(65535·w): 0.5 → 32767.5 → 32768; 0.18 → 11796.3 → 11796.
+    assert_eq!(at(0, 0), (32768, 65535));
+    assert_eq!(at(1, 0), (11796, 65535));
+    assert_eq!(at(2, 0), (65535, 65535));
+    assert_eq!(
+        at(3, 0),
+        (0, 65535),
+        "covered w = 0 is opaque black, not empty"
     );
+    assert_eq!(at(4, 0), (66, 65535), "0.001 → 65.5 → 66");
+    assert_eq!(at(5, 0), (66, 65535), "dilated from (4,0)");
+    // (0,1) is dilated from (0,0) and (1,0): (0.5 + 0.18) / 2 = 0.34 → 22281.9 → 22282.
+    assert_eq!(at(0, 1), (22282, 65535));
+    for x in 0..6 {
+        assert_eq!(at(x, 2), (0, 0), "({x},2) is empty: transparent");
+        assert_eq!(at(x, 3), (0, 0));
+    }
+    // Read back as an engine would (value / 65535), w comes back within half a code.
+    for &(x, y, w) in &vals {
+        let back = f32::from(at(x as usize, y as usize).0) / 65535.0;
+        assert!(
+            (back - w).abs() <= 0.5 / 65535.0 + 1e-7,
+            "({x},{y}): {back} vs {w}"
+        );
+    }
 }
 
 #[test]
@@ -1090,6 +1098,85 @@ fn cache_inconsistent_lengths_are_errors_without_allocating() {
     assert!(matches!(e, Error::InvalidArgument(_)), "{e}");
 }
 
+/// A cube [-1, 1]³ with its own four vertices per face (so each vertex's normal is its face's)
+/// and outward, counter-clockwise faces.
+fn cube_obj() -> String {
+    let mut s = String::new();
+    let mut f = String::new();
+    let mut k = 1;
+    for axis in 0..3 {
+        for sign in [1.0f64, -1.0] {
+            let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
+            // Corners in (u, v), counter-clockwise seen from outside on the + side.
+            let quad = [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)];
+            for &(a, b) in &quad {
+                let mut p = [0.0; 3];
+                p[axis] = sign;
+                p[u] = a;
+                p[v] = b * sign;
+                s += &format!("v {} {} {}\n", p[0], p[1], p[2]);
+            }
+            f += &format!("f {} {} {}\nf {} {} {}\n", k, k + 1, k + 2, k, k + 2, k + 3);
+            k += 4;
+        }
+    }
+    s + &f
+}
+
+#[test]
+fn render_png_tells_faces_of_equal_w_apart_by_a_soft_key_light() {
+    // Every face of a lone cube is open (w = 1 within a tiny L_max), so shaded by w alone the
+    // three visible faces were one flat white. With the key light each shows as its own grey,
+    // 255·(0.6 + 0.4·max(0, n·key)) with key = normalize(0.4 right + up + 0.6 toward camera)
+    // of the preview camera (which looks along −(0.55, 0.5, 1)): recomputed here.
+    let dir = tmp();
+    let scene = dir.path().join("cube.obj");
+    std::fs::write(&scene, cube_obj()).unwrap();
+    let out = dir.path().join("out");
+    let o = crate::common::run_cli([
+        "bake".as_ref(),
+        scene.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+        "-q".as_ref(),
+        "--per-vertex".as_ref(),
+        "--lmax".as_ref(),
+        "0.001".as_ref(),
+        "--samples".as_ref(),
+        "64".as_ref(),
+        "--preview-size".as_ref(),
+        "320x240".as_ref(),
+    ] as [&std::ffi::OsStr; 12]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (info, px, _) = decode_png(&out.join("render.png"));
+    assert_eq!((info.width, info.height), (320, 240));
+    let view = glam::DVec3::new(0.55, 0.5, 1.0).normalize();
+    let fwd = -view;
+    let right = fwd.cross(glam::DVec3::Y).normalize();
+    let up = right.cross(fwd);
+    let key = (right * 0.4 + up + view * 0.6).normalize();
+    let n = (info.width * info.height) as f64;
+    for face in [glam::DVec3::X, glam::DVec3::Y, glam::DVec3::Z] {
+        let code = (255.0 * (0.6 + 0.4 * face.dot(key).max(0.0))).round() as i32;
+        let share = px
+            .chunks(3)
+            .filter(|c| c.iter().all(|&v| (i32::from(v) - code).abs() <= 2))
+            .count() as f64
+            / n;
+        assert!(
+            share > 0.03,
+            "face {face}: grey {code} covers only {share:.4} of the image"
+        );
+    }
+    // And the codes differ between faces (the shapes read).
+    let codes: Vec<i32> = [glam::DVec3::X, glam::DVec3::Y, glam::DVec3::Z]
+        .map(|f| (255.0 * (0.6 + 0.4 * f.dot(key).max(0.0))).round() as i32)
+        .to_vec();
+    assert!(
+        codes.windows(2).all(|w| (w[0] - w[1]).abs() > 8),
+        "{codes:?}"
+    );
+}
 // ---------------------------------------------------------------- golden bytes
 
 /// The probe CSV (a contract) byte for byte: header, shortest round-trip floats, rgb columns
