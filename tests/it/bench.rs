@@ -443,6 +443,43 @@ fn bench_measures_a_users_scene_in_every_part_with_a_report_and_compare() {
         "{}",
         String::from_utf8_lossy(&lax.stdout)
     );
+
+    // A second run reads the cached reference back and judges against the same values.
+    let again = run_bench(&[
+        "--quick".as_ref(),
+        "--only".as_ref(),
+        "convergence".as_ref(),
+        scene.as_os_str(),
+        "-o".as_ref(),
+        out_dir.as_os_str(),
+    ]);
+    let stderr = String::from_utf8_lossy(&again.stderr);
+    assert!(again.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("reference from"),
+        "reference not reused: {stderr}"
+    );
+    let j2: Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let rmse = |j: &Value| -> Vec<(String, f64)> {
+        list(j, "convergence")
+            .iter()
+            .filter(|c| text(c, "sampler", "") != "adaptive")
+            .map(|c| {
+                let key = format!(
+                    "{} {} {}",
+                    text(c, "backend", ""),
+                    text(c, "sampler", ""),
+                    num(c, "samples", "")
+                );
+                (key, num(c, "rmse", ""))
+            })
+            .collect()
+    };
+    assert_eq!(
+        rmse(&j),
+        rmse(&j2),
+        "errors against the cached reference differ"
+    );
 }
 
 #[test]
