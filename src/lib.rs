@@ -28,7 +28,9 @@
 pub mod backend;
 pub mod bake;
 pub mod baked;
-#[cfg(feature = "bench")]
+// `bench` (cargo feature `bench`, default on) also needs Embree in the build for now: it
+// compares against it directly.
+#[cfg(all(feature = "bench", embree))]
 pub mod bench;
 pub mod error;
 pub mod job;
