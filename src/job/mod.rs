@@ -50,6 +50,9 @@ pub struct BakeOptions {
     pub backend: BackendKind,
     /// Lights for the full model, eq. (5)–(6); `None` bakes obscurances only.
     pub lights: Option<Lights>,
+    /// Trusted folders and the memory budget for loading the scene (`--allow-path`,
+    /// `--max-memory`).
+    pub load: crate::scene::LoadOptions,
 }
 
 impl BakeOptions {
@@ -64,6 +67,7 @@ impl BakeOptions {
             preview_size: RENDER_SIZE,
             backend: BackendKind::Auto,
             lights: None,
+            load: Default::default(),
         }
     }
 
@@ -99,7 +103,7 @@ pub struct Opened {
 pub fn open_scene(scene: &Path, opts: &BakeOptions, control: &Control) -> Result<Opened> {
     let t = Instant::now();
     control.set_phase(Phase::Loading);
-    let mesh = Mesh::load(scene)?;
+    let mesh = Mesh::load_with(scene, &opts.load)?;
     let t_load = t.elapsed().as_secs_f64();
     let t = Instant::now();
     control.set_phase(Phase::Building);
@@ -119,8 +123,13 @@ pub fn open_scene(scene: &Path, opts: &BakeOptions, control: &Control) -> Result
 /// Load the scene a file made from it names (`from`: a cache or a shard manifest), refusing
 /// it with [`Error::Stale`] when the scene's hash is no longer `hash`: the one "scene changed"
 /// check.
-pub fn load_unchanged(scene: &Path, hash: u64, from: &Path) -> Result<Mesh> {
-    let mesh = Mesh::load(scene)?;
+pub fn load_unchanged(
+    scene: &Path,
+    hash: u64,
+    from: &Path,
+    load: &crate::scene::LoadOptions,
+) -> Result<Mesh> {
+    let mesh = Mesh::load_with(scene, load)?;
     if mesh.file_hash != hash {
         return Err(Error::Stale {
             path: from.to_path_buf(),
