@@ -11,8 +11,9 @@
 //! | pipeline | scene, backend, threads | `bake_mrays_per_s` | higher |
 //! | convergence | scene, backend, sampler, samples (or `error_target`) | `rmse` | lower |
 //! | relight | scene, patches, samples | `relight_seconds` | lower |
+//! | update | scene, object, patches, samples | `update_seconds` | lower |
 //!
-//! The first three and relight are throughput rows ("slower"), convergence error rows
+//! The first three, relight and update are throughput rows ("slower"), convergence error rows
 //! ("worse").
 
 use crate::error::{Error, Result};
@@ -29,7 +30,7 @@ struct Section {
     speed: bool,
 }
 
-const SECTIONS: [Section; 5] = [
+const SECTIONS: [Section; 6] = [
     Section {
         name: "kernels",
         key: &[
@@ -64,6 +65,13 @@ const SECTIONS: [Section; 5] = [
         name: "relight",
         key: &["scene", "patches", "samples"],
         measure: "relight_seconds",
+        higher_is_better: false,
+        speed: true,
+    },
+    Section {
+        name: "update",
+        key: &["scene", "object", "patches", "samples"],
+        measure: "update_seconds",
         higher_is_better: false,
         speed: true,
     },

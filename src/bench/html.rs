@@ -431,6 +431,48 @@ pub fn page(r: &Report) -> Result<String> {
         "a full bake (trace and light) against relighting its stored w with moved lights: how \
          much moving a light costs compared with baking again.",
     );
+    o.push_str("<h2>Incremental update</h2>\n");
+    table(
+        &mut o,
+        &[
+            "scene",
+            "object moved",
+            "L_max",
+            "patches",
+            "full rays",
+            "update rays",
+            "patches re-traced",
+            "full seconds",
+            "update seconds",
+            "speed-up",
+            "identical",
+        ],
+        &r.update
+            .iter()
+            .map(|x| {
+                vec![
+                    esc(&x.scene),
+                    format!("{} by {:.3}", esc(&x.object), x.moved_by),
+                    format!("{:.3}", x.lmax),
+                    x.patches.to_string(),
+                    x.full_rays.to_string(),
+                    x.update_rays.to_string(),
+                    x.patches_retraced.to_string(),
+                    format!("{:.3}", x.full_seconds),
+                    format!("{:.3}", x.update_seconds),
+                    format!("{:.1}", x.speedup),
+                    x.identical.to_string(),
+                ]
+            })
+            .collect::<Vec<_>>(),
+    );
+    how(
+        &mut o,
+        "one object moved, then the edited scene baked in full and as an update of the bake \
+         before the edit (bake --update): only patches within L_max of a changed triangle are \
+         traced again. Both times include loading, building and writing; identical says the \
+         update's files equal the full bake's byte for byte.",
+    );
     if !r.notes.is_empty() {
         o.push_str("<h2>Notes</h2>\n<ul>\n");
         for n in &r.notes {

@@ -28,6 +28,7 @@ pub mod plot;
 pub mod relight;
 pub mod scenes;
 mod table;
+pub mod update;
 
 pub use agreement::AgreementRow;
 pub use builds::BuildRow;
@@ -37,6 +38,7 @@ pub use pipeline::PipelineRow;
 pub use relight::RelightRow;
 pub use scenes::{BenchScene, procedural_scene};
 pub use table::table;
+pub use update::UpdateRow;
 
 use agreement::agreement;
 use builds::builds;
@@ -44,6 +46,7 @@ use convergence::convergence;
 use kernels::kernels;
 use pipeline::pipeline;
 use relight::relight;
+use update::update;
 
 use crate::backend::bvh::{BuildPreset, Bvh};
 use crate::backend::embree::{self, EmbreeBackend, EmbreeOptions};
@@ -106,15 +109,18 @@ pub enum Part {
     Convergence,
     /// Relighting the store against a full bake.
     Relight,
+    /// An incremental update (`bake --update`) after moving one object against a full bake.
+    Update,
 }
 
 impl Part {
     /// Every part, in run order.
-    pub const ALL: [Part; 4] = [
+    pub const ALL: [Part; 5] = [
         Part::Kernels,
         Part::Pipeline,
         Part::Convergence,
         Part::Relight,
+        Part::Update,
     ];
 
     /// The name `--only` takes.
@@ -124,6 +130,7 @@ impl Part {
             Part::Pipeline => "pipeline",
             Part::Convergence => "convergence",
             Part::Relight => "relight",
+            Part::Update => "update",
         }
     }
 
@@ -134,7 +141,7 @@ impl Part {
             .find(|p| p.name() == s)
             .ok_or_else(|| {
                 Error::InvalidArgument(format!(
-                    "unknown bench part `{s}` (expected one of: kernels, pipeline, convergence, relight)"
+                    "unknown bench part `{s}` (expected one of: kernels, pipeline, convergence, relight, update)"
                 ))
             })
     }
@@ -197,6 +204,8 @@ pub struct Report {
     pub pipeline: Vec<PipelineRow>,
     pub convergence: Vec<ConvergenceRow>,
     pub relight: Vec<RelightRow>,
+    /// Incremental updates against full bakes (extends the schema).
+    pub update: Vec<UpdateRow>,
     /// Scenes skipped and other remarks.
     pub notes: Vec<String>,
 }
@@ -253,6 +262,7 @@ pub fn run(opts: &BenchOptions, log: &mut dyn FnMut(&str)) -> Result<Report> {
         pipeline: Vec::new(),
         convergence: Vec::new(),
         relight: Vec::new(),
+        update: Vec::new(),
         notes: Vec::new(),
     };
     let thread_counts: Vec<usize> = if threads > 1 {
@@ -261,11 +271,13 @@ pub fn run(opts: &BenchOptions, log: &mut dyn FnMut(&str)) -> Result<Report> {
         vec![1]
     };
     let (conv, rel) = (opts.runs(Part::Convergence), opts.runs(Part::Relight));
+    let upd = opts.runs(Part::Update);
     let per_scene = |s: &BenchScene| {
         3 * usize::from(opts.runs(Part::Kernels))
             + usize::from(opts.runs(Part::Pipeline))
             + usize::from(conv && s.convergence)
             + usize::from(rel && s.relight)
+            + usize::from(upd && s.path.is_some())
     };
     let mut progress = Progress {
         start: Instant::now(),
@@ -311,6 +323,16 @@ pub fn run(opts: &BenchOptions, log: &mut dyn FnMut(&str)) -> Result<Report> {
         notes.push(
             "relight: no scene to relight (the bundled table-and-chair was not found)".into(),
         );
+    }
+    for s in scenes.iter().filter(|s| upd && s.path.is_some()) {
+        log(&progress.line("update", &s.name));
+        let work = opts
+            .out
+            .join(".bench-cache")
+            .join(format!("update-{}", s.name));
+        report
+            .update
+            .extend(update(s, opts.quick, &work, &mut notes)?);
     }
     report.notes = notes;
     report.load_average_end = load_average();

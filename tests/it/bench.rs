@@ -222,6 +222,20 @@ fn quick_bench_writes_the_contract() {
         }
     }
 
+    // An incremental update against a full bake: the bundled room's chair moved 40 cm with
+    // L_max = 50 re-traces a fraction of the rays and writes the full bake's bytes.
+    let update = list(&j, "update");
+    let room = update
+        .iter()
+        .find(|u| text(u, "scene", "update") == "table-and-chair")
+        .unwrap_or_else(|| panic!("no update row for the room: {update:?}"));
+    assert_eq!(text(room, "object", "update"), "chair");
+    assert_eq!(num(room, "lmax", "update"), 50.0);
+    assert_eq!(room.get("identical"), Some(&Value::Bool(true)), "{room}");
+    let (full, upd) = (num(room, "full_rays", ""), num(room, "update_rays", ""));
+    assert!(upd > 0.0 && upd < 0.5 * full, "update rays {upd} of {full}");
+    assert!(num(room, "triangles_changed", "") > 0.0);
+
     for name in ["convergence.png", "convergence.svg"] {
         let p = dir.path().join(name);
         let meta = std::fs::metadata(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
@@ -276,7 +290,7 @@ fn bench_runs_only_what_is_asked() {
             .all(|k| text(k, "scene", "kernels") == "cornell-box"),
         "other scenes measured"
     );
-    for key in ["pipeline", "convergence", "relight"] {
+    for key in ["pipeline", "convergence", "relight", "update"] {
         assert!(list(&j, key).is_empty(), "{key} ran though not asked for");
     }
 
