@@ -173,7 +173,7 @@ impl ModelArgs {
 
 #[derive(Args)]
 struct ProbeArgs {
-    /// Scene file (.obj, .gltf or .glb)
+    /// Scene file (.obj, .gltf, .glb or .ply)
     scene: PathBuf,
     /// CSV of points with header x,y,z,nx,ny,nz (scene coordinates; the normal points outward)
     #[arg(long, value_name = "POINTS.csv")]
@@ -187,7 +187,7 @@ struct ProbeArgs {
 
 #[derive(Args)]
 struct BakeArgs {
-    /// Scene files (.obj, .gltf, .glb) or directories of them. Several scenes bake each into
+    /// Scene files (.obj, .gltf, .glb, .ply) or directories of them (searched recursively). Several scenes bake each into
     /// its own subfolder of OUT_DIR; one scene file bakes into OUT_DIR itself.
     #[arg(required = true, value_name = "SCENE")]
     scenes: Vec<PathBuf>,
@@ -306,28 +306,52 @@ fn probe(a: ProbeArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Scene files named on the command line: files as given, directories expanded to the scene
-/// files directly inside them (sorted, so batch order is stable).
-fn expand_scenes(args: &[PathBuf]) -> Result<(Vec<PathBuf>, bool)> {
+/// Scene files named on the command line: files as given, directories searched recursively
+/// for scene files (sorted by path, so batch order is stable). Symbolic links to directories
+/// are not followed (no loops) and the output directory is not searched (no re-baking our own
+/// `scene.glb` or `vertices.ply`).
+fn expand_scenes(args: &[PathBuf], out: &std::path::Path) -> Result<(Vec<PathBuf>, bool)> {
+    fn walk(
+        dir: &std::path::Path,
+        skip: Option<&std::path::Path>,
+        found: &mut Vec<PathBuf>,
+    ) -> Result<()> {
+        if skip.is_some_and(|s| std::fs::canonicalize(dir).is_ok_and(|d| d == s)) {
+            return Ok(());
+        }
+        for e in std::fs::read_dir(dir)
+            .with_context(|| format!("{}: cannot list directory", dir.display()))?
+            .filter_map(|e| e.ok())
+        {
+            let p = e.path();
+            let is_dir = e.file_type().is_ok_and(|t| t.is_dir());
+            if is_dir {
+                walk(&p, skip, found)?;
+            } else if p.is_file()
+                && p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                    matches!(
+                        e.to_ascii_lowercase().as_str(),
+                        "obj" | "gltf" | "glb" | "ply"
+                    )
+                })
+            {
+                found.push(p);
+            }
+        }
+        Ok(())
+    }
+    let skip = std::fs::canonicalize(out).ok();
     let mut out = Vec::new();
     let mut any_dir = false;
     for a in args {
         if a.is_dir() {
             any_dir = true;
-            let mut found: Vec<PathBuf> = std::fs::read_dir(a)
-                .with_context(|| format!("{}: cannot list directory", a.display()))?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| {
-                    p.is_file()
-                        && p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
-                            matches!(e.to_ascii_lowercase().as_str(), "obj" | "gltf" | "glb")
-                        })
-                })
-                .collect();
+            let mut found = Vec::new();
+            walk(a, skip.as_deref(), &mut found)?;
             found.sort();
             if found.is_empty() {
                 anyhow::bail!(
-                    "{}: no .obj, .gltf or .glb files in this directory",
+                    "{}: no .obj, .gltf, .glb or .ply files in this directory or below",
                     a.display()
                 );
             }
@@ -369,7 +393,7 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
     if kind == BackendKind::Embree && !obscurance::backend::embree::AVAILABLE {
         anyhow::bail!("{}", obscurance::backend::embree::HOW_TO_GET);
     }
-    let (scenes, any_dir) = expand_scenes(&a.scenes)?;
+    let (scenes, any_dir) = expand_scenes(&a.scenes, &a.out)?;
     if let Some(spec) = shard {
         return shard_cmd(&scenes, any_dir, &a.out, &opts, spec);
     }

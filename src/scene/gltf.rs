@@ -1,8 +1,10 @@
 //! glTF 2.0 (.gltf with external or data-URI buffers) and GLB through the `gltf` crate.
 //! Every triangle primitive of every node of the default scene is taken, with node transforms
-//! applied in f64, so instanced meshes are expanded.
+//! applied in f64, so instanced meshes are expanded. The document itself, its buffers and the
+//! primitive each vertex range came from are kept ([`super::document`]) for the round trip.
 
 use super::RawMesh;
+use super::document::{Document, GltfDocument, PrimRef};
 use crate::error::{Error, Result};
 use base64::Engine;
 use glam::{DMat4, DVec3};
@@ -10,6 +12,13 @@ use gltf::mesh::Mode;
 use std::path::Path;
 
 pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
+    // What we cannot decode is refused first, in one line, before the crate's validation
+    // (which lists every accessor such a file leaves without data).
+    let (json_bytes, _) = super::document::split_glb(path, bytes)?;
+    let json: Option<serde_json::Value> = serde_json::from_slice(json_bytes).ok();
+    if let Some(j) = &json {
+        super::document::check_required_extensions(path, j)?;
+    }
     let doc = gltf::Gltf::from_slice(bytes)
         .map_err(|e| Error::parse(path, None, format!("invalid glTF: {e}")))?;
     let buffers = load_buffers(path, &doc)?;
@@ -20,6 +29,7 @@ pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
     let mut all_uv0 = true;
     let mut all_uv1 = true;
     let mut all_normals = true;
+    let mut prims = Vec::new();
 
     let roots: Vec<gltf::Node> = match doc.default_scene().or_else(|| doc.scenes().next()) {
         Some(scene) => scene.nodes().collect(),
@@ -102,6 +112,13 @@ pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
                 _ => all_uv1 = false,
             }
             let src = raw.sources.len() as u32;
+            prims.push(PrimRef {
+                node: node.index(),
+                mesh: mesh.index(),
+                primitive: prim.index(),
+                base,
+                count: n,
+            });
             raw.sources.push(format!(
                 "{}#{}",
                 mesh.name().unwrap_or("mesh"),
@@ -112,6 +129,14 @@ pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
                 raw.tri_source.push(src);
             }
         }
+    }
+    if let Some(json) = json {
+        raw.document = Some(Document::Gltf(GltfDocument {
+            images: super::document::read_images(path, &json),
+            json,
+            buffers,
+            prims,
+        }));
     }
     let nv = raw.positions.len();
     if all_normals && normals.len() == nv {
@@ -169,7 +194,7 @@ fn load_buffers(path: &Path, doc: &gltf::Gltf) -> Result<Vec<Vec<u8>>> {
     Ok(out)
 }
 
-fn percent_decode(s: &str) -> String {
+pub(super) fn percent_decode(s: &str) -> String {
     let b = s.as_bytes();
     let hex = |c: u8| (c as char).to_digit(16).map(|d| d as u8);
     let mut out = Vec::with_capacity(b.len());

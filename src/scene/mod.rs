@@ -7,9 +7,11 @@
 //!
 //! May use: `error`, and `model`'s plain light types (which `lights` parses into).
 
+pub mod document;
 mod gltf;
 pub mod lights;
 mod obj;
+mod ply;
 
 use crate::error::{Error, Result};
 use glam::{DVec3, Vec3};
@@ -30,6 +32,8 @@ pub struct RawMesh {
     pub sources: Vec<String>,
     /// For OBJ: the 1-based line of each vertex's `v` statement, for error messages.
     pub vertex_lines: Option<Vec<usize>>,
+    /// The source document, for outputs that give the scene back whole.
+    pub document: Option<document::Document>,
 }
 
 /// What loading found and dropped.
@@ -69,10 +73,13 @@ pub struct Mesh {
     pub stats: LoadStats,
     /// FNV-1a hash of the file bytes (0 for in-memory meshes): the cache checks it.
     pub file_hash: u64,
+    /// The source document (glTF JSON and buffers, OBJ objects and materials), if loaded from
+    /// a file that has one.
+    pub document: Option<Arc<document::Document>>,
 }
 
 impl Mesh {
-    /// Load an OBJ, glTF or GLB file. The extension decides the format.
+    /// Load an OBJ, glTF, GLB or PLY file. The extension decides the format.
     pub fn load(path: &Path) -> Result<Mesh> {
         let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
         if meta.is_dir() {
@@ -91,12 +98,13 @@ impl Mesh {
         let raw = match ext.as_str() {
             "obj" => obj::load(path, &bytes)?,
             "gltf" | "glb" => gltf::load(path, &bytes)?,
+            "ply" => ply::load(path, &bytes)?,
             other => {
                 return Err(Error::parse(
                     path,
                     None,
                     format!(
-                        "unsupported scene format '{}' (expected .obj, .gltf or .glb)",
+                        "unsupported scene format '{}' (expected .obj, .gltf, .glb or .ply)",
                         if other.is_empty() { "<none>" } else { other }
                     ),
                 ));
@@ -117,6 +125,7 @@ impl Mesh {
             tri_source,
             sources,
             vertex_lines,
+            document,
         } = raw;
         let line_of = |v: usize| vertex_lines.as_ref().and_then(|l| l.get(v).copied());
         if positions.is_empty() || triangles.is_empty() {
@@ -213,6 +222,7 @@ impl Mesh {
             },
             indices: kept.into(),
             file_hash: 0,
+            document: document.map(Arc::new),
         })
     }
 

@@ -12,5 +12,6 @@ mod convergence;
 mod determinism;
 mod lights;
 mod outputs;
+mod realscenes;
 mod regression;
 mod stability;

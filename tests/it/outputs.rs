@@ -47,6 +47,7 @@ fn l_mesh(offset: DVec3, with_normals: bool) -> Mesh {
         tri_source: vec![0, 0, 1, 1],
         sources: vec!["floor".into(), "wall".into()],
         vertex_lines: None,
+        document: None,
     };
     Mesh::from_raw(Path::new("l-shape.obj"), raw).expect("valid test mesh")
 }

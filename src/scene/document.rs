@@ -1,0 +1,192 @@
+//! The source document a mesh came from, kept so that the outputs can give the user's scene
+//! back whole with the bake added (see `output::glb`).
+//!
+//! Loading flattens a scene into one triangle mesh; this module keeps what the flattening
+//! loses: for glTF the whole JSON document with its buffers and images, and for every
+//! flattened vertex range the (node, mesh, primitive) it came from; for OBJ the objects' names
+//! and their `.mtl` materials (Kd, map_Kd).
+//!
+//! May use: `error`.
+
+use crate::error::{Error, Result};
+use serde_json::Value;
+use std::path::Path;
+
+/// What a loader kept of the file besides the geometry.
+#[derive(Clone, Debug)]
+pub enum Document {
+    Gltf(GltfDocument),
+    Obj(ObjDocument),
+}
+
+/// A glTF document as it was read.
+#[derive(Clone, Debug)]
+pub struct GltfDocument {
+    /// The JSON, untouched.
+    pub json: Value,
+    /// Every buffer's bytes, in `buffers` order (GLB's BIN chunk, data URIs and external
+    /// files resolved).
+    pub buffers: Vec<Vec<u8>>,
+    /// Per image: bytes and MIME type when it lives outside the buffers (a URI), so the GLB
+    /// output can embed it; `None` for images already in a buffer view or unreadable ones.
+    pub images: Vec<Option<(Vec<u8>, String)>>,
+    /// Per source of the flattened mesh (`Mesh::sources` order): where its vertices came from.
+    pub prims: Vec<PrimRef>,
+}
+
+/// One primitive instance of the flattened mesh.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PrimRef {
+    pub node: usize,
+    pub mesh: usize,
+    pub primitive: usize,
+    /// First flattened vertex of this instance; it holds `count` vertices in accessor order.
+    pub base: u32,
+    pub count: u32,
+}
+
+/// An OBJ's objects and materials.
+#[derive(Clone, Debug, Default)]
+pub struct ObjDocument {
+    /// Per source (object), its name and material (index into `materials`).
+    pub objects: Vec<(String, Option<usize>)>,
+    pub materials: Vec<ObjMaterial>,
+    /// Per source, its first flattened vertex and vertex count.
+    pub ranges: Vec<(u32, u32)>,
+}
+
+/// The part of a `.mtl` material glTF can say: diffuse colour and texture.
+#[derive(Clone, Debug, Default)]
+pub struct ObjMaterial {
+    pub name: String,
+    pub kd: [f32; 3],
+    /// `map_Kd`: bytes and MIME type, when the image could be read inside the scene's folder.
+    pub map_kd: Option<(Vec<u8>, String)>,
+}
+
+/// The JSON chunk and the BIN chunk (if any) of a GLB, or the whole text of a `.gltf`.
+pub fn split_glb<'a>(path: &Path, bytes: &'a [u8]) -> Result<(&'a [u8], Option<&'a [u8]>)> {
+    if bytes.len() < 4 || &bytes[0..4] != b"glTF" {
+        return Ok((bytes, None));
+    }
+    let bad = |m: &str| Error::parse(path, None, format!("invalid GLB: {m}"));
+    let u32_at = |o: usize| -> Option<usize> {
+        bytes
+            .get(o..o + 4)
+            .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize)
+    };
+    let total = u32_at(8).ok_or_else(|| bad("truncated header"))?;
+    if total > bytes.len() {
+        return Err(bad("declared length exceeds the file"));
+    }
+    let jlen = u32_at(12).ok_or_else(|| bad("truncated header"))?;
+    if bytes.get(16..20) != Some(b"JSON") {
+        return Err(bad("first chunk is not JSON"));
+    }
+    let json = bytes
+        .get(20..20usize.saturating_add(jlen))
+        .ok_or_else(|| bad("JSON chunk exceeds the file"))?;
+    let at = 20 + jlen;
+    let bin = match (u32_at(at), bytes.get(at + 4..at + 8)) {
+        (Some(blen), Some(b"BIN\0")) => Some(
+            bytes
+                .get(at + 8..(at + 8).saturating_add(blen))
+                .ok_or_else(|| bad("BIN chunk exceeds the file"))?,
+        ),
+        _ => None,
+    };
+    Ok((json, bin))
+}
+
+/// Extensions a document may require that change how geometry is stored; we cannot decode
+/// them, so they are refused in one line before any other check.
+const UNDECODABLE: &[(&str, &str)] = &[
+    (
+        "KHR_draco_mesh_compression",
+        "Draco-compressed geometry is not supported; decompress it first (e.g. `gltf-transform copy IN OUT`, or `gltf-pipeline -i IN -o OUT` without -d)",
+    ),
+    (
+        "EXT_meshopt_compression",
+        "meshopt-compressed buffers are not supported; decompress them first (e.g. `gltf-transform copy IN OUT`)",
+    ),
+];
+
+/// Refuse a document whose `extensionsRequired` we cannot honour (first, in one clear line).
+pub fn check_required_extensions(path: &Path, json: &Value) -> Result<()> {
+    let required = json
+        .get("extensionsRequired")
+        .and_then(Value::as_array)
+        .into_iter()
+        .flatten()
+        .filter_map(Value::as_str);
+    for ext in required {
+        if let Some((_, why)) = UNDECODABLE.iter().find(|(name, _)| *name == ext) {
+            return Err(Error::parse(
+                path,
+                None,
+                format!("requires the glTF extension {ext}: {why}"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The bytes of every image given by URI (data URI or a file beside the scene), so a GLB
+/// output can embed them. A file outside the scene's folder, or unreadable, is left out
+/// (`None`): the output then keeps the image's URI as it was.
+pub fn read_images(path: &Path, json: &Value) -> Vec<Option<(Vec<u8>, String)>> {
+    let images = json.get("images").and_then(Value::as_array);
+    images
+        .into_iter()
+        .flatten()
+        .map(|img| {
+            let uri = img.get("uri")?.as_str()?;
+            let mime = img.get("mimeType").and_then(Value::as_str);
+            read_uri(path, uri).map(|b| {
+                let m = mime
+                    .map(str::to_owned)
+                    .unwrap_or_else(|| sniff_mime(&b, uri));
+                (b, m)
+            })
+        })
+        .collect()
+}
+
+/// A data URI's payload, or a relative file inside the scene's folder.
+pub fn read_uri(path: &Path, uri: &str) -> Option<Vec<u8>> {
+    use base64::Engine;
+    if let Some(rest) = uri.strip_prefix("data:") {
+        let (_, b64) = rest.split_once(";base64,")?;
+        return base64::engine::general_purpose::STANDARD.decode(b64).ok();
+    }
+    let rel = Path::new(uri);
+    if rel.is_absolute()
+        || uri.contains("://")
+        || rel.components().any(|c| {
+            !matches!(
+                c,
+                std::path::Component::Normal(_) | std::path::Component::CurDir
+            )
+        })
+    {
+        return None;
+    }
+    let file = path
+        .parent()
+        .unwrap_or(Path::new("."))
+        .join(super::gltf::percent_decode(uri));
+    std::fs::read(file).ok()
+}
+
+/// The MIME type of an image from its magic bytes (PNG or JPEG), else from its name.
+pub fn sniff_mime(bytes: &[u8], name: &str) -> String {
+    if bytes.starts_with(b"\x89PNG") {
+        "image/png".into()
+    } else if bytes.starts_with(&[0xff, 0xd8]) {
+        "image/jpeg".into()
+    } else if name.to_ascii_lowercase().ends_with(".png") {
+        "image/png".into()
+    } else {
+        "image/jpeg".into()
+    }
+}
