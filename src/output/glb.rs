@@ -1,7 +1,9 @@
 //! The input geometry with the bake attached, as one binary glTF 2.0 file (GLB) that engines
 //! and DCC tools load directly.
 //!
-//! Layout of what is written:
+//! A mesh loaded from glTF or GLB is given back as the user's document with the bake added
+//! (`roundtrip`: every node, material, texture, animation, skin, camera, morph target, extra
+//! and extension kept). Any other mesh is written from scratch, laid out as follows:
 //! - one scene, one node, one mesh with one triangle primitive (u32 indices);
 //! - POSITION holds the re-centred f32 positions and the node's `translation` holds the f64
 //!   `mesh.shift`, so geometry far from the origin keeps its precision;
@@ -18,9 +20,12 @@
 //!
 //! May use: `error`, `scene::Mesh`, `output::lightmap`, `output::png`, `output::write_atomic`.
 
+mod roundtrip;
+
 use super::lightmap::Lightmap;
 use crate::error::{Error, Result};
 use crate::scene::Mesh;
+use crate::scene::document::Document;
 use glam::Vec3;
 use serde_json::{Value, json};
 use std::path::Path;
@@ -55,6 +60,49 @@ pub fn write_glb(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<()> {
 
 /// The GLB bytes [`write_glb`] writes; `path` only names the output in errors.
 pub fn encode_glb(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<Vec<u8>> {
+    if let Some(Document::Gltf(doc)) = mesh.document.as_deref() {
+        let nv = mesh.vertex_count();
+        let rb = match bake {
+            GlbBake::Lightmap { map, uv_set } => roundtrip::Bake::Lightmap {
+                pages: std::slice::from_ref(map),
+                uv_set: *uv_set,
+                page_of_tri: None,
+            },
+            GlbBake::Vertex { w, rgb, .. } => roundtrip::Bake::Vertex {
+                colours: vertex_colours(path, nv, w, *rgb)?,
+            },
+        };
+        return roundtrip::encode(path, mesh, doc, &rb);
+    }
+    encode_fresh(path, mesh, bake)
+}
+
+/// Per-vertex colours for COLOR_0: the lit rgb, else grey w, clamped to [0, 1].
+fn vertex_colours(
+    path: &Path,
+    nv: usize,
+    w: &[f32],
+    rgb: Option<&[[f32; 3]]>,
+) -> Result<Vec<[f32; 3]>> {
+    let invalid = |msg: String| Error::InvalidArgument(format!("{}: {msg}", path.display()));
+    if w.len() != nv {
+        return Err(invalid(format!(
+            "{} w values for a mesh of {nv} vertices",
+            w.len()
+        )));
+    }
+    match rgb {
+        Some(rgb) if rgb.len() != nv => Err(invalid(format!(
+            "{} rgb values for a mesh of {nv} vertices",
+            rgb.len()
+        ))),
+        Some(rgb) => Ok(rgb.iter().map(|c| c.map(unit)).collect()),
+        None => Ok(w.iter().map(|&w| [unit(w); 3]).collect()),
+    }
+}
+
+/// The GLB of a mesh without a source document: one node, one mesh, one primitive.
+fn encode_fresh(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<Vec<u8>> {
     let invalid = |msg: String| Error::InvalidArgument(format!("{}: {msg}", path.display()));
     let nv = mesh.vertex_count();
     let positions = mesh.positions();
@@ -155,23 +203,9 @@ pub fn encode_glb(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<Vec<u8>> {
             root.insert("textures".into(), json!([{"sampler": 0, "source": 0}]));
         }
         GlbBake::Vertex { w, rgb, .. } => {
-            if w.len() != nv {
-                return Err(invalid(format!(
-                    "{} w values for a mesh of {nv} vertices",
-                    w.len()
-                )));
-            }
-            let colours: Vec<f32> = match rgb {
-                Some(rgb) if rgb.len() != nv => {
-                    return Err(invalid(format!(
-                        "{} rgb values for a mesh of {nv} vertices",
-                        rgb.len()
-                    )));
-                }
-                Some(rgb) => rgb.iter().flat_map(|c| c.map(unit)).collect(),
-                None => w.iter().flat_map(|&w| [unit(w); 3]).collect(),
-            };
-            let view = bin.push(&f32_bytes(colours.into_iter()), Some(ARRAY_BUFFER));
+            let colours = vertex_colours(path, nv, w, *rgb)?;
+            let colours = colours.into_iter().flatten();
+            let view = bin.push(&f32_bytes(colours), Some(ARRAY_BUFFER));
             attributes.insert("COLOR_0".into(), json!(accessors.len()));
             accessors.push(
                 json!({"bufferView": view, "componentType": FLOAT, "count": nv, "type": "VEC3"}),
@@ -215,12 +249,17 @@ pub fn encode_glb(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<Vec<u8>> {
     root.insert("bufferViews".into(), Value::Array(bin.views));
     root.insert("buffers".into(), json!([{"byteLength": bin.data.len()}]));
 
-    let mut json_bytes = serde_json::to_vec(&Value::Object(root))
+    container(&Value::Object(root), &bin.data, &invalid)
+}
+
+/// The GLB container: header, JSON chunk (space-padded), BIN chunk (zero-padded).
+fn container(json: &Value, bin: &[u8], invalid: &dyn Fn(String) -> Error) -> Result<Vec<u8>> {
+    let mut json_bytes = serde_json::to_vec(json)
         .map_err(|e| invalid(format!("could not serialize the glTF JSON: {e}")))?;
     while json_bytes.len() % 4 != 0 {
         json_bytes.push(b' ');
     }
-    let total = 12 + 8 + json_bytes.len() + 8 + bin.data.len();
+    let total = 12 + 8 + json_bytes.len() + if bin.is_empty() { 0 } else { 8 + bin.len() };
     let total32 = u32::try_from(total)
         .map_err(|_| invalid(format!("{total} bytes exceed GLB's 4 GiB limit")))?;
     let mut out = Vec::with_capacity(total);
@@ -231,9 +270,11 @@ pub fn encode_glb(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<Vec<u8>> {
     out.extend_from_slice(&(json_bytes.len() as u32).to_le_bytes());
     out.extend_from_slice(b"JSON");
     out.extend_from_slice(&json_bytes);
-    out.extend_from_slice(&(bin.data.len() as u32).to_le_bytes());
-    out.extend_from_slice(b"BIN\0");
-    out.extend_from_slice(&bin.data);
+    if !bin.is_empty() {
+        out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
+        out.extend_from_slice(b"BIN\0");
+        out.extend_from_slice(bin);
+    }
     Ok(out)
 }
 

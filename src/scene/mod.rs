@@ -76,6 +76,9 @@ pub struct Mesh {
     /// The source document (glTF JSON and buffers, OBJ objects and materials), if loaded from
     /// a file that has one.
     pub document: Option<Arc<document::Document>>,
+    /// When vertices were split after loading (generated UV charts): the loaded vertex each
+    /// vertex was copied from, so writers can find its attributes in the document.
+    pub vertex_origin: Option<Arc<[u32]>>,
 }
 
 impl Mesh {
@@ -223,6 +226,7 @@ impl Mesh {
             indices: kept.into(),
             file_hash: 0,
             document: document.map(Arc::new),
+            vertex_origin: None,
         })
     }
 
