@@ -262,3 +262,361 @@ fn draco_compressed_gltf_is_refused_in_one_clear_first_line() {
     assert!(!err.contains("Missing data"), "{err}");
     assert!(err.len() < 400, "one line, not a list: {err}");
 }
+
+// ---------------------------------------------------------------- glTF round trip
+
+const SAMPLES: &str = "/usr/share/assimp/models/glTF2";
+
+/// The JSON and BIN length of a GLB, or the JSON of a .gltf (BIN length: its buffers' sum).
+fn gltf_parts(path: &Path) -> (serde_json::Value, usize) {
+    let bytes = std::fs::read(path).expect("read glTF");
+    if &bytes[0..4] == b"glTF" {
+        let jlen = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+        let json: serde_json::Value = serde_json::from_slice(&bytes[20..20 + jlen]).unwrap();
+        let bin = bytes
+            .get(20 + jlen..20 + jlen + 4)
+            .map_or(0, |b| u32::from_le_bytes(b.try_into().unwrap()) as usize);
+        (json, bin)
+    } else {
+        let json: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
+        let bin = json["buffers"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .map(|b| b["byteLength"].as_u64().unwrap() as usize)
+            .sum();
+        (json, bin)
+    }
+}
+
+fn names(json: &serde_json::Value, key: &str) -> Vec<String> {
+    json[key]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .map(|v| v["name"].as_str().unwrap_or("").to_string())
+        .collect()
+}
+
+fn count(json: &serde_json::Value, key: &str) -> usize {
+    json[key].as_array().map_or(0, Vec::len)
+}
+
+/// Error codes (and where) the Khronos validator reports on `path`, `None` when it is not
+/// installed.
+fn validator_errors(path: &Path) -> Option<Vec<(String, String)>> {
+    let (_, report) = crate::common::run_validator(path)?;
+    Some(
+        report["issues"]["messages"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .filter(|m| m["severity"] == 0)
+            .map(|m| {
+                (
+                    m["code"].as_str().unwrap_or("").to_string(),
+                    m["pointer"].as_str().unwrap_or("").to_string(),
+                )
+            })
+            .collect(),
+    )
+}
+
+/// What three.js's GLTFLoader built from `path` (scripts/load-three.mjs), `None` when three
+/// is not installed (a failure under CI).
+fn three_load(path: &Path) -> Option<serde_json::Value> {
+    packaged(
+        &repo("target/three/node_modules/three/package.json"),
+        "scripts/setup installs three",
+    )?;
+    let o = std::process::Command::new("node")
+        .arg(repo("scripts/load-three.mjs"))
+        .arg(path)
+        .output()
+        .expect("node");
+    assert!(
+        o.status.success(),
+        "GLTFLoader failed on {}: {}",
+        path.display(),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    Some(serde_json::from_slice(&o.stdout).expect("loader JSON"))
+}
+
+/// Bake `scene` with `extra` and check that scene.glb is the input document with the bake
+/// added. Returns (input JSON, output JSON, output dir).
+fn round_trip(
+    scene: &Path,
+    dir: &Path,
+    extra: &[&str],
+) -> (serde_json::Value, serde_json::Value, PathBuf) {
+    let out = dir.join(
+        scene.file_stem().unwrap().to_string_lossy().to_string() + &extra.join("").replace('-', ""),
+    );
+    bake_ok(
+        scene,
+        &out,
+        &[extra, &["--samples", "8", "--no-preview"]].concat(),
+    );
+    let glb = out.join("scene.glb");
+    let (input, mut in_bin) = gltf_parts(scene);
+    let (output, out_bin) = gltf_parts(&glb);
+    // Images beside a .gltf are embedded: they count as input.
+    for img in input["images"].as_array().into_iter().flatten() {
+        if let Some(uri) = img["uri"].as_str().filter(|u| !u.starts_with("data:")) {
+            in_bin += std::fs::metadata(scene.parent().unwrap().join(uri))
+                .map_or(0, |m| m.len() as usize);
+        }
+    }
+    let ctx = format!("{} {extra:?}", scene.display());
+    // Kept as they were: nodes (names, hierarchy, transforms, extras), animations, skins,
+    // cameras, samplers and images of the input, extensions.
+    for key in ["nodes", "animations", "skins", "cameras", "scenes"] {
+        assert_eq!(names(&input, key), names(&output, key), "{key}: {ctx}");
+    }
+    for (a, b) in input["nodes"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .zip(output["nodes"].as_array().into_iter().flatten())
+    {
+        for k in [
+            "children",
+            "translation",
+            "rotation",
+            "scale",
+            "matrix",
+            "skin",
+            "camera",
+            "weights",
+            "extras",
+            "extensions",
+        ] {
+            assert_eq!(a.get(k), b.get(k), "node {} {k}: {ctx}", a["name"]);
+        }
+        assert_eq!(a.get("mesh").is_some(), b.get("mesh").is_some(), "{ctx}");
+    }
+    for (a, b) in input["animations"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .zip(output["animations"].as_array().into_iter().flatten())
+    {
+        assert_eq!(a["channels"], b["channels"], "{ctx}");
+        assert_eq!(count(a, "samplers"), count(b, "samplers"), "{ctx}");
+    }
+    assert_eq!(
+        input.get("extensionsUsed"),
+        output.get("extensionsUsed"),
+        "{ctx}"
+    );
+    assert_eq!(
+        input.get("extensionsRequired"),
+        output.get("extensionsRequired"),
+        "{ctx}"
+    );
+    // Every input material, texture and image is still there (the bake adds its own).
+    for key in ["materials", "textures", "images", "meshes"] {
+        let (a, b) = (names(&input, key), names(&output, key));
+        assert!(b.len() >= a.len(), "{key}: {ctx}");
+        assert_eq!(a[..], b[..a.len()], "{key}: {ctx}");
+    }
+    for (a, b) in input["materials"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .zip(output["materials"].as_array().into_iter().flatten())
+    {
+        for k in [
+            "pbrMetallicRoughness",
+            "normalTexture",
+            "emissiveTexture",
+            "extensions",
+            "alphaMode",
+        ] {
+            assert_eq!(a.get(k), b.get(k), "material {} {k}: {ctx}", a["name"]);
+        }
+    }
+    // The file grows by the bake only: a PNG per page, or 12 bytes per vertex of COLOR_0.
+    let r = report(&out);
+    let added = if r["mode"] == "lightmap" {
+        let png = out.join("lightmap.exr"); // the PNG is embedded; bound it by the texels
+        assert!(png.exists());
+        let lm = &r["lightmap"];
+        (lm["width"].as_u64().unwrap() * lm["height"].as_u64().unwrap() * 2) as usize
+            * lm["pages"].as_u64().unwrap_or(1) as usize
+    } else {
+        r["vertices"].as_u64().unwrap() as usize * 12
+    };
+    let views = count(&output, "bufferViews");
+    assert!(
+        out_bin <= in_bin + added + 4 * views,
+        "BIN {out_bin} > input {in_bin} + bake {added}: {ctx}"
+    );
+    assert_eq!(count(&output, "buffers"), 1, "{ctx}");
+    assert!(output["buffers"][0].get("uri").is_none());
+    // The Khronos validator finds no error the input did not have (I/O errors of the input
+    // are its external files, which the validator script does not open).
+    if let Some(errors) = validator_errors(&glb) {
+        let before = validator_errors(scene).unwrap_or_default();
+        for e in &errors {
+            assert!(before.contains(e), "new validator error {e:?}: {ctx}");
+        }
+    }
+    (input, output, out)
+}
+
+/// The attributes of primitive (m, p) of `json`.
+fn attributes(
+    json: &serde_json::Value,
+    m: usize,
+    p: usize,
+) -> &serde_json::Map<String, serde_json::Value> {
+    json["meshes"][m]["primitives"][p]["attributes"]
+        .as_object()
+        .expect("attributes")
+}
+
+/// Meshes the default scene's nodes use, with every node using one.
+fn scene_meshes(json: &serde_json::Value) -> Vec<(usize, usize)> {
+    let mut out = Vec::new();
+    let scene = json["scene"].as_u64().unwrap_or(0) as usize;
+    let mut stack: Vec<u64> = json["scenes"][scene]["nodes"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(|v| v.as_u64())
+        .collect();
+    while let Some(n) = stack.pop() {
+        let node = &json["nodes"][n as usize];
+        if let Some(m) = node["mesh"].as_u64() {
+            out.push((n as usize, m as usize));
+        }
+        stack.extend(
+            node["children"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .filter_map(|v| v.as_u64()),
+        );
+    }
+    out
+}
+
+#[test]
+fn a_gltf_lightmap_bake_gives_the_document_back_with_occlusion_textures() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    for scene in [
+        "BoxTextured-glTF/BoxTextured.gltf",
+        "BoxTexcoords-glTF/boxTexcoords.gltf",
+        "ClearCoat-glTF/ClearCoatTest.gltf",
+    ] {
+        let Some(scene) = packaged(&Path::new(SAMPLES).join(scene), "assimp-testmodels") else {
+            return;
+        };
+        let (input, output, out) = round_trip(&scene, dir.path(), &["--lightmap", "64"]);
+        let ctx = scene.display().to_string();
+        for (_, m) in scene_meshes(&output) {
+            for p in 0..count(&output["meshes"][m], "primitives") {
+                let mat = output["meshes"][m]["primitives"][p]["material"]
+                    .as_u64()
+                    .expect("material");
+                let occ = &output["materials"][mat as usize]["occlusionTexture"];
+                let tc = occ["texCoord"].as_u64().expect("texCoord");
+                assert!(
+                    attributes(&output, m, p).contains_key(&format!("TEXCOORD_{tc}")),
+                    "{ctx}: mesh {m} material {mat} texCoord {tc}"
+                );
+                let tex = occ["index"].as_u64().unwrap() as usize;
+                assert!(
+                    tex >= count(&input, "textures"),
+                    "the bake's own texture: {ctx}"
+                );
+            }
+        }
+        // The base-colour texture of BoxTextured is still in use, its image embedded.
+        assert_eq!(
+            count(&output, "images"),
+            count(&input, "images") + 1,
+            "{ctx}"
+        );
+        for img in output["images"].as_array().unwrap() {
+            assert!(
+                img.get("uri").is_none() && img["bufferView"].is_u64(),
+                "{ctx}: {img}"
+            );
+        }
+        if let Some(three) = three_load(&out.join("scene.glb")) {
+            for m in three["materials"].as_array().unwrap() {
+                assert_eq!(m["aoMap"], true, "{ctx}: three.js material {m}");
+            }
+            assert_eq!(
+                three["animations"].as_array().unwrap().len(),
+                count(&input, "animations")
+            );
+        }
+    }
+}
+
+#[test]
+fn a_gltf_per_vertex_bake_adds_colour_0_and_makes_instances_unique() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    for scene in [
+        "2CylinderEngine-glTF-Binary/2CylinderEngine.glb",
+        "glTF-Sample-Models/AnimatedMorphCube-glTF/AnimatedMorphCube.gltf",
+        "BoxTextured-glTF/BoxTextured.gltf",
+    ] {
+        let Some(scene) = packaged(&Path::new(SAMPLES).join(scene), "assimp-testmodels") else {
+            return;
+        };
+        let (input, output, out) = round_trip(&scene, dir.path(), &["--per-vertex"]);
+        let ctx = scene.display().to_string();
+        let used = scene_meshes(&output);
+        // Each node carries its own bake: no mesh is used by two nodes any more.
+        let mut meshes: Vec<usize> = used.iter().map(|&(_, m)| m).collect();
+        meshes.sort();
+        meshes.dedup();
+        assert_eq!(meshes.len(), used.len(), "{ctx}");
+        // The input's instancing is what made the copies: as many meshes as mesh nodes.
+        assert_eq!(
+            count(&output, "meshes"),
+            count(&input, "meshes").max(used.len()),
+            "{ctx}"
+        );
+        for &(n, m) in &used {
+            // A copy keeps the original's name and primitives' materials.
+            let orig = input["nodes"][n]["mesh"].as_u64().unwrap() as usize;
+            assert_eq!(
+                output["meshes"][m]["name"], input["meshes"][orig]["name"],
+                "{ctx}"
+            );
+            for p in 0..count(&output["meshes"][m], "primitives") {
+                assert!(
+                    attributes(&output, m, p).contains_key("COLOR_0"),
+                    "{ctx}: mesh {m}"
+                );
+                assert_eq!(
+                    output["meshes"][m]["primitives"][p]["material"],
+                    input["meshes"][orig]["primitives"][p]["material"]
+                );
+                // Morph targets are kept.
+                assert_eq!(
+                    output["meshes"][m]["primitives"][p].get("targets"),
+                    input["meshes"][orig]["primitives"][p].get("targets")
+                );
+            }
+        }
+        if let Some(three) = three_load(&out.join("scene.glb")) {
+            for m in three["meshes"].as_array().unwrap() {
+                assert_eq!(m["vertexColors"], true, "{ctx}: three.js mesh {m}");
+            }
+            let anims: Vec<String> = three["animations"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|a| a["name"].as_str().unwrap().to_string())
+                .collect();
+            assert_eq!(anims, names(&input, "animations"), "{ctx}");
+        }
+    }
+}
