@@ -200,9 +200,15 @@ struct BakeArgs {
     /// Bake one value per vertex [default when the scene has no UVs]
     #[arg(long)]
     per_vertex: bool,
-    /// UV set for the lightmap, 0-based [default: TEXCOORD_1 if present, else TEXCOORD_0 / OBJ vt]
-    #[arg(long, value_name = "N")]
-    uv_set: Option<usize>,
+    /// UV set for the lightmap: N (0-based) forces a file set; `generate` generates one
+    /// [default: TEXCOORD_1 if present, else TEXCOORD_0 / OBJ vt, when it is usable (not all
+    /// degenerate, inside 0–1, no overlaps); else generated]
+    #[arg(long, value_name = "N|generate")]
+    uv_set: Option<String>,
+    /// Texel size of generated lightmap UVs, in scene units; several pages (lightmap-K.exr)
+    /// when one RES page is not enough [default: the density that fills one page]
+    #[arg(long, value_name = "S")]
+    texel_size: Option<f64>,
     /// Texels of padding grown around lightmap charts, so bilinear filtering at chart seams
     /// does not bleed the empty background
     #[arg(long, default_value_t = obscurance::output::lightmap::DEFAULT_DILATE, value_name = "N")]
@@ -381,10 +387,27 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
         (None, false) => bake::Target::Auto,
     };
     let lights = a.lights.as_deref().map(Lights::load).transpose()?;
+    let (uv_set, generate_uvs) = match a.uv_set.as_deref() {
+        None => (None, false),
+        Some("generate") => (None, true),
+        Some(n) => (
+            Some(n.parse::<usize>().with_context(|| {
+                format!("--uv-set '{n}': expected a 0-based UV set number or 'generate'")
+            })?),
+            false,
+        ),
+    };
+    if let Some(s) = a.texel_size
+        && !(s.is_finite() && s > 0.0)
+    {
+        anyhow::bail!("--texel-size must be a positive number of scene units, got {s}");
+    }
     let opts = bake::BakeOptions {
         params,
         target,
-        uv_set: a.uv_set,
+        uv_set,
+        generate_uvs,
+        texel_size: a.texel_size,
         dilate: a.dilate,
         preview: !a.no_preview,
         backend: kind,

@@ -15,6 +15,10 @@ use crate::output::report::{
     BackendReport, LightmapReport, Report, SampleReport, SkipReport, Timings,
 };
 use crate::output::{exr, png, vertices};
+use crate::patch::atlas::{
+    Density as AtlasDensity, Generated, Unusable, generate as generate_atlas,
+    out_of_range_triangles,
+};
 use crate::patch::{Patch, default_uv_set, texel_patches, vertex_normals, vertex_patches};
 use crate::scene::Mesh;
 use glam::Vec3;
@@ -52,6 +56,10 @@ pub struct BakeOptions {
     pub backend: BackendKind,
     /// Lights for the full model, eq. (5)–(6); `None` bakes obscurances only.
     pub lights: Option<Lights>,
+    /// `--uv-set generate`: generate lightmap UVs even when the file has a usable set.
+    pub generate_uvs: bool,
+    /// `--texel-size S`: scene units per texel of generated UVs; `None` fills the page.
+    pub texel_size: Option<f64>,
 }
 
 impl BakeOptions {
@@ -65,6 +73,18 @@ impl BakeOptions {
             preview: true,
             backend: BackendKind::Auto,
             lights: None,
+            generate_uvs: false,
+            texel_size: None,
+        }
+    }
+
+    /// How this bake chooses its lightmap UV set.
+    pub fn uv_request(&self) -> UvRequest {
+        UvRequest {
+            uv_set: self.uv_set,
+            generate: self.generate_uvs,
+            texel_size: self.texel_size,
+            dilate: self.dilate,
         }
     }
 
@@ -100,35 +120,147 @@ pub enum Layout {
 pub struct Prepared {
     pub layout: Layout,
     pub patches: Vec<Patch>,
+    /// Where the lightmap's UV set came from, for the report.
+    pub uv: Option<UvReport>,
+    /// The mesh with generated UVs (vertices split at chart seams; same triangles, so the
+    /// tracer built on the loaded mesh serves it), when the lightmap uses them.
+    pub atlas: Option<std::sync::Arc<Generated>>,
 }
 
-/// Turn `mesh` into patches for `target`.
+/// How a lightmap's UV set is chosen.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct UvRequest {
+    /// `--uv-set N`: this file set, whatever it holds.
+    pub uv_set: Option<usize>,
+    /// `--uv-set generate`: generated even when the file has a usable set.
+    pub generate: bool,
+    /// Scene units per texel of a generated set; `None`: the density that fills the page.
+    pub texel_size: Option<f64>,
+    /// Dilation rings: generated charts are padded by one more.
+    pub dilate: u32,
+}
+
+/// What the report says about the lightmap's UV set.
+#[derive(Clone, Debug, PartialEq)]
+pub struct UvReport {
+    /// `file` or `generated`.
+    pub source: &'static str,
+    pub pages: u32,
+    /// Charts of a generated set (`None` for a file set).
+    pub charts: Option<u32>,
+    /// Scene units per texel (for a file set: the mean, from areas).
+    pub texel_size: f64,
+    /// Triangles of the file set with a corner outside 0–1 (0 for a generated set).
+    pub out_of_range_triangles: usize,
+    /// Why a set was generated when the file had one.
+    pub why: Option<String>,
+}
+
+/// Turn `mesh` into patches for `target` (file UV sets as [`UvRequest::default`] picks them).
 pub fn prepare(mesh: &Mesh, target: Target, uv_set: Option<usize>) -> Result<Prepared> {
+    prepare_with(
+        mesh,
+        target,
+        &UvRequest {
+            uv_set,
+            dilate: DEFAULT_DILATE,
+            ..UvRequest::default()
+        },
+    )
+}
+
+/// Turn `mesh` into patches for `target`. [`Target::Auto`] bakes a lightmap, through generated
+/// UVs when the file has no usable set, except for a PLY without UVs (a scan: its vertices are
+/// dense enough for per-vertex values). A lightmap uses the file's set when it is usable (not
+/// all degenerate, inside 0–1, no overlap) or forced by `--uv-set N`, else a generated one.
+pub fn prepare_with(mesh: &Mesh, target: Target, uv: &UvRequest) -> Result<Prepared> {
+    let scan = mesh.uv_sets.is_empty()
+        && mesh
+            .path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("ply"));
     let target = match target {
-        Target::Auto if !mesh.uv_sets.is_empty() => Target::Lightmap {
+        Target::Auto if scan => Target::Vertex,
+        Target::Auto => Target::Lightmap {
             resolution: DEFAULT_LIGHTMAP_RESOLUTION,
         },
-        Target::Auto => Target::Vertex,
         t => t,
     };
     match target {
         Target::Lightmap { resolution } => {
-            let set = match uv_set {
-                Some(s) => s,
-                None => default_uv_set(mesh).unwrap_or(0),
+            let file_set = match uv.uv_set {
+                Some(s) => Some(s),
+                None if uv.generate => None,
+                None => default_uv_set(mesh),
             };
-            let tp = texel_patches(mesh, set, resolution, resolution)?;
-            Ok(Prepared {
-                layout: Layout::Lightmap {
-                    width: tp.width,
-                    height: tp.height,
-                    uv_set: tp.uv_set,
-                    texel: tp.texel,
-                    overlapping_texels: tp.overlapping_texels,
-                    uv_degenerate_triangles: tp.uv_degenerate_triangles,
+            let mut why = None;
+            if let Some(set) = file_set {
+                let tp = texel_patches(mesh, set, resolution, resolution)?;
+                let out_of_range = out_of_range_triangles(mesh, set);
+                let unusable = if tp.uv_degenerate_triangles == mesh.triangle_count() {
+                    Some(Unusable::AllDegenerate)
+                } else if out_of_range > 0 {
+                    Some(Unusable::OutOfRange)
+                } else if tp.overlapping_texels > 0 {
+                    Some(Unusable::Overlapping)
+                } else {
+                    None
+                };
+                match unusable {
+                    Some(u) if uv.uv_set.is_none() => {
+                        why = Some(format!(
+                            "UV set {set} is not usable as a lightmap: {}",
+                            u.describe()
+                        ));
+                    }
+                    _ => {
+                        if tp.patches.is_empty() {
+                            return Err(Error::InvalidArgument(format!(
+                                "{}: the lightmap in UV set {set} covers no texel (every triangle is degenerate or outside 0–1 in it); use --uv-set generate",
+                                mesh.path.display()
+                            )));
+                        }
+                        let report = UvReport {
+                            source: "file",
+                            pages: 1,
+                            charts: None,
+                            texel_size: mean_texel_size(mesh, set, resolution, resolution),
+                            out_of_range_triangles: out_of_range,
+                            why: None,
+                        };
+                        return Ok(lightmap_prepared(tp, Some(report), None));
+                    }
+                }
+            }
+            let density = match uv.texel_size {
+                Some(texel_size) => AtlasDensity::TexelSize {
+                    texel_size,
+                    page: resolution,
                 },
-                patches: tp.patches,
-            })
+                None => AtlasDensity::FillPage { page: resolution },
+            };
+            let g = generate_atlas(mesh, density, uv.dilate + 1)?;
+            let (w, h) = (g.info.width, g.info.height * g.info.pages);
+            let tp = texel_patches(&g.mesh, g.uv_set, w, h)?;
+            if tp.patches.is_empty() {
+                return Err(Error::InvalidArgument(format!(
+                    "{}: the generated lightmap covers no texel",
+                    mesh.path.display()
+                )));
+            }
+            let report = UvReport {
+                source: "generated",
+                pages: g.info.pages,
+                charts: Some(g.info.charts),
+                texel_size: g.info.texel_size,
+                out_of_range_triangles: 0,
+                why,
+            };
+            Ok(lightmap_prepared(
+                tp,
+                Some(report),
+                Some(std::sync::Arc::new(g)),
+            ))
         }
         _ => {
             let normals = vertex_normals(mesh);
@@ -136,8 +268,47 @@ pub fn prepare(mesh: &Mesh, target: Target, uv_set: Option<usize>) -> Result<Pre
             Ok(Prepared {
                 layout: Layout::Vertex { normals },
                 patches,
+                uv: None,
+                atlas: None,
             })
         }
+    }
+}
+
+/// Scene units per texel of UV set `set` on a `w × h` map: √(surface area / texel area).
+fn mean_texel_size(mesh: &Mesh, set: usize, w: u32, h: u32) -> f64 {
+    let uvs = &mesh.uv_sets[set];
+    let (mut a3, mut a2) = (0.0f64, 0.0f64);
+    for (t, tri) in mesh.indices().iter().enumerate() {
+        let [p0, p1, p2] = mesh.triangle(t).map(|p| p.as_dvec3());
+        a3 += (p1 - p0).cross(p2 - p0).length() * 0.5;
+        let q = tri.map(|i| {
+            let [u, v] = uvs[i as usize];
+            (f64::from(u) * f64::from(w), f64::from(v) * f64::from(h))
+        });
+        a2 += ((q[1].0 - q[0].0) * (q[2].1 - q[0].1) - (q[2].0 - q[0].0) * (q[1].1 - q[0].1)).abs()
+            * 0.5;
+    }
+    if a2 > 0.0 { (a3 / a2).sqrt() } else { 0.0 }
+}
+
+fn lightmap_prepared(
+    tp: crate::patch::TexelPatches,
+    uv: Option<UvReport>,
+    atlas: Option<std::sync::Arc<Generated>>,
+) -> Prepared {
+    Prepared {
+        layout: Layout::Lightmap {
+            width: tp.width,
+            height: tp.height,
+            uv_set: tp.uv_set,
+            texel: tp.texel,
+            overlapping_texels: tp.overlapping_texels,
+            uv_degenerate_triangles: tp.uv_degenerate_triangles,
+        },
+        patches: tp.patches,
+        uv,
+        atlas,
     }
 }
 
@@ -169,7 +340,7 @@ pub fn bake_scene(
     let t_build = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
-    let prepared = prepare(&mesh, opts.target, opts.uv_set)?;
+    let prepared = prepare_with(&mesh, opts.target, &opts.uv_request())?;
     let t_patches = t.elapsed().as_secs_f64();
 
     let traced = trace_patches(
@@ -300,7 +471,48 @@ pub fn relight(
             uv_degenerate_triangles: count("uv_degenerate_triangles"),
         },
     };
-    let prepared = Prepared { layout, patches };
+    // A generated UV set is made again, exactly as the bake made it (deterministic).
+    let atlas = if c.params.get("uv_source").and_then(|v| v.as_str()) == Some("generated") {
+        let texel_size = c.params.get("texel_size").and_then(|v| v.as_f64());
+        let (w, h) = match &layout {
+            Layout::Lightmap { width, height, .. } => (*width, *height),
+            Layout::Vertex { .. } => (0, 0),
+        };
+        let _ = h;
+        let dilate = c
+            .params
+            .get("dilate")
+            .and_then(|v| v.as_u64())
+            .map_or(opts.dilate, |d| d as u32);
+        let density = match texel_size {
+            Some(texel_size) => AtlasDensity::TexelSize {
+                texel_size,
+                page: w,
+            },
+            None => AtlasDensity::FillPage { page: w },
+        };
+        Some(std::sync::Arc::new(generate_atlas(
+            &mesh,
+            density,
+            dilate + 1,
+        )?))
+    } else {
+        None
+    };
+    let uv = atlas.as_ref().map(|g| UvReport {
+        source: "generated",
+        pages: g.info.pages,
+        charts: Some(g.info.charts),
+        texel_size: g.info.texel_size,
+        out_of_range_triangles: 0,
+        why: None,
+    });
+    let prepared = Prepared {
+        layout,
+        patches,
+        uv,
+        atlas,
+    };
     let estimates: Vec<Estimate> = (0..c.w.len())
         .map(|i| Estimate {
             w: f64::from(c.w[i]),
@@ -409,6 +621,8 @@ pub fn write_outputs(
     opts: &BakeOptions,
     out_dir: &Path,
 ) -> Result<Report> {
+    // A generated UV set lives on the split mesh (same triangles as `mesh`).
+    let mesh = prepared.atlas.as_ref().map_or(mesh, |g| &g.mesh);
     let rgb = lit.map(|l| l.rgb.as_slice());
     let w: Vec<f32> = est.iter().map(|e| e.w as f32).collect();
     let mut outputs: Vec<String> = Vec::new();
@@ -434,20 +648,33 @@ pub fn write_outputs(
             let mut map = lightmap_image(&prepared.layout, est, rgb)
                 .ok_or_else(|| Error::InvalidArgument("no lightmap".into()))?;
             dilate(&mut map, opts.dilate);
-            exr::write_lightmap(&path("lightmap.exr"), &map)?;
-            outputs.push("lightmap.exr".into());
-            glb::write_glb(
-                &path("scene.glb"),
-                mesh,
-                &GlbBake::Lightmap {
+            let pages = prepared.uv.as_ref().map_or(1, |u| u.pages);
+            let page_maps = split_pages(&map, pages);
+            for (k, page) in page_maps.iter().enumerate() {
+                let name = page_name("lightmap", k, pages, "exr");
+                exr::write_lightmap(&path(&name), page)?;
+                outputs.push(name);
+            }
+            let bake = match &prepared.atlas {
+                Some(g) => GlbBake::Pages {
+                    stacked: &map,
+                    pages,
+                    page_of_tri: &g.page_of_tri,
+                    uv_set: *uv_set,
+                },
+                None => GlbBake::Lightmap {
                     map: &map,
                     uv_set: *uv_set,
                 },
-            )?;
+            };
+            glb::write_glb(&path("scene.glb"), mesh, &bake)?;
             outputs.push("scene.glb".into());
             if opts.preview {
-                png::write_lightmap_preview(&path("lightmap.png"), &map)?;
-                outputs.push("lightmap.png".into());
+                for (k, page) in page_maps.iter().enumerate() {
+                    let name = page_name("lightmap", k, pages, "png");
+                    png::write_lightmap_preview(&path(&name), page)?;
+                    outputs.push(name);
+                }
                 let shade = LightmapShade {
                     mesh,
                     map: &map,
@@ -477,14 +704,29 @@ pub fn write_outputs(
                     outputs.push("render-lit.png".into());
                 }
             }
+            if let Some(why) = prepared.uv.as_ref().and_then(|u| u.why.as_ref()) {
+                warnings.push(format!(
+                    "{why}; generated lightmap UVs instead (--uv-set N forces a file set)"
+                ));
+            }
+            let page_texels = f64::from(*width) * f64::from(*height);
             lightmap_report = Some(LightmapReport {
                 width: *width,
-                height: *height,
+                height: *height / pages.max(1),
                 uv_set: *uv_set,
                 covered_texels: prepared.patches.len(),
                 overlapping_texels: *overlapping_texels,
                 uv_degenerate_triangles: *uv_degenerate_triangles,
                 dilate: opts.dilate,
+                uv_source: prepared.uv.as_ref().map_or("file", |u| u.source).into(),
+                pages,
+                charts: prepared.uv.as_ref().and_then(|u| u.charts),
+                utilisation: prepared.patches.len() as f64 / page_texels.max(1.0),
+                texel_size: prepared.uv.as_ref().map_or(0.0, |u| u.texel_size),
+                out_of_range_triangles: prepared
+                    .uv
+                    .as_ref()
+                    .map_or(0, |u| u.out_of_range_triangles),
             });
         }
         Layout::Vertex { normals } => {
@@ -537,6 +779,12 @@ pub fn write_outputs(
                 "uv_degenerate_triangles".into(),
                 (*uv_degenerate_triangles).into(),
             );
+            // What `relight` needs to generate the same atlas again.
+            if prepared.atlas.is_some() {
+                let r = opts.uv_request();
+                obj.insert("uv_source".into(), "generated".into());
+                obj.insert("texel_size".into(), r.texel_size.into());
+            }
         }
     }
     cache::write(
@@ -599,6 +847,33 @@ pub fn write_outputs(
         warnings,
         relit_from: None,
     })
+}
+
+/// `lightmap.exr` for one page, `lightmap-K.exr` for page K of several.
+fn page_name(stem: &str, k: usize, pages: u32, ext: &str) -> String {
+    if pages > 1 {
+        format!("{stem}-{k}.{ext}")
+    } else {
+        format!("{stem}.{ext}")
+    }
+}
+
+/// Cut a map of `pages` pages stacked vertically into the pages (one page: itself).
+fn split_pages(map: &Lightmap, pages: u32) -> Vec<Lightmap> {
+    if pages <= 1 {
+        return vec![map.clone()];
+    }
+    let h = map.height / pages;
+    let n = map.width as usize * h as usize;
+    (0..pages as usize)
+        .map(|k| Lightmap {
+            width: map.width,
+            height: h,
+            w: map.w[k * n..(k + 1) * n].to_vec(),
+            coverage: map.coverage[k * n..(k + 1) * n].to_vec(),
+            rgb: map.rgb.as_ref().map(|c| c[k * n..(k + 1) * n].to_vec()),
+        })
+        .collect()
 }
 
 /// The cache record of a traced bake.

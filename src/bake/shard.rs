@@ -764,6 +764,8 @@ pub fn merge(
         preview: first.outputs.preview && !mopts.no_preview,
         backend: kind,
         lights: None,
+        generate_uvs: false,
+        texel_size: None,
     };
     let t = Instant::now();
     let mut report = super::with_pool(mopts.threads, || {

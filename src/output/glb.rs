@@ -35,6 +35,15 @@ use std::path::Path;
 pub enum GlbBake<'a> {
     /// A (dilated) lightmap laid out in UV set `uv_set` of the mesh.
     Lightmap { map: &'a Lightmap, uv_set: usize },
+    /// A lightmap of `pages` pages stacked vertically (page k at v ∈ [k, k+1)/pages of UV set
+    /// `uv_set`), `page_of_tri` naming each triangle's page. The round trip writes one texture
+    /// per page with per-page UVs; a scene written from scratch takes the stacked image whole.
+    Pages {
+        stacked: &'a Lightmap,
+        pages: u32,
+        page_of_tri: &'a [u32],
+        uv_set: usize,
+    },
     /// Per-vertex results: w, the normals the bake used, and the lit rgb when lights were given.
     Vertex {
         w: &'a [f32],
@@ -64,9 +73,19 @@ pub fn encode_glb(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<Vec<u8>> {
         let nv = mesh.vertex_count();
         let rb = match bake {
             GlbBake::Lightmap { map, uv_set } => roundtrip::Bake::Lightmap {
-                pages: std::slice::from_ref(map),
+                pages: vec![(*map).clone()],
                 uv_set: *uv_set,
                 page_of_tri: None,
+            },
+            GlbBake::Pages {
+                stacked,
+                pages,
+                page_of_tri,
+                uv_set,
+            } => roundtrip::Bake::Lightmap {
+                pages: split_stacked(stacked, *pages),
+                uv_set: *uv_set,
+                page_of_tri: Some((page_of_tri, *pages)),
             },
             GlbBake::Vertex { w, rgb, .. } => roundtrip::Bake::Vertex {
                 colours: vertex_colours(path, nv, w, *rgb)?,
@@ -74,7 +93,35 @@ pub fn encode_glb(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<Vec<u8>> {
         };
         return roundtrip::encode(path, mesh, doc, &rb);
     }
-    encode_fresh(path, mesh, bake)
+    match bake {
+        GlbBake::Pages {
+            stacked, uv_set, ..
+        } => encode_fresh(
+            path,
+            mesh,
+            &GlbBake::Lightmap {
+                map: stacked,
+                uv_set: *uv_set,
+            },
+        ),
+        _ => encode_fresh(path, mesh, bake),
+    }
+}
+
+/// The pages of a vertically stacked map.
+fn split_stacked(map: &Lightmap, pages: u32) -> Vec<Lightmap> {
+    let pages = pages.max(1);
+    let h = map.height / pages;
+    let n = map.width as usize * h as usize;
+    (0..pages as usize)
+        .map(|k| Lightmap {
+            width: map.width,
+            height: h,
+            w: map.w[k * n..(k + 1) * n].to_vec(),
+            coverage: map.coverage[k * n..(k + 1) * n].to_vec(),
+            rgb: map.rgb.as_ref().map(|c| c[k * n..(k + 1) * n].to_vec()),
+        })
+        .collect()
 }
 
 /// Per-vertex colours for COLOR_0: the lit rgb, else grey w, clamped to [0, 1].
@@ -141,7 +188,7 @@ fn encode_fresh(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<Vec<u8>> {
     // NORMAL.
     let given = match bake {
         GlbBake::Vertex { normals, .. } => Some(*normals),
-        GlbBake::Lightmap { .. } => None,
+        GlbBake::Lightmap { .. } | GlbBake::Pages { .. } => None,
     };
     if let Some(n) = given
         && n.len() != nv
@@ -182,6 +229,11 @@ fn encode_fresh(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<Vec<u8>> {
     });
     let mut root = serde_json::Map::new();
     match bake {
+        GlbBake::Pages { .. } => {
+            return Err(invalid(
+                "stacked pages reach the fresh writer as one map".into(),
+            ));
+        }
         GlbBake::Lightmap { map, uv_set } => {
             if *uv_set >= mesh.uv_sets.len() {
                 return Err(invalid(format!(
@@ -213,38 +265,132 @@ fn encode_fresh(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<Vec<u8>> {
         }
     }
 
-    // Indices.
-    let tris = mesh.indices();
-    let mut idx = Vec::with_capacity(tris.len() * 12);
-    for i in tris.iter().flatten() {
-        idx.extend_from_slice(&i.to_le_bytes());
-    }
-    let view = bin.push(&idx, Some(ELEMENT_ARRAY_BUFFER));
-    let indices = accessors.len();
-    accessors.push(json!({"bufferView": view, "componentType": UNSIGNED_INT, "count": tris.len() * 3, "type": "SCALAR"}));
-
     let name = mesh
         .path
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
         .filter(|s| !s.is_empty() && !s.starts_with('<'))
         .unwrap_or_else(|| "obscurance".into());
-    bin.pad();
     root.insert(
         "asset".into(),
         json!({"version": "2.0", "generator": concat!("obscurance ", env!("CARGO_PKG_VERSION"))}),
     );
     root.insert("scene".into(), json!(0));
     root.insert("scenes".into(), json!([{"nodes": [0]}]));
-    root.insert(
-        "nodes".into(),
-        json!([{"name": name, "mesh": 0, "translation": [mesh.shift.x, mesh.shift.y, mesh.shift.z]}]),
-    );
-    root.insert(
-        "meshes".into(),
-        json!([{"name": name, "primitives": [{"attributes": attributes, "indices": indices, "material": 0, "mode": TRIANGLES}]}]),
-    );
-    root.insert("materials".into(), json!([material]));
+    let shift = [mesh.shift.x, mesh.shift.y, mesh.shift.z];
+    let obj = match mesh.document.as_deref() {
+        Some(Document::Obj(doc)) => Some(doc),
+        _ => None,
+    };
+    // Triangles per primitive: one per OBJ object (a named node each, under one root node that
+    // carries the shift), else one for the whole mesh.
+    let groups: Vec<(String, Option<usize>, Vec<usize>)> = match obj {
+        Some(doc) => {
+            let mut g: Vec<Vec<usize>> = vec![Vec::new(); doc.objects.len()];
+            for (t, &s) in mesh.tri_source.iter().enumerate() {
+                if let Some(v) = g.get_mut(s as usize) {
+                    v.push(t);
+                }
+            }
+            doc.objects
+                .iter()
+                .zip(g)
+                .filter(|(_, t)| !t.is_empty())
+                .map(|((n, m), t)| (n.clone(), *m, t))
+                .collect()
+        }
+        None => vec![(name.clone(), None, (0..mesh.triangle_count()).collect())],
+    };
+    let mut meshes = Vec::new();
+    let mut materials = Vec::new();
+    // OBJ material index (or none) → glTF material index.
+    let mut mat_of: std::collections::BTreeMap<Option<usize>, usize> = Default::default();
+    let mut images = Vec::new();
+    let mut textures: Vec<Value> = Vec::new();
+    let tris = mesh.indices();
+    for (gname, key, group) in &groups {
+        let key = *key;
+        let mut idx = Vec::with_capacity(group.len() * 12);
+        for &t in group {
+            for i in tris[t] {
+                idx.extend_from_slice(&i.to_le_bytes());
+            }
+        }
+        let view = bin.push(&idx, Some(ELEMENT_ARRAY_BUFFER));
+        let indices = accessors.len();
+        accessors.push(json!({"bufferView": view, "componentType": UNSIGNED_INT, "count": group.len() * 3, "type": "SCALAR"}));
+        let m = match mat_of.get(&key) {
+            Some(&m) => m,
+            None => {
+                let mut mat = material.clone();
+                if let (Some(doc), Some(k)) = (obj, key)
+                    && let Some(om) = doc.materials.get(k)
+                {
+                    mat["name"] = json!(om.name);
+                    mat["pbrMetallicRoughness"]["baseColorFactor"] =
+                        json!([om.kd[0], om.kd[1], om.kd[2], 1.0]);
+                    if let Some((bytes, mime)) = &om.map_kd
+                        && !mesh.uv_sets.is_empty()
+                    {
+                        let view = bin.push(bytes, None);
+                        images.push(json!({"name": om.name, "bufferView": view, "mimeType": mime}));
+                        textures.push(json!({"sampler": 1, "source": images.len() - 1}));
+                        mat["pbrMetallicRoughness"]["baseColorTexture"] =
+                            json!({"index": textures.len() - 1, "texCoord": 0});
+                    }
+                }
+                materials.push(mat);
+                mat_of.insert(key, materials.len() - 1);
+                materials.len() - 1
+            }
+        };
+        meshes.push(json!({"name": gname, "primitives": [{"attributes": attributes, "indices": indices, "material": m, "mode": TRIANGLES}]}));
+    }
+    bin.pad();
+    let nodes: Vec<Value> = if obj.is_some() {
+        let mut nodes = vec![
+            json!({"name": name, "translation": shift, "children": (1..=meshes.len()).collect::<Vec<_>>()}),
+        ];
+        for (k, m) in meshes.iter().enumerate() {
+            nodes.push(json!({"name": m["name"], "mesh": k}));
+        }
+        nodes
+    } else {
+        vec![json!({"name": name, "mesh": 0, "translation": shift})]
+    };
+    root.insert("nodes".into(), Value::Array(nodes));
+    root.insert("meshes".into(), Value::Array(meshes));
+    root.insert("materials".into(), Value::Array(materials));
+    if !images.is_empty() {
+        // The baked occlusion texture (if any) is texture 0 with sampler 0; colour textures
+        // use sampler 1 (repeat, as OBJ texture coordinates tile).
+        let imgs = root.entry("images").or_insert_with(|| json!([]));
+        let base_img = imgs.as_array().map_or(0, Vec::len);
+        if let Some(a) = imgs.as_array_mut() {
+            a.extend(images);
+        }
+        let samplers = root.entry("samplers").or_insert_with(|| json!([{"magFilter": LINEAR, "minFilter": LINEAR, "wrapS": CLAMP_TO_EDGE, "wrapT": CLAMP_TO_EDGE}]));
+        if let Some(a) = samplers.as_array_mut() {
+            a.push(json!({"magFilter": LINEAR, "minFilter": LINEAR}));
+        }
+        let tex = root.entry("textures").or_insert_with(|| json!([]));
+        let base_tex = tex.as_array().map_or(0, Vec::len);
+        if let Some(a) = tex.as_array_mut() {
+            a.extend(textures.into_iter().map(|mut t| {
+                t["source"] = json!(t["source"].as_u64().unwrap_or(0) as usize + base_img);
+                t
+            }));
+        }
+        if base_tex > 0 {
+            if let Some(Value::Array(mats)) = root.get_mut("materials") {
+                for m in mats {
+                    if let Some(t) = m.pointer_mut("/pbrMetallicRoughness/baseColorTexture/index") {
+                        *t = json!(t.as_u64().unwrap_or(0) as usize + base_tex);
+                    }
+                }
+            }
+        }
+    }
     root.insert("accessors".into(), Value::Array(accessors));
     root.insert("bufferViews".into(), Value::Array(bin.views));
     root.insert("buffers".into(), json!([{"byteLength": bin.data.len()}]));

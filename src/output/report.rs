@@ -47,6 +47,18 @@ pub struct LightmapReport {
     pub overlapping_texels: usize,
     pub uv_degenerate_triangles: usize,
     pub dilate: u32,
+    /// `file` (a UV set of the scene) or `generated` (charts made by the bake).
+    pub uv_source: String,
+    /// Lightmap pages (`lightmap-K.exr` when more than one; `height` is one page's).
+    pub pages: u32,
+    /// Charts of a generated set (`null` for a file set).
+    pub charts: Option<u32>,
+    /// Covered texels over page texels.
+    pub utilisation: f64,
+    /// Scene units per texel (a file set's mean, from surface and UV areas).
+    pub texel_size: f64,
+    /// Triangles of the file set with a corner outside 0–1 (their texels outside are lost).
+    pub out_of_range_triangles: usize,
 }
 
 #[derive(Clone, Debug, Default, Serialize)]

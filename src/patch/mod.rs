@@ -5,6 +5,7 @@
 //!
 //! May use: `scene`, `error`.
 
+pub mod atlas;
 mod points;
 mod texel;
 mod vertex;

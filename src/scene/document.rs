@@ -190,3 +190,95 @@ pub fn sniff_mime(bytes: &[u8], name: &str) -> String {
         "image/jpeg".into()
     }
 }
+
+/// tobj's material loader: the `.mtl` beside the scene (never outside its folder). A missing
+/// or unreadable library yields no materials rather than an error: materials only dress the
+/// GLB output.
+pub fn load_mtl(scene: &Path, lib: &Path) -> tobj::MTLLoadResult {
+    let Some(bytes) = lib.to_str().and_then(|l| read_uri(scene, l)) else {
+        return Ok(Default::default());
+    };
+    tobj::load_mtl_buf(&mut std::io::BufReader::new(bytes.as_slice()))
+        .or_else(|_| Ok(Default::default()))
+}
+
+impl ObjDocument {
+    /// The materials of an OBJ (Kd and the map_Kd image read beside the scene).
+    pub fn from_materials(scene: &Path, materials: &[tobj::Material]) -> ObjDocument {
+        let materials = materials
+            .iter()
+            .map(|m| ObjMaterial {
+                name: m.name.clone(),
+                kd: m.diffuse.map_or([0.8; 3], |d| d.map(|c| c as f32)),
+                map_kd: m.diffuse_texture.as_deref().and_then(|t| {
+                    let bytes = read_uri(scene, &t.replace('\\', "/"))?;
+                    let mime = sniff_mime(&bytes, t);
+                    Some((bytes, mime))
+                }),
+            })
+            .collect();
+        ObjDocument {
+            materials,
+            ..ObjDocument::default()
+        }
+    }
+}
+
+impl super::Mesh {
+    /// A copy of this mesh whose vertex `v` is a copy of loaded vertex `origin[v]` (exact
+    /// position, normal and every UV set), with triangles `triangles` (same order and sources
+    /// as this mesh's) and `extra_uv` (one per new vertex) appended as a new UV set. Used when
+    /// generated lightmap charts split vertices at their seams.
+    pub fn split_vertices(
+        &self,
+        origin: &[u32],
+        triangles: Vec<[u32; 3]>,
+        extra_uv: Vec<[f32; 2]>,
+    ) -> Result<super::Mesh> {
+        let nv = self.vertex_count();
+        if triangles.len() != self.triangle_count()
+            || extra_uv.len() != origin.len()
+            || origin.iter().any(|&o| o as usize >= nv)
+            || triangles
+                .iter()
+                .flatten()
+                .any(|&i| i as usize >= origin.len())
+        {
+            return Err(Error::InvalidArgument(
+                "split_vertices: inconsistent vertex mapping".into(),
+            ));
+        }
+        let old = self.positions();
+        let mut pos: Vec<[f32; 3]> = origin.iter().map(|&o| old[o as usize]).collect();
+        pos.push([0.0; 3]);
+        let mut uv_sets: Vec<Vec<[f32; 2]>> = self
+            .uv_sets
+            .iter()
+            .map(|s| origin.iter().map(|&o| s[o as usize]).collect())
+            .collect();
+        uv_sets.push(extra_uv);
+        let loaded: Vec<u32> = match &self.vertex_origin {
+            Some(prev) => origin.iter().map(|&o| prev[o as usize]).collect(),
+            None => origin.to_vec(),
+        };
+        Ok(super::Mesh {
+            path: self.path.clone(),
+            pos_storage: pos.into(),
+            normals: self
+                .normals
+                .as_ref()
+                .map(|n| origin.iter().map(|&o| n[o as usize]).collect()),
+            uv_sets,
+            indices: triangles.into(),
+            tri_source: self.tri_source.clone(),
+            sources: self.sources.clone(),
+            shift: self.shift,
+            bounds_min: self.bounds_min,
+            bounds_max: self.bounds_max,
+            stats: self.stats.clone(),
+            file_hash: self.file_hash,
+            document: self.document.clone(),
+            vertex_origin: Some(loaded.into()),
+        })
+    }
+}

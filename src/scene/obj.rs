@@ -1,4 +1,5 @@
-//! Wavefront OBJ through `tobj` (f64 positions, triangulated, every object and group merged).
+//! Wavefront OBJ through `tobj` (f64 positions, triangulated, every object and group merged;
+//! object names and `.mtl` materials kept in the [`super::document`] for the GLB output).
 //!
 //! `tobj` reports what went wrong but not where, so a light pre-scan checks the statements
 //! we rely on (`v`, `f`) first and names the line of the first bad one.
@@ -20,9 +21,11 @@ pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
         ..Default::default()
     };
     let mut reader = std::io::BufReader::new(bytes);
-    // Materials are irrelevant to obscurance: don't open .mtl files.
-    let (models, _) = tobj::load_obj_buf(&mut reader, &opts, |_| Ok(Default::default()))
-        .map_err(|e| Error::parse(path, None, format!("invalid OBJ: {e}")))?;
+    // Materials do not change obscurances; they are read (inside the scene's folder) only so
+    // that the GLB output can carry them. A missing or unreadable .mtl is not an error.
+    let (models, materials) =
+        tobj::load_obj_buf(&mut reader, &opts, |p| super::document::load_mtl(path, p))
+            .map_err(|e| Error::parse(path, None, format!("invalid OBJ: {e}")))?;
 
     let mut raw = RawMesh::default();
     let all_have_normals = models
@@ -33,10 +36,14 @@ pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
         .all(|m| !m.mesh.texcoords.is_empty() || m.mesh.positions.is_empty());
     let mut normals = Vec::new();
     let mut uvs = Vec::new();
+    let mut doc =
+        super::document::ObjDocument::from_materials(path, &materials.unwrap_or_default());
     for (src, model) in models.iter().enumerate() {
         let m = &model.mesh;
         let base = raw.positions.len() as u32;
         let nv = m.positions.len() / 3;
+        doc.objects.push((model.name.clone(), m.material_id));
+        doc.ranges.push((base, nv as u32));
         raw.positions.extend(
             m.positions
                 .chunks_exact(3)
@@ -70,6 +77,7 @@ pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
     if uvs.len() == raw.positions.len() && !uvs.is_empty() {
         raw.uv_sets.push(uvs);
     }
+    raw.document = Some(super::document::Document::Obj(doc));
     Ok(raw)
 }
 

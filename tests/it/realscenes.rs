@@ -620,3 +620,81 @@ fn a_gltf_per_vertex_bake_adds_colour_0_and_makes_instances_unique() {
         }
     }
 }
+
+#[test]
+fn an_obj_comes_back_as_named_nodes_with_its_mtl_materials() {
+    let Some(scene) = packaged(
+        Path::new("/usr/share/assimp/models/OBJ/spider.obj"),
+        "assimp-testmodels",
+    ) else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("o");
+    bake_ok(
+        &scene,
+        &out,
+        &["--per-vertex", "--samples", "8", "--no-preview"],
+    );
+    let (json, _) = gltf_parts(&out.join("scene.glb"));
+    // Objects in the file, in order ('o' / 'g' statements; tobj names each).
+    let text = std::fs::read_to_string(&scene).unwrap();
+    let objects: Vec<&str> = text
+        .lines()
+        .filter_map(|l| l.strip_prefix("g ").or_else(|| l.strip_prefix("o ")))
+        .map(str::trim)
+        .collect();
+    let nodes = names(&json, "nodes");
+    // One root (the scene, carrying the re-centring shift), then one named node per object.
+    assert_eq!(nodes[0], "spider");
+    assert_eq!(&nodes[1..], &objects[..], "object names kept in order");
+    assert_eq!(
+        json["nodes"][0]["children"].as_array().unwrap().len(),
+        objects.len()
+    );
+    // The .mtl materials: names, Kd as base colour, map_Kd embedded as base-colour texture.
+    let mtl = std::fs::read_to_string(scene.with_extension("mtl")).unwrap();
+    let mut kd = std::collections::BTreeMap::new();
+    let mut current = String::new();
+    for l in mtl.lines().map(str::trim) {
+        if let Some(n) = l.strip_prefix("newmtl ") {
+            current = n.trim().to_string();
+        } else if let Some(v) = l.strip_prefix("Kd ") {
+            let c: Vec<f64> = v.split_whitespace().map(|x| x.parse().unwrap()).collect();
+            kd.insert(current.clone(), c);
+        }
+    }
+    let mats = json["materials"].as_array().unwrap();
+    assert!(mats.len() >= 4);
+    for m in mats {
+        let name = m["name"].as_str().unwrap();
+        let want = kd
+            .get(name)
+            .unwrap_or_else(|| panic!("material {name} not in the .mtl"));
+        let got = &m["pbrMetallicRoughness"]["baseColorFactor"];
+        for c in 0..3 {
+            assert!(
+                (got[c].as_f64().unwrap() - want[c]).abs() < 1e-6,
+                "{name}: {got}"
+            );
+        }
+        let tex = m["pbrMetallicRoughness"]["baseColorTexture"]["index"]
+            .as_u64()
+            .unwrap_or_else(|| panic!("{name}: map_Kd"));
+        let img =
+            &json["images"][json["textures"][tex as usize]["source"].as_u64().unwrap() as usize];
+        assert_eq!(img["mimeType"], "image/jpeg");
+    }
+    if let Some(errors) = validator_errors(&out.join("scene.glb")) {
+        assert!(errors.is_empty(), "{errors:?}");
+    }
+    if let Some(three) = three_load(&out.join("scene.glb")) {
+        let meshes: Vec<&str> = three["meshes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|m| m["name"].as_str().unwrap())
+            .collect();
+        assert_eq!(meshes, objects);
+    }
+}

@@ -39,9 +39,10 @@ use std::path::Path;
 pub(super) enum Bake<'a> {
     /// Lightmap pages in UV set `uv_set` of the mesh; `page_of_tri[t]` for several pages.
     Lightmap {
-        pages: &'a [&'a Lightmap],
+        pages: Vec<Lightmap>,
         uv_set: usize,
-        page_of_tri: Option<&'a [u32]>,
+        /// Page of each triangle and the page count, when the mesh's UV set stacks pages.
+        page_of_tri: Option<(&'a [u32], u32)>,
     },
     /// One RGB colour per vertex of the mesh, in [0, 1].
     Vertex { colours: Vec<[f32; 3]> },
@@ -98,23 +99,44 @@ pub(super) fn encode(path: &Path, mesh: &Mesh, doc: &GltfDocument, bake: &Bake) 
                 page_of_tri,
                 ..
             } => {
-                let page = page_of_tri.map_or(0, |pt| pt[tris_of[s][0]]);
-                let texcoord = if generated {
-                    split_primitive(
+                if !generated {
+                    material_needs.push((m, p, 0, *uv_set));
+                    continue;
+                }
+                // Triangles by page: the first page's rewrite the primitive, further pages
+                // (charts of one primitive packed on several pages) become new primitives.
+                let mut by_page: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
+                for &t in &tris_of[s] {
+                    by_page
+                        .entry(page_of_tri.map_or(0, |(pt, _)| pt[t]))
+                        .or_default()
+                        .push(t);
+                }
+                let original = json["meshes"][m]["primitives"][p].clone();
+                for (k, (page, tris)) in by_page.into_iter().enumerate() {
+                    let target = if k == 0 {
+                        p
+                    } else {
+                        let Some(prims) = json["meshes"][m]["primitives"].as_array_mut() else {
+                            break;
+                        };
+                        prims.push(original.clone());
+                        prims.len() - 1
+                    };
+                    let texcoord = split_primitive(
                         &mut json,
                         &reader,
                         &mut fresh,
                         mesh,
                         pr,
-                        m,
-                        p,
-                        &tris_of[s],
+                        &original,
+                        (m, target),
+                        &tris,
                         *uv_set,
-                    )?
-                } else {
-                    *uv_set
-                };
-                material_needs.push((m, p, page, texcoord));
+                        *page_of_tri,
+                    )?;
+                    material_needs.push((m, target, page, texcoord));
+                }
             }
         }
     }
@@ -454,10 +476,11 @@ fn split_primitive(
     fresh: &mut Fresh,
     mesh: &Mesh,
     pr: &PrimRef,
-    m: usize,
-    p: usize,
+    prim: &Value,
+    (m, p): (usize, usize),
     tris: &[usize],
     set: usize,
+    stacked: Option<(&[u32], u32)>,
 ) -> Result<usize> {
     let origin = mesh.vertex_origin.as_deref().unwrap_or(&[]);
     let uvs = mesh
@@ -482,7 +505,6 @@ fn split_primitive(
         .iter()
         .map(|&v| origin.get(v as usize).copied().unwrap_or(v) - pr.base)
         .collect();
-    let prim = json["meshes"][m]["primitives"][p].clone();
     let mut attrs = Map::new();
     let mut next_tc = 0;
     for (name, a) in prim["attributes"].as_object().into_iter().flatten() {
@@ -497,9 +519,27 @@ fn split_primitive(
             next_tc = next_tc.max(n + 1);
         }
     }
+    // Stacked pages back to per-page UVs: v_page = v · pages − page.
+    let mut page_of_vertex: BTreeMap<u32, u32> = BTreeMap::new();
+    if let Some((pt, _)) = stacked {
+        for &t in tris {
+            for v in mesh.indices()[t] {
+                page_of_vertex.insert(v, pt[t]);
+            }
+        }
+    }
+    let pages = stacked.map_or(1, |(_, n)| n.max(1)) as f32;
     let uv: Vec<u8> = order
         .iter()
-        .flat_map(|&v| uvs[v as usize])
+        .flat_map(|&v| {
+            let [a, b] = uvs[v as usize];
+            let page = page_of_vertex.get(&v).copied().unwrap_or(0) as f32;
+            if pages > 1.0 {
+                [a, b * pages - page]
+            } else {
+                [a, b]
+            }
+        })
         .flat_map(f32::to_le_bytes)
         .collect();
     let view = fresh.push(uv, Some(ARRAY_BUFFER));
@@ -615,7 +655,7 @@ fn visit_accessor_refs_mut(json: &mut Value, f: &mut dyn FnMut(&mut Value)) {
 fn add_occlusion_textures(
     json: &mut Value,
     fresh: &mut Fresh,
-    pages: &[&Lightmap],
+    pages: &[Lightmap],
 ) -> Result<Vec<usize>> {
     let samplers = arr(json, "samplers");
     samplers.push(json!({"magFilter": LINEAR, "minFilter": LINEAR, "wrapS": CLAMP_TO_EDGE, "wrapT": CLAMP_TO_EDGE}));
