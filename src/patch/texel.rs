@@ -45,7 +45,7 @@ pub fn texel_patches(mesh: &Mesh, uv_set: usize, width: u32, height: u32) -> Res
             Error::parse(
                 &mesh.path,
                 None,
-                "the scene has no UV coordinates, so it cannot be baked to a lightmap; use --per-vertex",
+                "the scene has no UV coordinates, so it cannot be baked to a lightmap in a file UV set; use --uv-set generate (or leave --uv-set out) or --per-vertex",
             )
         } else {
             Error::InvalidArgument(format!(

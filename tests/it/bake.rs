@@ -194,7 +194,8 @@ fn per_vertex_outputs_have_one_row_per_vertex() {
     m.rect(Rect::new(0, 0.7, [-1.0, 0.0], [1.0, 1.0]), [4, 2]);
     m.write_obj(&scene);
     let out = dir.path().join("o");
-    bake_ok(&scene, &out, &["--samples", "32"]);
+    // --per-vertex: a scene without UVs now bakes to a lightmap by default (generated UVs).
+    bake_ok(&scene, &out, &["--samples", "32", "--per-vertex"]);
     let mesh = Mesh::load(&scene).expect("scene");
     let csv = std::fs::read_to_string(out.join("vertices.csv")).expect("csv");
     let mut lines = csv.lines();
@@ -400,13 +401,14 @@ fn errors_come_before_tracing_and_leave_nothing_behind() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("not-a-dir"), "{err}");
     assert!(!err.contains("rays"), "nothing was traced: {err}");
-    // A scene without UVs asked for a lightmap.
+    // A scene without UVs asked for a lightmap in a file UV set (without --uv-set it gets
+    // generated UVs).
     let mut m = MeshBuilder::new();
     m.rect(Rect::new(2, 0.0, [-1.0, -1.0], [1.0, 1.0]), [2, 2]);
     let scene = dir.path().join("nouv.obj");
     m.write_obj(&scene);
     let out = dir.path().join("o");
-    let o = bake(&[&scene], &out, &["--lightmap", "64"]);
+    let o = bake(&[&scene], &out, &["--lightmap", "64", "--uv-set", "0"]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
         !o.status.success() && err.contains("--per-vertex") && err.contains("nouv.obj"),
