@@ -614,38 +614,48 @@ fn visit_accessor_refs(json: &Value, f: &mut dyn FnMut(&Value)) {
 }
 
 fn visit_accessor_refs_mut(json: &mut Value, f: &mut dyn FnMut(&mut Value)) {
-    for mesh in json["meshes"].as_array_mut().into_iter().flatten() {
-        for prim in mesh["primitives"].as_array_mut().into_iter().flatten() {
-            for (_, a) in prim["attributes"].as_object_mut().into_iter().flatten() {
-                f(a);
+    // `get_mut`, never `value[key]` on a `&mut`: indexing inserts a null for a missing key.
+    fn each<'a>(v: &'a mut Value, key: &str) -> impl Iterator<Item = &'a mut Value> {
+        v.get_mut(key)
+            .and_then(Value::as_array_mut)
+            .into_iter()
+            .flatten()
+    }
+    fn values(v: Option<&mut Value>, f: &mut dyn FnMut(&mut Value)) {
+        for (_, a) in v.and_then(Value::as_object_mut).into_iter().flatten() {
+            f(a);
+        }
+    }
+    for mesh in each(json, "meshes") {
+        for prim in each(mesh, "primitives") {
+            values(prim.get_mut("attributes"), f);
+            if let Some(i) = prim.get_mut("indices") {
+                f(i);
             }
-            if prim.get("indices").is_some() {
-                f(&mut prim["indices"]);
+            for t in each(prim, "targets") {
+                values(Some(t), f);
             }
-            for t in prim["targets"].as_array_mut().into_iter().flatten() {
-                for (_, a) in t.as_object_mut().into_iter().flatten() {
-                    f(a);
+        }
+    }
+    for skin in each(json, "skins") {
+        if let Some(i) = skin.get_mut("inverseBindMatrices") {
+            f(i);
+        }
+    }
+    for anim in each(json, "animations") {
+        for s in each(anim, "samplers") {
+            for k in ["input", "output"] {
+                if let Some(i) = s.get_mut(k) {
+                    f(i);
                 }
             }
         }
     }
-    for skin in json["skins"].as_array_mut().into_iter().flatten() {
-        if skin.get("inverseBindMatrices").is_some() {
-            f(&mut skin["inverseBindMatrices"]);
-        }
-    }
-    for anim in json["animations"].as_array_mut().into_iter().flatten() {
-        for s in anim["samplers"].as_array_mut().into_iter().flatten() {
-            f(&mut s["input"]);
-            f(&mut s["output"]);
-        }
-    }
-    for node in json["nodes"].as_array_mut().into_iter().flatten() {
-        if let Some(inst) = node.pointer_mut("/extensions/EXT_mesh_gpu_instancing/attributes") {
-            for (_, a) in inst.as_object_mut().into_iter().flatten() {
-                f(a);
-            }
-        }
+    for node in each(json, "nodes") {
+        values(
+            node.pointer_mut("/extensions/EXT_mesh_gpu_instancing/attributes"),
+            f,
+        );
     }
 }
 
