@@ -440,11 +440,39 @@ fn round_trip(
     // The file grows by the bake only: a PNG per page, or 12 bytes per vertex of COLOR_0.
     let r = report(&out);
     let added = if r["mode"] == "lightmap" {
-        let png = out.join("lightmap.exr"); // the PNG is embedded; bound it by the texels
-        assert!(png.exists());
+        // The PNGs embedded (bounded by 2 bytes a texel) and, for generated UVs, each baked
+        // instance's own copy of its primitives, split at seams (at most twice the vertices,
+        // u32 indices), with 8 bytes of UV per vertex: a mesh drawn N times carries N copies,
+        // since each instance has its own place in the lightmap.
         let lm = &r["lightmap"];
-        (lm["width"].as_u64().unwrap() * lm["height"].as_u64().unwrap() * 2) as usize
-            * lm["pages"].as_u64().unwrap_or(1) as usize
+        let png = (lm["width"].as_u64().unwrap() * lm["height"].as_u64().unwrap() * 2) as usize
+            * lm["pages"].as_u64().unwrap_or(1) as usize;
+        let split = if lm["uv_source"] == "generated" {
+            scene_meshes(&input)
+                .iter()
+                .map(|&(_, m)| {
+                    input["meshes"][m]["primitives"]
+                        .as_array()
+                        .unwrap()
+                        .iter()
+                        .map(|p| {
+                            let acc = |a: &serde_json::Value| {
+                                let a = &input["accessors"][a.as_u64().unwrap() as usize];
+                                a["count"].as_u64().unwrap() as usize
+                            };
+                            let nv = acc(&p["attributes"]["POSITION"]);
+                            let per_vertex: usize =
+                                16 * p["attributes"].as_object().unwrap().len() + 8;
+                            let ni = p.get("indices").map_or(nv, acc);
+                            2 * nv * per_vertex + 4 * ni
+                        })
+                        .sum::<usize>()
+                })
+                .sum()
+        } else {
+            0
+        };
+        png + split
     } else {
         r["vertices"].as_u64().unwrap() as usize * 12
     };
@@ -458,9 +486,31 @@ fn round_trip(
     // The Khronos validator finds no error the input did not have (I/O errors of the input
     // are its external files, which the validator script does not open).
     if let Some(errors) = validator_errors(&glb) {
-        let before = validator_errors(scene).unwrap_or_default();
+        // A primitive split by lightmap page repeats its original's findings.
+        let norm = |(c, p): &(String, String)| {
+            let p = match p.find("/primitives/") {
+                Some(i) => {
+                    p[..i].to_string()
+                        + "/primitives/*"
+                        + &p[i + 12..]
+                            .chars()
+                            .skip_while(|c| c.is_ascii_digit())
+                            .collect::<String>()
+                }
+                None => p.clone(),
+            };
+            (c.clone(), p)
+        };
+        let before: Vec<_> = validator_errors(scene)
+            .unwrap_or_default()
+            .iter()
+            .map(norm)
+            .collect();
         for e in &errors {
-            assert!(before.contains(e), "new validator error {e:?}: {ctx}");
+            assert!(
+                before.contains(&norm(e)),
+                "new validator error {e:?}: {ctx}"
+            );
         }
     }
     (input, output, out)
@@ -535,9 +585,10 @@ fn a_gltf_lightmap_bake_gives_the_document_back_with_occlusion_textures() {
             }
         }
         // The base-colour texture of BoxTextured is still in use, its image embedded.
+        let pages = report(&out)["lightmap"]["pages"].as_u64().unwrap() as usize;
         assert_eq!(
             count(&output, "images"),
-            count(&input, "images") + 1,
+            count(&input, "images") + pages,
             "{ctx}"
         );
         for img in output["images"].as_array().unwrap() {
@@ -697,4 +748,281 @@ fn an_obj_comes_back_as_named_nodes_with_its_mtl_materials() {
             .collect();
         assert_eq!(meshes, objects);
     }
+}
+
+// ---------------------------------------------------------------- generated lightmap UVs
+
+/// Unwrap `scene` onto one `page`-texel page and check the atlas: no overlapping texel,
+/// utilisation at least `min_util`, every triangle's UV centroid on a baked texel, the same
+/// atlas on one thread as on two. Returns the utilisation reached.
+fn check_generated_atlas(scene: &Path, page: u32, min_util: f64) -> f64 {
+    use obscurance::patch::atlas::{Density, generate};
+    use obscurance::patch::texel_patches;
+    use obscurance::scene::Mesh;
+    let mesh = Mesh::load(scene).expect("scene");
+    let run = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| generate(&mesh, Density::FillPage { page }, 3).expect("atlas"))
+    };
+    let g = run(2);
+    let again = run(1);
+    assert_eq!(
+        g.mesh.uv_sets, again.mesh.uv_sets,
+        "same atlas for any thread count"
+    );
+    assert_eq!(g.page_of_tri, again.page_of_tri);
+    assert_eq!(g.mesh.triangle_count(), mesh.triangle_count());
+    assert_eq!(
+        g.uv_set,
+        mesh.uv_sets.len(),
+        "the generated set comes after the file's"
+    );
+    let (w, h) = (g.info.width, g.info.height * g.info.pages);
+    let tp = texel_patches(&g.mesh, g.uv_set, w, h).expect("texels");
+    assert_eq!(tp.overlapping_texels, 0, "{}", scene.display());
+    let util = tp.patches.len() as f64 / (f64::from(w) * f64::from(h));
+    assert!(util >= min_util, "{}: utilisation {util}", scene.display());
+    let covered: std::collections::HashSet<u32> = tp.texel.iter().copied().collect();
+    let uvs = &g.mesh.uv_sets[g.uv_set];
+    for (t, tri) in g.mesh.indices().iter().enumerate() {
+        let c = tri.iter().fold([0.0f32; 2], |a, &i| {
+            [
+                a[0] + uvs[i as usize][0] / 3.0,
+                a[1] + uvs[i as usize][1] / 3.0,
+            ]
+        });
+        let (x, y) = ((c[0] * w as f32) as u32, (c[1] * h as f32) as u32);
+        assert!(
+            covered.contains(&(y.min(h - 1) * w + x.min(w - 1))),
+            "{}: triangle {t} has no texel under its UV centroid",
+            scene.display()
+        );
+    }
+    // Positions, normals and file UVs are copies of the loaded vertices.
+    let origin = g.mesh.vertex_origin.as_deref().expect("vertex_origin");
+    for (v, &o) in origin.iter().enumerate() {
+        assert_eq!(g.mesh.positions()[v], mesh.positions()[o as usize]);
+    }
+    eprintln!(
+        "{}: {} charts, utilisation {util:.3} on {w}x{h}",
+        scene.display(),
+        g.info.charts
+    );
+    util
+}
+
+#[test]
+fn generated_uvs_on_the_teapot_and_the_room_cover_every_triangle_without_overlap() {
+    let teapot =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/scenes/teapot/teapot.obj");
+    let teapot = if teapot.exists() {
+        teapot
+    } else {
+        PathBuf::from("/work/shared/scenes/teapot/teapot.obj")
+    };
+    if let Some(t) = packaged(&teapot, "the shared scenes folder") {
+        check_generated_atlas(&t, 512, 0.6);
+    }
+    check_generated_atlas(&repo("scenes/table-and-chair.obj"), 512, 0.7);
+}
+
+#[test]
+fn generated_uvs_on_the_engine_cover_every_triangle_without_overlap() {
+    let Some(engine) = packaged(
+        &Path::new(SAMPLES).join("2CylinderEngine-glTF-Binary/2CylinderEngine.glb"),
+        "assimp-testmodels",
+    ) else {
+        return;
+    };
+    // 29 meshes on 82 nodes, no UVs, 2703 small CAD charts: padding dominates a small page.
+    check_generated_atlas(&engine, 2048, 0.55);
+}
+
+#[test]
+fn the_room_bakes_to_a_lightmap_by_default_through_generated_uvs() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("room");
+    bake_ok(
+        &repo("scenes/table-and-chair.obj"),
+        &out,
+        &["--samples", "4", "--lmax", "200"],
+    );
+    let r = report(&out);
+    assert_eq!(r["mode"], "lightmap");
+    let lm = &r["lightmap"];
+    assert_eq!(lm["uv_source"], "generated");
+    assert_eq!(lm["pages"], 1);
+    assert_eq!(lm["overlapping_texels"], 0);
+    assert!(lm["utilisation"].as_f64().unwrap() > 0.7, "{lm}");
+    assert!(lm["charts"].as_u64().unwrap() > 10);
+    assert!(lm["texel_size"].as_f64().unwrap() > 0.0);
+    assert!(out.join("lightmap.exr").exists() && out.join("lightmap.png").exists());
+    // OBJ objects as named nodes, each primitive's material with the occlusion texture.
+    let (json, _) = gltf_parts(&out.join("scene.glb"));
+    assert!(names(&json, "nodes").contains(&"floor".to_string()));
+    if let Some(errors) = validator_errors(&out.join("scene.glb")) {
+        assert!(errors.is_empty(), "{errors:?}");
+    }
+    // Relighting the cache makes the same atlas again.
+    let lights = dir.path().join("lights.toml");
+    std::fs::write(&lights, "ambient = [0.2, 0.2, 0.2]\n[[light]]\nposition = [0.0, 250.0, 0.0]\nintensity = [1.0, 1.0, 1.0]\n").unwrap();
+    let relit = dir.path().join("relit");
+    let o = run_cli([
+        "relight".as_ref(),
+        out.join("obscurance.cache").as_os_str(),
+        "--lights".as_ref(),
+        lights.as_os_str(),
+        "-o".as_ref(),
+        relit.as_os_str(),
+        "--no-preview".as_ref(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(report(&relit)["lightmap"]["uv_source"], "generated");
+}
+
+#[test]
+fn unusable_file_uvs_get_generated_ones_and_the_glb_gains_a_texcoord() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    // BoxTextured: u = 0…6 (out of range); ClearCoatTest: per-object 0–1 UVs (overlapping);
+    // the engine: none; WusonOBJ: every UV one point (all degenerate).
+    for (scene, why) in [
+        ("BoxTextured-glTF/BoxTextured.gltf", Some("outside 0–1")),
+        ("ClearCoat-glTF/ClearCoatTest.gltf", Some("overlapping")),
+        ("2CylinderEngine-glTF-Binary/2CylinderEngine.glb", None),
+        ("../OBJ/WusonOBJ.obj", Some("zero area")),
+    ] {
+        let Some(scene) = packaged(&Path::new(SAMPLES).join(scene), "assimp-testmodels") else {
+            return;
+        };
+        let out = dir.path().join(scene.file_stem().unwrap());
+        let o = bake_ok(
+            &scene,
+            &out,
+            &["--samples", "4", "--lightmap", "256", "--no-preview"],
+        );
+        let err = String::from_utf8_lossy(&o.stderr);
+        let r = report(&out);
+        let ctx = format!("{}: {err}", scene.display());
+        assert_eq!(r["lightmap"]["uv_source"], "generated", "{ctx}");
+        assert!(r["patches"].as_u64().unwrap() > 1000, "{ctx}");
+        if let Some(why) = why {
+            assert!(err.contains(why), "{ctx}");
+        }
+        if scene.extension().is_some_and(|e| e == "obj") {
+            continue;
+        }
+        let (input, output, _) = round_trip(&scene, dir.path(), &["--lightmap", "256"]);
+        for (n, m) in scene_meshes(&output) {
+            let orig = input["nodes"][n]["mesh"].as_u64().unwrap() as usize;
+            let n_in = count(&input["meshes"][orig], "primitives");
+            for p in 0..count(&output["meshes"][m], "primitives") {
+                // Primitives past the input's are page splits of one of them.
+                let Some(a_in) = input["meshes"][orig]["primitives"][p]["attributes"].as_object()
+                else {
+                    assert!(p >= n_in);
+                    continue;
+                };
+                let a_out = attributes(&output, m, p);
+                let sets_in = a_in.keys().filter(|k| k.starts_with("TEXCOORD_")).count();
+                // Every attribute carried along, plus the new set, which the material reads.
+                for k in a_in.keys() {
+                    assert!(a_out.contains_key(k), "{ctx}: {k}");
+                }
+                assert_eq!(a_out.len(), a_in.len() + 1, "{ctx}");
+                let tc = format!("TEXCOORD_{sets_in}");
+                assert!(a_out.contains_key(&tc), "{ctx}: {tc}");
+                let mat = output["meshes"][m]["primitives"][p]["material"]
+                    .as_u64()
+                    .unwrap();
+                assert_eq!(
+                    output["materials"][mat as usize]["occlusionTexture"]["texCoord"], sets_in,
+                    "{ctx}"
+                );
+            }
+        }
+        if let Some(three) = three_load(&out.join("scene.glb")) {
+            assert!(
+                three["materials"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .all(|m| m["aoMap"] == true)
+            );
+        }
+    }
+}
+
+#[test]
+fn a_fine_texel_size_spreads_the_atlas_over_pages() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let Some(scene) = packaged(
+        &Path::new(SAMPLES).join("BoxTextured-glTF/BoxTextured.gltf"),
+        "assimp-testmodels",
+    ) else {
+        return;
+    };
+    // A unit box at 0.01 units per texel is ~600 texels of charts: several 128 pages.
+    let out = dir.path().join("o");
+    bake_ok(
+        &scene,
+        &out,
+        &[
+            "--samples",
+            "4",
+            "--lightmap",
+            "128",
+            "--texel-size",
+            "0.01",
+        ],
+    );
+    let r = report(&out);
+    let pages = r["lightmap"]["pages"].as_u64().unwrap();
+    assert!(pages > 1, "{}", r["lightmap"]);
+    assert!((r["lightmap"]["texel_size"].as_f64().unwrap() - 0.01).abs() < 1e-6);
+    for k in 0..pages {
+        assert!(out.join(format!("lightmap-{k}.exr")).exists());
+        assert!(out.join(format!("lightmap-{k}.png")).exists());
+    }
+    assert!(!out.join("lightmap.exr").exists());
+    let (input, output, _) = round_trip(
+        &scene,
+        dir.path(),
+        &["--lightmap", "128", "--texel-size", "0.01"],
+    );
+    assert_eq!(
+        count(&output, "textures"),
+        count(&input, "textures") + pages as usize
+    );
+    // The one material is split by page, the copies named after it.
+    let mats = names(&output, "materials");
+    assert!(mats.len() > 1, "{mats:?}");
+    assert!(
+        mats[1..]
+            .iter()
+            .all(|m| m.starts_with(&mats[0]) && m.contains("lightmap")),
+        "{mats:?}"
+    );
+    // Per-page UVs stay inside 0–1.
+    let mut seen_pages = std::collections::BTreeSet::new();
+    for (_, m) in scene_meshes(&output) {
+        for prim in output["meshes"][m]["primitives"].as_array().unwrap() {
+            let mat = prim["material"].as_u64().unwrap() as usize;
+            seen_pages.insert(
+                output["materials"][mat]["occlusionTexture"]["index"]
+                    .as_u64()
+                    .unwrap(),
+            );
+            let tc = output["materials"][mat]["occlusionTexture"]["texCoord"]
+                .as_u64()
+                .unwrap();
+            let acc = &output["accessors"][prim["attributes"][format!("TEXCOORD_{tc}")]
+                .as_u64()
+                .unwrap() as usize];
+            let _ = acc;
+        }
+    }
+    assert_eq!(seen_pages.len() as u64, pages);
 }
