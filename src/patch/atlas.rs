@@ -196,3 +196,14 @@ pub fn out_of_range_triangles(mesh: &Mesh, set: usize) -> usize {
         })
         .count()
 }
+
+impl PartialEq for Generated {
+    /// The same atlas: the same UV sets, vertex copies, pages and figures.
+    fn eq(&self, o: &Generated) -> bool {
+        self.uv_set == o.uv_set
+            && self.page_of_tri == o.page_of_tri
+            && self.info == o.info
+            && self.mesh.uv_sets == o.mesh.uv_sets
+            && self.mesh.vertex_origin == o.mesh.vertex_origin
+    }
+}

@@ -6,18 +6,23 @@
 //! May use: `scene`, `error`.
 
 pub mod atlas;
+mod layout;
 mod points;
 mod texel;
 mod vertex;
 
+pub use layout::{
+    DEFAULT_LIGHTMAP_RESOLUTION, Layout, Prepared, Target, UvInfo, UvRequest, prepare,
+    prepare_with, regenerate_atlas,
+};
 pub use points::read_points_csv;
 pub use texel::{TexelPatches, default_uv_set, texel_patches};
-pub use vertex::{vertex_normals, vertex_patches};
+pub use vertex::{area_weighted_normals, vertex_normals, vertex_patches};
 
 use glam::Vec3;
 
 /// One point to evaluate.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Patch {
     /// Position in the mesh's re-centred f32 frame.
     pub position: Vec3,
