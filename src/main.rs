@@ -212,6 +212,10 @@ struct BakeArgs {
     /// when one RES page is not enough [default: the density that fills one page]
     #[arg(long, value_name = "S")]
     texel_size: Option<f64>,
+    /// Kinds of file to write, comma-separated: exr, png, glb, csv, ply, cache [default: every
+    /// one that applies; report.json is always written]
+    #[arg(long, value_name = "LIST", value_delimiter = ',')]
+    outputs: Option<Vec<String>>,
     /// Texels of padding grown around lightmap charts, so bilinear filtering at chart seams
     /// does not bleed the empty background
     #[arg(long, default_value_t = obscurance::output::lightmap::DEFAULT_DILATE, value_name = "N")]
@@ -437,12 +441,24 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
     {
         anyhow::bail!("--texel-size must be a positive number of scene units, got {s}");
     }
+    if let Some(bad) = a
+        .outputs
+        .iter()
+        .flatten()
+        .find(|k| !job::OUTPUT_KINDS.contains(&k.as_str()))
+    {
+        anyhow::bail!(
+            "--outputs: unknown kind '{bad}' (expected {})",
+            job::OUTPUT_KINDS.join(", ")
+        );
+    }
     let opts = job::BakeOptions {
         params,
         target,
         uv_set,
         generate_uvs,
         texel_size: a.texel_size,
+        outputs: a.outputs,
         dilate: a.dilate,
         preview: !a.no_preview,
         backend: kind,

@@ -21,7 +21,7 @@ mod write;
 pub use bake::bake_scene;
 pub use preview::RENDER_SIZE;
 pub use relight::relight;
-pub use write::{WRITERS, Writer, lightmap_image, write_outputs};
+pub use write::{OUTPUT_KINDS, WRITERS, Writer, lightmap_image, write_outputs};
 
 use crate::backend::{Backend, BackendKind};
 use crate::bake::{BakeParams, Control, ShadowStats, light_patches};
@@ -52,6 +52,9 @@ pub struct BakeOptions {
     pub generate_uvs: bool,
     /// `--texel-size S`: scene units per texel of generated UVs; `None` fills the page.
     pub texel_size: Option<f64>,
+    /// `--outputs`: the kinds of file to write, by extension (exr, png, glb, csv, ply, cache);
+    /// `None`: every one that applies. report.json is always written.
+    pub outputs: Option<Vec<String>>,
 }
 
 impl BakeOptions {
@@ -67,6 +70,7 @@ impl BakeOptions {
             lights: None,
             generate_uvs: false,
             texel_size: None,
+            outputs: None,
         }
     }
 

@@ -688,6 +688,7 @@ pub fn merge(
         lights: None,
         generate_uvs: false,
         texel_size: None,
+        outputs: None,
     };
     let t = Instant::now();
     let mut report = with_pool(mopts.threads, || {

@@ -14,7 +14,7 @@ use crate::output::report::{
     BackendReport, LightmapReport, Report, SampleReport, SkipReport, Timings,
 };
 use crate::output::{exr, png, vertices};
-use crate::patch::Layout;
+use crate::patch::{Layout, seams};
 use crate::scene::Mesh;
 use glam::Vec3;
 use std::path::{Path, PathBuf};
@@ -233,6 +233,17 @@ fn split_pages(map: &Lightmap, pages: u32) -> Vec<Lightmap> {
         .collect()
 }
 
+/// The kinds of file `--outputs` names: a writer's file extension.
+pub const OUTPUT_KINDS: &[&str] = &["exr", "png", "glb", "csv", "ply", "cache"];
+
+/// Whether `--outputs` asks for `file` (by its extension; no list: every file).
+fn wanted(opts: &BakeOptions, file: &str) -> bool {
+    let ext = file.rsplit('.').next().unwrap_or("");
+    opts.outputs
+        .as_ref()
+        .is_none_or(|list| list.iter().any(|k| k == ext))
+}
+
 /// `stem-K.ext` for page K.
 fn page_file(file: &str, k: usize) -> String {
     match file.rsplit_once('.') {
@@ -313,6 +324,12 @@ pub fn write_outputs(
         }
         let mut m = lightmap_image(&baked.layout, &w, rgb)
             .ok_or_else(|| Error::InvalidArgument("no lightmap".into()))?;
+        // Seams: texels on both sides of a chart border see the same surface; make them agree
+        // before dilation pads the charts.
+        let pairs = seams::seam_texel_pairs(mesh, *uv_set, *width, *height);
+        let seam_before = seams::seam_difference(&m.w, &m.coverage, &pairs);
+        seams::stitch(&mut m.w, m.rgb.as_deref_mut(), &m.coverage, &pairs, 4);
+        let seam_after = seams::seam_difference(&m.w, &m.coverage, &pairs);
         dilate(&mut m, opts.dilate);
         map = Some(m);
         let pages = uv.pages.max(1);
@@ -336,6 +353,9 @@ pub fn write_outputs(
                 / (f64::from(*width) * f64::from(*height)).max(1.0),
             texel_size: uv.texel_size,
             out_of_range_triangles: uv.out_of_range_triangles,
+            seam_texel_pairs: pairs.len(),
+            seam_difference_before: seam_before,
+            seam_difference_after: seam_after,
         });
     }
     let pages = match (&baked.layout, &map) {
@@ -356,6 +376,9 @@ pub fn write_outputs(
     };
     let mut outputs: Vec<String> = Vec::new();
     for wr in WRITERS {
+        if !wanted(opts, wr.file) {
+            continue;
+        }
         if wr.per_page && !o.pages.is_empty() {
             for k in 0..o.pages.len() {
                 o.page.set(Some(k));

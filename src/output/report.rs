@@ -63,6 +63,11 @@ pub struct LightmapReport {
     pub texel_size: f64,
     /// Triangles of the file set with a corner outside 0–1 (their texels outside are lost).
     pub out_of_range_triangles: usize,
+    /// Texel pairs that see one surface point from the two sides of a chart seam.
+    pub seam_texel_pairs: usize,
+    /// Mean |w_a − w_b| over those pairs as baked, and after stitching them together.
+    pub seam_difference_before: f64,
+    pub seam_difference_after: f64,
 }
 
 #[derive(Clone, Debug, Default, Serialize)]

@@ -8,6 +8,7 @@
 pub mod atlas;
 mod layout;
 mod points;
+pub mod seams;
 mod texel;
 mod vertex;
 

@@ -860,6 +860,13 @@ fn the_room_bakes_to_a_lightmap_by_default_through_generated_uvs() {
     assert!(lm["charts"].as_u64().unwrap() > 10);
     assert!(lm["texel_size"].as_f64().unwrap() > 0.0);
     assert!(out.join("lightmap.exr").exists() && out.join("lightmap.png").exists());
+    // Smooth chart seams are stitched: the texels on both sides agree far better.
+    assert!(lm["seam_texel_pairs"].as_u64().unwrap() > 100, "{lm}");
+    let (before, after) = (
+        lm["seam_difference_before"].as_f64().unwrap(),
+        lm["seam_difference_after"].as_f64().unwrap(),
+    );
+    assert!(after < before / 4.0, "{lm}");
     // OBJ objects as named nodes, each primitive's material with the occlusion texture.
     let (json, _) = gltf_parts(&out.join("scene.glb"));
     assert!(names(&json, "nodes").contains(&"floor".to_string()));
@@ -1025,4 +1032,49 @@ fn a_fine_texel_size_spreads_the_atlas_over_pages() {
         }
     }
     assert_eq!(seen_pages.len() as u64, pages);
+}
+
+// ---------------------------------------------------------------- --outputs
+
+#[test]
+fn outputs_choose_the_files_written() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let scene = repo("scenes/cornell-box.obj");
+    let out = dir.path().join("glb");
+    bake_ok(
+        &scene,
+        &out,
+        &["--samples", "4", "--lightmap", "32", "--outputs", "glb"],
+    );
+    let mut files: Vec<String> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    files.sort();
+    assert_eq!(files, ["report.json", "scene.glb"]);
+    assert_eq!(
+        report(&out)["outputs"],
+        serde_json::json!(["scene.glb", "report.json"])
+    );
+    let out = dir.path().join("vertex");
+    bake_ok(
+        &scene,
+        &out,
+        &["--samples", "4", "--per-vertex", "--outputs", "csv,cache"],
+    );
+    assert_eq!(
+        report(&out)["outputs"],
+        serde_json::json!(["vertices.csv", "obscurance.cache", "report.json"])
+    );
+    let o = bake(
+        &[&scene],
+        &dir.path().join("bad"),
+        &["--outputs", "exr,jpeg"],
+    );
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("jpeg") && err.contains("exr, png, glb, csv, ply, cache"),
+        "{err}"
+    );
 }
