@@ -218,21 +218,6 @@ fn page_of_triangles(o: &Outputs, pages: u32) -> Vec<u32> {
         .collect()
 }
 
-/// The pages of a vertically stacked map.
-fn split_pages(map: &Lightmap, pages: u32) -> Vec<Lightmap> {
-    let h = map.height / pages.max(1);
-    let n = map.width as usize * h as usize;
-    (0..pages as usize)
-        .map(|k| Lightmap {
-            width: map.width,
-            height: h,
-            w: map.w[k * n..(k + 1) * n].to_vec(),
-            coverage: map.coverage[k * n..(k + 1) * n].to_vec(),
-            rgb: map.rgb.as_ref().map(|c| c[k * n..(k + 1) * n].to_vec()),
-        })
-        .collect()
-}
-
 /// The kinds of file `--outputs` names: a writer's file extension.
 pub const OUTPUT_KINDS: &[&str] = &["exr", "png", "glb", "csv", "ply", "cache"];
 
@@ -359,7 +344,7 @@ pub fn write_outputs(
         });
     }
     let pages = match (&baked.layout, &map) {
-        (Layout::Lightmap { uv, .. }, Some(m)) if uv.pages > 1 => split_pages(m, uv.pages),
+        (Layout::Lightmap { uv, .. }, Some(m)) if uv.pages > 1 => m.split_pages(uv.pages),
         _ => Vec::new(),
     };
     let o = Outputs {

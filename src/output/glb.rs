@@ -84,7 +84,7 @@ pub fn encode_glb(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<Vec<u8>> {
                 page_of_tri,
                 uv_set,
             } => roundtrip::Bake::Lightmap {
-                pages: split_stacked(stacked, *pages),
+                pages: stacked.split_pages(*pages),
                 uv_set: *uv_set,
                 page_of_tri: Some((page_of_tri, *pages)),
             },
@@ -107,22 +107,6 @@ pub fn encode_glb(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<Vec<u8>> {
         ),
         _ => encode_fresh(path, mesh, bake),
     }
-}
-
-/// The pages of a vertically stacked map.
-fn split_stacked(map: &Lightmap, pages: u32) -> Vec<Lightmap> {
-    let pages = pages.max(1);
-    let h = map.height / pages;
-    let n = map.width as usize * h as usize;
-    (0..pages as usize)
-        .map(|k| Lightmap {
-            width: map.width,
-            height: h,
-            w: map.w[k * n..(k + 1) * n].to_vec(),
-            coverage: map.coverage[k * n..(k + 1) * n].to_vec(),
-            rgb: map.rgb.as_ref().map(|c| c[k * n..(k + 1) * n].to_vec()),
-        })
-        .collect()
 }
 
 /// Per-vertex colours for COLOR_0: the lit rgb, else grey w, clamped to [0, 1].

@@ -53,6 +53,23 @@ impl Lightmap {
         y as usize * self.width as usize + x as usize
     }
 
+    /// The pages of a map holding `pages` pages stacked vertically (page k in rows
+    /// `[k, k+1) · height/pages`); one page: itself.
+    pub fn split_pages(&self, pages: u32) -> Vec<Lightmap> {
+        let pages = pages.max(1);
+        let h = self.height / pages;
+        let n = self.width as usize * h as usize;
+        (0..pages as usize)
+            .map(|k| Lightmap {
+                width: self.width,
+                height: h,
+                w: self.w[k * n..(k + 1) * n].to_vec(),
+                coverage: self.coverage[k * n..(k + 1) * n].to_vec(),
+                rgb: self.rgb.as_ref().map(|c| c[k * n..(k + 1) * n].to_vec()),
+            })
+            .collect()
+    }
+
     /// Whether the texel was baked.
     pub fn is_covered(&self, i: usize) -> bool {
         self.coverage[i] > 0.0

@@ -14,11 +14,11 @@ use obscurance::scene::Mesh;
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
-fn repo(p: &str) -> PathBuf {
+pub(crate) fn repo(p: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
 }
 
-fn bake(scenes: &[&Path], out: &Path, extra: &[&str]) -> Output {
+pub(crate) fn bake(scenes: &[&Path], out: &Path, extra: &[&str]) -> Output {
     let mut args: Vec<std::ffi::OsString> = vec!["bake".into()];
     args.extend(scenes.iter().map(|s| s.as_os_str().to_owned()));
     args.extend(["-o".into(), out.as_os_str().to_owned(), "--quiet".into()]);
@@ -36,7 +36,7 @@ fn bake_ok(scene: &Path, out: &Path, extra: &[&str]) {
     );
 }
 
-fn report(dir: &Path) -> serde_json::Value {
+pub(crate) fn report(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).expect("report.json"))
         .expect("JSON")
 }

@@ -1,21 +1,10 @@
 //! Real scenes in, real scenes out: PLY scans, recursive directories, refused compressed
 //! glTF, the glTF round trip and generated lightmap UVs, on real files through the real CLI.
 
+use crate::bake::{bake, repo, report};
 use crate::common::run_cli;
 use std::path::{Path, PathBuf};
 use std::process::Output;
-
-fn repo(p: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
-}
-
-fn bake(scenes: &[&Path], out: &Path, extra: &[&str]) -> Output {
-    let mut args: Vec<std::ffi::OsString> = vec!["bake".into()];
-    args.extend(scenes.iter().map(|s| s.as_os_str().to_owned()));
-    args.extend(["-o".into(), out.as_os_str().to_owned(), "--quiet".into()]);
-    args.extend(extra.iter().map(|s| s.into()));
-    run_cli(args)
-}
 
 fn bake_ok(scene: &Path, out: &Path, extra: &[&str]) -> Output {
     let o = bake(&[scene], out, extra);
@@ -26,11 +15,6 @@ fn bake_ok(scene: &Path, out: &Path, extra: &[&str]) -> Output {
         String::from_utf8_lossy(&o.stderr)
     );
     o
-}
-
-fn report(dir: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).expect("report.json"))
-        .expect("JSON")
 }
 
 /// A test input that a package provides (scripts/setup installs it, as CI runs it): `None`
