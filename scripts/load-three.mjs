@@ -7,7 +7,7 @@
 // Exit status: 0 = loaded, 1 = the loader failed, 2 = usage error or three not installed.
 //
 // three is looked up in $OBSCURANCE_THREE_DIR (a directory containing node_modules/three),
-// defaulting to <repo>/target/three (scripts/setup installs it there).
+// defaulting to <repo>/target/viewer (scripts/setup installs it there, for the viewer too).
 // Images are not decoded (node has no DOM): textures are stubbed, which is all the loader
 // needs to build the scene graph and materials.
 
@@ -21,7 +21,7 @@ if (!file || process.argv.length > 3) {
   process.exit(2);
 }
 const repo = path.resolve(path.dirname(fileURLToPath(import.meta.url)), "..");
-const dir = path.resolve(process.env.OBSCURANCE_THREE_DIR || path.join(repo, "target", "three"));
+const dir = path.resolve(process.env.OBSCURANCE_THREE_DIR || path.join(repo, "target", "viewer"));
 const pkg = path.join(dir, "node_modules", "three");
 if (!existsSync(path.join(pkg, "package.json"))) {
   console.error(`three is not installed in ${dir}; run scripts/setup`);

@@ -24,7 +24,7 @@ pub use relight::relight;
 pub use write::{OUTPUT_KINDS, WRITERS, Writer, lightmap_image, write_outputs};
 
 use crate::backend::{Backend, BackendKind};
-use crate::bake::{BakeParams, Control, ShadowStats, light_patches};
+use crate::bake::{BakeParams, Control, Phase, ShadowStats, light_patches};
 use crate::baked::Baked;
 use crate::error::{Error, Result};
 use crate::model::light::Lights;
@@ -45,6 +45,8 @@ pub struct BakeOptions {
     pub dilate: u32,
     /// Write `lightmap.png` and `render.png`.
     pub preview: bool,
+    /// Size of `render.png` (and `render-lit.png`), width × height.
+    pub preview_size: (u32, u32),
     pub backend: BackendKind,
     /// Lights for the full model, eq. (5)–(6); `None` bakes obscurances only.
     pub lights: Option<Lights>,
@@ -55,6 +57,9 @@ pub struct BakeOptions {
     /// `--outputs`: the kinds of file to write, by extension (exr, png, glb, csv, ply, cache);
     /// `None`: every one that applies. report.json is always written.
     pub outputs: Option<Vec<String>>,
+    /// Trusted folders and the memory budget for loading the scene (`--allow-path`,
+    /// `--max-memory`).
+    pub load: crate::scene::LoadOptions,
 }
 
 impl BakeOptions {
@@ -66,11 +71,13 @@ impl BakeOptions {
             uv_set: None,
             dilate: DEFAULT_DILATE,
             preview: true,
+            preview_size: RENDER_SIZE,
             backend: BackendKind::Auto,
             lights: None,
             generate_uvs: false,
             texel_size: None,
             outputs: None,
+            load: Default::default(),
         }
     }
 
@@ -112,15 +119,18 @@ pub struct Opened {
 }
 
 /// The first steps of a bake (and of a shard): load `scene`, build `opts.backend`, prepare
-/// `opts.target`.
-pub fn open_scene(scene: &Path, opts: &BakeOptions) -> Result<Opened> {
+/// `opts.target`; `control` names each phase for progress displays.
+pub fn open_scene(scene: &Path, opts: &BakeOptions, control: &Control) -> Result<Opened> {
     let t = Instant::now();
-    let mesh = Mesh::load(scene)?;
+    control.set_phase(Phase::Loading);
+    let mesh = Mesh::load_with(scene, &opts.load)?;
     let t_load = t.elapsed().as_secs_f64();
     let t = Instant::now();
+    control.set_phase(Phase::Building);
     let tracer = crate::backend::build(opts.backend, &mesh)?;
     let t_build = t.elapsed().as_secs_f64();
     let t = Instant::now();
+    control.set_phase(Phase::Preparing);
     let prepared = prepare_with(&mesh, opts.target, &opts.uv_request())?;
     Ok(Opened {
         mesh,
@@ -133,8 +143,13 @@ pub fn open_scene(scene: &Path, opts: &BakeOptions) -> Result<Opened> {
 /// Load the scene a file made from it names (`from`: a cache or a shard manifest), refusing
 /// it with [`Error::Stale`] when the scene's hash is no longer `hash`: the one "scene changed"
 /// check.
-pub fn load_unchanged(scene: &Path, hash: u64, from: &Path) -> Result<Mesh> {
-    let mesh = Mesh::load(scene)?;
+pub fn load_unchanged(
+    scene: &Path,
+    hash: u64,
+    from: &Path,
+    load: &crate::scene::LoadOptions,
+) -> Result<Mesh> {
+    let mesh = Mesh::load_with(scene, load)?;
     if mesh.file_hash != hash {
         return Err(Error::Stale {
             path: from.to_path_buf(),
@@ -151,6 +166,8 @@ pub fn load_unchanged(scene: &Path, hash: u64, from: &Path) -> Result<Mesh> {
 pub struct Lit {
     pub rgb: Vec<[f32; 3]>,
     pub stats: ShadowStats,
+    /// I_A of the lights, so the report can split I(P) into its ambient and direct terms.
+    pub ambient: [f64; 3],
 }
 
 /// Light the patches of a traced (or cached) bake.
@@ -171,5 +188,9 @@ pub fn light(
         params,
         control,
     )?;
-    Ok(Lit { rgb, stats })
+    Ok(Lit {
+        rgb,
+        stats,
+        ambient: lights.ambient,
+    })
 }

@@ -11,10 +11,12 @@ pub mod cache;
 pub mod exr;
 pub mod glb;
 pub mod lightmap;
+pub mod outdir;
 pub mod png;
 pub mod probe;
 pub mod report;
 pub mod vertices;
+pub mod viewer;
 
 use crate::error::{Error, Result};
 use std::io::Write;

@@ -131,51 +131,51 @@ pub fn check_required_extensions(path: &Path, json: &Value) -> Result<()> {
     Ok(())
 }
 
-/// The bytes of every image given by URI (data URI or a file beside the scene), so a GLB
-/// output can embed them. A file outside the scene's folder, or unreadable, is left out
-/// (`None`): the output then keeps the image's URI as it was.
-pub fn read_images(path: &Path, json: &Value) -> Vec<Option<(Vec<u8>, String)>> {
+/// The bytes of every image given by URI (data URI or a file inside the scene's folder, read
+/// through [`Resources`](super::confine::Resources)), so a GLB output can embed them. A missing
+/// file is left out (`None`: the output keeps the image's URI as it was); a URI the
+/// confinement refuses (outside the folder, through a symlink, another scheme, a device) is an
+/// error, as for a buffer.
+pub fn read_images(
+    res: &super::confine::Resources,
+    json: &Value,
+) -> Result<Vec<Option<(Vec<u8>, String)>>> {
     let images = json.get("images").and_then(Value::as_array);
-    images
-        .into_iter()
-        .flatten()
-        .map(|img| {
-            let uri = img.get("uri")?.as_str()?;
-            let mime = img.get("mimeType").and_then(Value::as_str);
-            read_uri(path, uri).map(|b| {
-                let m = mime
-                    .map(str::to_owned)
-                    .unwrap_or_else(|| sniff_mime(&b, uri));
-                (b, m)
-            })
-        })
-        .collect()
+    let mut out = Vec::new();
+    for img in images.into_iter().flatten() {
+        let Some(uri) = img.get("uri").and_then(Value::as_str) else {
+            out.push(None);
+            continue;
+        };
+        let mime = img.get("mimeType").and_then(Value::as_str);
+        out.push(read_uri(res, uri)?.map(|b| {
+            let m = mime
+                .map(str::to_owned)
+                .unwrap_or_else(|| sniff_mime(&b, uri));
+            (b, m)
+        }));
+    }
+    Ok(out)
 }
 
-/// A data URI's payload, or a relative file inside the scene's folder.
-pub fn read_uri(path: &Path, uri: &str) -> Option<Vec<u8>> {
+/// A data URI's payload, or a file inside the scene's folder through `res`; `None` for a file
+/// that does not exist or a data URI that does not decode, an error for a refused one.
+pub fn read_uri(res: &super::confine::Resources, uri: &str) -> Result<Option<Vec<u8>>> {
     use base64::Engine;
     if let Some(rest) = uri.strip_prefix("data:") {
-        let (_, b64) = rest.split_once(";base64,")?;
-        return base64::engine::general_purpose::STANDARD.decode(b64).ok();
+        return Ok(rest
+            .split_once(";base64,")
+            .and_then(|(_, b64)| base64::engine::general_purpose::STANDARD.decode(b64).ok()));
     }
-    let rel = Path::new(uri);
-    if rel.is_absolute()
-        || uri.contains("://")
-        || rel.components().any(|c| {
-            !matches!(
-                c,
-                std::path::Component::Normal(_) | std::path::Component::CurDir
-            )
-        })
-    {
-        return None;
+    match res.read(uri, None) {
+        Ok(b) => Ok(Some(b)),
+        Err(crate::error::Error::Io { cause, .. })
+            if cause.kind() == std::io::ErrorKind::NotFound =>
+        {
+            Ok(None)
+        }
+        Err(e) => Err(e),
     }
-    let file = path
-        .parent()
-        .unwrap_or(Path::new("."))
-        .join(super::gltf::percent_decode(uri));
-    std::fs::read(file).ok()
 }
 
 /// The MIME type of an image from its magic bytes (PNG or JPEG), else from its name.
@@ -191,36 +191,53 @@ pub fn sniff_mime(bytes: &[u8], name: &str) -> String {
     }
 }
 
-/// tobj's material loader: the `.mtl` beside the scene (never outside its folder). A missing
-/// or unreadable library yields no materials rather than an error: materials only dress the
-/// GLB output.
-pub fn load_mtl(scene: &Path, lib: &Path) -> tobj::MTLLoadResult {
-    let Some(bytes) = lib.to_str().and_then(|l| read_uri(scene, l)) else {
-        return Ok(Default::default());
+/// tobj's material loader: the `.mtl` through `res` (never outside the scene's folder). A
+/// missing or unparsable library yields no materials rather than an error (materials only
+/// dress the GLB output); a refused one is kept in `refused` for the caller to report, since
+/// tobj's callback cannot carry our error.
+pub fn load_mtl(
+    res: &super::confine::Resources,
+    lib: &Path,
+    refused: &std::cell::RefCell<Option<crate::error::Error>>,
+) -> tobj::MTLLoadResult {
+    let bytes = match lib.to_str().map(|l| read_uri(res, l)) {
+        Some(Ok(Some(b))) => b,
+        Some(Err(e)) => {
+            refused.borrow_mut().get_or_insert(e);
+            return Ok(Default::default());
+        }
+        _ => return Ok(Default::default()),
     };
     tobj::load_mtl_buf(&mut std::io::BufReader::new(bytes.as_slice()))
         .or_else(|_| Ok(Default::default()))
 }
 
 impl ObjDocument {
-    /// The materials of an OBJ (Kd and the map_Kd image read beside the scene).
-    pub fn from_materials(scene: &Path, materials: &[tobj::Material]) -> ObjDocument {
-        let materials = materials
-            .iter()
-            .map(|m| ObjMaterial {
+    /// The materials of an OBJ (Kd and the map_Kd image read through `res`); a map_Kd the
+    /// confinement refuses is an error, a missing one is left out.
+    pub fn from_materials(
+        res: &super::confine::Resources,
+        materials: &[tobj::Material],
+    ) -> Result<ObjDocument> {
+        let mut out = Vec::with_capacity(materials.len());
+        for m in materials {
+            let map_kd = match m.diffuse_texture.as_deref() {
+                Some(t) => read_uri(res, &t.replace('\\', "/"))?.map(|bytes| {
+                    let mime = sniff_mime(&bytes, t);
+                    (bytes, mime)
+                }),
+                None => None,
+            };
+            out.push(ObjMaterial {
                 name: m.name.clone(),
                 kd: m.diffuse.map_or([0.8; 3], |d| d.map(|c| c as f32)),
-                map_kd: m.diffuse_texture.as_deref().and_then(|t| {
-                    let bytes = read_uri(scene, &t.replace('\\', "/"))?;
-                    let mime = sniff_mime(&bytes, t);
-                    Some((bytes, mime))
-                }),
-            })
-            .collect();
-        ObjDocument {
-            materials,
-            ..ObjDocument::default()
+                map_kd,
+            });
         }
+        Ok(ObjDocument {
+            materials: out,
+            ..ObjDocument::default()
+        })
     }
 }
 

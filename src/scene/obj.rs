@@ -9,10 +9,19 @@ use crate::error::{Error, Result};
 use glam::DVec3;
 use std::path::Path;
 
-pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
+/// Parse OBJ `bytes`; the declared size (the `v` and `f` statements counted by the pre-scan)
+/// is checked against `budget` before `tobj` allocates anything. `.mtl` libraries and their
+/// `map_Kd` images are read through `res`.
+pub(super) fn load(
+    path: &Path,
+    bytes: &[u8],
+    budget: Option<u64>,
+    res: &super::confine::Resources,
+) -> Result<RawMesh> {
     let text = std::str::from_utf8(bytes)
         .map_err(|e| Error::parse(path, None, format!("not a text OBJ file ({e})")))?;
-    prescan(path, text)?;
+    let (vertices, triangles) = prescan(path, text)?;
+    super::check_budget(path, vertices, triangles, budget)?;
     let opts = tobj::LoadOptions {
         single_index: true,
         triangulate: true,
@@ -22,10 +31,16 @@ pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
     };
     let mut reader = std::io::BufReader::new(bytes);
     // Materials do not change obscurances; they are read (inside the scene's folder) only so
-    // that the GLB output can carry them. A missing or unreadable .mtl is not an error.
-    let (models, materials) =
-        tobj::load_obj_buf(&mut reader, &opts, |p| super::document::load_mtl(path, p))
-            .map_err(|e| Error::parse(path, None, format!("invalid OBJ: {e}")))?;
+    // that the GLB output can carry them. A missing or unreadable .mtl is not an error; one
+    // the confinement refuses is.
+    let refused = std::cell::RefCell::new(None);
+    let (models, materials) = tobj::load_obj_buf(&mut reader, &opts, |p| {
+        super::document::load_mtl(res, p, &refused)
+    })
+    .map_err(|e| Error::parse(path, None, format!("invalid OBJ: {e}")))?;
+    if let Some(e) = refused.into_inner() {
+        return Err(e);
+    }
 
     let mut raw = RawMesh::default();
     let all_have_normals = models
@@ -37,7 +52,7 @@ pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
     let mut normals = Vec::new();
     let mut uvs = Vec::new();
     let mut doc =
-        super::document::ObjDocument::from_materials(path, &materials.unwrap_or_default());
+        super::document::ObjDocument::from_materials(res, &materials.unwrap_or_default())?;
     for (src, model) in models.iter().enumerate() {
         let m = &model.mesh;
         let base = raw.positions.len() as u32;
@@ -81,8 +96,10 @@ pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
     Ok(raw)
 }
 
-/// Check every `v` and `f` statement so that errors carry a line number.
-fn prescan(path: &Path, text: &str) -> Result<()> {
+/// Check every `v` and `f` statement so that errors carry a line number; returns the number
+/// of vertices and of triangles (after fan triangulation) the file declares.
+fn prescan(path: &Path, text: &str) -> Result<(u64, u64)> {
+    let mut triangles = 0u64;
     let (mut nv, mut nvt, mut nvn) = (0i64, 0i64, 0i64);
     for line in text.lines() {
         match line.split_whitespace().next() {
@@ -123,6 +140,7 @@ fn prescan(path: &Path, text: &str) -> Result<()> {
                 if corners.len() < 3 {
                     return Err(Error::parse(path, lineno, "face needs at least 3 vertices"));
                 }
+                triangles += corners.len() as u64 - 2;
                 for c in corners {
                     for (k, part) in c.split('/').enumerate() {
                         if part.is_empty() {
@@ -157,5 +175,5 @@ fn prescan(path: &Path, text: &str) -> Result<()> {
             _ => {}
         }
     }
-    Ok(())
+    Ok((nv as u64, triangles))
 }

@@ -9,7 +9,8 @@
 //!
 //! The header's element counts are checked against the bytes that follow before anything is
 //! read: a record takes at least its fixed binary size, or two characters per property in ASCII,
-//! so a header declaring more elements than the file can hold is refused before allocating.
+//! so a header declaring more elements than the file can hold is refused before allocating, and
+//! the declared counts are checked against the memory budget (`--max-memory`) like OBJ's.
 
 use super::RawMesh;
 use crate::error::{Error, Result};
@@ -139,7 +140,9 @@ fn check_counts(path: &Path, header: &Header, body: u64) -> Result<()> {
     Ok(())
 }
 
-pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
+/// Parse PLY `bytes`; the header's vertex and face counts are checked against the file's
+/// length and against `budget` before any element is read.
+pub(super) fn load(path: &Path, bytes: &[u8], budget: Option<u64>) -> Result<RawMesh> {
     let invalid = |e: std::io::Error| Error::parse(path, None, format!("invalid PLY: {e}"));
     let mut cur = Cursor::new(bytes);
     let header = Parser::<Vertex>::new()
@@ -147,6 +150,10 @@ pub(super) fn load(path: &Path, bytes: &[u8]) -> Result<RawMesh> {
         .map_err(invalid)?;
     let body = bytes.len() as u64 - cur.position();
     check_counts(path, &header, body)?;
+    let count = |name: &str| header.elements.get(name).map_or(0, |e| e.count as u64);
+    // A face yields at least one triangle; fans of larger polygons are counted again below
+    // (Mesh::parse checks the built triangles against the budget too).
+    super::check_budget(path, count("vertex"), count("face"), budget)?;
 
     let mut vertices: Vec<Vertex> = Vec::new();
     let mut faces: Vec<Face> = Vec::new();

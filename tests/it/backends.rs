@@ -1,14 +1,18 @@
 //! Backends agree with each other on real meshes: Embree (every packet width) against the BVH
 //! on identical rays, the bake's w through either, and Embree's resource safety.
 //!
-//! The Embree tests compile in every build; in a build without Embree they check that asking
-//! for it is a clear error instead (CI always has Embree, so there they run in full).
+//! The Embree tests are compiled only in a build with Embree (`cfg(embree)`); a build without
+//! it checks instead that asking for it is a clear error (CI always has Embree).
+
+// In a build without Embree the parity helpers have no caller.
+#![cfg_attr(not(embree), allow(dead_code, unused_imports))]
 
 use crate::common;
 use glam::Vec3;
 use obscurance::Error;
+#[cfg(embree)]
 use obscurance::backend::embree::{self, EmbreeBackend, EmbreeOptions};
-use obscurance::backend::{self, Backend, BackendKind, Hit, Ray, bvh::Bvh, offset_origin};
+use obscurance::backend::{self, Backend, Hit, Ray, bvh::Bvh, offset_origin};
 use obscurance::bake::{BakeParams, Control, DEFAULT_LMAX_FRACTION, trace_patches};
 use obscurance::model::Rho;
 use obscurance::patch::Patch;
@@ -37,23 +41,28 @@ fn load(rel: &str) -> Mesh {
     Mesh::load(&p).unwrap_or_else(|e| panic!("loading {}: {e}", p.display()))
 }
 
-/// In a build without Embree, asking for it must fail with the how-to-get message. Returns
-/// whether the Embree tests can run.
-fn embree_or_explain(mesh: &Mesh) -> bool {
-    if embree::AVAILABLE {
-        return true;
+/// In a build without Embree, asking for it is an error that says how to get it.
+#[cfg(not(embree))]
+#[test]
+fn asking_for_embree_without_it_says_how_to_get_it() {
+    let mesh = load("teapot/teapot.obj");
+    for r in [
+        backend::require(backend::BackendKind::Embree).map(|_| ()),
+        backend::build(backend::BackendKind::Embree, &mesh).map(|_| ()),
+    ] {
+        match r {
+            Err(Error::Unavailable {
+                backend,
+                how_to_get,
+            }) => {
+                assert_eq!(backend, "embree");
+                assert!(how_to_get.contains("libembree-dev"), "{how_to_get}");
+            }
+            Err(e) => panic!("expected Error::Unavailable, got {e}"),
+            Ok(()) => panic!("a build without Embree built an Embree backend"),
+        }
     }
-    match EmbreeBackend::new(mesh) {
-        Err(Error::Embree(m)) => assert!(m.contains("libembree-dev"), "{m}"),
-        Err(e) => panic!("expected Error::Embree, got {e}"),
-        Ok(_) => panic!("a build without Embree built an Embree backend"),
-    }
-    assert!(matches!(
-        backend::build(BackendKind::Embree, mesh),
-        Err(Error::Embree(_))
-    ));
-    eprintln!("this build has no Embree: Embree parity skipped (CI always has Embree)");
-    false
+    assert_eq!(backend::available(), vec![backend::BackendKind::Bvh]);
 }
 
 fn unit(h: u64) -> f32 {
@@ -328,11 +337,9 @@ fn batched_occluded(b: &dyn Backend, rays: &[Ray], t_max: f32) -> Vec<bool> {
 
 /// Embree at every packet width against the BVH, on 4000 rays, with t_max = the default L_max
 /// and with t_max beyond the whole scene.
+#[cfg(embree)]
 fn parity_on(rel: &str) {
     let mesh = load(rel);
-    if !embree_or_explain(&mesh) {
-        return;
-    }
     let bvh = Bvh::build(&mesh);
     let rays = parity_rays(&mesh, 4000, 11);
     let lmax = (DEFAULT_LMAX_FRACTION * mesh.diagonal()) as f32;
@@ -379,28 +386,29 @@ fn parity_on(rel: &str) {
     }
 }
 
+#[cfg(embree)]
 #[test]
 fn embree_matches_bvh_on_the_chair_at_every_packet_width() {
     parity_on("table-and-chair/chair/chair.obj");
 }
 
+#[cfg(embree)]
 #[test]
 fn embree_matches_bvh_on_the_teapot_at_every_packet_width() {
     parity_on("teapot/teapot.obj");
 }
 
 /// The table is made of long slivers (235 × 0.12 units): the hardest case for both.
+#[cfg(embree)]
 #[test]
 fn embree_matches_bvh_on_the_table_at_every_packet_width() {
     parity_on("table-and-chair/table/table.obj");
 }
 
+#[cfg(embree)]
 #[test]
 fn auto_packet_width_is_one_embree_offers() {
     let mesh = load("teapot/teapot.obj");
-    if !embree_or_explain(&mesh) {
-        return;
-    }
     let e = EmbreeBackend::new(&mesh).unwrap();
     assert!([1, 4, 8, 16].contains(&e.packet_width()));
     let d = e.describe();
@@ -575,6 +583,7 @@ const RSS_CYCLES: usize = 200;
 
 /// Run by `embree_build_and_drop_keeps_rss_flat` in a child process, so no other test's
 /// allocations share its resident set. Prints `rss_probe before=<kB> after=<kB>`.
+#[cfg(embree)]
 #[test]
 #[ignore = "run in a child process by embree_build_and_drop_keeps_rss_flat"]
 fn rss_probe() {
@@ -604,12 +613,9 @@ fn rss_probe() {
 
 /// Building and dropping device + scene 200 times must not leak: a scene of the chair holds
 /// about 1 MB, so a leak would add ~200 MB; 16 MB of slack covers allocator noise.
+#[cfg(embree)]
 #[test]
 fn embree_build_and_drop_keeps_rss_flat() {
-    let mesh = load("teapot/teapot.obj");
-    if !embree_or_explain(&mesh) {
-        return;
-    }
     let exe = std::env::current_exe().expect("test binary path");
     let out = std::process::Command::new(exe)
         .args([
@@ -647,11 +653,13 @@ fn embree_build_and_drop_keeps_rss_flat() {
 }
 
 /// Embree silently skips triangles with a coordinate beyond ±1.844e18 (its documented valid
-/// range); the backend refuses such a mesh with a clear error instead of missing hits.
+/// range), and f32 products of such coordinates overflow in the BVH: the scene layer refuses a
+/// mesh beyond the supported range (2^60 across) before any backend sees it, with the range
+/// and the reason in the message.
 #[test]
-fn embree_refuses_coordinates_it_would_silently_ignore() {
+fn scenes_beyond_the_supported_range_are_refused_before_any_backend() {
     let big = 1e20;
-    let mesh = Mesh::from_triangles(
+    let err = Mesh::from_triangles(
         vec![
             glam::DVec3::new(-big, 0.0, 0.0),
             glam::DVec3::new(big, 0.0, 0.0),
@@ -659,15 +667,9 @@ fn embree_refuses_coordinates_it_would_silently_ignore() {
         ],
         vec![[0, 1, 2]],
     )
-    .unwrap();
-    if !embree_or_explain(&mesh) {
-        return;
-    }
-    match EmbreeBackend::new(&mesh) {
-        Err(Error::Embree(m)) => assert!(m.contains("1.8e18") && m.contains("bvh"), "{m}"),
-        Err(e) => panic!("expected Error::Embree, got {e}"),
-        Ok(_) => panic!("Embree accepted coordinates it ignores"),
-    }
+    .expect_err("a scene 2e20 across is beyond the supported range");
+    let m = err.to_string();
+    assert!(m.contains("2^60") && m.contains("f32"), "{m}");
 }
 
 /// On the table's 235 × 0.12 slivers the conservative "t provably > 0" bound (pbrt-v4 §6.8.4)
@@ -740,12 +742,10 @@ fn closed_sphere(nu: u32, nv: u32) -> Mesh {
 /// through (measured: 36 of 9024 on this sphere, 0.4%, every packet width alike), which the
 /// parity tests' edge excuse covers. Non-robust Embree's counts are printed: the measurement
 /// behind `EmbreeOptions::default().robust`.
+#[cfg(embree)]
 #[test]
 fn embree_default_is_watertight_on_shared_edges() {
     let mesh = closed_sphere(96, 48);
-    if !embree_or_explain(&mesh) {
-        return;
-    }
     let centre = (mesh.bounds_min + mesh.bounds_max) * 0.5;
     // Per triangle: its first vertex, then its three edge midpoints.
     let mut rays = Vec::new();
@@ -809,4 +809,105 @@ fn embree_default_is_watertight_on_shared_edges() {
     eprintln!(
         "non-robust Embree: {v} of {n_vertex} vertex rays and {e} of {n_edge} edge rays slip through"
     );
+}
+
+/// Vertices where one object stands on another: in `file`, the vertices of objects other than
+/// `floor_source` whose height (`axis`, file coordinates) is `floor`.
+fn contact_vertices(mesh: &Mesh, floor_source: &str, axis: usize, floor: f64) -> Vec<u32> {
+    let mut on = vec![false; mesh.vertex_count()];
+    for (t, tri) in mesh.indices().iter().enumerate() {
+        let src = &mesh.sources[mesh.tri_source[t] as usize];
+        if src == floor_source {
+            continue;
+        }
+        for &v in tri {
+            let p = mesh.to_file(mesh.vertex(v));
+            if (p[axis] - floor).abs() < 1e-9 {
+                on[v as usize] = true;
+            }
+        }
+    }
+    (0..mesh.vertex_count() as u32)
+        .filter(|&v| on[v as usize])
+        .collect()
+}
+
+/// Where chair and table feet touch the floor (and the Cornell box's blocks stand on its
+/// floor), both backends give the same w. A foot's bottom-edge vertex has a near-horizontal
+/// normal and lay, with its first incident triangle being the foot's bottom face, exactly in
+/// the floor's plane after the origin offset: Embree (tnear = 0) counted the floor at t = 0 in
+/// every direction (w = 0), the BVH (hits in (0, t)) in none (w ≈ 0.75, issue 14). Now the
+/// origin steps into the incident face best aligned with the normal (up the leg's side) and
+/// Embree's tnear excludes t = 0 too. An independent bound: the floor blocks the lower half of
+/// a horizontal normal's hemisphere (half the cosine-weighted measure) at distance ~0, so w
+/// at such a vertex is at most about 1/2 (before the fix: 0.49 to 0.75 from the BVH).
+#[test]
+fn backends_agree_where_objects_touch() {
+    let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    for (rel, floor_source, axis, floor, named) in [
+        (
+            "scenes/table-and-chair.obj",
+            "floor",
+            1,
+            0.0,
+            &[14512u32, 14514, 14600, 14602, 19270][..],
+        ),
+        ("scenes/cornell-box.obj", "floor", 1, -1.0, &[][..]),
+    ] {
+        let path = repo.join(rel);
+        let mesh = Mesh::load(&path).unwrap_or_else(|e| panic!("{rel}: {e}"));
+        let ids = contact_vertices(&mesh, floor_source, axis, floor);
+        assert!(ids.len() >= 8, "{rel}: only {} contact vertices", ids.len());
+        for v in named {
+            assert!(ids.contains(v), "{rel}: vertex {v} is not a contact vertex");
+        }
+        let normals = obscurance::patch::vertex_normals(&mesh);
+        let all = obscurance::patch::vertex_patches(&mesh, &normals);
+        let patches: Vec<Patch> = ids.iter().map(|&v| all[v as usize]).collect();
+        let params = BakeParams {
+            samples: 64,
+            ..BakeParams::preview()
+        };
+        let bvh = Bvh::build(&mesh);
+        let reference = trace_patches(&bvh, &mesh, &patches, &params, &Control::default()).unwrap();
+        // (The bound holds away from the floor's edges; at the Cornell box's open front a
+        // corner vertex also sees past the floor, so it is checked on the named feet only.)
+        for (k, e) in reference.estimates.iter().enumerate() {
+            let n = patches[k].normal;
+            if named.contains(&ids[k]) && n[axis].abs() < 0.1 {
+                assert!(
+                    e.w <= 0.5 + 0.1,
+                    "{rel}: vertex {} (normal {n}) beside the floor has w = {} (the floor blocks half)",
+                    ids[k],
+                    e.w
+                );
+            }
+        }
+        for kind in common::backends() {
+            let b = backend::build(kind, &mesh).unwrap();
+            let out =
+                trace_patches(b.as_ref(), &mesh, &patches, &params, &Control::default()).unwrap();
+            let worst = reference
+                .estimates
+                .iter()
+                .zip(&out.estimates)
+                .enumerate()
+                .map(|(k, (r, o))| ((r.w - o.w).abs(), ids[k]))
+                .fold((0.0, 0), |a, b| if b.0 > a.0 { b } else { a });
+            eprintln!(
+                "{rel}: {} contact vertices, {}: max |Δw| = {:.6} (vertex {})",
+                ids.len(),
+                b.describe(),
+                worst.0,
+                worst.1
+            );
+            // One ray of 64 landing differently at a rounding boundary moves w by 1/64.
+            assert!(
+                worst.0 <= 1.0 / 64.0 + 1e-9,
+                "{rel}, {kind:?}: vertex {} differs by {}",
+                worst.1,
+                worst.0
+            );
+        }
+    }
 }

@@ -310,7 +310,7 @@ fn validator_errors(path: &Path) -> Option<Vec<(String, String)>> {
 /// is not installed (a failure under CI).
 fn three_load(path: &Path) -> Option<serde_json::Value> {
     packaged(
-        &repo("target/three/node_modules/three/package.json"),
+        &repo("target/viewer/node_modules/three/package.json"),
         "scripts/setup installs three",
     )?;
     let o = std::process::Command::new("node")
