@@ -7,10 +7,9 @@
 
 use crate::error::{Error, Result};
 
-/// Rings of padding [`dilate`] adds around every chart by default: enough that bilinear
-/// filtering (which reads one texel beyond the sample point) and the first mip level stay
-/// inside baked or padded data at a chart's border.
-pub const DEFAULT_DILATE: u32 = 2;
+/// Rings of padding [`dilate`] adds around every chart by default (defined in `patch`, whose
+/// generated charts leave room for it).
+pub use crate::patch::DEFAULT_DILATE;
 
 /// A baked lightmap. Row-major, row 0 is the top of the image (v = 0 in glTF's UV convention),
 /// so texel `(x, y)` is at index `y * width + x` and covers `u ∈ [x, x+1)/width`,

@@ -28,6 +28,12 @@ pub enum Target {
     Vertex,
 }
 
+/// Rings of padding the lightmap writers' dilation adds around every chart by default: enough
+/// that bilinear filtering (which reads one texel beyond the sample point) and the first mip
+/// level stay inside baked or padded data at a chart's border. Generated charts leave room for
+/// it (dilation + 1).
+pub const DEFAULT_DILATE: u32 = 2;
+
 /// How patches map to the outputs.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "lowercase")]
@@ -130,7 +136,7 @@ pub struct UvRequest {
 
 /// Turn `mesh` into patches for `target`, file UV sets chosen as [`prepare_with`] does.
 pub fn prepare(mesh: &Mesh, target: Target, uv_set: Option<usize>) -> Result<Prepared> {
-    let padding = crate::output::lightmap::DEFAULT_DILATE + 1;
+    let padding = DEFAULT_DILATE + 1;
     prepare_with(
         mesh,
         target,

@@ -13,8 +13,8 @@ mod texel;
 mod vertex;
 
 pub use layout::{
-    DEFAULT_LIGHTMAP_RESOLUTION, Layout, Prepared, Target, UvInfo, UvRequest, prepare,
-    prepare_with, regenerate_atlas,
+    DEFAULT_DILATE, DEFAULT_LIGHTMAP_RESOLUTION, Layout, Prepared, Target, UvInfo, UvRequest,
+    prepare, prepare_with, regenerate_atlas,
 };
 pub use points::{parse_points_csv, read_points_csv};
 pub use texel::{TexelPatches, default_uv_set, texel_patches};
