@@ -13,7 +13,16 @@ fn bake(extra: &[&str]) -> String {
         .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/table-and-chair.obj"))
         .arg("-o")
         .arg(dir.path().join("out"))
-        .args(["--samples", "256", "--threads", "1", "--lmax", "200"])
+        // Per-vertex (35 695 patches): the room otherwise bakes a generated lightmap.
+        .args([
+            "--samples",
+            "256",
+            "--threads",
+            "1",
+            "--lmax",
+            "200",
+            "--per-vertex",
+        ])
         .args(extra)
         .output()
         .unwrap();

@@ -97,16 +97,22 @@ fn a_ply_scan_bakes_per_vertex_with_one_row_per_vertex() {
     assert_eq!(csv_rows(&again), declared);
     let (a, b) = (report(&out), report(&again));
     assert_eq!(a["triangles"], b["triangles"]);
-    // The same points, the same normals: the same w (same patch ids, same sequences).
+    // The same points, the same normals up to f32 rounding (the file's normals are read back
+    // and renormalised, a last-bit difference on a few vertices): the same w (same patch ids,
+    // same sequences) to 1e-5.
     let wa = std::fs::read_to_string(out.join("vertices.csv")).unwrap();
     let wb = std::fs::read_to_string(again.join("vertices.csv")).unwrap();
-    let last = |s: &str| -> Vec<String> {
+    let last = |s: &str| -> Vec<f64> {
         s.lines()
             .skip(1)
-            .map(|l| l.rsplit(',').next().unwrap().to_string())
+            .map(|l| l.rsplit(',').next().unwrap().parse().unwrap())
             .collect()
     };
-    assert_eq!(last(&wa), last(&wb));
+    let (la, lb) = (last(&wa), last(&wb));
+    assert_eq!(la.len(), lb.len());
+    for (i, (a, b)) in la.iter().zip(&lb).enumerate() {
+        assert!((a - b).abs() <= 1e-5, "vertex {i}: w {a} then {b}");
+    }
 }
 
 /// A unit square (two triangles) with normals and UVs, ASCII.
