@@ -284,7 +284,7 @@ impl LoadArgs {
 
 #[derive(Args)]
 struct ProbeArgs {
-    /// Scene file (.obj, .gltf or .glb)
+    /// Scene file (.obj, .gltf, .glb or .ply)
     scene: PathBuf,
     /// CSV of points with header x,y,z,nx,ny,nz (scene coordinates; the normal points outward)
     #[arg(long, value_name = "POINTS.csv")]
@@ -300,7 +300,7 @@ struct ProbeArgs {
 
 #[derive(Args)]
 struct BakeArgs {
-    /// Scene files (.obj, .gltf, .glb) or directories of them. Several scenes bake each into
+    /// Scene files (.obj, .gltf, .glb, .ply) or directories of them (searched recursively). Several scenes bake each into
     /// its own subfolder of OUT_DIR; one scene file bakes into OUT_DIR itself.
     #[arg(required = true, value_name = "SCENE")]
     scenes: Vec<PathBuf>,
@@ -313,9 +313,19 @@ struct BakeArgs {
     /// Bake one value per vertex [default when the scene has no UVs]
     #[arg(long)]
     per_vertex: bool,
-    /// UV set for the lightmap, 0-based [default: TEXCOORD_1 if present, else TEXCOORD_0 / OBJ vt]
-    #[arg(long, value_name = "N")]
-    uv_set: Option<usize>,
+    /// UV set for the lightmap: N (0-based) forces a file set; `generate` generates one
+    /// [default: TEXCOORD_1 if present, else TEXCOORD_0 / OBJ vt, when it is usable (not all
+    /// degenerate, inside 0–1, no overlaps); else generated]
+    #[arg(long, value_name = "N|generate")]
+    uv_set: Option<String>,
+    /// Texel size of generated lightmap UVs, in scene units; several pages (lightmap-K.exr)
+    /// when one RES page is not enough [default: the density that fills one page]
+    #[arg(long, value_name = "S")]
+    texel_size: Option<f64>,
+    /// Kinds of file to write, comma-separated: exr, png, glb, csv, ply, cache [default: every
+    /// one that applies; report.json is always written]
+    #[arg(long, value_name = "LIST", value_delimiter = ',')]
+    outputs: Option<Vec<String>>,
     /// Texels of padding grown around lightmap charts, so bilinear filtering at chart seams
     /// does not bleed the empty background
     #[arg(long, default_value_t = obscurance::output::lightmap::DEFAULT_DILATE, value_name = "N")]
@@ -489,28 +499,52 @@ fn probe(a: ProbeArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Scene files named on the command line: files as given, directories expanded to the scene
-/// files directly inside them (sorted, so batch order is stable).
-fn expand_scenes(args: &[PathBuf]) -> Result<(Vec<PathBuf>, bool)> {
+/// Scene files named on the command line: files as given, directories searched recursively
+/// for scene files (sorted by path, so batch order is stable). Symbolic links to directories
+/// are not followed (no loops) and the output directory is not searched (no re-baking our own
+/// `scene.glb` or `vertices.ply`).
+fn expand_scenes(args: &[PathBuf], out: &std::path::Path) -> Result<(Vec<PathBuf>, bool)> {
+    fn walk(
+        dir: &std::path::Path,
+        skip: Option<&std::path::Path>,
+        found: &mut Vec<PathBuf>,
+    ) -> Result<()> {
+        if skip.is_some_and(|s| std::fs::canonicalize(dir).is_ok_and(|d| d == s)) {
+            return Ok(());
+        }
+        for e in std::fs::read_dir(dir)
+            .with_context(|| format!("{}: cannot list directory", dir.display()))?
+            .filter_map(|e| e.ok())
+        {
+            let p = e.path();
+            let is_dir = e.file_type().is_ok_and(|t| t.is_dir());
+            if is_dir {
+                walk(&p, skip, found)?;
+            } else if p.is_file()
+                && p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                    matches!(
+                        e.to_ascii_lowercase().as_str(),
+                        "obj" | "gltf" | "glb" | "ply"
+                    )
+                })
+            {
+                found.push(p);
+            }
+        }
+        Ok(())
+    }
+    let skip = std::fs::canonicalize(out).ok();
     let mut out = Vec::new();
     let mut any_dir = false;
     for a in args {
         if a.is_dir() {
             any_dir = true;
-            let mut found: Vec<PathBuf> = std::fs::read_dir(a)
-                .with_context(|| format!("{}: cannot list directory", a.display()))?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| {
-                    p.is_file()
-                        && p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
-                            matches!(e.to_ascii_lowercase().as_str(), "obj" | "gltf" | "glb")
-                        })
-                })
-                .collect();
+            let mut found = Vec::new();
+            walk(a, skip.as_deref(), &mut found)?;
             found.sort();
             if found.is_empty() {
                 anyhow::bail!(
-                    "{}: no .obj, .gltf or .glb files in this directory",
+                    "{}: no .obj, .gltf, .glb or .ply files in this directory or below",
                     a.display()
                 );
             }
@@ -536,10 +570,39 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
         (None, false) => Target::Auto,
     };
     let lights = a.lights.as_deref().map(Lights::load).transpose()?;
+    let (uv_set, generate_uvs) = match a.uv_set.as_deref() {
+        None => (None, false),
+        Some("generate") => (None, true),
+        Some(n) => (
+            Some(n.parse::<usize>().with_context(|| {
+                format!("--uv-set '{n}': expected a 0-based UV set number or 'generate'")
+            })?),
+            false,
+        ),
+    };
+    if let Some(s) = a.texel_size
+        && !(s.is_finite() && s > 0.0)
+    {
+        anyhow::bail!("--texel-size must be a positive number of scene units, got {s}");
+    }
+    if let Some(bad) = a
+        .outputs
+        .iter()
+        .flatten()
+        .find(|k| !job::OUTPUT_KINDS.contains(&k.as_str()))
+    {
+        anyhow::bail!(
+            "--outputs: unknown kind '{bad}' (expected {})",
+            job::OUTPUT_KINDS.join(", ")
+        );
+    }
     let opts = job::BakeOptions {
         params,
         target,
-        uv_set: a.uv_set,
+        uv_set,
+        generate_uvs,
+        texel_size: a.texel_size,
+        outputs: a.outputs,
         dilate: a.dilate,
         preview: !a.no_preview,
         preview_size: a.preview_size.unwrap_or(job::RENDER_SIZE),
@@ -548,7 +611,7 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
         load: a.load.options()?,
     };
     backend::require(kind)?;
-    let (scenes, any_dir) = expand_scenes(&a.scenes)?;
+    let (scenes, any_dir) = expand_scenes(&a.scenes, &a.out)?;
     if let Some(spec) = shard {
         let progress = (!a.quiet).then_some(a.progress_every);
         return shard_cmd(

@@ -218,6 +218,9 @@ function main() {
     const num = (x, d) => (typeof x === 'number' ? x.toLocaleString('en', { maximumFractionDigits: d }) : x);
     add('scene', report.scene);
     add('mode', report.mode + (report.lightmap ? ` ${report.lightmap.width}×${report.lightmap.height}` : ''));
+    if (report.lightmap && report.lightmap.pages > 1) {
+      add('lightmap pages', `${report.lightmap.pages} (lightmap-K.png; the lightmap view shows page 0)`);
+    }
     add('triangles', num(report.triangles, 0));
     add('patches', num(report.patches, 0));
     add('rays', num(report.rays_traced, 0));

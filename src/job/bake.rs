@@ -33,9 +33,13 @@ pub fn bake_scene(
         &opts.params,
         control,
     )?;
+    // Generated UVs live on the split mesh (same triangles: the tracer serves it).
+    let atlas = prepared.atlas.clone();
+    let out_mesh = atlas.as_ref().map_or(&mesh, |g| &g.mesh);
     let baked = Baked::new(prepared, traced.estimates, &opts.params, traced.stats);
     finish(
         &mesh,
+        out_mesh,
         tracer.as_ref(),
         &baked,
         opts,
@@ -48,9 +52,12 @@ pub fn bake_scene(
 
 /// The end of a bake (and of an update): light if asked, write every output, then
 /// report.json with the timings (`t0` and the load, build and patch seconds) and `update`.
+/// `out_mesh` is what the writers describe: the loaded `mesh`, or its split copy carrying
+/// generated lightmap UVs (same triangles, so `tracer` and the lighting use `mesh`).
 #[allow(clippy::too_many_arguments)]
 pub(super) fn finish(
     mesh: &crate::scene::Mesh,
+    out_mesh: &crate::scene::Mesh,
     tracer: &dyn crate::backend::Backend,
     baked: &Baked,
     opts: &BakeOptions,
@@ -73,7 +80,7 @@ pub(super) fn finish(
 
     let t = Instant::now();
     control.set_phase(crate::bake::Phase::Writing);
-    let mut report = write_outputs(mesh, tracer, baked, lit.as_ref(), opts, out_dir)?;
+    let mut report = write_outputs(out_mesh, tracer, baked, lit.as_ref(), opts, out_dir)?;
     report.timings = Timings {
         load: t_load,
         build: t_build,

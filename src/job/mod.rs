@@ -25,7 +25,7 @@ pub use bake::bake_scene;
 pub use preview::RENDER_SIZE;
 pub use relight::{relight, relight_scene, scene_of};
 pub use update::{UpdateMeasure, UpdateSource, measure_update, update_scene};
-pub use write::{WRITERS, Writer, lightmap_image, write_outputs};
+pub use write::{OUTPUT_KINDS, WRITERS, Writer, lightmap_image, write_outputs};
 
 use crate::backend::{Backend, BackendKind};
 use crate::bake::{BakeParams, Control, Phase, ShadowStats, light_patches};
@@ -33,7 +33,7 @@ use crate::baked::Baked;
 use crate::error::{Error, Result};
 use crate::model::light::Lights;
 use crate::output::lightmap::DEFAULT_DILATE;
-use crate::patch::{Prepared, Target, prepare};
+use crate::patch::{Prepared, Target, UvRequest, prepare_with};
 use crate::scene::Mesh;
 use std::path::Path;
 use std::time::Instant;
@@ -54,6 +54,13 @@ pub struct BakeOptions {
     pub backend: BackendKind,
     /// Lights for the full model, eq. (5)–(6); `None` bakes obscurances only.
     pub lights: Option<Lights>,
+    /// `--uv-set generate`: generate lightmap UVs even when the file has a usable set.
+    pub generate_uvs: bool,
+    /// `--texel-size S`: scene units per texel of generated UVs; `None` fills the page.
+    pub texel_size: Option<f64>,
+    /// `--outputs`: the kinds of file to write, by extension (exr, png, glb, csv, ply, cache);
+    /// `None`: every one that applies. report.json is always written.
+    pub outputs: Option<Vec<String>>,
     /// Trusted folders and the memory budget for loading the scene (`--allow-path`,
     /// `--max-memory`).
     pub load: crate::scene::LoadOptions,
@@ -71,7 +78,20 @@ impl BakeOptions {
             preview_size: RENDER_SIZE,
             backend: BackendKind::Auto,
             lights: None,
+            generate_uvs: false,
+            texel_size: None,
+            outputs: None,
             load: Default::default(),
+        }
+    }
+
+    /// How this bake chooses its lightmap UV set (generated charts padded by dilation + 1).
+    pub fn uv_request(&self) -> UvRequest {
+        UvRequest {
+            uv_set: self.uv_set,
+            generate: self.generate_uvs,
+            texel_size: self.texel_size,
+            padding: self.dilate + 1,
         }
     }
 
@@ -115,7 +135,7 @@ pub fn open_scene(scene: &Path, opts: &BakeOptions, control: &Control) -> Result
     let t_build = t.elapsed().as_secs_f64();
     let t = Instant::now();
     control.set_phase(Phase::Preparing);
-    let prepared = prepare(&mesh, opts.target, opts.uv_set)?;
+    let prepared = prepare_with(&mesh, opts.target, &opts.uv_request())?;
     Ok(Opened {
         mesh,
         tracer,

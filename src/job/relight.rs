@@ -71,7 +71,17 @@ pub fn relight_scene(
         dilate: stored.dilate.unwrap_or(opts.dilate),
         ..opts.clone()
     };
-    let mut report = write_outputs(&mesh, tracer.as_ref(), &baked, Some(&lit), &opts, out_dir)?;
+    // A generated UV set is made again, exactly as the bake made it.
+    let split = crate::patch::regenerate_atlas(&mesh, &baked.layout)?;
+    let out_mesh = split.as_ref().unwrap_or(&mesh);
+    let mut report = write_outputs(
+        out_mesh,
+        tracer.as_ref(),
+        &baked,
+        Some(&lit),
+        &opts,
+        out_dir,
+    )?;
     report.timings = Timings {
         load: t_load,
         build: t_build,

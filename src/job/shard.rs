@@ -680,6 +680,7 @@ pub fn merge(
     let t_patches = t.elapsed().as_secs_f64();
 
     let n = prepared.patches.len();
+    let atlas = prepared.atlas.clone();
     let mut baked = Baked::new(
         prepared,
         vec![Estimate::default(); n],
@@ -762,11 +763,21 @@ pub fn merge(
         preview_size: super::RENDER_SIZE,
         backend: kind,
         lights: None,
+        generate_uvs: false,
+        texel_size: None,
+        outputs: None,
         load: Default::default(),
     };
     let t = Instant::now();
     let mut report = with_pool(mopts.threads, || {
-        write_outputs(&mesh, tracer.as_ref(), &baked, None, &opts, out_dir)
+        write_outputs(
+            atlas.as_ref().map_or(&mesh, |g| &g.mesh),
+            tracer.as_ref(),
+            &baked,
+            None,
+            &opts,
+            out_dir,
+        )
     })??;
     let t_write = t.elapsed().as_secs_f64();
     let merge_total = t0.elapsed().as_secs_f64();

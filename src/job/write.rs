@@ -15,7 +15,7 @@ use crate::output::report::{
     ValueRange,
 };
 use crate::output::{exr, png, vertices};
-use crate::patch::Layout;
+use crate::patch::{Layout, seams};
 use crate::scene::Mesh;
 use glam::Vec3;
 use std::path::{Path, PathBuf};
@@ -30,8 +30,12 @@ pub struct Outputs<'a> {
     pub w: Vec<f32>,
     /// The lit result per patch, when lights were given.
     pub rgb: Option<&'a [[f32; 3]]>,
-    /// The dilated lightmap, for a lightmap layout.
+    /// The dilated lightmap, for a lightmap layout (several pages stacked vertically).
     pub map: Option<Lightmap>,
+    /// The pages of `map` when there are several (empty otherwise).
+    pub pages: Vec<Lightmap>,
+    /// The page a per-page writer is writing now.
+    page: std::cell::Cell<Option<usize>>,
     /// The lit previews' exposure factor (stated in report.json), when lights were given.
     pub exposure: Option<f32>,
     pub opts: &'a BakeOptions,
@@ -51,25 +55,41 @@ impl Outputs<'_> {
         }
     }
 
-    /// The lightmap and its UV set, for a lightmap layout.
+    /// The lightmap (the current page, for a per-page writer) and its UV set.
     fn lightmap(&self) -> Option<(&Lightmap, usize)> {
-        match (&self.map, &self.baked.layout) {
+        let map = match self.page.get() {
+            Some(k) => self.pages.get(k),
+            None => self.map.as_ref(),
+        };
+        match (map, &self.baked.layout) {
             (Some(m), Layout::Lightmap { uv_set, .. }) => Some((m, *uv_set)),
             _ => None,
         }
     }
+
+    /// Lightmap pages (1 for a file UV set).
+    fn page_count(&self) -> u32 {
+        match &self.baked.layout {
+            Layout::Lightmap { uv, .. } => uv.pages.max(1),
+            Layout::Vertex { .. } => 1,
+        }
+    }
 }
 
-/// One output file: its name, and how to write it (`Ok(false)`: not part of this bake).
+/// One output file: its name, and how to write it (`Ok(false)`: not part of this bake). A
+/// per-page file of a lightmap with several pages is written once per page K, named
+/// `stem-K.ext` (`lightmap-0.exr`, `lightmap-1.exr`, …).
 pub struct Writer {
     pub file: &'static str,
     pub write: fn(&Outputs, &Path) -> Result<bool>,
+    pub per_page: bool,
 }
 
 /// Every output file a bake can write, in report order.
 pub const WRITERS: &[Writer] = &[
     Writer {
         file: "lightmap.exr",
+        per_page: true,
         write: |o, path| {
             o.lightmap()
                 .map(|(m, _)| exr::write_lightmap(path, m))
@@ -79,18 +99,22 @@ pub const WRITERS: &[Writer] = &[
     },
     Writer {
         file: "vertices.csv",
+        per_page: false,
         write: |o, path| vertex_file(o, path, vertices::write_csv),
     },
     Writer {
         file: "vertices.ply",
+        per_page: false,
         write: |o, path| vertex_file(o, path, vertices::write_ply),
     },
     Writer {
         file: "scene.glb",
+        per_page: false,
         write: write_glb,
     },
     Writer {
         file: "lightmap.png",
+        per_page: true,
         write: |o, path| match o.lightmap() {
             Some((m, _)) if o.opts.preview => png::write_lightmap_preview(path, m).map(|_| true),
             _ => Ok(false),
@@ -98,6 +122,7 @@ pub const WRITERS: &[Writer] = &[
     },
     Writer {
         file: "render.png",
+        per_page: false,
         write: |o, path| match o.opts.preview {
             true => write_render(
                 path,
@@ -116,6 +141,7 @@ pub const WRITERS: &[Writer] = &[
     },
     Writer {
         file: "lightmap-lit.png",
+        per_page: true,
         write: |o, path| match o.lightmap() {
             Some((m, _)) if o.opts.preview && m.rgb.is_some() => {
                 let stops = o.exposure.unwrap_or(1.0).log2();
@@ -126,6 +152,7 @@ pub const WRITERS: &[Writer] = &[
     },
     Writer {
         file: "render-lit.png",
+        per_page: false,
         write: |o, path| match o.opts.preview {
             true => match preview::render_lit(
                 o.tracer,
@@ -144,6 +171,7 @@ pub const WRITERS: &[Writer] = &[
     },
     Writer {
         file: "obscurance.cache",
+        per_page: false,
         write: |o, path| {
             let mut c = Cache::record(o.mesh, o.baked, Some(o.opts.dilate), None);
             // Relative, so the folder and the scene can move together (`relight` resolves it
@@ -167,7 +195,15 @@ fn vertex_file(o: &Outputs, path: &Path, write: VertexWriter) -> Result<bool> {
 }
 
 fn write_glb(o: &Outputs, path: &Path) -> Result<bool> {
+    let pages = o.page_count();
+    let page_of_tri = page_of_triangles(o, pages);
     let bake = match (o.lightmap(), o.normals()) {
+        (Some((map, uv_set)), _) if pages > 1 => GlbBake::Pages {
+            stacked: map,
+            pages,
+            page_of_tri: &page_of_tri,
+            uv_set,
+        },
         (Some((map, uv_set)), _) => GlbBake::Lightmap { map, uv_set },
         (None, Some(normals)) => GlbBake::Vertex {
             w: &o.w,
@@ -178,6 +214,44 @@ fn write_glb(o: &Outputs, path: &Path) -> Result<bool> {
     };
     glb::write_glb(path, o.mesh, &bake)?;
     Ok(true)
+}
+
+/// Page of each triangle of a stacked multi-page UV set (page k spans v ∈ [k, k+1)/pages):
+/// from its UV centroid, which lies inside its chart's page.
+fn page_of_triangles(o: &Outputs, pages: u32) -> Vec<u32> {
+    let Some(uvs) = o.lightmap().and_then(|(_, s)| o.mesh.uv_sets.get(s)) else {
+        return Vec::new();
+    };
+    if pages <= 1 {
+        return vec![0; o.mesh.triangle_count()];
+    }
+    o.mesh
+        .indices()
+        .iter()
+        .map(|t| {
+            let v = t.iter().map(|&i| uvs[i as usize][1]).sum::<f32>() / 3.0;
+            ((v * pages as f32).floor().max(0.0) as u32).min(pages - 1)
+        })
+        .collect()
+}
+
+/// The kinds of file `--outputs` names: a writer's file extension.
+pub const OUTPUT_KINDS: &[&str] = &["exr", "png", "glb", "csv", "ply", "cache"];
+
+/// Whether `--outputs` asks for `file` (by its extension; no list: every file).
+fn wanted(opts: &BakeOptions, file: &str) -> bool {
+    let ext = file.rsplit('.').next().unwrap_or("");
+    opts.outputs
+        .as_ref()
+        .is_none_or(|list| list.iter().any(|k| k == ext))
+}
+
+/// `stem-K.ext` for page K.
+fn page_file(file: &str, k: usize) -> String {
+    match file.rsplit_once('.') {
+        Some((stem, ext)) => format!("{stem}-{k}.{ext}"),
+        None => format!("{file}-{k}"),
+    }
 }
 
 fn write_render(path: &Path, (wd, ht): (u32, u32), img: &[u8]) -> Result<bool> {
@@ -235,9 +309,15 @@ pub fn write_outputs(
         uv_set,
         overlapping_texels,
         uv_degenerate_triangles,
+        uv,
         ..
     } = &baked.layout
     {
+        if let Some(why) = &uv.why {
+            warnings.push(format!(
+                "{why}; generated lightmap UVs instead (--uv-set N forces a file set)"
+            ));
+        }
         if *overlapping_texels > 0 {
             warnings.push(format!(
                 "{overlapping_texels} texels are claimed by triangles that overlap in UV set {uv_set}: \
@@ -246,18 +326,44 @@ pub fn write_outputs(
         }
         let mut m = lightmap_image(&baked.layout, &w, rgb)
             .ok_or_else(|| Error::InvalidArgument("no lightmap".into()))?;
+        // Seams: texels on both sides of a chart border see the same surface; make them agree
+        // before dilation pads the charts.
+        let pairs = seams::seam_texel_pairs(mesh, *uv_set, *width, *height);
+        let seam_before = seams::seam_difference(&m.w, &m.coverage, &pairs);
+        seams::stitch(&mut m.w, m.rgb.as_deref_mut(), &m.coverage, &pairs, 4);
+        let seam_after = seams::seam_difference(&m.w, &m.coverage, &pairs);
         dilate(&mut m, opts.dilate);
         map = Some(m);
+        let pages = uv.pages.max(1);
         lightmap_report = Some(LightmapReport {
             width: *width,
-            height: *height,
+            height: *height / pages,
             uv_set: *uv_set,
             covered_texels: baked.patches.len(),
             overlapping_texels: *overlapping_texels,
             uv_degenerate_triangles: *uv_degenerate_triangles,
             dilate: opts.dilate,
+            uv_source: if uv.source.is_empty() {
+                "file"
+            } else {
+                &uv.source
+            }
+            .into(),
+            pages,
+            charts: uv.charts,
+            utilisation: baked.patches.len() as f64
+                / (f64::from(*width) * f64::from(*height)).max(1.0),
+            texel_size: uv.texel_size,
+            out_of_range_triangles: uv.out_of_range_triangles,
+            seam_texel_pairs: pairs.len(),
+            seam_difference_before: seam_before,
+            seam_difference_after: seam_after,
         });
     }
+    let pages = match (&baked.layout, &map) {
+        (Layout::Lightmap { uv, .. }, Some(m)) if uv.pages > 1 => m.split_pages(uv.pages),
+        _ => Vec::new(),
+    };
     // The lit previews' exposure, from the patches' lit values (a lightmap's patches are its
     // baked texels), and the lit result split into its terms for the report.
     let exposure = rgb.map(|c| preview::exposure_for(c.iter().copied()));
@@ -277,13 +383,28 @@ pub fn write_outputs(
         w,
         rgb,
         map,
+        pages,
+        page: std::cell::Cell::new(None),
         exposure,
         opts,
         dir: out_dir,
     };
     let mut outputs: Vec<String> = Vec::new();
     for wr in WRITERS {
-        if (wr.write)(&o, &o.path(wr.file))? {
+        if !wanted(opts, wr.file) {
+            continue;
+        }
+        if wr.per_page && !o.pages.is_empty() {
+            for k in 0..o.pages.len() {
+                o.page.set(Some(k));
+                let name = page_file(wr.file, k);
+                let written = (wr.write)(&o, &o.path(&name));
+                o.page.set(None);
+                if written? {
+                    outputs.push(name);
+                }
+            }
+        } else if (wr.write)(&o, &o.path(wr.file))? {
             outputs.push(wr.file.into());
         }
     }

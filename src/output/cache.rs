@@ -63,6 +63,10 @@ pub struct CacheParams {
     pub shard: Option<ShardRecord>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub uv_degenerate_triangles: Option<usize>,
+    /// A generated lightmap UV set: how to make it again (absent for a file set, so such
+    /// caches keep their bytes).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub uv: Option<crate::patch::UvInfo>,
 }
 
 /// `params.shard` of a partial cache.
@@ -256,8 +260,9 @@ impl Cache {
                 texel,
                 overlapping_texels,
                 uv_degenerate_triangles,
+                uv,
             } => (
-                Some((*overlapping_texels, *uv_degenerate_triangles)),
+                Some((*overlapping_texels, *uv_degenerate_triangles, uv.clone())),
                 CacheLayout::Lightmap {
                     width: *width,
                     height: *height,
@@ -272,9 +277,10 @@ impl Cache {
         let params = CacheParams {
             bake: baked.params.result_defining(),
             dilate: dilate.filter(|_| shard.is_none()),
-            overlapping_texels: counts.map(|c| c.0),
+            overlapping_texels: counts.as_ref().map(|c| c.0),
             shard,
-            uv_degenerate_triangles: counts.map(|c| c.1),
+            uv_degenerate_triangles: counts.as_ref().map(|c| c.1),
+            uv: counts.map(|c| c.2).filter(|u| u.request.is_some()),
         };
         // Absolute here; a bake's writer makes it relative to its folder.
         let scene = std::fs::canonicalize(&mesh.path).unwrap_or_else(|_| mesh.path.clone());
@@ -363,6 +369,7 @@ impl Cache {
                 texel: texel.clone(),
                 overlapping_texels: params.overlapping_texels.unwrap_or(0),
                 uv_degenerate_triangles: params.uv_degenerate_triangles.unwrap_or(0),
+                uv: params.uv.clone().unwrap_or_default(),
             },
         };
         let estimates = (0..self.patches())

@@ -7,10 +7,9 @@
 
 use crate::error::{Error, Result};
 
-/// Rings of padding [`dilate`] adds around every chart by default: enough that bilinear
-/// filtering (which reads one texel beyond the sample point) and the first mip level stay
-/// inside baked or padded data at a chart's border.
-pub const DEFAULT_DILATE: u32 = 2;
+/// Rings of padding [`dilate`] adds around every chart by default (defined in `patch`, whose
+/// generated charts leave room for it).
+pub use crate::patch::DEFAULT_DILATE;
 
 /// A baked lightmap. Row-major, row 0 is the top of the image (v = 0 in glTF's UV convention),
 /// so texel `(x, y)` is at index `y * width + x` and covers `u ∈ [x, x+1)/width`,
@@ -51,6 +50,23 @@ impl Lightmap {
     /// Index of texel `(x, y)` (row 0 at the top).
     pub fn index(&self, x: u32, y: u32) -> usize {
         y as usize * self.width as usize + x as usize
+    }
+
+    /// The pages of a map holding `pages` pages stacked vertically (page k in rows
+    /// `[k, k+1) · height/pages`); one page: itself.
+    pub fn split_pages(&self, pages: u32) -> Vec<Lightmap> {
+        let pages = pages.max(1);
+        let h = self.height / pages;
+        let n = self.width as usize * h as usize;
+        (0..pages as usize)
+            .map(|k| Lightmap {
+                width: self.width,
+                height: h,
+                w: self.w[k * n..(k + 1) * n].to_vec(),
+                coverage: self.coverage[k * n..(k + 1) * n].to_vec(),
+                rgb: self.rgb.as_ref().map(|c| c[k * n..(k + 1) * n].to_vec()),
+            })
+            .collect()
     }
 
     /// Whether the texel was baked.

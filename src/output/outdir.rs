@@ -4,7 +4,7 @@
 //! succeeded are the files moved into OUT ([`Staged::commit`]), which is created then if it did
 //! not exist. A failed or cancelled command drops the staging directory and every directory it
 //! created, so OUT is left exactly as it was. On commit, files of our own set (the names in the
-//! earlier `report.json`'s `outputs`, and [`OWN_FILES`]) that this run did not write are
+//! earlier `report.json`'s `outputs`, [`OWN_FILES`] and their pages [`is_own_page`]) that this run did not write are
 //! removed, so a bake of another mode leaves no stale results beside the new ones; other files
 //! in OUT are never touched. The names removed are added to the new report.json as
 //! `stale_removed`.
@@ -27,6 +27,24 @@ pub const OWN_FILES: &[&str] = &[
     "obscurance.cache",
     "report.json",
 ];
+
+/// The files of [`OWN_FILES`] that a multi-page lightmap writes once per page K as
+/// `stem-K.ext` (`lightmap-0.exr`, `lightmap-lit-1.png`, …); those names are ours too.
+pub const OWN_PAGED_FILES: &[&str] = &["lightmap.exr", "lightmap.png", "lightmap-lit.png"];
+
+/// Whether `name` is a page file of [`OWN_PAGED_FILES`]: `stem-K.ext`, K decimal digits.
+pub fn is_own_page(name: &str) -> bool {
+    OWN_PAGED_FILES.iter().any(|f| {
+        let Some((stem, ext)) = f.rsplit_once('.') else {
+            return false;
+        };
+        name.strip_suffix(ext)
+            .and_then(|n| n.strip_suffix('.'))
+            .and_then(|n| n.strip_prefix(stem))
+            .and_then(|n| n.strip_prefix('-'))
+            .is_some_and(|k| !k.is_empty() && k.bytes().all(|b| b.is_ascii_digit()))
+    })
+}
 
 /// Why `out` cannot be an output directory, checked without creating anything: it is a file,
 /// or its nearest existing ancestor is not a writable directory.
@@ -135,10 +153,18 @@ impl Staged {
             }
         }
         let mut removed = Vec::new();
+        // Page files of an earlier multi-page bake, found by name even without its report.
+        let pages: Vec<String> = std::fs::read_dir(&self.out)
+            .into_iter()
+            .flatten()
+            .filter_map(|e| e.ok()?.file_name().into_string().ok())
+            .filter(|n| is_own_page(n))
+            .collect();
         for name in previous
             .iter()
             .map(String::as_str)
             .chain(OWN_FILES.iter().copied())
+            .chain(pages.iter().map(String::as_str))
         {
             if written.iter().any(|w| w == name) || removed.iter().any(|r| r == name) {
                 continue;
@@ -211,4 +237,26 @@ fn note_removed(report: &Path, removed: &[String]) -> Result<()> {
     let text =
         serde_json::to_string_pretty(&v).map_err(|e| Error::parse(report, None, e.to_string()))?;
     super::write_atomic(report, text.as_bytes())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::is_own_page;
+
+    #[test]
+    fn page_files_of_a_multi_page_lightmap_are_ours() {
+        for n in ["lightmap-0.exr", "lightmap-12.png", "lightmap-lit-3.png"] {
+            assert!(is_own_page(n), "{n}");
+        }
+        for n in [
+            "lightmap.exr",
+            "lightmap-.png",
+            "lightmap-x.png",
+            "notes-0.png",
+            "lightmap-0.exr.bak",
+            "lightmap-lit.png",
+        ] {
+            assert!(!is_own_page(n), "{n}");
+        }
+    }
 }

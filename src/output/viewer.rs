@@ -118,14 +118,36 @@ pub fn page(out_dir: &Path, script: &str) -> Result<String> {
     let slots = [
         ("TITLE", html_escape(&title)),
         ("REPORT", report_json),
-        ("LIGHTMAP", png_url("lightmap.png")?),
-        ("LIT", png_url("lightmap-lit.png")?),
+        // A multi-page lightmap (lightmap-K.png) shows its first page; the page says so.
+        (
+            "LIGHTMAP",
+            first_png(&png_url, "lightmap.png", "lightmap-0.png")?,
+        ),
+        (
+            "LIT",
+            first_png(&png_url, "lightmap-lit.png", "lightmap-lit-0.png")?,
+        ),
         ("GLB", b64(&glb)),
         // A `</script` inside the bundle would end the element early; `<\/` means the same
         // in JS strings, regular expressions and comments.
         ("SCRIPT", script.replace("</script", "<\\/script")),
     ];
     Ok(fill(TEMPLATE, &slots))
+}
+
+/// The data: URL of `single`, else of `page0` (the first page of a multi-page lightmap), else
+/// empty.
+fn first_png(
+    png_url: &impl Fn(&str) -> Result<String>,
+    single: &str,
+    page0: &str,
+) -> Result<String> {
+    let url = png_url(single)?;
+    if url.is_empty() {
+        png_url(page0)
+    } else {
+        Ok(url)
+    }
 }
 
 /// Write `out_dir/index.html` (atomically) and return its path.

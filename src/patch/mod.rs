@@ -5,14 +5,19 @@
 //!
 //! May use: `scene`, `error`.
 
+pub mod atlas;
 mod key;
 mod layout;
 mod points;
+pub mod seams;
 mod texel;
 mod vertex;
 
 pub use key::{PatchKeys, mix, patch_keys, ray_inputs};
-pub use layout::{DEFAULT_LIGHTMAP_RESOLUTION, Layout, Prepared, Target, prepare};
+pub use layout::{
+    DEFAULT_DILATE, DEFAULT_LIGHTMAP_RESOLUTION, Layout, Prepared, Target, UvInfo, UvRequest,
+    prepare, prepare_with, regenerate_atlas,
+};
 pub use points::{parse_points_csv, read_points_csv};
 pub use texel::{TexelPatches, default_uv_set, texel_patches};
 pub use vertex::{area_weighted_normals, vertex_normals, vertex_patches};

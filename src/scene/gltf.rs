@@ -1,6 +1,8 @@
 //! glTF 2.0 (.gltf with external or data-URI buffers) and GLB through the `gltf` crate.
 //! Every triangle primitive of every node of the default scene is taken, with node transforms
-//! applied in f64, so instanced meshes are expanded.
+//! applied in f64, so instanced meshes are expanded. The document itself, its buffers, its
+//! images and the primitive each vertex range came from are kept ([`super::document`]) for
+//! the round trip.
 //!
 //! The file is hostile until validated: external buffers are read through
 //! [`Resources`](super::confine::Resources) (inside the scene's folder, at most `byteLength`
@@ -10,6 +12,7 @@
 
 use super::RawMesh;
 use super::confine::Resources;
+use super::document::{Document, GltfDocument, PrimRef};
 use crate::error::{Error, Result};
 use base64::Engine;
 use glam::{DMat4, DVec3};
@@ -17,8 +20,16 @@ use gltf::accessor::{DataType, Dimensions};
 use gltf::mesh::Mode;
 use std::path::Path;
 
-/// Parse `bytes` (the file at `path`) into a raw mesh, reading external buffers through `res`.
+/// Parse `bytes` (the file at `path`) into a raw mesh, reading external buffers and images
+/// through `res`.
 pub(super) fn load(path: &Path, bytes: &[u8], res: &Resources) -> Result<RawMesh> {
+    // What we cannot decode is refused first, in one line, before the crate's validation
+    // (which lists every accessor such a file leaves without data).
+    let (json_bytes, _) = super::document::split_glb(path, bytes)?;
+    let source: Option<serde_json::Value> = serde_json::from_slice(json_bytes).ok();
+    if let Some(j) = &source {
+        super::document::check_required_extensions(path, j)?;
+    }
     let doc = gltf::Gltf::from_slice_without_validation(bytes)
         .map_err(|e| Error::parse(path, None, format!("invalid glTF: {e}")))?;
     precheck(path, &doc)?;
@@ -28,7 +39,16 @@ pub(super) fn load(path: &Path, bytes: &[u8], res: &Resources) -> Result<RawMesh
         .map_err(|e| Error::parse(path, None, format!("invalid glTF: {e}")))?;
     let doc = gltf::Gltf { document, blob };
     let buffers = load_buffers(path, &doc, res)?;
-    fenced(path, "reading", || read(path, &doc, &buffers))?
+    let (mut raw, prims) = fenced(path, "reading", || read(path, &doc, &buffers))??;
+    if let Some(json) = source {
+        raw.document = Some(Document::Gltf(GltfDocument {
+            images: super::document::read_images(res, &json)?,
+            json,
+            buffers,
+            prims,
+        }));
+    }
+    Ok(raw)
 }
 
 /// Run `f` (a call into the `gltf` crate); a panic in it becomes a parse error naming the file.
@@ -157,7 +177,8 @@ fn check_accessor(
     Ok(())
 }
 
-fn read(path: &Path, doc: &gltf::Gltf, buffers: &[Vec<u8>]) -> Result<RawMesh> {
+/// The mesh, and the primitive each vertex range came from.
+fn read(path: &Path, doc: &gltf::Gltf, buffers: &[Vec<u8>]) -> Result<(RawMesh, Vec<PrimRef>)> {
     let mut raw = RawMesh::default();
     let mut uv0 = Vec::new();
     let mut uv1 = Vec::new();
@@ -165,6 +186,7 @@ fn read(path: &Path, doc: &gltf::Gltf, buffers: &[Vec<u8>]) -> Result<RawMesh> {
     let mut all_uv0 = true;
     let mut all_uv1 = true;
     let mut all_normals = true;
+    let mut prims = Vec::new();
 
     let roots: Vec<gltf::Node> = match doc.default_scene().or_else(|| doc.scenes().next()) {
         Some(scene) => scene.nodes().collect(),
@@ -273,6 +295,13 @@ fn read(path: &Path, doc: &gltf::Gltf, buffers: &[Vec<u8>]) -> Result<RawMesh> {
                 _ => all_uv1 = false,
             }
             let src = raw.sources.len() as u32;
+            prims.push(PrimRef {
+                node: node.index(),
+                mesh: mesh.index(),
+                primitive: prim.index(),
+                base,
+                count: n,
+            });
             raw.sources.push(format!(
                 "{}#{}",
                 mesh.name().unwrap_or("mesh"),
@@ -294,7 +323,7 @@ fn read(path: &Path, doc: &gltf::Gltf, buffers: &[Vec<u8>]) -> Result<RawMesh> {
             raw.uv_sets.push(uv1);
         }
     }
-    Ok(raw)
+    Ok((raw, prims))
 }
 
 fn load_buffers(path: &Path, doc: &gltf::Gltf, res: &Resources) -> Result<Vec<Vec<u8>>> {

@@ -15,9 +15,11 @@
 //! May use: `error`, and `model`'s plain light types (which `lights` parses into).
 
 pub mod confine;
+pub mod document;
 mod gltf;
 pub mod lights;
 mod obj;
+mod ply;
 
 use crate::error::{Error, Result};
 use glam::{DVec3, Vec3};
@@ -38,6 +40,8 @@ pub struct RawMesh {
     pub sources: Vec<String>,
     /// For OBJ: the 1-based line of each vertex's `v` statement, for error messages.
     pub vertex_lines: Option<Vec<usize>>,
+    /// The source document, for outputs that give the scene back whole.
+    pub document: Option<document::Document>,
 }
 
 /// The largest supported distance of any vertex from the scene's centre, and the largest
@@ -175,16 +179,22 @@ pub struct Mesh {
     pub stats: LoadStats,
     /// FNV-1a hash of the file bytes (0 for in-memory meshes): the cache checks it.
     pub file_hash: u64,
+    /// The source document (glTF JSON and buffers, OBJ objects and materials), if loaded from
+    /// a file that has one.
+    pub document: Option<Arc<document::Document>>,
+    /// When vertices were split after loading (generated UV charts): the loaded vertex each
+    /// vertex was copied from, so writers can find its attributes in the document.
+    pub vertex_origin: Option<Arc<[u32]>>,
 }
 
 impl Mesh {
-    /// Load an OBJ, glTF or GLB file with the default [`LoadOptions`]. The extension decides
-    /// the format.
+    /// Load an OBJ, glTF, GLB or PLY file with the default [`LoadOptions`]. The extension
+    /// decides the format.
     pub fn load(path: &Path) -> Result<Mesh> {
         Mesh::load_with(path, &LoadOptions::default())
     }
 
-    /// Load an OBJ, glTF or GLB file: only a regular file is read, and its size counts
+    /// Load an OBJ, glTF, GLB or PLY file: only a regular file is read, and its size counts
     /// against the memory budget before it is read.
     pub fn load_with(path: &Path, opts: &LoadOptions) -> Result<Mesh> {
         let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
@@ -236,14 +246,15 @@ impl Mesh {
             .map(|e| e.to_ascii_lowercase())
             .unwrap_or_default();
         let raw = match ext.as_str() {
-            "obj" => obj::load(path, bytes, budget)?,
+            "obj" => obj::load(path, bytes, budget, res)?,
             "gltf" | "glb" => gltf::load(path, bytes, res)?,
+            "ply" => ply::load(path, bytes, budget)?,
             other => {
                 return Err(Error::parse(
                     path,
                     None,
                     format!(
-                        "unsupported scene format '{}' (expected .obj, .gltf or .glb)",
+                        "unsupported scene format '{}' (expected .obj, .gltf, .glb or .ply)",
                         if other.is_empty() { "<none>" } else { other }
                     ),
                 ));
@@ -270,6 +281,7 @@ impl Mesh {
             tri_source,
             sources,
             vertex_lines,
+            document,
         } = raw;
         let line_of = |v: usize| vertex_lines.as_ref().and_then(|l| l.get(v).copied());
         if positions.is_empty() || triangles.is_empty() {
@@ -368,6 +380,8 @@ impl Mesh {
             },
             indices: kept.into(),
             file_hash: 0,
+            document: document.map(Arc::new),
+            vertex_origin: None,
         })
     }
 

@@ -1,4 +1,5 @@
-//! Wavefront OBJ through `tobj` (f64 positions, triangulated, every object and group merged).
+//! Wavefront OBJ through `tobj` (f64 positions, triangulated, every object and group merged;
+//! object names and `.mtl` materials kept in the [`super::document`] for the GLB output).
 //!
 //! `tobj` reports what went wrong but not where, so a light pre-scan checks the statements
 //! we rely on (`v`, `f`) first and names the line of the first bad one.
@@ -9,8 +10,14 @@ use glam::DVec3;
 use std::path::Path;
 
 /// Parse OBJ `bytes`; the declared size (the `v` and `f` statements counted by the pre-scan)
-/// is checked against `budget` before `tobj` allocates anything.
-pub(super) fn load(path: &Path, bytes: &[u8], budget: Option<u64>) -> Result<RawMesh> {
+/// is checked against `budget` before `tobj` allocates anything. `.mtl` libraries and their
+/// `map_Kd` images are read through `res`.
+pub(super) fn load(
+    path: &Path,
+    bytes: &[u8],
+    budget: Option<u64>,
+    res: &super::confine::Resources,
+) -> Result<RawMesh> {
     let text = std::str::from_utf8(bytes)
         .map_err(|e| Error::parse(path, None, format!("not a text OBJ file ({e})")))?;
     let (vertices, triangles) = prescan(path, text)?;
@@ -23,9 +30,17 @@ pub(super) fn load(path: &Path, bytes: &[u8], budget: Option<u64>) -> Result<Raw
         ..Default::default()
     };
     let mut reader = std::io::BufReader::new(bytes);
-    // Materials are irrelevant to obscurance: don't open .mtl files.
-    let (models, _) = tobj::load_obj_buf(&mut reader, &opts, |_| Ok(Default::default()))
-        .map_err(|e| Error::parse(path, None, format!("invalid OBJ: {e}")))?;
+    // Materials do not change obscurances; they are read (inside the scene's folder) only so
+    // that the GLB output can carry them. A missing or unreadable .mtl is not an error; one
+    // the confinement refuses is.
+    let refused = std::cell::RefCell::new(None);
+    let (models, materials) = tobj::load_obj_buf(&mut reader, &opts, |p| {
+        super::document::load_mtl(res, p, &refused)
+    })
+    .map_err(|e| Error::parse(path, None, format!("invalid OBJ: {e}")))?;
+    if let Some(e) = refused.into_inner() {
+        return Err(e);
+    }
 
     let mut raw = RawMesh::default();
     let all_have_normals = models
@@ -36,10 +51,14 @@ pub(super) fn load(path: &Path, bytes: &[u8], budget: Option<u64>) -> Result<Raw
         .all(|m| !m.mesh.texcoords.is_empty() || m.mesh.positions.is_empty());
     let mut normals = Vec::new();
     let mut uvs = Vec::new();
+    let mut doc =
+        super::document::ObjDocument::from_materials(res, &materials.unwrap_or_default())?;
     for (src, model) in models.iter().enumerate() {
         let m = &model.mesh;
         let base = raw.positions.len() as u32;
         let nv = m.positions.len() / 3;
+        doc.objects.push((model.name.clone(), m.material_id));
+        doc.ranges.push((base, nv as u32));
         raw.positions.extend(
             m.positions
                 .chunks_exact(3)
@@ -73,6 +92,7 @@ pub(super) fn load(path: &Path, bytes: &[u8], budget: Option<u64>) -> Result<Raw
     if uvs.len() == raw.positions.len() && !uvs.is_empty() {
         raw.uv_sets.push(uvs);
     }
+    raw.document = Some(super::document::Document::Obj(doc));
     Ok(raw)
 }
 

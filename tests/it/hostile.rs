@@ -313,6 +313,9 @@ fn large_but_supported_coordinates_bake_on_every_backend_with_the_preview() {
                     out.as_os_str(),
                     "--samples".as_ref(),
                     "16".as_ref(),
+                    // Per-vertex, as an OBJ without UVs baked before generated lightmap UVs:
+                    // a 1e11-long sliver gets no texel of a generated atlas.
+                    "--per-vertex".as_ref(),
                     "--backend".as_ref(),
                     backend_name(backend).as_ref(),
                 ],
@@ -683,4 +686,134 @@ fn a_scene_whose_preview_overflowed_f32_renders_and_one_beyond_the_range_is_refu
             assert!(err.contains("2^60") && !out.exists(), "{scale}: {err}");
         }
     }
+}
+
+// ---------------------------------------------------------------------------------------------
+// OBJ materials go through the same confinement as glTF buffers
+// ---------------------------------------------------------------------------------------------
+
+/// A tetrahedron OBJ naming `mtllib` (when given) in the scene's folder.
+fn obj_with_mtllib(l: &Layout, mtllib: &str) -> PathBuf {
+    let scene = l.scene_dir.join("scene.obj");
+    std::fs::write(
+        &scene,
+        format!(
+            "mtllib {mtllib}\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nusemtl m\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n"
+        ),
+    )
+    .unwrap();
+    scene
+}
+
+/// The bake of `scene` is refused: non-zero exit, the message names the OBJ, the URI and
+/// `rule`, nothing was written.
+fn assert_obj_refused(l: &Layout, scene: &Path, uri: &str, rule: &str) {
+    let (o, out) = bake(l, scene, &["--per-vertex"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{uri} was accepted: {err}");
+    assert!(!err.contains("panicked"), "{uri}: {err}");
+    assert!(
+        err.contains("scene.obj") && err.contains(uri) && err.contains(rule),
+        "{uri}: expected the file, the URI and '{rule}' in: {err}"
+    );
+    assert!(
+        !out.exists(),
+        "a refused bake left {} behind",
+        out.display()
+    );
+}
+
+#[test]
+fn an_mtl_library_outside_the_scene_folder_is_refused_like_a_buffer() {
+    let l = layout();
+    let mtl = l.root.join("outside/secret.mtl");
+    std::fs::write(&mtl, "newmtl m\nKd 0.5 0.5 0.5\n").unwrap();
+    let scene = obj_with_mtllib(&l, "../outside/secret.mtl");
+    assert_obj_refused(
+        &l,
+        &scene,
+        "../outside/secret.mtl",
+        "outside the scene's folder",
+    );
+    let abs = mtl.to_string_lossy().into_owned();
+    let scene = obj_with_mtllib(&l, &abs);
+    assert_obj_refused(&l, &scene, &abs, "outside the scene's folder");
+    std::os::unix::fs::symlink(&mtl, l.scene_dir.join("link.mtl")).unwrap();
+    let scene = obj_with_mtllib(&l, "link.mtl");
+    assert_obj_refused(&l, &scene, "link.mtl", "through a symlink");
+    // --allow-path trusts the other folder; a missing library is still no error.
+    let scene = obj_with_mtllib(&l, "../outside/secret.mtl");
+    let outside = l.root.join("outside");
+    let (o, _) = bake(
+        &l,
+        &scene,
+        &["--per-vertex", "--allow-path", outside.to_str().unwrap()],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let scene = obj_with_mtllib(&l, "missing.mtl");
+    let (o, _) = bake(&l, &scene, &["--per-vertex"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+#[test]
+fn a_map_kd_image_outside_the_scene_folder_is_refused_like_a_buffer() {
+    let l = layout();
+    // The secret's bytes stand in for an image: were it read, the GLB would embed them.
+    let scene = obj_with_mtllib(&l, "scene.mtl");
+    let abs = l.secret.to_string_lossy().into_owned();
+    std::os::unix::fs::symlink(&l.secret, l.scene_dir.join("link.png")).unwrap();
+    for (uri, rule) in [
+        ("../outside/secret.bin", "outside the scene's folder"),
+        (abs.as_str(), "outside the scene's folder"),
+        ("link.png", "through a symlink"),
+    ] {
+        std::fs::write(
+            l.scene_dir.join("scene.mtl"),
+            format!("newmtl m\nKd 0.5 0.5 0.5\nmap_Kd {uri}\n"),
+        )
+        .unwrap();
+        assert_obj_refused(&l, &scene, uri, rule);
+        assert!(leaks(&l.root.join("out")).is_empty(), "{uri} leaked");
+    }
+}
+
+#[test]
+fn stale_lightmap_pages_of_a_multi_page_bake_are_removed() {
+    let l = layout();
+    let out = l.root.join("out");
+    let o = bake_into(
+        &out,
+        &cornell(),
+        &[
+            "--no-preview",
+            "--uv-set",
+            "generate",
+            "--lightmap",
+            "128",
+            "--texel-size",
+            "0.02",
+        ],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    let pages = report["lightmap"]["pages"].as_u64().unwrap();
+    assert!(pages > 1, "{}", report["lightmap"]);
+    assert!(out.join("lightmap-1.exr").is_file());
+    // Even without the earlier report, the page files are known as ours by their names.
+    std::fs::remove_file(out.join("report.json")).unwrap();
+    std::fs::write(out.join("lightmap-notes.txt"), "mine").unwrap();
+    let o = bake_into(&out, &cornell(), &["--no-preview", "--per-vertex"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let names: Vec<String> = snapshot(&out).into_iter().map(|(n, _)| n).collect();
+    assert!(
+        !names
+            .iter()
+            .any(|n| n.starts_with("lightmap-") && n != "lightmap-notes.txt"),
+        "stale pages: {names:?}"
+    );
+    assert!(
+        names.contains(&"lightmap-notes.txt".to_string()),
+        "{names:?}"
+    );
 }

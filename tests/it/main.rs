@@ -15,6 +15,7 @@ mod hostile;
 mod lights;
 mod outputs;
 mod progress;
+mod realscenes;
 mod regression;
 mod stability;
 mod update;
