@@ -2,9 +2,11 @@
 
 use super::{BakeOptions, Opened, check_output_dir, light, open_scene, write_outputs};
 use crate::bake::{Control, trace_patches};
-use crate::baked::Baked;
+use crate::baked::{Baked, Counters};
 use crate::error::Result;
+use crate::model::Estimate;
 use crate::output::report::{Report, Timings, UpdateReport};
+use crate::patch::Prepared;
 use std::path::Path;
 use std::time::Instant;
 
@@ -33,15 +35,11 @@ pub fn bake_scene(
         &opts.params,
         control,
     )?;
-    // Generated UVs live on the split mesh (same triangles: the tracer serves it).
-    let atlas = prepared.atlas.clone();
-    let out_mesh = atlas.as_ref().map_or(&mesh, |g| &g.mesh);
-    let baked = Baked::new(prepared, traced.estimates, &opts.params, traced.stats);
     finish(
         &mesh,
-        out_mesh,
         tracer.as_ref(),
-        &baked,
+        prepared,
+        (traced.estimates, traced.stats),
         opts,
         out_dir,
         control,
@@ -50,22 +48,26 @@ pub fn bake_scene(
     )
 }
 
-/// The end of a bake (and of an update): light if asked, write every output, then
-/// report.json with the timings (`t0` and the load, build and patch seconds) and `update`.
-/// `out_mesh` is what the writers describe: the loaded `mesh`, or its split copy carrying
-/// generated lightmap UVs (same triangles, so `tracer` and the lighting use `mesh`).
+/// The end of a bake (and of an update): the [`Baked`] value of `prepared` and its estimates,
+/// light if asked, write every output, then report.json with the timings (`t0` and the load,
+/// build and patch seconds) and `update`.
 #[allow(clippy::too_many_arguments)]
 pub(super) fn finish(
     mesh: &crate::scene::Mesh,
-    out_mesh: &crate::scene::Mesh,
     tracer: &dyn crate::backend::Backend,
-    baked: &Baked,
+    prepared: Prepared,
+    (estimates, stats): (Vec<Estimate>, Counters),
     opts: &BakeOptions,
     out_dir: &Path,
     control: &Control,
     (t0, [t_load, t_build, t_patches]): (Instant, [f64; 3]),
     mut update: Option<UpdateReport>,
 ) -> Result<Report> {
+    // The writers describe the split mesh when the lightmap's UVs were generated (same
+    // triangles in the same order, so the tracer and the lighting keep the loaded `mesh`).
+    let atlas = prepared.atlas.clone();
+    let out_mesh = atlas.as_ref().map_or(mesh, |g| &g.mesh);
+    let baked = &Baked::new(prepared, estimates, &opts.params, stats);
     let t = Instant::now();
     let lit = match &opts.lights {
         Some(lights) => {

@@ -346,15 +346,11 @@ pub fn update_scene(
         control,
     )?;
     plan.report.rays_traced = stats.rays_traced;
-    // Generated UVs live on the split mesh (see `bake::finish`).
-    let atlas = prepared.atlas.clone();
-    let out_mesh = atlas.as_ref().map_or(&mesh, |g| &g.mesh);
-    let baked = Baked::new(prepared, estimates, &opts.params, stats);
     super::bake::finish(
         &mesh,
-        out_mesh,
         tracer.as_ref(),
-        &baked,
+        prepared,
+        (estimates, stats),
         opts,
         out_dir,
         control,
