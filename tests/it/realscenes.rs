@@ -97,22 +97,43 @@ fn a_ply_scan_bakes_per_vertex_with_one_row_per_vertex() {
     assert_eq!(csv_rows(&again), declared);
     let (a, b) = (report(&out), report(&again));
     assert_eq!(a["triangles"], b["triangles"]);
-    // The same points, the same normals up to f32 rounding (the file's normals are read back
-    // and renormalised, a last-bit difference on a few vertices): the same w (same patch ids,
-    // same sequences) to 1e-5.
+    // The same points and the same normals up to f32 rounding (the file's normals are read back
+    // and renormalised: a last-bit difference on a few vertices). Sample sequences are keyed by
+    // a patch's own geometry (position and normal bits), so a vertex whose row reads back
+    // bit-identical has the same w to 1e-5; one whose normal moved by an ulp has an independent
+    // sequence of the same estimator, so it agrees within the Monte-Carlo error of 32 samples
+    // (and such vertices are rare).
     let wa = std::fs::read_to_string(out.join("vertices.csv")).unwrap();
     let wb = std::fs::read_to_string(again.join("vertices.csv")).unwrap();
-    let last = |s: &str| -> Vec<f64> {
+    let rows = |s: &str| -> Vec<(String, f64)> {
         s.lines()
             .skip(1)
-            .map(|l| l.rsplit(',').next().unwrap().parse().unwrap())
+            .map(|l| {
+                let (geometry, w) = l.rsplit_once(',').unwrap();
+                let geometry = geometry.split_once(',').unwrap().1.to_string();
+                (geometry, w.parse().unwrap())
+            })
             .collect()
     };
-    let (la, lb) = (last(&wa), last(&wb));
-    assert_eq!(la.len(), lb.len());
-    for (i, (a, b)) in la.iter().zip(&lb).enumerate() {
-        assert!((a - b).abs() <= 1e-5, "vertex {i}: w {a} then {b}");
+    let (ra, rb) = (rows(&wa), rows(&wb));
+    assert_eq!(ra.len(), rb.len());
+    let mut moved = 0usize;
+    for (i, ((ga, a), (gb, b))) in ra.iter().zip(&rb).enumerate() {
+        if ga == gb {
+            assert!((a - b).abs() <= 1e-5, "vertex {i}: w {a} then {b}");
+        } else {
+            moved += 1;
+            assert!(
+                (a - b).abs() <= 0.25,
+                "vertex {i} ({ga} / {gb}): w {a} then {b}"
+            );
+        }
     }
+    assert!(
+        moved * 100 <= ra.len(),
+        "{moved} of {} vertices read back with other coordinates or normals",
+        ra.len()
+    );
 }
 
 /// A unit square (two triangles) with normals and UVs, ASCII.
