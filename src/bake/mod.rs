@@ -18,7 +18,7 @@ use crate::backend::{Backend, Hit, Ray, offset_origin};
 use crate::error::{Error, Result};
 use crate::model::{Accumulator, Estimate};
 use crate::patch::{Patch, morton};
-use crate::sampling::{Frame, REPLICATES, SUBNETS};
+use crate::sampling::{Frame, PatchSequence, REPLICATES, SUBNETS};
 use crate::scene::Mesh;
 use glam::Vec3;
 use rayon::prelude::*;
@@ -358,19 +358,21 @@ impl PatchCtx<'_> {
         }
         let frame = Frame::new(patch.normal);
         let origin = ray_origin(self.mesh, patch, tri, self.scale);
+        let seq = p.sampler.sequence(id, p.seed);
         let iid = p.sampler.is_iid();
         let mut acc = if iid {
             Accumulator::new(1, 1)
         } else {
             Accumulator::new(REPLICATES as usize, SUBNETS as usize)
         };
+        acc.reserve(p.samples as usize);
         let mut done = 0u32;
         let mut round_end = match p.error {
             Some(_) => p.min_samples.clamp(1, p.samples),
             None => p.samples,
         };
         loop {
-            self.sample_range(&frame, origin, id, done, round_end, &mut acc);
+            self.sample_range(&seq, &frame, origin, done, round_end, &mut acc);
             done = round_end;
             let e = acc.estimate(iid);
             match p.error {
@@ -389,12 +391,13 @@ impl PatchCtx<'_> {
         }
     }
 
-    /// Trace samples `from..to` of one patch into `acc`, in batches of [`BATCH`] rays.
+    /// Trace samples `from..to` of one patch into `acc`, in batches of [`BATCH`] rays whose
+    /// directions are generated 16 at a time ([`PatchSequence::world_directions`]).
     fn sample_range(
         &self,
+        seq: &PatchSequence,
         frame: &Frame,
         origin: Vec3,
-        id: u64,
         from: u32,
         to: u32,
         acc: &mut Accumulator,
@@ -405,27 +408,27 @@ impl PatchCtx<'_> {
             origin,
             dir: frame.n,
         }; BATCH];
+        let mut dirs = [Vec3::ZERO; BATCH];
         let mut hits: [Option<Hit>; BATCH] = [None; BATCH];
         let mut occ = [false; BATCH];
         let mut i = from;
         while i < to {
             let m = ((to - i) as usize).min(BATCH);
-            for (k, r) in rays[..m].iter_mut().enumerate() {
-                r.dir = frame.to_world(p.sampler.local_direction(id, i + k as u32, p.seed));
+            seq.world_directions(frame, i, &mut dirs[..m]);
+            for (r, d) in rays[..m].iter_mut().zip(&dirs[..m]) {
+                r.dir = *d;
             }
             if p.rho.needs_distance() {
                 self.backend
                     .closest_batch(&rays[..m], lmax32, &mut hits[..m]);
-                for h in &hits[..m] {
-                    let l = h.map_or(f64::INFINITY, |h| f64::from(h.t));
-                    acc.push(p.rho.eval(l, self.lmax));
-                }
+                acc.extend(hits[..m].iter().map(|h| {
+                    p.rho
+                        .eval(h.map_or(f64::INFINITY, |h| f64::from(h.t)), self.lmax)
+                }));
             } else {
                 self.backend
                     .occluded_batch(&rays[..m], lmax32, &mut occ[..m]);
-                for &o in &occ[..m] {
-                    acc.push(if o { 0.0 } else { 1.0 });
-                }
+                acc.extend(occ[..m].iter().map(|&o| if o { 0.0 } else { 1.0 }));
             }
             i += m as u32;
         }

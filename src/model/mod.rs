@@ -145,6 +145,17 @@ impl Accumulator {
         self.values.push(rho);
     }
 
+    /// Record ρ of the next samples, in index order.
+    #[inline]
+    pub fn extend(&mut self, rho: impl IntoIterator<Item = f64>) {
+        self.values.extend(rho);
+    }
+
+    /// Make room for `n` more samples (one allocation per patch instead of a doubling series).
+    pub fn reserve(&mut self, n: usize) {
+        self.values.reserve(n);
+    }
+
     pub fn samples(&self) -> u32 {
         self.values.len() as u32
     }

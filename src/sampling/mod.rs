@@ -4,6 +4,10 @@
 //!
 //! May use: nothing else in the crate.
 
+mod sequence;
+
+pub use sequence::PatchSequence;
+
 use glam::Vec3;
 
 /// Number of independent Owen scrambles a patch's Sobol samples are split into: sample `i`

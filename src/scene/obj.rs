@@ -137,10 +137,14 @@ fn prescan(path: &Path, text: &str) -> Result<(u64, u64)> {
             Some("vn") => seen_vn += 1,
             Some("f") => {
                 let corners: Vec<&str> = it.collect();
-                if corners.len() < 3 {
+                if corners.is_empty() {
                     return Err(Error::parse(path, lineno, "face needs at least 3 vertices"));
                 }
-                triangles += corners.len() as u64 - 2;
+                // A one- or two-vertex `f` is a point or an edge some exporters write as a
+                // face (pybullet's samurai_monastry.obj has 201): no surface, so it adds no
+                // triangle (`tobj` drops it with `ignore_points`/`ignore_lines`), but its
+                // indices are still checked.
+                triangles += (corners.len() as u64).saturating_sub(2);
                 for c in corners {
                     for (k, part) in c.split('/').enumerate() {
                         if part.is_empty() {

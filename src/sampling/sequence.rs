@@ -1,0 +1,303 @@
+//! One patch's sample directions, 16 at a time: the same values as
+//! [`Sampler::local_direction`] followed by [`Frame::to_world`], bit for bit, computed in
+//! 16-lane blocks that the compiler turns into AVX-512 (with a portable build of the same code
+//! for other CPUs: identical arithmetic, so identical answers).
+//!
+//! Why it is fast: the scramble hashes depend only on the patch, the seed and the replicate, so
+//! they are computed once per patch instead of once per sample; the Sobol points of dimensions 0
+//! and 1 come from a branchless 16-step loop (no data-dependent bit scan); the concentric map
+//! selects instead of branching. Only `sin_cos` stays a scalar call per lane (the C library's
+//! `sincosf`): a vector polynomial would change the last bits of the directions, and with them
+//! the results.
+
+use super::{Frame, REPLICATES, Sampler, hash3};
+use glam::Vec3;
+
+/// Lanes per block.
+const LANES: usize = 16;
+
+/// Reversed-bit Sobol direction numbers of dimension 1 (dimension 0's are `1 << p`), the
+/// first 16 (indices are below 2^16): row `p` of Pascal's triangle mod 2, `v[p] = v[p-1] ^
+/// (v[p-1] << 1)`. Checked against `sobol_burley` by the tests.
+const DIM1: [u32; 16] = {
+    let mut v = [0u32; 16];
+    v[0] = 1;
+    let mut p = 1;
+    while p < 16 {
+        v[p] = v[p - 1] ^ (v[p - 1] << 1);
+        p += 1;
+    }
+    v
+};
+
+/// `sobol_burley`'s Owen scramble of reversed-bit integers (`parts::owen_scramble_rev`).
+#[inline(always)]
+fn owen_scramble_rev(mut n: u32, scramble: u32) -> u32 {
+    n ^= n.wrapping_mul(0x3d20_adea);
+    n = n.wrapping_add(scramble);
+    n = n.wrapping_mul((scramble >> 16) | 1);
+    n ^= n.wrapping_mul(0x0552_6c56);
+    n ^= n.wrapping_mul(0x53a2_2864);
+    n
+}
+
+/// `sobol_burley::parts::hash`.
+#[inline(always)]
+fn burley_hash(mut n: u32) -> u32 {
+    n ^= 0xe6fe_3beb;
+    n ^= n >> 16;
+    n = n.wrapping_mul(0x7feb_352d);
+    n ^= n >> 15;
+    n = n.wrapping_mul(0x846c_a68b);
+    n ^= n >> 16;
+    n
+}
+
+#[inline(always)]
+fn u32_to_f32_norm(n: u32) -> f32 {
+    f32::from_bits((n >> 9) | 0x3f80_0000) - 1.0
+}
+
+/// The per-replicate constants of one patch's Owen-scrambled Sobol sequence: the index
+/// shuffle's hash and the two dimensions' scramble hashes (what `sobol_burley::sample_4d`
+/// derives from its seed on every call).
+#[derive(Clone, Copy, Debug)]
+struct Scrambles {
+    index: u32,
+    dim: [u32; 2],
+}
+
+impl Scrambles {
+    fn new(seed: u32) -> Scrambles {
+        let s = seed.wrapping_mul(0x9c8f_2d3b);
+        Scrambles {
+            index: burley_hash(seed ^ 0x79c6_8e4a),
+            dim: [burley_hash(s ^ 0x912f_69ba), burley_hash(s ^ 0x174f_18ab)],
+        }
+    }
+}
+
+/// The sample sequence of one patch: [`Sampler::sequence`].
+#[derive(Clone, Copy, Debug)]
+pub struct PatchSequence {
+    sampler: Sampler,
+    patch: u64,
+    seed: u64,
+    scrambles: [Scrambles; REPLICATES as usize],
+}
+
+impl Sampler {
+    /// The sequence of patch `patch` under `seed`: [`PatchSequence::world_directions`] gives
+    /// the same directions as [`Sampler::local_direction`] through a frame, in blocks.
+    pub fn sequence(&self, patch: u64, seed: u64) -> PatchSequence {
+        let scrambles =
+            std::array::from_fn(|rep| Scrambles::new(hash3(patch, rep as u64, seed) as u32));
+        PatchSequence {
+            sampler: *self,
+            patch,
+            seed,
+            scrambles,
+        }
+    }
+}
+
+impl PatchSequence {
+    /// World directions of samples `from .. from + out.len()` through `frame`:
+    /// `out[k] = frame.to_world(sampler.local_direction(patch, from + k, seed))`, bit for bit.
+    pub fn world_directions(&self, frame: &Frame, from: u32, out: &mut [Vec3]) {
+        match self.sampler {
+            Sampler::Sobol => {
+                #[cfg(target_arch = "x86_64")]
+                if avx512() {
+                    // SAFETY: the CPU has the features `sobol_avx512` is compiled for
+                    // (checked at run time just above).
+                    unsafe { sobol_avx512(self, frame, from, out) };
+                    return;
+                }
+                sobol_portable(self, frame, from, out);
+            }
+            Sampler::Random => {
+                for (k, d) in out.iter_mut().enumerate() {
+                    *d = frame.to_world(self.sampler.local_direction(
+                        self.patch,
+                        from + k as u32,
+                        self.seed,
+                    ));
+                }
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+fn avx512() -> bool {
+    use std::sync::OnceLock;
+    static HAS: OnceLock<bool> = OnceLock::new();
+    *HAS.get_or_init(|| {
+        std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512bw")
+            && std::arch::is_x86_feature_detected!("avx512vl")
+            && std::arch::is_x86_feature_detected!("avx512dq")
+    })
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512dq,avx2,fma")]
+fn sobol_avx512(seq: &PatchSequence, frame: &Frame, from: u32, out: &mut [Vec3]) {
+    // `fma` is enabled for the vector units only: Rust never contracts a * b + c into an FMA,
+    // so the arithmetic (and every bit of the result) is the portable build's.
+    sobol_blocks(seq, frame, from, out);
+}
+
+fn sobol_portable(seq: &PatchSequence, frame: &Frame, from: u32, out: &mut [Vec3]) {
+    sobol_blocks(seq, frame, from, out);
+}
+
+/// The blocks of 16 (the last one partial), each through [`sobol_block`].
+#[inline(always)]
+fn sobol_blocks(seq: &PatchSequence, frame: &Frame, from: u32, out: &mut [Vec3]) {
+    let mut start = from;
+    for chunk in out.chunks_mut(LANES) {
+        let mut block = [Vec3::ZERO; LANES];
+        sobol_block(seq, frame, start, &mut block);
+        chunk.copy_from_slice(&block[..chunk.len()]);
+        start = start.wrapping_add(LANES as u32);
+    }
+}
+
+/// 16 directions, samples `from .. from + 16`: Burley's Owen-scrambled Sobol (as
+/// `sobol_burley::sample_4d`, dimensions 0 and 1), the concentric map and the frame, in the
+/// arithmetic of `Sampler::unit_square`, `cosine_hemisphere` and `Frame::to_world`.
+#[inline(always)]
+fn sobol_block(seq: &PatchSequence, frame: &Frame, from: u32, out: &mut [Vec3; LANES]) {
+    let [s0, s1] = seq.scrambles;
+    let mut a = [0f32; LANES];
+    let mut b = [0f32; LANES];
+    for l in 0..LANES {
+        let i = from.wrapping_add(l as u32);
+        let odd = i % REPLICATES != 0;
+        let k = i / REPLICATES;
+        let index_hash = if odd { s1.index } else { s0.index };
+        let h0 = if odd { s1.dim[0] } else { s0.dim[0] };
+        let h1 = if odd { s1.dim[1] } else { s0.dim[1] };
+        let rev = owen_scramble_rev(k.reverse_bits(), index_hash);
+        // Sobol over the top 16 bits of the shuffled, reversed index (as `sobol_int4_rev`):
+        // bit 31 − p selects direction number p.
+        let mut x0 = 0u32;
+        let mut x1 = 0u32;
+        for (p, &v1) in DIM1.iter().enumerate() {
+            let m = 0u32.wrapping_sub((rev >> (31 - p)) & 1);
+            x0 ^= (1u32 << p) & m;
+            x1 ^= v1 & m;
+        }
+        let u0 = u32_to_f32_norm(owen_scramble_rev(x0, h0).reverse_bits());
+        let u1 = u32_to_f32_norm(owen_scramble_rev(x1, h1).reverse_bits());
+        a[l] = 2.0 * u0 - 1.0;
+        b[l] = 2.0 * u1 - 1.0;
+    }
+    // The concentric map's angle, with selects (`cosine_hemisphere` branches).
+    let mut r = [0f32; LANES];
+    let mut phi = [0f32; LANES];
+    for l in 0..LANES {
+        let (al, bl) = (a[l], b[l]);
+        let wide = al * al > bl * bl;
+        let phi_a = std::f32::consts::FRAC_PI_4 * (bl / al);
+        let phi_b = std::f32::consts::FRAC_PI_2 - std::f32::consts::FRAC_PI_4 * (al / bl);
+        let zero = al == 0.0 && bl == 0.0;
+        r[l] = if zero {
+            0.0
+        } else if wide {
+            al
+        } else {
+            bl
+        };
+        phi[l] = if zero {
+            0.0
+        } else if wide {
+            phi_a
+        } else {
+            phi_b
+        };
+    }
+    let mut sin = [0f32; LANES];
+    let mut cos = [0f32; LANES];
+    for l in 0..LANES {
+        (sin[l], cos[l]) = phi[l].sin_cos();
+    }
+    let (t, bt, n) = (frame.t, frame.b, frame.n);
+    for l in 0..LANES {
+        let x = r[l] * cos[l];
+        let y = r[l] * sin[l];
+        let z = (1.0 - x * x - y * y).max(0.0).sqrt();
+        out[l] = Vec3::new(
+            t.x * x + bt.x * y + n.x * z,
+            t.y * x + bt.y * y + n.y * z,
+            t.z * x + bt.z * y + n.z * z,
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn reference(s: Sampler, frame: &Frame, patch: u64, seed: u64, i: u32) -> Vec3 {
+        frame.to_world(s.local_direction(patch, i, seed))
+    }
+
+    fn bits(v: Vec3) -> [u32; 3] {
+        v.to_array().map(f32::to_bits)
+    }
+
+    /// Both builds give `local_direction` through the frame bit for bit, for unaligned starts,
+    /// partial blocks and the last indices a patch may use.
+    #[test]
+    fn blocks_equal_one_sample_at_a_time() {
+        let frames = [
+            Frame::new(Vec3::Z),
+            Frame::new(-Vec3::Z),
+            Frame::new(Vec3::new(0.3, -0.5, 0.2).normalize()),
+            Frame::new(Vec3::new(-0.9, 0.1, -0.4).normalize()),
+        ];
+        for s in [Sampler::Sobol, Sampler::Random] {
+            for (patch, seed) in [(0u64, 0u64), (7, 1), (0xdead_beef_1234, 99), (u64::MAX, 3)] {
+                let seq = s.sequence(patch, seed);
+                for frame in &frames {
+                    for (from, len) in [(0u32, 64usize), (5, 37), (1000, 16), (131_000, 72)] {
+                        let mut out = vec![Vec3::ZERO; len];
+                        seq.world_directions(frame, from, &mut out);
+                        let mut port = vec![Vec3::ZERO; len];
+                        if s == Sampler::Sobol {
+                            sobol_portable(&seq, frame, from, &mut port);
+                        } else {
+                            port.copy_from_slice(&out);
+                        }
+                        for k in 0..len {
+                            let want = bits(reference(s, frame, patch, seed, from + k as u32));
+                            assert_eq!(
+                                bits(out[k]),
+                                want,
+                                "{s:?} patch {patch} sample {}",
+                                from + k as u32
+                            );
+                            assert_eq!(bits(port[k]), want, "portable, sample {}", from + k as u32);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn dimension_1_direction_numbers_are_sobol_burleys() {
+        // sobol_burley's unscrambled dimension 1 at index 2^p (reversed bits) is DIM1[p].
+        for (p, &v) in DIM1.iter().enumerate() {
+            let want = sobol_burley::parts::sobol_rev((1u32 << p).reverse_bits(), 1);
+            assert_eq!(v, want, "p = {p}");
+            assert_eq!(
+                sobol_burley::parts::sobol_rev((1u32 << p).reverse_bits(), 0),
+                1 << p
+            );
+        }
+    }
+}
