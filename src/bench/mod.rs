@@ -65,7 +65,8 @@ use std::time::Instant;
 
 /// Rays per backend call in the kernel runs: one origin's directions, as the bake batches them.
 const BATCH: usize = 64;
-/// Directions per origin in the kernel ray set (and samples per patch in the pipeline run).
+/// Directions per origin in the kernel ray set (the pipeline run has its own,
+/// [`pipeline::PIPELINE_SAMPLES`]).
 const DIRS: u32 = 64;
 /// Seed of the kernel and convergence sample sequences.
 const SEED: u64 = 1;
@@ -306,9 +307,7 @@ pub fn run(opts: &BenchOptions, log: &mut dyn FnMut(&str)) -> Result<Report> {
         }
         if opts.runs(Part::Pipeline) {
             log(&progress.line("pipeline", &s.name));
-            report
-                .pipeline
-                .push(pipeline(s, &patches, &rays, opts.reps())?);
+            report.pipeline.extend(pipeline(s, &patches, opts.reps())?);
         }
     }
     for s in scenes.iter().filter(|s| conv && s.convergence) {
@@ -371,9 +370,9 @@ pub fn surface_patches(mesh: &Mesh, n: usize) -> Vec<Patch> {
         .collect()
 }
 
-/// The rays `bake::trace_patches` traces for these patches at `dirs` samples each with
-/// `sampler` and `seed` (patch id = index), in the same order: origins offset as the bake
-/// offsets them, cosine-weighted directions in each patch's frame.
+/// The rays of these patches at `dirs` samples each with `sampler` and `seed`, patch `i`
+/// keyed by its index, in patch order: origins offset as the bake offsets them,
+/// cosine-weighted directions in each patch's frame (the kernel ray set).
 pub fn patch_rays(
     mesh: &Mesh,
     patches: &[Patch],
@@ -381,17 +380,30 @@ pub fn patch_rays(
     sampler: Sampler,
     seed: u64,
 ) -> Vec<Ray> {
+    let ids: Vec<u64> = (0..patches.len() as u64).collect();
+    keyed_patch_rays(mesh, patches, &ids, dirs, sampler, seed)
+}
+
+/// [`patch_rays`] with patch `i` keyed `keys[i]`: with the keys of
+/// [`crate::patch::patch_keys`], exactly the rays `bake::trace_patches` traces.
+pub fn keyed_patch_rays(
+    mesh: &Mesh,
+    patches: &[Patch],
+    keys: &[u64],
+    dirs: u32,
+    sampler: Sampler,
+    seed: u64,
+) -> Vec<Ray> {
     let scale = mesh.radius();
     let mut rays = Vec::with_capacity(patches.len() * dirs as usize);
-    for (id, p) in patches.iter().enumerate() {
+    let mut d = vec![Vec3::ZERO; dirs as usize];
+    for (p, &key) in patches.iter().zip(keys) {
         let origin = bake::ray_origin(mesh, p, p.tri, scale);
         let frame = Frame::new(p.normal);
-        for i in 0..dirs {
-            rays.push(Ray {
-                origin,
-                dir: frame.to_world(sampler.local_direction(id as u64, i, seed)),
-            });
-        }
+        sampler
+            .sequence(key, seed)
+            .world_directions(&frame, 0, &mut d);
+        rays.extend(d.iter().map(|&dir| Ray { origin, dir }));
     }
     rays
 }

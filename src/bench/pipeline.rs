@@ -1,8 +1,19 @@
 //! Pipeline efficiency: `bake::trace_patches` against the raw batch kernel on exactly the
-//! rays it traces.
+//! rays it traces, per backend.
+//!
+//! The patches are the kernel set's origins ([`super::surface_patches`]) at
+//! [`PIPELINE_SAMPLES`] samples each: 4.2M rays in a full run, 262k with `--quick`, so the
+//! bake's set-up (patch keys, Morton order, tiles, thread start) is measured but does not
+//! dominate. The kernel's rays are generated the way the bake generates them (the bake's patch
+//! keys, origins, frames and Sobol sequences), so both sides trace the same rays; the kernel
+//! side is a timed loop of batch calls over a prepared array, the bake side is the whole
+//! `trace_patches` call.
 
 use super::kernels::{Query, best_of, trace_once};
 use super::*;
+
+/// Samples per patch in the pipeline run.
+pub const PIPELINE_SAMPLES: u32 = 256;
 
 /// End-to-end `bake::trace_patches` against the raw kernel on the same rays.
 #[derive(Clone, Debug, serde::Serialize)]
@@ -18,24 +29,32 @@ pub struct PipelineRow {
     pub kernel_mrays_per_s: f64,
     /// bake / kernel (1 = no overhead).
     pub efficiency: f64,
+    /// Patches traced (the kernel set's origins).
+    pub patches: usize,
+    /// Samples per patch.
+    pub samples_per_patch: u32,
+    /// The kernel query both sides run: `closest` (ρ needs the distance) or `occluded` (step).
+    pub query: String,
 }
 
-/// `trace_patches` (64 samples, no skipping, all threads) against the default backend's batch
-/// kernel on exactly the rays it traces.
-pub(super) fn pipeline(
-    s: &BenchScene,
-    patches: &[Patch],
-    rays: &[Ray],
-    reps: usize,
-) -> Result<PipelineRow> {
+/// `trace_patches` ([`PIPELINE_SAMPLES`] Sobol samples per patch, no skipping, all threads,
+/// timed as a whole call) against each available backend's batch kernel on exactly the rays
+/// it traces, all threads; best of `reps` each.
+pub(super) fn pipeline(s: &BenchScene, patches: &[Patch], reps: usize) -> Result<Vec<PipelineRow>> {
     let mesh = &s.mesh;
-    let tracer = be::build(BackendKind::Auto, mesh)?;
     let params = BakeParams {
-        samples: DIRS,
+        samples: PIPELINE_SAMPLES,
         sampler: Sampler::Sobol,
         seed: SEED,
         skip_open: false,
         ..s.params.clone()
+    };
+    let keys = crate::patch::patch_keys(mesh, patches).keys;
+    let rays = keyed_patch_rays(mesh, patches, &keys, PIPELINE_SAMPLES, Sampler::Sobol, SEED);
+    let query = if params.rho.needs_distance() {
+        Query::Closest
+    } else {
+        Query::Occluded
     };
     let threads = rayon::current_num_threads();
     let p = if threads > 1 {
@@ -43,40 +62,46 @@ pub(super) fn pipeline(
     } else {
         None
     };
-    let (kernel, _) = best_of(reps, || {
-        trace_once(
-            tracer.as_ref(),
-            rays,
-            s.t_max(),
-            Query::Closest,
-            false,
-            p.as_ref(),
-        )
-    });
-    let mut bake_best = f64::INFINITY;
-    let mut traced = 0;
-    for _ in 0..reps.max(1) {
-        let out =
-            bake::trace_patches(tracer.as_ref(), mesh, patches, &params, &Control::default())?;
-        bake_best = bake_best.min(out.stats.trace_seconds);
-        traced = out.stats.rays_traced;
+    let mut rows = Vec::new();
+    for kind in be::available() {
+        let tracer = be::build(kind, mesh)?;
+        let (kernel_best, _) = best_of(reps, || {
+            trace_once(tracer.as_ref(), &rays, s.t_max(), query, false, p.as_ref())
+        });
+        let mut bake_best = f64::INFINITY;
+        let mut traced = 0;
+        for _ in 0..reps.max(1) {
+            let start = Instant::now();
+            let out =
+                bake::trace_patches(tracer.as_ref(), mesh, patches, &params, &Control::default())?;
+            bake_best = bake_best.min(start.elapsed().as_secs_f64());
+            traced = out.stats.rays_traced;
+        }
+        if traced != rays.len() as u64 {
+            return Err(Error::InvalidArgument(format!(
+                "bench: the bake traced {traced} rays where the kernel set has {}",
+                rays.len()
+            )));
+        }
+        let bake_m = traced as f64 / bake_best.max(1e-12) / 1e6;
+        let kernel_m = rays.len() as f64 / kernel_best.max(1e-12) / 1e6;
+        rows.push(PipelineRow {
+            scene: s.name.clone(),
+            scene_path: s.path.clone(),
+            backend: tracer.name().into(),
+            threads,
+            rays: traced,
+            bake_mrays_per_s: bake_m,
+            kernel_mrays_per_s: kernel_m,
+            efficiency: bake_m / kernel_m,
+            patches: patches.len(),
+            samples_per_patch: PIPELINE_SAMPLES,
+            query: match query {
+                Query::Closest => "closest",
+                Query::Occluded => "occluded",
+            }
+            .into(),
+        });
     }
-    if traced != rays.len() as u64 {
-        return Err(Error::InvalidArgument(format!(
-            "bench: the bake traced {traced} rays where the kernel set has {}",
-            rays.len()
-        )));
-    }
-    let bake_m = traced as f64 / bake_best.max(1e-12) / 1e6;
-    let kernel_m = rays.len() as f64 / kernel.max(1e-12) / 1e6;
-    Ok(PipelineRow {
-        scene: s.name.clone(),
-        scene_path: s.path.clone(),
-        backend: tracer.name().into(),
-        threads,
-        rays: traced,
-        bake_mrays_per_s: bake_m,
-        kernel_mrays_per_s: kernel_m,
-        efficiency: bake_m / kernel_m,
-    })
+    Ok(rows)
 }

@@ -1,7 +1,7 @@
 //! The obscurance cache: everything `relight` and cluster merges need to reuse a bake without
 //! tracing again, in one binary, versioned, checksummed file.
 //!
-//! Format (version 2), all integers little-endian:
+//! Format (version 3; the layout of version 2), all integers little-endian:
 //!
 //! | bytes | content |
 //! | --- | --- |
@@ -34,7 +34,8 @@
 //! ([`relative_scene`]), so the folder and the scene can move together.
 //!
 //! Version 1 (before patch keys) is refused with a clear error: its estimates were sampled by
-//! patch index and cannot be reused.
+//! patch index and cannot be reused. Version 2 is refused too: same layout, but its directions
+//! differ from this build's in the last bits (see [`VERSION`]).
 //!
 //! May use: `error`, `scene`, `patch` and `model` (plain data), `output::write_atomic`.
 
@@ -80,10 +81,14 @@ pub struct ShardRecord {
 
 /// First bytes of every cache file. The leading non-ASCII byte catches text-mode mangling.
 pub const MAGIC: [u8; 8] = *b"\x89OBSCACH";
-/// The format version this build writes and the newest it reads.
-pub const VERSION: u32 = 2;
+/// The format version this build writes and the newest it reads. Version 3 has version 2's
+/// layout; its estimates come from directions whose concentric-map sine and cosine are our own
+/// polynomial (`sampling::sin_cos_quarter_pi`) instead of the C library's, a last-bit change
+/// of every direction, so a version 2 cache's estimates are not what this build would trace
+/// (an update would mix the two).
+pub const VERSION: u32 = 3;
 
-/// The per-patch array names of version 2 in file order (texel only for a lightmap layout),
+/// The per-patch array names of versions 2 and 3 in file order (texel only for a lightmap layout),
 /// then the per-triangle ones, as listed in the header.
 const ARRAYS: [&str; 7] = [
     "positions:f32x3",
@@ -587,10 +592,10 @@ pub fn decode(bytes: &[u8]) -> std::result::Result<Cache, String> {
     }
     let version = u32_at(bytes, 8);
     if version != VERSION {
-        let why = if version < VERSION && version > 0 {
-            " (it predates patch keys: its samples were keyed by patch index)"
-        } else {
-            ""
+        let why = match version {
+            1 => " (it predates patch keys: its samples were keyed by patch index)",
+            2 => " (its directions came from the C library's sine and cosine: re-bake)",
+            _ => "",
         };
         return Err(format!(
             "cache format version {version} is not supported{why}: this build reads version {VERSION} \

@@ -104,25 +104,52 @@ pub fn hash3(a: u64, b: u64, c: u64) -> u64 {
 
 /// Concentric (Shirley–Chiu) map to the disk, lifted to the hemisphere: pdf = cos θ / π. The
 /// concentric map keeps the stratification of low-discrepancy points.
+///
+/// The angle is φ = π/4 · q in the wedge around ±x (q = b/a) and π/2 − π/4 · q around ±y
+/// (q = a/b), so its sine and cosine are those of π/4 · q, swapped around ±y: one
+/// [`sin_cos_quarter_pi`], our own arithmetic rather than the C library's `sincosf`, so the
+/// directions are the same on every platform (and 16 lanes compute it at once,
+/// [`PatchSequence`]).
 #[inline]
 pub fn cosine_hemisphere(u: [f32; 2]) -> Vec3 {
     let a = 2.0 * u[0] - 1.0;
     let b = 2.0 * u[1] - 1.0;
-    let (r, phi) = if a == 0.0 && b == 0.0 {
+    let zero = a == 0.0 && b == 0.0;
+    let wide = a * a > b * b;
+    let (r, q) = if zero {
         (0.0, 0.0)
-    } else if a * a > b * b {
-        (a, std::f32::consts::FRAC_PI_4 * (b / a))
+    } else if wide {
+        (a, b / a)
     } else {
-        (
-            b,
-            std::f32::consts::FRAC_PI_2 - std::f32::consts::FRAC_PI_4 * (a / b),
-        )
+        (b, a / b)
     };
-    let (s, c) = phi.sin_cos();
+    let (s, c) = sin_cos_quarter_pi(q);
+    let (s, c) = if wide { (s, c) } else { (c, s) };
     let x = r * c;
     let y = r * s;
     let z = (1.0 - x * x - y * y).max(0.0).sqrt();
     Vec3::new(x, y, z)
+}
+
+/// sin and cos of π/4 · q for q in [−1, 1], rounded to f32: Taylor polynomials in f64 of
+/// degree 11 and 12 (truncation error below (π/4)¹³/13! ≈ 7e-12, far under half an f32 ulp),
+/// plain multiplies and adds (no FMA), so every IEEE platform gives the same bits.
+#[inline(always)]
+pub fn sin_cos_quarter_pi(q: f32) -> (f32, f32) {
+    let t = std::f64::consts::FRAC_PI_4 * f64::from(q);
+    let t2 = t * t;
+    let s = t
+        * (1.0
+            + t2 * (-1.0 / 6.0
+                + t2 * (1.0 / 120.0
+                    + t2 * (-1.0 / 5040.0 + t2 * (1.0 / 362_880.0 + t2 * (-1.0 / 39_916_800.0))))));
+    let c = 1.0
+        + t2 * (-0.5
+            + t2 * (1.0 / 24.0
+                + t2 * (-1.0 / 720.0
+                    + t2 * (1.0 / 40_320.0
+                        + t2 * (-1.0 / 3_628_800.0 + t2 * (1.0 / 479_001_600.0))))));
+    (s as f32, c as f32)
 }
 
 /// An orthonormal frame with `n` as its z axis (Duff et al. 2017, branchless).
@@ -196,6 +223,30 @@ mod tests {
                 / f64::from(n);
             // E[cos θ] under pdf cos θ/π is 2/3.
             assert!((mean - 2.0 / 3.0).abs() < 0.01, "{s:?}: {mean}");
+        }
+    }
+
+    /// Our sine and cosine of π/4 · q agree with f64's `sin_cos` to within one f32 ulp, and
+    /// the directions stay on the unit hemisphere.
+    #[test]
+    fn quarter_pi_sin_cos_is_accurate() {
+        for i in -100_000..=100_000 {
+            let q = i as f32 / 100_000.0;
+            let (s, c) = sin_cos_quarter_pi(q);
+            let (ws, wc) = (std::f64::consts::FRAC_PI_4 * f64::from(q)).sin_cos();
+            let ulp = |x: f64| f64::from(f32::EPSILON) * x.abs().max(f64::from(f32::MIN_POSITIVE));
+            assert!((f64::from(s) - ws).abs() <= ulp(ws), "sin at {q}");
+            assert!((f64::from(c) - wc).abs() <= ulp(wc), "cos at {q}");
+        }
+        for u in [
+            [0.5, 0.5],
+            [0.0, 0.0],
+            [1.0 - f32::EPSILON, 0.3],
+            [0.2, 0.9],
+            [0.75, 0.25],
+        ] {
+            let d = cosine_hemisphere(u);
+            assert!((d.length() - 1.0).abs() < 1e-6 && d.z >= 0.0, "{u:?}: {d}");
         }
     }
 

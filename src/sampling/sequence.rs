@@ -6,11 +6,10 @@
 //! Why it is fast: the scramble hashes depend only on the patch, the seed and the replicate, so
 //! they are computed once per patch instead of once per sample; the Sobol points of dimensions 0
 //! and 1 come from a branchless 16-step loop (no data-dependent bit scan); the concentric map
-//! selects instead of branching. Only `sin_cos` stays a scalar call per lane (the C library's
-//! `sincosf`): a vector polynomial would change the last bits of the directions, and with them
-//! the results.
+//! selects instead of branching, and its sine and cosine are a polynomial
+//! ([`super::sin_cos_quarter_pi`]) the vector units evaluate 8 lanes at a time.
 
-use super::{Frame, REPLICATES, Sampler, hash3};
+use super::{Frame, REPLICATES, Sampler, hash3, sin_cos_quarter_pi};
 use glam::Vec3;
 
 /// Lanes per block.
@@ -195,34 +194,35 @@ fn sobol_block(seq: &PatchSequence, frame: &Frame, from: u32, out: &mut [Vec3; L
         a[l] = 2.0 * u0 - 1.0;
         b[l] = 2.0 * u1 - 1.0;
     }
-    // The concentric map's angle, with selects (`cosine_hemisphere` branches).
+    // The concentric map (`cosine_hemisphere`) with selects instead of branches.
     let mut r = [0f32; LANES];
-    let mut phi = [0f32; LANES];
+    let mut q = [0f32; LANES];
+    let mut wide = [false; LANES];
     for l in 0..LANES {
         let (al, bl) = (a[l], b[l]);
-        let wide = al * al > bl * bl;
-        let phi_a = std::f32::consts::FRAC_PI_4 * (bl / al);
-        let phi_b = std::f32::consts::FRAC_PI_2 - std::f32::consts::FRAC_PI_4 * (al / bl);
         let zero = al == 0.0 && bl == 0.0;
+        wide[l] = al * al > bl * bl;
+        let (qa, qb) = (bl / al, al / bl);
         r[l] = if zero {
             0.0
-        } else if wide {
+        } else if wide[l] {
             al
         } else {
             bl
         };
-        phi[l] = if zero {
+        q[l] = if zero {
             0.0
-        } else if wide {
-            phi_a
+        } else if wide[l] {
+            qa
         } else {
-            phi_b
+            qb
         };
     }
     let mut sin = [0f32; LANES];
     let mut cos = [0f32; LANES];
     for l in 0..LANES {
-        (sin[l], cos[l]) = phi[l].sin_cos();
+        let (s, c) = sin_cos_quarter_pi(q[l]);
+        (sin[l], cos[l]) = if wide[l] { (s, c) } else { (c, s) };
     }
     let (t, bt, n) = (frame.t, frame.b, frame.n);
     for l in 0..LANES {
