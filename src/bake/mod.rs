@@ -204,19 +204,16 @@ pub fn trace_patch_ids(
                         return None;
                     }
                     let p = &patches[id as usize];
-                    let e = if prox
+                    let open = prox
                         .as_ref()
-                        .is_some_and(|prox| prox.is_open(mesh, p, lmax))
-                    {
-                        n_open += 1;
-                        Estimate {
-                            w: 1.0,
-                            stderr: 0.0,
-                            samples: 0,
-                        }
-                    } else {
-                        ctx.evaluate(keys[id as usize], p, tris[id as usize])
-                    };
+                        .map(|prox| move || prox.is_open(mesh, p, lmax));
+                    let (e, was_open) = ctx.evaluate(
+                        keys[id as usize],
+                        p,
+                        tris[id as usize],
+                        open.as_ref().map(|f| f as &dyn Fn() -> bool),
+                    );
+                    n_open += u64::from(was_open);
                     rays += u64::from(e.samples);
                     out.push((id, e));
                 }
@@ -347,14 +344,28 @@ impl PatchCtx<'_> {
     /// w at one patch; `samples` is also the number of rays it took. With a target error,
     /// samples come in rounds growing by √2 (from `min_samples`) until the estimated standard
     /// error is at most the target or `samples`, the cap, is reached.
-    fn evaluate(&self, id: u64, patch: &Patch, tri: Option<u32>) -> Estimate {
+    ///
+    /// `open`, when given, is the exact test that the patch sees open sky within L_max
+    /// ([`skip::Proximity::is_open`]); such a patch gets w = 1 with no samples (and `true`).
+    /// The test is asked only after a first batch of rays all missed: a hit proves the patch
+    /// is not open, and the test costs more than the batch on most patches of a closed scene.
+    /// The answer is the same as testing first, since the batch's samples are the first ones
+    /// the patch would trace anyway.
+    fn evaluate(
+        &self,
+        id: u64,
+        patch: &Patch,
+        tri: Option<u32>,
+        open: Option<&dyn Fn() -> bool>,
+    ) -> (Estimate, bool) {
         let p = self.params;
         if patch.normal == Vec3::ZERO {
-            return Estimate {
+            let e = Estimate {
                 w: 1.0,
                 stderr: 0.0,
                 samples: 0,
             };
+            return (e, false);
         }
         let frame = Frame::new(patch.normal);
         let origin = ray_origin(self.mesh, patch, tri, self.scale);
@@ -371,6 +382,19 @@ impl PatchCtx<'_> {
             Some(_) => p.min_samples.clamp(1, p.samples),
             None => p.samples,
         };
+        if let Some(open) = open {
+            let first = round_end.min(BATCH as u32);
+            self.sample_range(&seq, &frame, origin, 0, first, &mut acc);
+            done = first;
+            if acc.all_unobscured() && open() {
+                let e = Estimate {
+                    w: 1.0,
+                    stderr: 0.0,
+                    samples: 0,
+                };
+                return (e, true);
+            }
+        }
         loop {
             self.sample_range(&seq, &frame, origin, done, round_end, &mut acc);
             done = round_end;
@@ -386,7 +410,7 @@ impl PatchCtx<'_> {
                         * unit;
                     round_end = next.max(done + unit).min(p.samples);
                 }
-                _ => return e,
+                _ => return (e, false),
             }
         }
     }

@@ -124,6 +124,9 @@ pub struct Estimate {
 #[derive(Clone, Debug)]
 pub struct Accumulator {
     values: Vec<f64>,
+    /// The sum of `values` in index order, kept as they arrive: the serial chain of adds then
+    /// overlaps the tracing instead of waiting at the end (same order, same bits).
+    total: f64,
     replicates: usize,
     subnets: usize,
 }
@@ -134,6 +137,7 @@ impl Accumulator {
     pub fn new(replicates: usize, subnets: usize) -> Self {
         Accumulator {
             values: Vec::new(),
+            total: 0.0,
             replicates: replicates.max(1),
             subnets: subnets.max(1),
         }
@@ -142,18 +146,26 @@ impl Accumulator {
     /// Record ρ of the next sample (samples arrive in index order).
     #[inline]
     pub fn push(&mut self, rho: f64) {
+        self.total += rho;
         self.values.push(rho);
     }
 
     /// Record ρ of the next samples, in index order.
     #[inline]
     pub fn extend(&mut self, rho: impl IntoIterator<Item = f64>) {
-        self.values.extend(rho);
+        for v in rho {
+            self.push(v);
+        }
     }
 
     /// Make room for `n` more samples (one allocation per patch instead of a doubling series).
     pub fn reserve(&mut self, n: usize) {
         self.values.reserve(n);
+    }
+
+    /// Whether every sample so far has ρ = 1 (nothing hit within L_max).
+    pub fn all_unobscured(&self) -> bool {
+        self.values.iter().all(|&v| v == 1.0)
     }
 
     pub fn samples(&self) -> u32 {
@@ -168,7 +180,7 @@ impl Accumulator {
             return Estimate::default();
         }
         let nf = n as f64;
-        let total: f64 = self.values.iter().sum();
+        let total = self.total;
         let w = total / nf;
         let stderr = if iid {
             if n < 2 {
@@ -185,14 +197,18 @@ impl Accumulator {
             let block = per / s;
             let mut means = Vec::with_capacity(r * s);
             if block > 0 {
-                for rep in 0..r {
+                // All blocks in one pass, each summed in its own index order: r·s independent
+                // chains of adds in flight instead of one block after another.
+                let mut sums = vec![0.0f64; r * s];
+                for k in 0..block {
                     for j in 0..s {
-                        let sum: f64 = (j * block..(j + 1) * block)
-                            .map(|k| self.values[k * r + rep])
-                            .sum();
-                        means.push(sum / block as f64);
+                        let row = &self.values[(j * block + k) * r..][..r];
+                        for (rep, &v) in row.iter().enumerate() {
+                            sums[rep * s + j] += v;
+                        }
                     }
                 }
+                means.extend(sums.iter().map(|sum| sum / block as f64));
             }
             let k = means.len() as f64;
             if k < 2.0 {

@@ -5,7 +5,7 @@
 //!
 //! Why it is fast: the scramble hashes depend only on the patch, the seed and the replicate, so
 //! they are computed once per patch instead of once per sample; the Sobol points of dimensions 0
-//! and 1 come from a branchless 16-step loop (no data-dependent bit scan); the concentric map
+//! and 1 come from a bit reversal and four shift-and-mask steps (no loop over the bits); the concentric map
 //! selects instead of branching, and its sine and cosine are a polynomial
 //! ([`super::sin_cos_quarter_pi`]) the vector units evaluate 8 lanes at a time.
 
@@ -17,7 +17,9 @@ const LANES: usize = 16;
 
 /// Reversed-bit Sobol direction numbers of dimension 1 (dimension 0's are `1 << p`), the
 /// first 16 (indices are below 2^16): row `p` of Pascal's triangle mod 2, `v[p] = v[p-1] ^
-/// (v[p-1] << 1)`. Checked against `sobol_burley` by the tests.
+/// (v[p-1] << 1)`. What [`sobol_block`] computes without a table; the tests check both
+/// against `sobol_burley`.
+#[cfg(test)]
 const DIM1: [u32; 16] = {
     let mut v = [0u32; 16];
     v[0] = 1;
@@ -181,14 +183,15 @@ fn sobol_block(seq: &PatchSequence, frame: &Frame, from: u32, out: &mut [Vec3; L
         let h1 = if odd { s1.dim[1] } else { s0.dim[1] };
         let rev = owen_scramble_rev(k.reverse_bits(), index_hash);
         // Sobol over the top 16 bits of the shuffled, reversed index (as `sobol_int4_rev`):
-        // bit 31 − p selects direction number p.
-        let mut x0 = 0u32;
-        let mut x1 = 0u32;
-        for (p, &v1) in DIM1.iter().enumerate() {
-            let m = 0u32.wrapping_sub((rev >> (31 - p)) & 1);
-            x0 ^= (1u32 << p) & m;
-            x1 ^= v1 & m;
-        }
+        // bit 31 − p of `rev` selects direction number p. Dimension 0's numbers are 1 << p,
+        // so its point is those bits reversed; dimension 1's (DIM1[p] has bit j iff j ⊆ p,
+        // Lucas) XOR to the superset parity of the selected p, four shift-and-mask steps.
+        let x0 = rev.reverse_bits() & 0xffff;
+        let mut x1 = x0;
+        x1 ^= (x1 >> 1) & 0x5555;
+        x1 ^= (x1 >> 2) & 0x3333;
+        x1 ^= (x1 >> 4) & 0x0f0f;
+        x1 ^= (x1 >> 8) & 0x00ff;
         let u0 = u32_to_f32_norm(owen_scramble_rev(x0, h0).reverse_bits());
         let u1 = u32_to_f32_norm(owen_scramble_rev(x1, h1).reverse_bits());
         a[l] = 2.0 * u0 - 1.0;

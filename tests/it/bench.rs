@@ -139,24 +139,33 @@ fn quick_bench_writes_the_contract() {
         assert!(dt < 1e-3, "max_t_difference {dt} in {a}");
     }
 
-    // Pipeline: one row per scene, same ray count as the kernels.
+    // Pipeline: one row per scene and backend, on the kernel set's origins at
+    // samples_per_patch each (the kernel set has 64 per origin); ρ linear needs closest hits.
     let pipeline = list(&j, "pipeline");
-    assert_eq!(pipeline.len(), seen_scenes.len());
+    assert_eq!(pipeline.len(), seen_scenes.len() * backends().len());
     for p in pipeline {
         for key in ["bake_mrays_per_s", "kernel_mrays_per_s"] {
             let v = num(p, key, "pipeline");
             assert!(v.is_finite() && v > 0.0, "{key} {v}");
         }
         let scene = text(p, "scene", "pipeline");
-        let rays = kernels
+        assert_eq!(text(p, "query", "pipeline"), "closest", "{scene}");
+        let origins = kernels
             .iter()
             .find(|k| text(k, "scene", "") == scene)
-            .map(|k| num(k, "rays", ""))
+            .map(|k| num(k, "rays", "") / 64.0)
             .unwrap_or(0.0);
         assert_eq!(
+            num(p, "patches", "pipeline"),
+            origins,
+            "{scene}: pipeline patches"
+        );
+        let per = num(p, "samples_per_patch", "pipeline");
+        assert!(per >= 256.0, "{scene}: {per} samples per patch");
+        assert_eq!(
             num(p, "rays", "pipeline"),
-            rays,
-            "{scene}: pipeline and kernels traced different ray sets"
+            origins * per,
+            "{scene}: the pipeline traced another ray count than its patches × samples"
         );
     }
 
