@@ -435,6 +435,8 @@ impl PatchCtx<'_> {
         let mut dirs = [Vec3::ZERO; BATCH];
         let mut hits: [Option<Hit>; BATCH] = [None; BATCH];
         let mut occ = [false; BATCH];
+        let mut values = [0.0f64; BATCH];
+        let mut dist = [0.0f64; BATCH];
         let mut i = from;
         while i < to {
             let m = ((to - i) as usize).min(BATCH);
@@ -445,15 +447,21 @@ impl PatchCtx<'_> {
             if p.rho.needs_distance() {
                 self.backend
                     .closest_batch(&rays[..m], lmax32, &mut hits[..m]);
-                acc.extend(hits[..m].iter().map(|h| {
-                    p.rho
-                        .eval(h.map_or(f64::INFINITY, |h| f64::from(h.t)), self.lmax)
-                }));
+                for (d, h) in dist.iter_mut().zip(&hits[..m]) {
+                    *d = match h {
+                        Some(h) => f64::from(h.t),
+                        None => f64::INFINITY,
+                    };
+                }
+                p.rho.eval_batch(&dist[..m], self.lmax, &mut values[..m]);
             } else {
                 self.backend
                     .occluded_batch(&rays[..m], lmax32, &mut occ[..m]);
-                acc.extend(occ[..m].iter().map(|&o| if o { 0.0 } else { 1.0 }));
+                for (v, &o) in values.iter_mut().zip(&occ[..m]) {
+                    *v = if o { 0.0 } else { 1.0 };
+                }
             }
+            acc.extend_batch(&values[..m]);
             i += m as u32;
         }
     }

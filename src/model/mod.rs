@@ -93,6 +93,21 @@ impl Rho {
         }
     }
 
+    /// [`eval`](Rho::eval) of every distance in `l` into `out` (same values, bit for bit),
+    /// with the kind chosen once and no branch per sample: hit or miss is unpredictable,
+    /// so the value is computed for every sample and selected.
+    #[inline]
+    pub fn eval_batch(&self, l: &[f64], lmax: f64, out: &mut [f64]) {
+        let pick = |l: f64, v: f64| if l < lmax { v } else { 1.0 };
+        let pairs = out.iter_mut().zip(l);
+        match *self {
+            Rho::Step => pairs.for_each(|(o, &l)| *o = pick(l, 0.0)),
+            Rho::Linear => pairs.for_each(|(o, &l)| *o = pick(l, l.max(0.0) / lmax)),
+            Rho::Sqrt => pairs.for_each(|(o, &l)| *o = pick(l, (l.max(0.0) / lmax).sqrt())),
+            Rho::Exp { .. } => pairs.for_each(|(o, &l)| *o = self.eval(l, lmax)),
+        }
+    }
+
     /// The tau, for `exp`.
     pub fn tau(&self) -> Option<f64> {
         match *self {
@@ -124,8 +139,10 @@ pub struct Estimate {
 #[derive(Clone, Debug)]
 pub struct Accumulator {
     values: Vec<f64>,
-    /// The sum of `values` in index order, kept as they arrive: the serial chain of adds then
-    /// overlaps the tracing instead of waiting at the end (same order, same bits).
+    /// The sum of `values`, kept as they arrive: one add per [`push`](Accumulator::push), one
+    /// per [`extend_batch`](Accumulator::extend_batch) (its values summed in 8 lanes first), so
+    /// no long serial chain of adds is left for the end. The order depends only on the calls,
+    /// which depend only on the sample indices: deterministic.
     total: f64,
     replicates: usize,
     subnets: usize,
@@ -156,6 +173,25 @@ impl Accumulator {
         for v in rho {
             self.push(v);
         }
+    }
+
+    /// Record ρ of the next samples, in index order, as one batch: their sum is taken in 8
+    /// interleaved lanes (lane `l` sums values `l, l + 8, …`; lanes added in order), which the
+    /// vector units do at once, and added to the total.
+    #[inline]
+    pub fn extend_batch(&mut self, rho: &[f64]) {
+        let mut lanes = [0.0f64; 8];
+        let mut chunks = rho.chunks_exact(8);
+        for c in &mut chunks {
+            for (l, v) in lanes.iter_mut().zip(c) {
+                *l += v;
+            }
+        }
+        for (l, v) in lanes.iter_mut().zip(chunks.remainder()) {
+            *l += v;
+        }
+        self.total += lanes.iter().sum::<f64>();
+        self.values.extend_from_slice(rho);
     }
 
     /// Make room for `n` more samples (one allocation per patch instead of a doubling series).
@@ -245,6 +281,22 @@ mod tests {
                 let v = rho.eval(i as f64 * 0.02, 2.0);
                 assert!(v >= last && (0.0..=1.0).contains(&v));
                 last = v;
+            }
+        }
+    }
+
+    #[test]
+    fn batch_evaluation_is_eval_bit_for_bit() {
+        let lmax = 2.0;
+        let l: Vec<f64> = [f64::INFINITY, 2.0, 1.999, 0.0, -0.0, 1e-300, 0.5, 3.0]
+            .into_iter()
+            .chain((0..100).map(|i| i as f64 * 0.021))
+            .collect();
+        for rho in [Rho::Step, Rho::Linear, Rho::Sqrt, Rho::Exp { tau: 0.3 }] {
+            let mut out = vec![0.0; l.len()];
+            rho.eval_batch(&l, lmax, &mut out);
+            for (&x, &v) in l.iter().zip(&out) {
+                assert_eq!(v.to_bits(), rho.eval(x, lmax).to_bits(), "{rho:?} at {x}");
             }
         }
     }

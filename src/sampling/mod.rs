@@ -116,13 +116,9 @@ pub fn cosine_hemisphere(u: [f32; 2]) -> Vec3 {
     let b = 2.0 * u[1] - 1.0;
     let zero = a == 0.0 && b == 0.0;
     let wide = a * a > b * b;
-    let (r, q) = if zero {
-        (0.0, 0.0)
-    } else if wide {
-        (a, b / a)
-    } else {
-        (b, a / b)
-    };
+    let (r, num) = if wide { (a, b) } else { (b, a) };
+    let q = if zero { 0.0 } else { num / r };
+    let r = if zero { 0.0 } else { r };
     let (s, c) = sin_cos_quarter_pi(q);
     let (s, c) = if wide { (s, c) } else { (c, s) };
     let x = r * c;
@@ -131,25 +127,23 @@ pub fn cosine_hemisphere(u: [f32; 2]) -> Vec3 {
     Vec3::new(x, y, z)
 }
 
-/// sin and cos of π/4 · q for q in [−1, 1], rounded to f32: Taylor polynomials in f64 of
-/// degree 11 and 12 (truncation error below (π/4)¹³/13! ≈ 7e-12, far under half an f32 ulp),
-/// plain multiplies and adds (no FMA), so every IEEE platform gives the same bits.
+/// sin and cos of π/4 · q for q in [−1, 1]: Taylor polynomials of degree 9 and 10 in f32
+/// (truncation error below (π/4)¹¹/11! ≈ 2e-9, under a tenth of an f32 ulp near 1; rounding
+/// adds at most about one ulp), plain multiplies and adds (no FMA), so every IEEE platform
+/// gives the same bits.
 #[inline(always)]
 pub fn sin_cos_quarter_pi(q: f32) -> (f32, f32) {
-    let t = std::f64::consts::FRAC_PI_4 * f64::from(q);
+    let t = std::f32::consts::FRAC_PI_4 * q;
     let t2 = t * t;
     let s = t
         * (1.0
             + t2 * (-1.0 / 6.0
-                + t2 * (1.0 / 120.0
-                    + t2 * (-1.0 / 5040.0 + t2 * (1.0 / 362_880.0 + t2 * (-1.0 / 39_916_800.0))))));
+                + t2 * (1.0 / 120.0 + t2 * (-1.0 / 5040.0 + t2 * (1.0 / 362_880.0)))));
     let c = 1.0
         + t2 * (-0.5
             + t2 * (1.0 / 24.0
-                + t2 * (-1.0 / 720.0
-                    + t2 * (1.0 / 40_320.0
-                        + t2 * (-1.0 / 3_628_800.0 + t2 * (1.0 / 479_001_600.0))))));
-    (s as f32, c as f32)
+                + t2 * (-1.0 / 720.0 + t2 * (1.0 / 40_320.0 + t2 * (-1.0 / 3_628_800.0)))));
+    (s, c)
 }
 
 /// An orthonormal frame with `n` as its z axis (Duff et al. 2017, branchless).
@@ -226,7 +220,7 @@ mod tests {
         }
     }
 
-    /// Our sine and cosine of π/4 · q agree with f64's `sin_cos` to within one f32 ulp, and
+    /// Our sine and cosine of π/4 · q agree with f64's `sin_cos` to within two f32 ulps, and
     /// the directions stay on the unit hemisphere.
     #[test]
     fn quarter_pi_sin_cos_is_accurate() {
@@ -234,7 +228,8 @@ mod tests {
             let q = i as f32 / 100_000.0;
             let (s, c) = sin_cos_quarter_pi(q);
             let (ws, wc) = (std::f64::consts::FRAC_PI_4 * f64::from(q)).sin_cos();
-            let ulp = |x: f64| f64::from(f32::EPSILON) * x.abs().max(f64::from(f32::MIN_POSITIVE));
+            let ulp =
+                |x: f64| 2.0 * f64::from(f32::EPSILON) * x.abs().max(f64::from(f32::MIN_POSITIVE));
             assert!((f64::from(s) - ws).abs() <= ulp(ws), "sin at {q}");
             assert!((f64::from(c) - wc).abs() <= ulp(wc), "cos at {q}");
         }

@@ -7,7 +7,7 @@
 //! they are computed once per patch instead of once per sample; the Sobol points of dimensions 0
 //! and 1 come from a bit reversal and four shift-and-mask steps (no loop over the bits); the concentric map
 //! selects instead of branching, and its sine and cosine are a polynomial
-//! ([`super::sin_cos_quarter_pi`]) the vector units evaluate 8 lanes at a time.
+//! ([`super::sin_cos_quarter_pi`]) the vector units evaluate 16 lanes at a time.
 
 use super::{Frame, REPLICATES, Sampler, hash3, sin_cos_quarter_pi};
 use glam::Vec3;
@@ -205,21 +205,9 @@ fn sobol_block(seq: &PatchSequence, frame: &Frame, from: u32, out: &mut [Vec3; L
         let (al, bl) = (a[l], b[l]);
         let zero = al == 0.0 && bl == 0.0;
         wide[l] = al * al > bl * bl;
-        let (qa, qb) = (bl / al, al / bl);
-        r[l] = if zero {
-            0.0
-        } else if wide[l] {
-            al
-        } else {
-            bl
-        };
-        q[l] = if zero {
-            0.0
-        } else if wide[l] {
-            qa
-        } else {
-            qb
-        };
+        let (rl, num) = if wide[l] { (al, bl) } else { (bl, al) };
+        q[l] = if zero { 0.0 } else { num / rl };
+        r[l] = if zero { 0.0 } else { rl };
     }
     let mut sin = [0f32; LANES];
     let mut cos = [0f32; LANES];
