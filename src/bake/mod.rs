@@ -244,7 +244,11 @@ pub fn trace_patch_ids(
             stats.rays_traced += u64::from(e.samples);
         }
     }
-    stats.rays_skipped_open = stats.patches_skipped_open * u64::from(params.samples);
+    // An open patch traced its first batch before the exact test skipped the rest.
+    let first = u64::from(first_batch(params));
+    stats.rays_traced += stats.patches_skipped_open * first;
+    stats.rays_skipped_open =
+        stats.patches_skipped_open * (u64::from(params.samples).saturating_sub(first));
     stats.trace_seconds = start.elapsed().as_secs_f64();
     Ok(TraceOutput { estimates, stats })
 }
@@ -332,6 +336,16 @@ pub(crate) fn tile_order(mesh: &Mesh, patches: &[Patch]) -> Vec<u32> {
     keyed.into_iter().map(|(_, i)| i).collect()
 }
 
+/// The samples a patch traces before the open-sky test may skip the rest: one batch, or the
+/// first round if smaller.
+fn first_batch(p: &BakeParams) -> u32 {
+    let round = match p.error {
+        Some(_) => p.min_samples.clamp(1, p.samples),
+        None => p.samples,
+    };
+    round.min(BATCH as u32)
+}
+
 struct PatchCtx<'a> {
     backend: &'a dyn Backend,
     mesh: &'a Mesh,
@@ -350,7 +364,10 @@ impl PatchCtx<'_> {
     /// The test is asked only after a first batch of rays all missed: a hit proves the patch
     /// is not open, and the test costs more than the batch on most patches of a closed scene.
     /// The answer is the same as testing first, since the batch's samples are the first ones
-    /// the patch would trace anyway.
+    /// the patch would trace anyway. It is not asked when that batch is all the patch traces
+    /// (it could save nothing): such a patch keeps its traced estimate (w = 1, error 0).
+    /// An open patch reports `samples: 0`, as before; the trace's counters add its first
+    /// batch to `rays_traced` and count only the rays after it in `rays_skipped_open`.
     fn evaluate(
         &self,
         id: u64,
@@ -383,10 +400,13 @@ impl PatchCtx<'_> {
             None => p.samples,
         };
         if let Some(open) = open {
-            let first = round_end.min(BATCH as u32);
+            let first = first_batch(p);
             self.sample_range(&seq, &frame, origin, 0, first, &mut acc);
             done = first;
-            if acc.all_unobscured() && open() {
+            // Only where it can save rays: with nothing left to trace (64 samples, or an
+            // adaptive first round of 64, which stops at a zero error), the traced batch is
+            // the estimate.
+            if round_end > first && acc.all_unobscured() && open() {
                 let e = Estimate {
                     w: 1.0,
                     stderr: 0.0,

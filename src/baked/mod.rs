@@ -24,7 +24,8 @@ pub struct Counters {
     pub patches_skipped_no_normal: u64,
     /// Patches with no geometry above their plane within L_max: w = 1 exactly, no rays.
     pub patches_skipped_open: u64,
-    /// Rays the open patches would have taken at the fixed sample count.
+    /// Rays the open patches would have taken at the fixed sample count after the first batch
+    /// (traced before the exact test, see `bake`).
     pub rays_skipped_open: u64,
     /// Seconds spent tracing (summed, for shards).
     #[serde(default)]

@@ -12,7 +12,32 @@
 
 use super::Patch;
 use crate::scene::Mesh;
+use rayon::prelude::*;
 use std::collections::{HashMap, HashSet};
+use std::hash::{BuildHasherDefault, Hasher};
+
+/// A hasher for keys that are already [`mix`] outputs: the key is its own hash (SipHash on a
+/// million lightmap texels cost a second).
+#[derive(Default)]
+struct PreMixed(u64);
+
+impl Hasher for PreMixed {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        // Only u64 keys are hashed here; fold anything else in, byte by byte.
+        for &b in bytes {
+            self.0 = (self.0.rotate_left(8)) ^ u64::from(b);
+        }
+    }
+    fn write_u64(&mut self, v: u64) {
+        self.0 = v;
+    }
+}
+
+type KeyMap<V> = HashMap<u64, V, BuildHasherDefault<PreMixed>>;
+type KeySet = HashSet<u64, BuildHasherDefault<PreMixed>>;
 
 /// The key of every patch of a set, and how many duplicates had to be disambiguated.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
@@ -53,8 +78,8 @@ fn raw_key(mesh: &Mesh, p: &Patch) -> u64 {
 /// patch (k ≥ 1, in patch order) with an already-seen raw key gets `mix(raw, k)`, re-mixed
 /// until unused.
 pub fn patch_keys(mesh: &Mesh, patches: &[Patch]) -> PatchKeys {
-    let raw: Vec<u64> = patches.iter().map(|p| raw_key(mesh, p)).collect();
-    let mut seen: HashMap<u64, u64> = HashMap::with_capacity(raw.len());
+    let raw: Vec<u64> = patches.par_iter().map(|p| raw_key(mesh, p)).collect();
+    let mut seen: KeyMap<u64> = KeyMap::with_capacity_and_hasher(raw.len(), Default::default());
     for &r in &raw {
         *seen.entry(r).or_insert(0) += 1;
     }
@@ -64,8 +89,8 @@ pub fn patch_keys(mesh: &Mesh, patches: &[Patch]) -> PatchKeys {
             collisions: 0,
         };
     }
-    let mut used: HashSet<u64> = seen.keys().copied().collect();
-    let mut rank: HashMap<u64, u64> = HashMap::new();
+    let mut used: KeySet = seen.keys().copied().collect();
+    let mut rank: KeyMap<u64> = KeyMap::default();
     let mut collisions = 0;
     let keys = raw
         .iter()

@@ -335,16 +335,20 @@ fn report_json_says_what_was_done() {
     bake_ok(
         &repo("scenes/cornell-box.obj"),
         &out,
-        &["--lightmap", "32", "--samples", "64", "--lmax", "0.3"],
+        &["--lightmap", "32", "--samples", "256", "--lmax", "0.3"],
     );
     let r = report(&out);
     let patches = r["patches"].as_u64().expect("patches");
     let open = r["skipped"]["patches_open"].as_u64().expect("patches_open");
     assert!(patches > 0 && open > 0 && open < patches, "{r:#}");
-    assert_eq!(r["rays_traced"].as_u64(), Some((patches - open) * 64));
-    assert_eq!(r["skipped"]["rays_skipped_open"].as_u64(), Some(open * 64));
+    // An open patch traces one batch of 64 before the exact test skips its other 192.
+    assert_eq!(
+        r["rays_traced"].as_u64(),
+        Some((patches - open) * 256 + open * 64)
+    );
+    assert_eq!(r["skipped"]["rays_skipped_open"].as_u64(), Some(open * 192));
     assert_eq!(r["params"]["lmax_used"], 0.3);
-    assert_eq!(r["params"]["bake"]["samples"], 64);
+    assert_eq!(r["params"]["bake"]["samples"], 256);
     for k in [
         "load", "build", "patches", "trace", "light", "write", "total",
     ] {
@@ -355,7 +359,7 @@ fn report_json_says_what_was_done() {
     }
     assert!(r["mrays_per_s"].as_f64().is_some_and(|m| m > 0.0));
     assert!(["bvh", "embree"].contains(&r["backend"]["name"].as_str().expect("backend")));
-    assert_eq!(r["samples_per_patch"]["max"], 64);
+    assert_eq!(r["samples_per_patch"]["max"], 256);
     assert_eq!(
         r["samples_per_patch"]["min"], 0,
         "open patches take no rays"

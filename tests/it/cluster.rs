@@ -652,24 +652,26 @@ fn slurm_array_bake_with_a_failed_shard_resubmitted() {
 /// each patch's sample count, and the report's counts tell them apart).
 #[test]
 fn shards_with_and_without_skipping_merge_into_the_same_w() {
+    // More samples than one batch: the open-sky test only skips where rays remain to save.
+    let vertex = ["--samples", "128", "--per-vertex", "--no-preview"];
     let t = tempdir();
     let full = t.path().join("full");
-    bake(&table(), &full, &VERTEX);
+    bake(&table(), &full, &vertex);
     let shards = t.path().join("shards");
     bake(
         &table(),
         &shards,
-        &[&VERTEX[..], &["--shard", "0/3"]].concat(),
+        &[&vertex[..], &["--shard", "0/3"]].concat(),
     );
     bake(
         &table(),
         &shards,
-        &[&VERTEX[..], &["--shard", "1/3", "--no-skip"]].concat(),
+        &[&vertex[..], &["--shard", "1/3", "--no-skip"]].concat(),
     );
     bake(
         &table(),
         &shards,
-        &[&VERTEX[..], &["--shard", "2/3"]].concat(),
+        &[&vertex[..], &["--shard", "2/3"]].concat(),
     );
     let merged = t.path().join("merged");
     ok(merge(&shards, &merged), "merge of mixed --no-skip shards");

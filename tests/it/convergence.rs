@@ -269,7 +269,7 @@ fn adaptive_sampling_meets_its_target_with_no_more_rays_than_fixed() {
 }
 
 #[test]
-fn objects_farther_apart_than_lmax_trace_no_rays_for_open_sky() {
+fn objects_farther_apart_than_lmax_trace_one_batch_for_open_sky() {
     // Two boxes 10 apart, L_max 2: the top faces see only sky; the sides facing each other are
     // 10 away, so they see nothing either; only the floor-contact bottoms would, and they face
     // down into nothing. Every vertex of a box's top face must get w = 1 with zero rays.
@@ -321,9 +321,12 @@ fn objects_farther_apart_than_lmax_trace_no_rays_for_open_sky() {
         }
         assert_eq!(out.stats.patches_skipped_open, tops.len() as u64);
         assert_eq!(
-            out.stats.rays_traced, 256,
-            "{kind:?}: only the enclosed patch is traced"
+            out.stats.rays_traced,
+            256 + 64 * tops.len() as u64,
+            "{kind:?}: only the enclosed patch is traced in full (an open one: the batch of 64 \
+             after which the exact test skips the rest)"
         );
+        assert_eq!(out.stats.rays_skipped_open, 192 * tops.len() as u64);
         assert!(out.estimates[tops.len()].w < 0.5);
         // Skipping changes no value: with the test off, the open patches trace to exactly 1.
         let all = bake::trace_patches(

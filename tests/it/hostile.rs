@@ -337,6 +337,25 @@ fn a_scene_too_small_for_f32_is_refused() {
     assert!(m.contains("tiny.obj") && m.contains("2^-60"), "{m}");
 }
 
+/// A one- or two-vertex `f` (an edge some exporters write as a face, as pybullet's
+/// samurai_monastry.obj does) adds no triangle; its indices are still checked, and a face with
+/// no vertex at all is still an error naming the line.
+#[test]
+fn obj_point_and_edge_faces_add_no_triangle_but_are_checked() {
+    let tri = "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n";
+    let m = parse("edges.obj", format!("{tri}f 1 2\nf 3\n").as_bytes(), None)
+        .expect("edges and points are not surfaces");
+    assert_eq!(m.triangle_count(), 1);
+    let e = parse("bad.obj", format!("{tri}f 1 9\n").as_bytes(), None)
+        .expect_err("an edge's out-of-range index");
+    assert!(
+        e.contains("bad.obj") && e.contains(":5") && e.contains("out of range"),
+        "{e}"
+    );
+    let e = parse("empty.obj", format!("{tri}f\n").as_bytes(), None).expect_err("empty face");
+    assert!(e.contains("empty.obj") && e.contains("at least 3"), "{e}");
+}
+
 #[test]
 fn coordinates_far_from_the_origin_but_compact_still_bake() {
     // The shift is f64: 1e200 away from the origin is fine when the scene itself is small,
