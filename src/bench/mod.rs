@@ -66,7 +66,7 @@ use std::time::Instant;
 /// Rays per backend call in the kernel runs: one origin's directions, as the bake batches them.
 const BATCH: usize = 64;
 /// Directions per origin in the kernel ray set (the pipeline run has its own,
-/// [`pipeline::PIPELINE_SAMPLES`]).
+/// [`pipeline::pipeline_samples`]).
 const DIRS: u32 = 64;
 /// Seed of the kernel and convergence sample sequences.
 const SEED: u64 = 1;
@@ -307,7 +307,12 @@ pub fn run(opts: &BenchOptions, log: &mut dyn FnMut(&str)) -> Result<Report> {
         }
         if opts.runs(Part::Pipeline) {
             log(&progress.line("pipeline", &s.name));
-            report.pipeline.extend(pipeline(s, &patches, opts.reps())?);
+            report.pipeline.extend(pipeline(
+                s,
+                &patches,
+                pipeline::pipeline_samples(opts.quick),
+                opts.reps(),
+            )?);
         }
     }
     for s in scenes.iter().filter(|s| conv && s.convergence) {

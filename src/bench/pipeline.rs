@@ -2,9 +2,9 @@
 //! rays it traces, per backend.
 //!
 //! The patches are the kernel set's origins ([`super::surface_patches`]) at
-//! [`PIPELINE_SAMPLES`] samples each: 4.2M rays in a full run, 262k with `--quick`, so the
-//! bake's set-up (patch keys, Morton order, tiles, thread start) is measured but does not
-//! dominate. The kernel's rays are generated the way the bake generates them (the bake's patch
+//! [`pipeline_samples`] samples each: 4.2M rays in a full run (16384 × 256), 1M with `--quick`
+//! (1024 × 1024), so the bake's set-up (patch keys, Morton order, tiles) is measured but does
+//! not dominate. The kernel's rays are generated the way the bake generates them (the bake's patch
 //! keys, origins, frames and Sobol sequences), so both sides trace the same rays; the kernel
 //! side is a timed loop of batch calls over a prepared array, the bake side is the whole
 //! `trace_patches` call.
@@ -12,8 +12,11 @@
 use super::kernels::{Query, best_of, trace_once};
 use super::*;
 
-/// Samples per patch in the pipeline run.
-pub const PIPELINE_SAMPLES: u32 = 256;
+/// Samples per patch in the pipeline run: 256 on the full run's 16384 origins, 1024 on the
+/// quick run's 1024 (1M rays, ≥ 10 ms even on the cheapest scene).
+pub fn pipeline_samples(quick: bool) -> u32 {
+    if quick { 1024 } else { 256 }
+}
 
 /// End-to-end `bake::trace_patches` against the raw kernel on the same rays.
 #[derive(Clone, Debug, serde::Serialize)]
@@ -37,20 +40,25 @@ pub struct PipelineRow {
     pub query: String,
 }
 
-/// `trace_patches` ([`PIPELINE_SAMPLES`] Sobol samples per patch, no skipping, all threads,
+/// `trace_patches` (`samples` Sobol samples per patch, no skipping, all threads,
 /// timed as a whole call) against each available backend's batch kernel on exactly the rays
 /// it traces, all threads; best of `reps` each.
-pub(super) fn pipeline(s: &BenchScene, patches: &[Patch], reps: usize) -> Result<Vec<PipelineRow>> {
+pub(super) fn pipeline(
+    s: &BenchScene,
+    patches: &[Patch],
+    samples: u32,
+    reps: usize,
+) -> Result<Vec<PipelineRow>> {
     let mesh = &s.mesh;
     let params = BakeParams {
-        samples: PIPELINE_SAMPLES,
+        samples,
         sampler: Sampler::Sobol,
         seed: SEED,
         skip_open: false,
         ..s.params.clone()
     };
     let keys = crate::patch::patch_keys(mesh, patches).keys;
-    let rays = keyed_patch_rays(mesh, patches, &keys, PIPELINE_SAMPLES, Sampler::Sobol, SEED);
+    let rays = keyed_patch_rays(mesh, patches, &keys, samples, Sampler::Sobol, SEED);
     let query = if params.rho.needs_distance() {
         Query::Closest
     } else {
@@ -95,7 +103,7 @@ pub(super) fn pipeline(s: &BenchScene, patches: &[Patch], reps: usize) -> Result
             kernel_mrays_per_s: kernel_m,
             efficiency: bake_m / kernel_m,
             patches: patches.len(),
-            samples_per_patch: PIPELINE_SAMPLES,
+            samples_per_patch: samples,
             query: match query {
                 Query::Closest => "closest",
                 Query::Occluded => "occluded",
