@@ -75,6 +75,19 @@ pub trait Backend: Send + Sync {
         1
     }
 
+    /// What the batch calls run, for `occluded` or closest-hit batches, as bench.json's `api`
+    /// field names it: `single` (a loop over the one-ray queries), `packet` (fixed-width
+    /// packets), `stream` (a library's stream call) or `batch` (a traversal of the whole
+    /// batch, like the BVH's).
+    fn batch_api(&self, occluded: bool) -> &'static str {
+        let _ = occluded;
+        if self.packet_width() == 1 {
+            "single"
+        } else {
+            "batch"
+        }
+    }
+
     /// A one-line description for logs, e.g. the library version.
     fn describe(&self) -> String {
         self.name().to_string()
@@ -221,11 +234,12 @@ mod embree_entry {
     }
 
     pub fn variants(mesh: &Mesh) -> Result<Vec<Variant>, Error> {
-        [1, 4, 8, 16]
+        let mut v: Vec<Variant> = [1, 4, 8, 16]
             .into_iter()
             .map(|w| {
                 let opts = embree::EmbreeOptions {
                     packet_width: Some(w),
+                    api: embree::Api::Packet,
                     ..embree::EmbreeOptions::default()
                 };
                 let b = embree::EmbreeBackend::with_options(mesh, &opts)?;
@@ -234,7 +248,16 @@ mod embree_entry {
                     Box::new(b) as Box<dyn Backend>,
                 ))
             })
-            .collect()
+            .collect::<Result<_, Error>>()?;
+        if embree::HAS_STREAMS {
+            let opts = embree::EmbreeOptions {
+                api: embree::Api::Stream,
+                ..embree::EmbreeOptions::default()
+            };
+            let b = embree::EmbreeBackend::with_options(mesh, &opts)?;
+            v.push(("embree, streams".into(), Box::new(b)));
+        }
+        Ok(v)
     }
 }
 

@@ -6,7 +6,7 @@
 //!
 //! | section | key | measure | better |
 //! | --- | --- | --- | --- |
-//! | kernels | scene, backend, preset, robust, query, width, threads | `mrays_per_s` | higher |
+//! | kernels | scene, backend, preset, robust, query, api, width, threads | `mrays_per_s` | higher |
 //! | builds | scene, backend, preset, threads | `build_seconds` | lower |
 //! | pipeline | scene, backend, threads | `bake_mrays_per_s` | higher |
 //! | convergence | scene, backend, sampler, samples (or `error_target`) | `rmse` | lower |
@@ -14,7 +14,8 @@
 //! | update | scene, object, patches, samples | `update_seconds` | lower |
 //!
 //! The first three, relight and update are throughput rows ("slower"), convergence error rows
-//! ("worse").
+//! ("worse"). A kernel row from a file older than the `api` field gets the api its call had
+//! then (width 1 `single`, Embree `packet`, the BVH's batches `batch`), so it still matches.
 
 use crate::error::{Error, Result};
 use serde_json::Value;
@@ -34,7 +35,7 @@ const SECTIONS: [Section; 6] = [
     Section {
         name: "kernels",
         key: &[
-            "scene", "backend", "preset", "robust", "query", "width", "threads",
+            "scene", "backend", "preset", "robust", "query", "api", "width", "threads",
         ],
         measure: "mrays_per_s",
         higher_is_better: true,
@@ -140,6 +141,23 @@ fn key_of(row: &Value, fields: &[&str]) -> String {
         .join(" ")
 }
 
+/// A kernel row of a file older than the `api` field, with the api its call had then.
+fn with_api(row: &Value) -> Value {
+    let mut r = row.clone();
+    let api = match (
+        row.get("width").and_then(Value::as_u64),
+        row.get("backend").and_then(Value::as_str),
+    ) {
+        (Some(1), _) => "single",
+        (_, Some("embree")) => "packet",
+        _ => "batch",
+    };
+    if let Value::Object(m) = &mut r {
+        m.insert("api".into(), Value::String(api.into()));
+    }
+    r
+}
+
 fn rows<'a>(v: &'a Value, section: &str) -> &'a [Value] {
     v.get(section)
         .and_then(Value::as_array)
@@ -155,6 +173,8 @@ pub fn compare(old: &Value, new: &Value, threshold: f64) -> Comparison {
         let key = |r: &Value| {
             if s.name == "convergence" && r.get("error_target").is_some_and(|e| !e.is_null()) {
                 key_of(r, &s.key[..4])
+            } else if s.name == "kernels" && r.get("api").is_none() {
+                key_of(&with_api(r), s.key)
             } else {
                 key_of(r, s.key)
             }

@@ -99,11 +99,12 @@ fn width_bars(r: &Report, scene: &str) -> String {
         };
         let _ = writeln!(
             s,
-            "<text x=\"{lx}\" y=\"{ty}\" text-anchor=\"end\">{} {} width {}</text>\
+            "<text x=\"{lx}\" y=\"{ty}\" text-anchor=\"end\">{} {} {} {}</text>\
              <rect x=\"{label_w}\" y=\"{y}\" width=\"{len:.1}\" height=\"{bh}\" fill=\"{color}\"/>\
              <text x=\"{vx:.1}\" y=\"{ty}\">{:.2}</text>",
             esc(&k.backend),
             esc(&mode(k)),
+            esc(&k.api),
             k.width,
             k.mrays_per_s,
             lx = label_w - 6.0,
@@ -200,6 +201,7 @@ pub fn page(r: &Report) -> Result<String> {
             "backend",
             "mode",
             "query",
+            "api",
             "width",
             "threads",
             "Mrays/s",
@@ -214,6 +216,7 @@ pub fn page(r: &Report) -> Result<String> {
                     esc(&k.backend),
                     esc(&mode(k)),
                     esc(&k.query),
+                    esc(&k.api),
                     k.width.to_string(),
                     k.threads.to_string(),
                     format!("{:.2}", k.mrays_per_s),
@@ -225,7 +228,8 @@ pub fn page(r: &Report) -> Result<String> {
     how(
         &mut o,
         "millions of rays per second on one fixed ray set per scene; higher is faster. Width 1 \
-         is one ray per call, 4/8/16 are Embree packets, 64 the BVH's batch call. The hit \
+         is one ray per call (api single), 4/8/16 are Embree packets, 64 the BVH's batch call \
+         (api batch) or an Embree 3 stream of 64 rays (api stream). The hit \
          fraction should agree across rows of a scene: every kernel did the same work.",
     );
     o.push_str("<h3>Mrays/s per width</h3>\n");
@@ -281,10 +285,13 @@ pub fn page(r: &Report) -> Result<String> {
         &[
             "scene",
             "query",
+            "embree",
             "rays",
             "differ",
             "agreement",
             "max |dt| / L_max",
+            "leaks",
+            "leak rate",
         ],
         &r.agreement
             .iter()
@@ -292,10 +299,13 @@ pub fn page(r: &Report) -> Result<String> {
                 vec![
                     esc(&a.scene),
                     esc(&a.query),
+                    if a.robust { "robust" } else { "non-robust" }.into(),
                     a.rays.to_string(),
                     a.disagreements.to_string(),
                     format!("{:.5} %", 100.0 * a.agreement),
                     format!("{:.2e}", a.max_t_difference),
+                    a.leaks.to_string(),
+                    format!("{:.2e}", a.leak_rate),
                 ]
             })
             .collect::<Vec<_>>(),
@@ -304,7 +314,9 @@ pub fn page(r: &Report) -> Result<String> {
         &mut o,
         "the two backends on the same rays: rays where one hits and the other misses, and the \
          largest hit-distance difference. Near 100 % and tiny differences mean both trace the \
-         same scene; a few grazing rays may differ.",
+         same scene; a few grazing rays may differ. Leaks are rays the watertight BVH hits \
+         and Embree misses (slipping between triangles), against Embree robust (what its \
+         backend runs) and non-robust.",
     );
 
     o.push_str("<h2>Pipeline efficiency</h2>\n");

@@ -16,8 +16,14 @@ pub struct KernelRow {
     pub backend: String,
     /// `closest` or `occluded`.
     pub query: String,
-    /// 1 (single-ray loop, or the BVH's batch call), 4, 8 or 16 (Embree packets).
+    /// Rays per call: 1 (single-ray loop), 4, 8 or 16 (Embree packets), 64 (the BVH's batch
+    /// call, Embree streams).
     pub width: usize,
+    /// The call timed: `single` (one-ray queries in a loop), `packet` (Embree's `rtcOccluded4/8/16`
+    /// and intersect equivalents), `stream` (Embree 3's `rtcOccluded1M` / `rtcIntersect1M`,
+    /// incoherent context) or `batch` (the BVH's batch traversal). Extends the schema: rows
+    /// of older files lack it (compare infers it from `backend` and `width`).
+    pub api: String,
     pub threads: usize,
     /// Embree: `RTC_SCENE_FLAG_ROBUST` set (what the backend runs); the BVH is always
     /// watertight (`true`).
@@ -131,13 +137,19 @@ fn bvh_cases(mesh: &Mesh, set: &mut Vec<KernelCase>) {
     }
 }
 
-/// Embree at every packet width, robust (what the Embree backend runs: watertight, like the
-/// BVH) and non-robust, so the comparison does not rest on a handicapped Embree.
+/// Embree at every packet width and, where the library has them (Embree 3), in streams of 64;
+/// robust (what the Embree backend runs: watertight, like the BVH) and non-robust, so the
+/// comparison does not rest on a handicapped Embree.
 fn embree_cases(s: &BenchScene, set: &mut Vec<KernelCase>, notes: &mut Vec<String>) {
+    let mut calls: Vec<(usize, Api)> = [1, 4, 8, 16].map(|w| (w, Api::Packet)).to_vec();
+    if embree::HAS_STREAMS {
+        calls.push((BATCH, Api::Stream));
+    }
     for robust in [true, false] {
-        for w in [1, 4, 8, 16] {
+        for &(w, api) in &calls {
             let opts = EmbreeOptions {
-                packet_width: Some(w),
+                packet_width: Some(if api == Api::Stream { 16 } else { w }),
+                api,
                 robust,
                 ..EmbreeOptions::default()
             };
@@ -234,6 +246,11 @@ pub(super) fn kernels(
             backend: c.name.into(),
             query: q.name().into(),
             width: c.width,
+            api: if c.single {
+                "single".into()
+            } else {
+                c.backend.batch_api(q == Query::Occluded).into()
+            },
             threads: n,
             robust: c.robust,
             preset: c.preset.map(preset_name),
@@ -256,10 +273,25 @@ pub struct Versus<'a> {
     pub threads: usize,
     /// The fastest BVH row of the default preset (any width).
     pub bvh: &'a KernelRow,
-    /// The fastest robust Embree row (what the Embree backend runs).
+    /// The fastest robust Embree row (what the Embree backend runs), any API.
     pub embree: &'a KernelRow,
-    /// The fastest non-robust Embree row, if measured.
+    /// The fastest non-robust Embree row, if measured, any API.
     pub embree_fast: Option<&'a KernelRow>,
+}
+
+impl Versus<'_> {
+    /// Embree's best row of any API and mode: the one the BVH must beat.
+    pub fn embree_best(&self) -> &KernelRow {
+        match self.embree_fast {
+            Some(f) if f.mrays_per_s > self.embree.mrays_per_s => f,
+            _ => self.embree,
+        }
+    }
+
+    /// BVH / Embree's best ([`Self::embree_best`]).
+    pub fn ratio_to_best(&self) -> f64 {
+        self.bvh.mrays_per_s / self.embree_best().mrays_per_s.max(1e-12)
+    }
 }
 
 /// Per (scene, query, threads): the fastest BVH row against the fastest Embree rows.

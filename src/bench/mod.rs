@@ -49,7 +49,7 @@ use relight::relight;
 use update::update;
 
 use crate::backend::bvh::{BuildPreset, Bvh};
-use crate::backend::embree::{self, EmbreeBackend, EmbreeOptions};
+use crate::backend::embree::{self, Api, EmbreeBackend, EmbreeOptions};
 use crate::backend::{self as be, Backend, BackendKind, Hit, Ray};
 use crate::bake::{self, BakeParams, Control};
 use crate::error::{Error, Result};

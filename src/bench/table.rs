@@ -21,13 +21,22 @@ pub fn table(r: &Report) -> String {
     );
     let _ = writeln!(
         s,
-        "{:<22} {:>9} {:<7} {:<8} {:<9} {:>5} {:>7} {:>9} {:>6}",
-        "scene", "triangles", "backend", "mode", "query", "width", "threads", "Mrays/s", "hits"
+        "{:<22} {:>9} {:<7} {:<8} {:<9} {:<6} {:>5} {:>7} {:>9} {:>6}",
+        "scene",
+        "triangles",
+        "backend",
+        "mode",
+        "query",
+        "api",
+        "width",
+        "threads",
+        "Mrays/s",
+        "hits"
     );
     for k in &r.kernels {
         let _ = writeln!(
             s,
-            "{:<22} {:>9} {:<7} {:<8} {:<9} {:>5} {:>7} {:>9.2} {:>6.3}",
+            "{:<22} {:>9} {:<7} {:<8} {:<9} {:<6} {:>5} {:>7} {:>9.2} {:>6.3}",
             k.scene,
             k.triangles,
             k.backend,
@@ -37,6 +46,7 @@ pub fn table(r: &Report) -> String {
                 (None, false) => "fast",
             },
             k.query,
+            k.api,
             k.width,
             k.threads,
             k.mrays_per_s,
@@ -45,43 +55,44 @@ pub fn table(r: &Report) -> String {
     }
     let _ = writeln!(
         s,
-        "\nbvh vs embree (best width of each, same rays, same run; ratio = bvh / embree)"
+        "\nbvh vs embree (best call of each: any width and API; same rays, same run; ratio = bvh / embree; \
+         vs best = against Embree's best row, robust or not)"
     );
     let _ = writeln!(
         s,
-        "{:<18} {:<9} {:>7} {:>9} {:>5} {:>9} {:>5} {:>6} {:>11} {:>6}",
+        "{:<18} {:<9} {:>7} {:>9} {:>9} {:>10} {:>6} {:>16} {:>6} {:>8}",
         "scene",
         "query",
         "threads",
         "bvh Mr/s",
-        "width",
         "embree",
-        "width",
+        "call",
         "ratio",
         "non-robust",
-        "ratio"
+        "ratio",
+        "vs best"
     );
     for v in versus(r) {
         let ratio = |e: &KernelRow| v.bvh.mrays_per_s / e.mrays_per_s.max(1e-12);
         let (fast, fast_ratio) = v.embree_fast.map_or(("-".into(), "-".into()), |e| {
             (
-                format!("{:.2} w{}", e.mrays_per_s, e.width),
+                format!("{:.2} {}", e.mrays_per_s, call(e)),
                 format!("{:.2}x", ratio(e)),
             )
         });
         let _ = writeln!(
             s,
-            "{:<18} {:<9} {:>7} {:>9.2} {:>5} {:>9.2} {:>5} {:>5.2}x {:>11} {:>6}",
+            "{:<18} {:<9} {:>7} {:>9.2} {:>9.2} {:>10} {:>5.2}x {:>16} {:>6} {:>7.2}x",
             v.scene,
             v.query,
             v.threads,
             v.bvh.mrays_per_s,
-            v.bvh.width,
             v.embree.mrays_per_s,
-            v.embree.width,
+            call(v.embree),
             ratio(v.embree),
             fast,
-            fast_ratio
+            fast_ratio,
+            v.ratio_to_best()
         );
     }
     let _ = writeln!(s, "\nbuilds (all threads, best of the repetitions)");
@@ -103,22 +114,28 @@ pub fn table(r: &Report) -> String {
                 .map_or("-".to_string(), |x| format!("{x:.1}"))
         );
     }
-    let _ = writeln!(s, "\nagreement (bvh vs embree, ray by ray)");
     let _ = writeln!(
         s,
-        "{:<22} {:<9} {:>9} {:>8} {:>10} {:>10}",
-        "scene", "query", "rays", "differ", "agreement", "max dt/L"
+        "\nagreement (bvh vs embree, ray by ray; leaks = rays the watertight bvh hits and embree misses)"
+    );
+    let _ = writeln!(
+        s,
+        "{:<22} {:<9} {:<10} {:>9} {:>8} {:>10} {:>10} {:>7} {:>10}",
+        "scene", "query", "embree", "rays", "differ", "agreement", "max dt/L", "leaks", "leak rate"
     );
     for a in &r.agreement {
         let _ = writeln!(
             s,
-            "{:<22} {:<9} {:>9} {:>8} {:>9.5}% {:>10.2e}",
+            "{:<22} {:<9} {:<10} {:>9} {:>8} {:>9.5}% {:>10.2e} {:>7} {:>10.2e}",
             a.scene,
             a.query,
+            if a.robust { "robust" } else { "non-robust" },
             a.rays,
             a.disagreements,
             100.0 * a.agreement,
-            a.max_t_difference
+            a.max_t_difference,
+            a.leaks,
+            a.leak_rate
         );
     }
     let _ = writeln!(
@@ -165,4 +182,12 @@ pub fn table(r: &Report) -> String {
         let _ = writeln!(s, "note: {n}");
     }
     s
+}
+
+/// A kernel row's call in a few characters: `stream64`, `packet16`, `single`, `batch64`.
+fn call(k: &KernelRow) -> String {
+    match k.api.as_str() {
+        "single" => "single".into(),
+        a => format!("{a}{}", k.width),
+    }
 }

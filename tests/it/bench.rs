@@ -63,6 +63,11 @@ fn quick_bench_writes_the_contract() {
         assert!(q == "closest" || q == "occluded", "query {q}");
         let w = num(k, "width", ctx) as u64;
         assert!([1, 4, 8, 16, 64].contains(&w), "width {w}");
+        let api = text(k, "api", ctx);
+        assert!(
+            ["single", "packet", "stream", "batch"].contains(&api),
+            "api {api} in {k}"
+        );
         assert!(
             k.get("robust").and_then(Value::as_bool).is_some(),
             "robust in {k}"
@@ -126,7 +131,8 @@ fn quick_bench_writes_the_contract() {
     // Agreement: the BVH and Embree hit the same rays (the bar: 99.99 %).
     let agreement = list(&j, "agreement");
     if backends().len() > 1 {
-        assert_eq!(agreement.len(), 2 * seen_scenes.len(), "agreement rows");
+        // Closest and occluded, against robust and non-robust Embree.
+        assert_eq!(agreement.len(), 4 * seen_scenes.len(), "agreement rows");
         assert!(
             builds.iter().any(|b| text(b, "backend", "") == "embree"),
             "no embree build rows"
@@ -135,6 +141,8 @@ fn quick_bench_writes_the_contract() {
     for a in agreement {
         let ag = num(a, "agreement", "agreement");
         assert!(ag >= 0.9999, "agreement {ag} in {a}");
+        let leaks = num(a, "leaks", "agreement");
+        assert!(leaks <= num(a, "disagreements", "agreement"), "{a}");
         let dt = num(a, "max_t_difference", "agreement");
         assert!(dt < 1e-3, "max_t_difference {dt} in {a}");
     }

@@ -18,6 +18,11 @@ pub(super) const INVALID_ID: u32 = u32::MAX;
 /// Ray mask that every geometry mask matches, in Embree 3 and 4 alike.
 pub(super) const RAY_MASK: u32 = u32::MAX;
 
+/// Whether the library has the stream calls (`rtcIntersect1M`, `rtcOccluded1M`): Embree 3
+/// does, Embree 4 dropped them. Where it is false, [`intersect1m`] and [`occluded1m`] loop
+/// over single rays (correct, never chosen for speed).
+pub(super) const HAS_STREAMS: bool = cfg!(not(embree4));
+
 /// What `rtcInitIntersectContext` does: no flags (incoherent), no filter, empty instance
 /// stack. Zeroing first also covers the fields that only exist in some configurations
 /// (`instStackSize`, `minWidthDistanceFactor`).
@@ -27,6 +32,83 @@ fn context() -> sys::RTCIntersectContext {
     let mut ctx = sys::RTCIntersectContext::default();
     ctx.instID = [INVALID_ID; sys::RTC_MAX_INSTANCE_LEVEL_COUNT as usize];
     ctx
+}
+
+/// [`context`] with `RTC_INTERSECT_CONTEXT_FLAG_COHERENT` if `coherent` (else the incoherent
+/// default): the flag only changes how Embree 3 schedules a stream.
+#[cfg(not(embree4))]
+#[inline(always)]
+fn stream_context(coherent: bool) -> sys::RTCIntersectContext {
+    let mut ctx = context();
+    ctx.flags = if coherent {
+        sys::RTC_INTERSECT_CONTEXT_FLAG_COHERENT
+    } else {
+        sys::RTC_INTERSECT_CONTEXT_FLAG_INCOHERENT
+    };
+    ctx
+}
+
+/// `rtcIntersect1M` over `rh` (a stream of AoS ray/hits); single rays on Embree 4.
+///
+/// # Safety
+/// `scene` must be a live, committed scene handle whose buffers are alive.
+#[inline(always)]
+pub(super) unsafe fn intersect1m(scene: sys::RTCScene, rh: &mut [sys::RTCRayHit], coherent: bool) {
+    #[cfg(not(embree4))]
+    {
+        let mut ctx = stream_context(coherent);
+        // SAFETY: the caller guarantees `scene`; `rh` is a valid, exclusive array of
+        // `rh.len()` ray/hits (16-byte aligned, as bindgen took from the header) at their
+        // own size as stride.
+        unsafe {
+            sys::rtcIntersect1M(
+                scene,
+                &mut ctx,
+                rh.as_mut_ptr(),
+                rh.len() as u32,
+                std::mem::size_of::<sys::RTCRayHit>(),
+            )
+        }
+    }
+    #[cfg(embree4)]
+    {
+        let _ = coherent;
+        for r in rh {
+            // SAFETY: forwarded from the caller's contract.
+            unsafe { intersect1(scene, r) }
+        }
+    }
+}
+
+/// `rtcOccluded1M` over `rays` (a stream of AoS rays); single rays on Embree 4. Sets `tfar`
+/// to −∞ for each ray that is occluded.
+///
+/// # Safety
+/// `scene` must be a live, committed scene handle whose buffers are alive.
+#[inline(always)]
+pub(super) unsafe fn occluded1m(scene: sys::RTCScene, rays: &mut [sys::RTCRay], coherent: bool) {
+    #[cfg(not(embree4))]
+    {
+        let mut ctx = stream_context(coherent);
+        // SAFETY: as for `intersect1m`, with rays instead of ray/hits.
+        unsafe {
+            sys::rtcOccluded1M(
+                scene,
+                &mut ctx,
+                rays.as_mut_ptr(),
+                rays.len() as u32,
+                std::mem::size_of::<sys::RTCRay>(),
+            )
+        }
+    }
+    #[cfg(embree4)]
+    {
+        let _ = coherent;
+        for r in rays {
+            // SAFETY: forwarded from the caller's contract.
+            unsafe { occluded1(scene, r) }
+        }
+    }
 }
 
 /// `rtcIntersect1` over one ray/hit.

@@ -21,7 +21,7 @@ mod sys;
 #[cfg(test)]
 mod tests;
 
-pub use options::{BuildQuality, DEFAULT_PACKET_WIDTH, EmbreeOptions};
+pub use options::{Api, BuildQuality, DEFAULT_PACKET_WIDTH, EmbreeOptions};
 
 use crate::backend::{Backend, Hit, Ray};
 use crate::error::Error;
@@ -33,6 +33,10 @@ use std::sync::OnceLock;
 
 /// Always true where this module exists (`src/bench` still reads it; others ask the registry).
 pub const AVAILABLE: bool = true;
+
+/// Whether this Embree has the stream API (Embree 3; Embree 4 dropped it): [`Api::Stream`]
+/// falls back to packets where it is false.
+pub const HAS_STREAMS: bool = compat::HAS_STREAMS;
 
 /// Embree's valid vertex range (`FLT_LARGE` in its sources, documented for triangle meshes).
 const EMBREE_COORD_LIMIT: f32 = 1.844e18;
@@ -53,6 +57,11 @@ pub fn version() -> Option<String> {
 pub struct EmbreeBackend {
     scene: CommittedScene,
     width: usize,
+    /// Closest-hit batches go through the stream call.
+    stream_closest: bool,
+    /// Occlusion batches go through the stream call.
+    stream_occluded: bool,
+    coherent: bool,
     version: String,
 }
 
@@ -105,9 +114,20 @@ impl EmbreeBackend {
         let mut builder = SceneBuilder::new(device, opts.quality, opts.robust)?;
         builder.attach(geometry)?;
         let scene = builder.commit()?;
+        let streams = compat::HAS_STREAMS;
+        let (stream_closest, stream_occluded) = match opts.api {
+            // Measured (EmbreeOptions::default): streams win occlusion only without
+            // RTC_SCENE_FLAG_ROBUST; robust streams trace slower than robust packets.
+            Api::Auto => (false, streams && !opts.robust),
+            Api::Packet => (false, false),
+            Api::Stream => (streams, streams),
+        };
         Ok(EmbreeBackend {
             scene,
             width,
+            stream_closest,
+            stream_occluded,
+            coherent: opts.coherent,
             version,
         })
     }
@@ -161,6 +181,9 @@ impl Backend for EmbreeBackend {
 
     fn closest_batch(&self, rays: &[Ray], t_max: f32, out: &mut [Option<Hit>]) {
         debug_assert_eq!(rays.len(), out.len());
+        if self.stream_closest {
+            return self.scene.intersect_stream(rays, t_max, out, self.coherent);
+        }
         match self.width {
             16 => self.scene.intersect_packets::<P16>(rays, t_max, out),
             8 => self.scene.intersect_packets::<P8>(rays, t_max, out),
@@ -175,6 +198,9 @@ impl Backend for EmbreeBackend {
 
     fn occluded_batch(&self, rays: &[Ray], t_max: f32, out: &mut [bool]) {
         debug_assert_eq!(rays.len(), out.len());
+        if self.stream_occluded {
+            return self.scene.occluded_stream(rays, t_max, out, self.coherent);
+        }
         match self.width {
             16 => self.scene.occluded_packets::<P16>(rays, t_max, out),
             8 => self.scene.occluded_packets::<P8>(rays, t_max, out),
@@ -192,9 +218,29 @@ impl Backend for EmbreeBackend {
     }
 
     fn describe(&self) -> String {
-        match self.width {
-            1 => format!("embree {} (single rays)", self.version),
-            w => format!("embree {} (ray{w} packets)", self.version),
+        let packets = match self.width {
+            1 => "single rays".to_string(),
+            w => format!("ray{w} packets"),
+        };
+        let calls = match (self.stream_closest, self.stream_occluded) {
+            (false, false) => packets,
+            (true, true) => "streams of 64".to_string(),
+            (false, true) => format!("{packets}, occlusion in streams of 64"),
+            (true, false) => format!("streams of 64, occlusion in {packets}"),
+        };
+        format!("embree {} ({calls})", self.version)
+    }
+
+    fn batch_api(&self, occluded: bool) -> &'static str {
+        let stream = if occluded {
+            self.stream_occluded
+        } else {
+            self.stream_closest
+        };
+        match (stream, self.width) {
+            (true, _) => "stream",
+            (false, 1) => "single",
+            (false, _) => "packet",
         }
     }
 }

@@ -13,6 +13,25 @@ pub enum BuildQuality {
     High,
 }
 
+/// Which Embree call the batch queries ([`closest_batch`], [`occluded_batch`]) make.
+///
+/// [`closest_batch`]: crate::backend::Backend::closest_batch
+/// [`occluded_batch`]: crate::backend::Backend::occluded_batch
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Api {
+    /// Per query, the call that measured fastest on the bake's rays where the library has it:
+    /// on Embree 3 without [`EmbreeOptions::robust`], streams for occlusion and packets for
+    /// closest hits; robust (streams then trace slower than packets), and on Embree 4 (no
+    /// streams), packets for both. See [`EmbreeOptions::default`] for the figures.
+    #[default]
+    Auto,
+    /// Packets of [`EmbreeOptions::packet_width`] rays (single rays at width 1).
+    Packet,
+    /// Streams (`rtcIntersect1M` / `rtcOccluded1M`, 64 rays a call) for both queries; where
+    /// the library has no streams (Embree 4), packets as for [`Api::Packet`].
+    Stream,
+}
+
 /// How to build and query the Embree scene.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct EmbreeOptions {
@@ -25,6 +44,10 @@ pub struct EmbreeOptions {
     /// (AVX-512 → 16, AVX/AVX2 → 8, SSE → 4) and the library (`NATIVE_RAYn_SUPPORTED`) support,
     /// else single rays; `Some(1 | 4 | 8 | 16)` forces it. Any other value is an error.
     pub packet_width: Option<usize>,
+    /// Packets or streams for the batch queries.
+    pub api: Api,
+    /// Streams only: `RTC_INTERSECT_CONTEXT_FLAG_COHERENT` instead of the incoherent default.
+    pub coherent: bool,
 }
 
 impl Default for EmbreeOptions {
@@ -47,6 +70,8 @@ impl Default for EmbreeOptions {
             quality: BuildQuality::Medium,
             robust: true,
             packet_width: DEFAULT_PACKET_WIDTH,
+            api: Api::Auto,
+            coherent: false,
         }
     }
 }

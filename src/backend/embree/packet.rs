@@ -203,3 +203,14 @@ pub(super) fn ray1(ray: &Ray, t_max: f32) -> sys::RTCRay {
         flags: 0,
     }
 }
+
+/// A ray no query hits and Embree still accepts: finite, with an empty segment
+/// (`tnear > tfar`), which Embree treats as inactive. Its answer is never read: callers
+/// report "no hit" for the ray it stands in for.
+#[inline(always)]
+pub(super) fn inert1() -> sys::RTCRay {
+    let mut r = ray1(&INERT, 1.0);
+    r.tnear = 1.0;
+    r.tfar = 0.5;
+    r
+}

@@ -346,4 +346,74 @@ impl CommittedScene {
             }
         }
     }
+
+    /// Closest hits for `rays` through the stream call, [`STREAM`] rays per call. A ray
+    /// Embree would refuse is sent as an inert ray with an empty segment and reads back as
+    /// no hit.
+    pub(super) fn intersect_stream(
+        &self,
+        rays: &[Ray],
+        t_max: f32,
+        out: &mut [Option<Hit>],
+        coherent: bool,
+    ) {
+        if !(t_max >= packet::T_NEAR) {
+            out.fill(None);
+            return;
+        }
+        let mut buf = [sys::RTCRayHit::default(); STREAM];
+        for (rc, oc) in rays.chunks(STREAM).zip(out.chunks_mut(STREAM)) {
+            let b = &mut buf[..rc.len()];
+            for (rh, ray) in b.iter_mut().zip(rc) {
+                *rh = packet::rayhit1(ray, t_max);
+                if !packet::accepts(ray, t_max) {
+                    rh.ray = packet::inert1();
+                }
+            }
+            // SAFETY: as for `intersect1`; `b` is an exclusive array of ray/hits.
+            unsafe { compat::intersect1m(self.scene.raw, b, coherent) };
+            for ((o, rh), ray) in oc.iter_mut().zip(b.iter()).zip(rc) {
+                *o = (packet::accepts(ray, t_max) && rh.hit.geomID != compat::INVALID_ID).then(
+                    || Hit {
+                        t: rh.ray.tfar,
+                        prim: rh.hit.primID,
+                    },
+                );
+            }
+        }
+    }
+
+    /// Occlusion for `rays` through the stream call (see [`Self::intersect_stream`]).
+    pub(super) fn occluded_stream(
+        &self,
+        rays: &[Ray],
+        t_max: f32,
+        out: &mut [bool],
+        coherent: bool,
+    ) {
+        if !(t_max >= packet::T_NEAR) {
+            out.fill(false);
+            return;
+        }
+        let mut buf = [sys::RTCRay::default(); STREAM];
+        for (rc, oc) in rays.chunks(STREAM).zip(out.chunks_mut(STREAM)) {
+            let b = &mut buf[..rc.len()];
+            for (r, ray) in b.iter_mut().zip(rc) {
+                *r = if packet::accepts(ray, t_max) {
+                    packet::ray1(ray, t_max)
+                } else {
+                    packet::inert1()
+                };
+            }
+            // SAFETY: as for `intersect1`; `b` is an exclusive array of rays.
+            unsafe { compat::occluded1m(self.scene.raw, b, coherent) };
+            for ((o, r), ray) in oc.iter_mut().zip(b.iter()).zip(rc) {
+                *o = packet::accepts(ray, t_max) && r.tfar == f32::NEG_INFINITY;
+            }
+        }
+    }
 }
+
+/// Rays per stream call: the bake's batch (64 rays of one patch). Longer streams measured no
+/// faster (benches/README.md).
+pub(super) const STREAM: usize = 64;
