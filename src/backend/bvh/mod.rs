@@ -365,6 +365,21 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
                     (cur, mask) = (node.child[i], cm[i]);
                     continue;
                 }
+                if ANY {
+                    // Any hit: a nearest-first order buys little (measured: skipping the sort
+                    // is 3–10 % faster on occlusion, benches/README.md); visit the lowest
+                    // lane, push the rest.
+                    let i = m.trailing_zeros() as usize;
+                    let mut rest = m & (m - 1);
+                    while rest != 0 {
+                        let j = rest.trailing_zeros() as usize;
+                        rest &= rest - 1;
+                        stack[sp].write((node.child[j], cm[j]));
+                        sp += 1;
+                    }
+                    (cur, mask) = (node.child[i], cm[i]);
+                    continue;
+                }
                 let (keys, c) = far_to_near(m, &near);
                 for &k in &keys[..c - 1] {
                     stack[sp].write((node.child[lane(k)], cm[lane(k)]));
@@ -503,6 +518,41 @@ pub(super) fn nearest_lane(mask: u32, t: &[f32; 4]) -> usize {
     best
 }
 
+/// The rays of `chunk` (at most [`PACKET`]) grouped by the octant of their direction (a
+/// stable counting sort on the three sign bits), written to `sorted`; `order[i]` is the index
+/// in `chunk` of `sorted[i]`. Same-octant rays enter the same children, so the packet's masks
+/// become runs of lanes and the 16-ray groups of the transposed tests are skipped more often.
+/// The packet holds the same rays either way: its traversal order and each ray's arithmetic are
+/// unchanged (a pure permutation of lanes), so results are the same bit for bit. Measured:
+/// 3–6 % faster (benches/README.md).
+#[inline(always)]
+fn by_octant<'a>(
+    chunk: &[Ray],
+    sorted: &'a mut [Ray; PACKET],
+    order: &'a mut [u8; PACKET],
+) -> (&'a [Ray], &'a [u8; PACKET]) {
+    let oct = |r: &Ray| {
+        (r.dir.x.is_sign_negative() as usize)
+            | (r.dir.y.is_sign_negative() as usize) << 1
+            | (r.dir.z.is_sign_negative() as usize) << 2
+    };
+    let mut count = [0u8; 9];
+    for r in chunk {
+        count[oct(r) + 1] += 1;
+    }
+    for o in 0..8 {
+        count[o + 1] += count[o];
+    }
+    for (i, r) in chunk.iter().enumerate() {
+        let o = oct(r);
+        let at = count[o] as usize;
+        count[o] += 1;
+        sorted[at] = *r;
+        order[at] = i as u8;
+    }
+    (&sorted[..chunk.len()], order)
+}
+
 impl Bvh {
     /// Batch queries: packets of rays that share an origin, single rays otherwise.
     fn batch<const ANY: bool>(
@@ -513,6 +563,11 @@ impl Bvh {
     ) {
         let mut t = [0.0f32; PACKET];
         let mut prim = [0u32; PACKET];
+        let mut sorted = [Ray {
+            origin: Vec3::ZERO,
+            dir: Vec3::ZERO,
+        }; PACKET];
+        let mut order = [0u8; PACKET];
         let mut start = 0;
         while start < rays.len() {
             let o = rays[start].origin;
@@ -526,6 +581,7 @@ impl Bvh {
                     emit(start + i, self.query::<ANY>(r, t_max));
                 }
             } else {
+                let (chunk, order) = by_octant(chunk, &mut sorted, &mut order);
                 let hit = match self.simd {
                     #[cfg(target_arch = "x86_64")]
                     // SAFETY: `self.simd` is Avx2 only if the CPU reported AVX2, which is
@@ -545,8 +601,9 @@ impl Bvh {
                     },
                 };
                 for i in 0..chunk.len() {
+                    let at = order[i] as usize;
                     emit(
-                        start + i,
+                        start + at,
                         (hit >> i & 1 != 0).then(|| Hit {
                             t: t[i],
                             prim: prim[i],

@@ -194,3 +194,66 @@ fn invalid_packet_width_is_refused() {
         ));
     }
 }
+
+#[test]
+fn streams_answer_as_single_rays_do_and_refused_rays_miss() {
+    let mesh = triangle();
+    for robust in [true, false] {
+        for coherent in [false, true] {
+            let opts = EmbreeOptions {
+                api: Api::Stream,
+                robust,
+                coherent,
+                ..EmbreeOptions::default()
+            };
+            let b = EmbreeBackend::with_options(&mesh, &opts).unwrap();
+            assert_eq!(
+                b.batch_api(true),
+                if HAS_STREAMS { "stream" } else { "packet" }
+            );
+            // 150 rays: more than two streams of 64, the last one short; every 7th ray is one
+            // Embree refuses (a NaN or huge origin), which must read back as a miss.
+            let rays: Vec<Ray> = (0..150)
+                .map(|i| {
+                    let origin = match i % 7 {
+                        3 => Vec3::new(f32::NAN, 0.0, 3.0),
+                        5 => Vec3::new(0.0, 0.0, 3e19),
+                        _ => Vec3::new(0.013 * i as f32 - 0.9, -0.2, 3.0),
+                    };
+                    Ray {
+                        origin,
+                        dir: Vec3::new(0.0, 0.0, -2.0),
+                    }
+                })
+                .collect();
+            let mut out = vec![None; rays.len()];
+            b.closest_batch(&rays, 10.0, &mut out);
+            let mut occ = vec![false; rays.len()];
+            b.occluded_batch(&rays, 10.0, &mut occ);
+            let hits = out.iter().filter(|h| h.is_some()).count();
+            assert!(hits > 50, "{hits} hits");
+            for (i, r) in rays.iter().enumerate() {
+                assert_eq!(out[i], b.closest(r, 10.0), "ray {i}");
+                assert_eq!(occ[i], b.occluded(r, 10.0), "ray {i}");
+                if i % 7 == 3 || i % 7 == 5 {
+                    assert!(out[i].is_none() && !occ[i], "refused ray {i} hit");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn auto_streams_occlusion_only_without_robust() {
+    let auto = |robust| {
+        let opts = EmbreeOptions {
+            robust,
+            ..EmbreeOptions::default()
+        };
+        let b = EmbreeBackend::with_options(&triangle(), &opts).unwrap();
+        (b.batch_api(false), b.batch_api(true))
+    };
+    assert_eq!(auto(true), ("packet", "packet"));
+    let fast = if HAS_STREAMS { "stream" } else { "packet" };
+    assert_eq!(auto(false), ("packet", fast));
+}
