@@ -33,9 +33,11 @@ def main(path):
     def rows(scene, query, n):
         return [k for k in kernels if k["scene"] == scene and k["query"] == query and k["threads"] == n]
 
-    def pick(rs, backend, width=None, robust=None, preset=None):
+    def pick(rs, backend, width=None, robust=None, preset=None, api=None):
         for k in rs:
             if k["backend"] != backend:
+                continue
+            if api is not None and k.get("api", "packet") != api:
                 continue
             if width is not None and k["width"] != width:
                 continue
@@ -57,8 +59,8 @@ def main(path):
         for n in threads:
             p(f"**{q}, {n} thread{'s' if n > 1 else ''}**")
             p("")
-            p("| scene | triangles | bvh w1 | bvh w64 | embree w1 | w4 | w8 | w16 | non-robust best | bvh / embree | bvh / non-robust |")
-            p("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+            p("| scene | triangles | bvh w1 | bvh w64 | embree w1 | w4 | w8 | w16 | stream | non-robust stream | non-robust best | bvh / embree | bvh / non-robust | bvh / best |")
+            p("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
             for s in scenes:
                 rs = rows(s, q, n)
                 if not rs:
@@ -66,16 +68,19 @@ def main(path):
                 b1 = pick(rs, "bvh", 1, preset="balanced")
                 b64 = pick(rs, "bvh", 64, preset="balanced")
                 e = [pick(rs, "embree", w, True) for w in (1, 4, 8, 16)]
+                e += [pick(rs, "embree", robust=r, api="stream") for r in (True, False)]
                 bb, eb, ef = best(rs, "bvh", preset="balanced"), best(rs, "embree"), best(rs, "embree", False)
+                ebest = max([k for k in (eb, ef) if k], key=lambda k: k["mrays_per_s"], default=None)
                 cell = lambda k: fmt(k["mrays_per_s"]) if k else "–"
                 ratio = lambda a, b: f"{a['mrays_per_s'] / b['mrays_per_s']:.2f}×" if a and b else "–"
-                efc = f"{ef['mrays_per_s']:.2f} (w{ef['width']})" if ef else "–"
+                call = lambda k: "stream" if k.get("api") == "stream" else f"w{k['width']}"
+                efc = f"{ef['mrays_per_s']:.2f} ({call(ef)})" if ef else "–"
                 p(f"| {s} | {rs[0]['triangles']} | {cell(b1)} | {cell(b64)} | "
                   + " | ".join(cell(k) for k in e)
-                  + f" | {efc} | {ratio(bb, eb)} | {ratio(bb, ef)} |")
+                  + f" | {efc} | {ratio(bb, eb)} | {ratio(bb, ef)} | {ratio(bb, ebest)} |")
             p("")
     # Summary of ratios.
-    p("**BVH / Embree** (best BVH width against the best robust / non-robust Embree width; median over the scenes, range in brackets):")
+    p("**BVH / Embree** (best BVH width against the best robust / non-robust Embree call, any width or API; median over the scenes, range in brackets):")
     p("")
     p("| query | threads | bvh / embree (robust) | bvh / embree (non-robust) |")
     p("|---|---:|---:|---:|")

@@ -94,10 +94,17 @@ pub trait Backend: Send + Sync {
     }
 }
 
-/// Which backend to build. `Auto` is the BVH: on the project machine it traces obscurance
-/// rays 1.6–2.5× faster than Embree's closest hit and 0.97–1.36× its robust occlusion
-/// packets, and bakes 10M triangles 2.7× faster (benches/README.md).
-/// `Embree` stays one flag away.
+/// Which backend to build. `Embree` stays one flag away.
+///
+/// `Auto` is the BVH for both queries. The rule, per query, by measurement (`obscurance
+/// bench`, benches/README.md "Embree at its best"): `Auto` takes the fastest *watertight*
+/// kernel, and the BVH is that on every bench scene for closest hits (1.6–2.5× Embree's best
+/// call) and for occlusion (ahead of robust Embree's best call: its packets; robust streams
+/// are 2–3× slower than robust packets). The one faster occlusion kernel, non-robust Embree
+/// streams (up to 1.3× the BVH on table-and-chair), lets rays through shared edges (the
+/// bench's agreement rows count these leaks on the bake's own rays), which biases w upward,
+/// so `Auto` never picks it, nor mixes backends; `--backend embree` is robust too (it then
+/// runs packets for both queries, [`embree::Api::Auto`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum BackendKind {

@@ -65,6 +65,20 @@ impl Default for EmbreeOptions {
     ///   / 110% on the chair (18.4 / 15.9 / 11.6 / 8.8). Closest is flatter: 8.2 / 8.7 / 8.2 /
     ///   7.6 for 16 / 8 / 4 / 1 on the chair, within 2% on the other meshes, so one width
     ///   serves both.
+    ///
+    /// Issue 20 (Embree 3.13.5 streams; a loaded machine, one thread, the bench's rays on
+    /// table-and-chair / the bunny, Mrays/s; benches/README.md "Embree at its best"):
+    ///
+    /// - `api: Auto`. Non-robust occlusion streams (`rtcOccluded1M`, 64 rays) beat the best
+    ///   packets on table-and-chair, 10.9 vs 8.9, not on the bunny (7.5 vs 9.2); robust
+    ///   occlusion streams are 2–2.6× *slower* than robust packets (3.9 vs 7.8, 3.2 vs 8.5);
+    ///   closest-hit streams are within noise of packets. So: streams for non-robust
+    ///   occlusion only.
+    /// - `coherent: false`. The coherent flag made streams 2.5× slower (3.9 vs 9.8).
+    /// - `robust: true` still. On the bake's own rays neither mode leaks (0 in 3.3M rays per
+    ///   query, the bench's agreement rows); the flag is for rays through edges and vertices
+    ///   (above), which the watertightness contract covers.
+    /// - `quality: Medium` still: High measured +3–9% in one loaded run, not re-checked.
     fn default() -> Self {
         EmbreeOptions {
             quality: BuildQuality::Medium,
