@@ -256,3 +256,42 @@ pub fn text(c: &Comparison, threshold: f64) -> String {
     );
     s
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    /// A file from before the `api` field still compares: its rows get the api their call
+    /// had then, so they match the new rows of the same call and not the new stream rows.
+    #[test]
+    fn kernel_rows_without_api_match_the_call_they_timed() {
+        let row = |backend: &str, width: u64, api: Option<&str>, m: f64| {
+            let mut r = json!({
+                "scene": "s", "backend": backend, "preset": null, "robust": true,
+                "query": "occluded", "width": width, "threads": 1, "mrays_per_s": m,
+            });
+            if let Some(a) = api {
+                r["api"] = json!(a);
+            }
+            r
+        };
+        let old = json!({ "kernels": [
+            row("embree", 16, None, 10.0),
+            row("embree", 1, None, 5.0),
+            row("bvh", 64, None, 12.0),
+        ]});
+        let new = json!({ "kernels": [
+            row("embree", 16, Some("packet"), 10.0),
+            row("embree", 1, Some("single"), 5.0),
+            row("bvh", 64, Some("batch"), 12.0),
+            row("embree", 64, Some("stream"), 14.0),
+        ]});
+        let c = compare(&old, &new, 0.1);
+        assert_eq!(c.pairs.len(), 3, "{:?}", c.pairs);
+        assert!(c.pairs.iter().all(|p| p.ratio == 1.0));
+        assert!(c.only_old.is_empty());
+        assert_eq!(c.only_new.len(), 1);
+        assert!(c.only_new[0].1.contains("api=stream"), "{:?}", c.only_new);
+    }
+}
