@@ -373,12 +373,11 @@ impl CommittedScene {
             // SAFETY: as for `intersect1`; `b` is an exclusive array of ray/hits.
             unsafe { compat::intersect1m(self.scene.raw, b, coherent) };
             for ((o, rh), ray) in oc.iter_mut().zip(b.iter()).zip(rc) {
-                *o = (packet::accepts(ray, t_max) && rh.hit.geomID != compat::INVALID_ID).then(
-                    || Hit {
+                *o = (packet::accepts(ray, t_max) && rh.hit.geomID != compat::INVALID_ID)
+                    .then_some(Hit {
                         t: rh.ray.tfar,
                         prim: rh.hit.primID,
-                    },
-                );
+                    });
             }
         }
     }
