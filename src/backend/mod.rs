@@ -75,16 +75,36 @@ pub trait Backend: Send + Sync {
         1
     }
 
+    /// What the batch calls run, for `occluded` or closest-hit batches, as bench.json's `api`
+    /// field names it: `single` (a loop over the one-ray queries), `packet` (fixed-width
+    /// packets), `stream` (a library's stream call) or `batch` (a traversal of the whole
+    /// batch, like the BVH's).
+    fn batch_api(&self, occluded: bool) -> &'static str {
+        let _ = occluded;
+        if self.packet_width() == 1 {
+            "single"
+        } else {
+            "batch"
+        }
+    }
+
     /// A one-line description for logs, e.g. the library version.
     fn describe(&self) -> String {
         self.name().to_string()
     }
 }
 
-/// Which backend to build. `Auto` is the BVH: on the project machine it traces obscurance
-/// rays 1.6–2.5× faster than Embree's closest hit and 0.97–1.36× its robust occlusion
-/// packets, and bakes 10M triangles 2.7× faster (benches/README.md).
-/// `Embree` stays one flag away.
+/// Which backend to build. `Embree` stays one flag away.
+///
+/// `Auto` is the BVH for both queries. The rule, per query, by measurement (`obscurance
+/// bench`, benches/README.md "Embree at its best"): `Auto` takes the fastest *watertight*
+/// kernel, and the BVH is that on every bench scene for closest hits (1.6–2.5× Embree's best
+/// call) and for occlusion (ahead of robust Embree's best call: its packets; robust streams
+/// are 2–3× slower than robust packets). The one faster occlusion kernel, non-robust Embree
+/// streams (up to 1.3× the BVH on table-and-chair), lets rays through shared edges (the
+/// bench's agreement rows count these leaks on the bake's own rays), which biases w upward,
+/// so `Auto` never picks it, nor mixes backends; `--backend embree` is robust too (it then
+/// runs packets for both queries, [`embree::Api::Auto`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum BackendKind {
@@ -221,11 +241,12 @@ mod embree_entry {
     }
 
     pub fn variants(mesh: &Mesh) -> Result<Vec<Variant>, Error> {
-        [1, 4, 8, 16]
+        let mut v: Vec<Variant> = [1, 4, 8, 16]
             .into_iter()
             .map(|w| {
                 let opts = embree::EmbreeOptions {
                     packet_width: Some(w),
+                    api: embree::Api::Packet,
                     ..embree::EmbreeOptions::default()
                 };
                 let b = embree::EmbreeBackend::with_options(mesh, &opts)?;
@@ -234,7 +255,16 @@ mod embree_entry {
                     Box::new(b) as Box<dyn Backend>,
                 ))
             })
-            .collect()
+            .collect::<Result<_, Error>>()?;
+        if embree::HAS_STREAMS {
+            let opts = embree::EmbreeOptions {
+                api: embree::Api::Stream,
+                ..embree::EmbreeOptions::default()
+            };
+            let b = embree::EmbreeBackend::with_options(mesh, &opts)?;
+            v.push(("embree, streams".into(), Box::new(b)));
+        }
+        Ok(v)
     }
 }
 
