@@ -367,6 +367,14 @@ struct BakeArgs {
     /// required); writes the same files as a full bake
     #[arg(long, value_name = "PREV")]
     update: Option<PathBuf>,
+    /// Bake only these parts: comma-separated glob patterns (`*`, `?`) on glTF node and mesh
+    /// names and OBJ object names; everything else only casts occlusion (traced as instances
+    /// of its unique meshes). A pattern that matches nothing is an error [default: everything]
+    #[arg(long, value_name = "PATTERNS")]
+    targets: Option<String>,
+    /// Leave these parts out of the targets (same patterns as --targets); they still occlude
+    #[arg(long, value_name = "PATTERNS")]
+    exclude: Option<String>,
     #[command(flatten)]
     model: ModelArgs,
     #[command(flatten)]
@@ -609,7 +617,22 @@ fn bake_cmd(a: BakeArgs) -> Result<ExitCode> {
         backend: kind,
         lights,
         load: a.load.options()?,
+        targets: obscurance::scene::Targets {
+            include: match &a.targets {
+                Some(t) => obscurance::scene::Targets::parse_list("targets", t)?,
+                None => Vec::new(),
+            },
+            exclude: match &a.exclude {
+                Some(t) => obscurance::scene::Targets::parse_list("exclude", t)?,
+                None => Vec::new(),
+            },
+        },
     };
+    if a.update.is_some() && !opts.targets.is_all() {
+        // The update plan compares the receivers' triangles only: an edited occluder would
+        // go unseen.
+        anyhow::bail!("--update cannot be combined with --targets or --exclude yet: bake in full");
+    }
     backend::require(kind)?;
     let (scenes, any_dir) = expand_scenes(&a.scenes, &a.out)?;
     if let Some(spec) = shard {

@@ -5,9 +5,11 @@
 //! loops that a backend overrides where it is faster. Every query takes `t_max` explicitly:
 //! obscurance rays pass `L_max`, shadow rays the distance to the light.
 //!
-//! May use: `scene` (the mesh it is built from). Nothing else.
+//! May use: `scene` (the mesh it is built from, and a two-level scene's placements). Nothing
+//! else.
 
 pub mod bvh;
+pub mod instanced;
 // Only in a build that has Embree (cargo feature `embree`, and build.rs found the library):
 // everything else reaches it through the [`REGISTRY`], which knows whether it is there.
 #[cfg(embree)]
@@ -78,6 +80,14 @@ pub trait Backend: Send + Sync {
     /// A one-line description for logs, e.g. the library version.
     fn describe(&self) -> String {
         self.name().to_string()
+    }
+
+    /// For a backend that traces more than the mesh it was given (a two-level scene's
+    /// occluders, [`instanced`]): a backend over that mesh alone, whose hits index it (for
+    /// previews). `None` otherwise. While it is `Some`, what the mesh alone proves (patches
+    /// with open sky) does not hold.
+    fn mesh_only(&self) -> Option<&dyn Backend> {
+        None
     }
 }
 

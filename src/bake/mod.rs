@@ -179,7 +179,10 @@ pub fn trace_patch_ids(
     control.set_phase(Phase::Tracing);
     let order = tile_order(mesh, patches);
     let tile = params.tile_size.max(1);
-    let prox = params.skip_open.then(|| skip::Proximity::build(mesh));
+    // The proof of open sky looks at `mesh` alone: off when the backend traces occluders
+    // beyond it (a two-level scene's non-targets).
+    let prox =
+        (params.skip_open && backend.mesh_only().is_none()).then(|| skip::Proximity::build(mesh));
     let tris = resolve_triangles(mesh, patches, prox.as_ref());
     let ctx = PatchCtx {
         backend,

@@ -82,7 +82,11 @@ pub(super) fn finish(
 
     let t = Instant::now();
     control.set_phase(crate::bake::Phase::Writing);
-    let mut report = write_outputs(out_mesh, tracer, baked, lit.as_ref(), opts, out_dir)?;
+    // Previews show the receivers alone (their hits index `mesh`); the report names the
+    // whole tracer.
+    let preview = tracer.mesh_only().unwrap_or(tracer);
+    let mut report = write_outputs(out_mesh, preview, baked, lit.as_ref(), opts, out_dir)?;
+    report.backend.description = tracer.describe();
     report.timings = Timings {
         load: t_load,
         build: t_build,

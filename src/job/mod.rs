@@ -34,7 +34,7 @@ use crate::error::{Error, Result};
 use crate::model::light::Lights;
 use crate::output::lightmap::DEFAULT_DILATE;
 use crate::patch::{Prepared, Target, UvRequest, prepare_with};
-use crate::scene::Mesh;
+use crate::scene::{Mesh, Scene, Targets};
 use std::path::Path;
 use std::time::Instant;
 
@@ -64,6 +64,9 @@ pub struct BakeOptions {
     /// Trusted folders and the memory budget for loading the scene (`--allow-path`,
     /// `--max-memory`).
     pub load: crate::scene::LoadOptions,
+    /// What receives patches (`--targets`, `--exclude`); the rest only occludes, traced as
+    /// instances of its unique meshes ([`crate::backend::instanced`]).
+    pub targets: Targets,
 }
 
 impl BakeOptions {
@@ -82,6 +85,7 @@ impl BakeOptions {
             texel_size: None,
             outputs: None,
             load: Default::default(),
+            targets: Targets::default(),
         }
     }
 
@@ -115,23 +119,36 @@ pub fn check_output_dir(dir: &Path) -> Result<()> {
 
 /// A scene loaded, its backend built and its patches prepared, with the seconds each took.
 pub struct Opened {
+    /// The receivers: every triangle by default, the targets' with [`BakeOptions::targets`].
     pub mesh: Mesh,
+    /// Traces the whole scene: the receivers' mesh, and the other parts as instances
+    /// ([`crate::backend::instanced::Instanced`]) when targets leave some out.
     pub tracer: Box<dyn Backend>,
     pub prepared: Prepared,
     /// Seconds: load, build, patches.
     pub seconds: [f64; 3],
 }
 
-/// The first steps of a bake (and of a shard): load `scene`, build `opts.backend`, prepare
-/// `opts.target`; `control` names each phase for progress displays.
+/// The first steps of a bake (and of a shard): load `scene`, pick its receivers
+/// (`opts.targets`), build `opts.backend` over the whole of it, prepare `opts.target`;
+/// `control` names each phase for progress displays.
 pub fn open_scene(scene: &Path, opts: &BakeOptions, control: &Control) -> Result<Opened> {
     let t = Instant::now();
     control.set_phase(Phase::Loading);
-    let mesh = Mesh::load_with(scene, &opts.load)?;
+    let two = Scene::load_with(scene, &opts.load)?;
+    let (mesh, occluders) = receivers(&two, &opts.targets, opts.load.budget())?;
+    drop(two);
     let t_load = t.elapsed().as_secs_f64();
     let t = Instant::now();
     control.set_phase(Phase::Building);
-    let tracer = crate::backend::build(opts.backend, &mesh)?;
+    let tracer: Box<dyn Backend> = match occluders {
+        None => crate::backend::build(opts.backend, &mesh)?,
+        Some(occ) => Box::new(crate::backend::instanced::Instanced::build(
+            opts.backend,
+            &mesh,
+            &occ,
+        )?),
+    };
     let t_build = t.elapsed().as_secs_f64();
     let t = Instant::now();
     control.set_phase(Phase::Preparing);
@@ -144,6 +161,24 @@ pub fn open_scene(scene: &Path, opts: &BakeOptions, control: &Control) -> Result
     })
 }
 
+/// The receivers' mesh of `scene` under `targets`, and the occluders when the targets leave
+/// something out (`None`: everything receives, one flat mesh as always).
+pub fn receivers(
+    scene: &Scene,
+    targets: &Targets,
+    budget: Option<u64>,
+) -> Result<(Mesh, Option<Vec<crate::scene::Placed>>)> {
+    if targets.is_all() {
+        return Ok((scene.flatten_checked(budget)?, None));
+    }
+    let sel = scene.select(targets)?;
+    if sel.is_all() {
+        return Ok((scene.flatten_checked(budget)?, None));
+    }
+    let split = scene.split(&sel, false)?;
+    Ok((split.receivers, Some(split.occluders)))
+}
+
 /// Load the scene a file made from it names (`from`: a cache or a shard manifest), refusing
 /// it with [`Error::Stale`] when the scene's hash is no longer `hash`: the one "scene changed"
 /// check.
@@ -153,7 +188,19 @@ pub fn load_unchanged(
     from: &Path,
     load: &crate::scene::LoadOptions,
 ) -> Result<Mesh> {
-    let mesh = Mesh::load_with(scene, load)?;
+    load_receivers_unchanged(scene, hash, from, load, &Targets::default())
+}
+
+/// [`load_unchanged`] giving the receivers' mesh of `targets` (what a bake with them traced).
+pub fn load_receivers_unchanged(
+    scene: &Path,
+    hash: u64,
+    from: &Path,
+    load: &crate::scene::LoadOptions,
+    targets: &Targets,
+) -> Result<Mesh> {
+    let two = Scene::load_with(scene, load)?;
+    let (mesh, _) = receivers(&two, targets, load.budget())?;
     if mesh.file_hash != hash {
         return Err(Error::Stale {
             path: from.to_path_buf(),

@@ -19,7 +19,7 @@
 //! Both are thin compositions over [`Baked`]: a shard bakes [`Baked::select`] of the patches,
 //! a merge [`Baked::scatter`]s the parts back and hands the whole to [`write_outputs`].
 
-use super::{BakeOptions, Opened, check_output_dir, load_unchanged, open_scene, write_outputs};
+use super::{BakeOptions, Opened, check_output_dir, open_scene, write_outputs};
 use crate::backend::{self, BackendKind};
 use crate::bake::{BakeParams, Control, tile_order, with_pool};
 use crate::baked::{Baked, Counters};
@@ -183,6 +183,9 @@ pub struct ShardOutputs {
     pub dilate: u32,
     pub preview: bool,
     pub backend: BackendKind,
+    /// `--targets` / `--exclude` (absent: everything receives).
+    #[serde(default, skip_serializing_if = "crate::scene::Targets::is_all")]
+    pub targets: crate::scene::Targets,
 }
 
 /// `shard-I-of-N.json`.
@@ -235,6 +238,7 @@ fn outputs_of(opts: &BakeOptions) -> ShardOutputs {
         dilate: opts.dilate,
         preview: opts.preview,
         backend: opts.backend,
+        targets: opts.targets.clone(),
     }
 }
 
@@ -660,7 +664,13 @@ pub fn merge(
             format!("bad scene_hash '{}'", first.scene_hash),
         )
     })?;
-    let mesh = load_unchanged(&scene, hash, first_path, &Default::default())?;
+    let mesh = super::load_receivers_unchanged(
+        &scene,
+        hash,
+        first_path,
+        &Default::default(),
+        &first.outputs.targets,
+    )?;
     let t_load = t0.elapsed().as_secs_f64();
     let target = first.outputs.target;
     let t = Instant::now();
@@ -767,6 +777,7 @@ pub fn merge(
         texel_size: None,
         outputs: None,
         load: Default::default(),
+        targets: first.outputs.targets.clone(),
     };
     let t = Instant::now();
     let mut report = with_pool(mopts.threads, || {

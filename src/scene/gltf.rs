@@ -1,6 +1,7 @@
 //! glTF 2.0 (.gltf with external or data-URI buffers) and GLB through the `gltf` crate.
-//! Every triangle primitive of every node of the default scene is taken, with node transforms
-//! applied in f64, so instanced meshes are expanded. The document itself, its buffers, its
+//! Every triangle primitive of every node of the default scene is taken: each mesh once (a
+//! [`Proto`]), each node that uses it (and each element of its `EXT_mesh_gpu_instancing`) an
+//! [`Instance`] with its world transform composed in f64. The document itself, its buffers, its
 //! images and the primitive each vertex range came from are kept ([`super::document`]) for
 //! the round trip.
 //!
@@ -10,9 +11,9 @@
 //! before the crate's readers touch it ([`check_accessor`]); and the crate is fenced
 //! ([`fenced`]) so a panic it still has on malformed input becomes a parse error naming the file.
 
-use super::RawMesh;
 use super::confine::Resources;
-use super::document::{Document, GltfDocument, PrimRef};
+use super::document::{Document, GltfDocument};
+use super::instanced::{Instance, Proto, Scene, Source, SourceTag};
 use crate::error::{Error, Result};
 use base64::Engine;
 use glam::{DMat4, DVec3};
@@ -20,9 +21,9 @@ use gltf::accessor::{DataType, Dimensions};
 use gltf::mesh::Mode;
 use std::path::Path;
 
-/// Parse `bytes` (the file at `path`) into a raw mesh, reading external buffers and images
-/// through `res`.
-pub(super) fn load(path: &Path, bytes: &[u8], res: &Resources) -> Result<RawMesh> {
+/// Parse `bytes` (the file at `path`) into a two-level scene, reading external buffers and
+/// images through `res`.
+pub(super) fn load(path: &Path, bytes: &[u8], res: &Resources) -> Result<Scene> {
     // What we cannot decode is refused first, in one line, before the crate's validation
     // (which lists every accessor such a file leaves without data).
     let (json_bytes, _) = super::document::split_glb(path, bytes)?;
@@ -39,16 +40,25 @@ pub(super) fn load(path: &Path, bytes: &[u8], res: &Resources) -> Result<RawMesh
         .map_err(|e| Error::parse(path, None, format!("invalid glTF: {e}")))?;
     let doc = gltf::Gltf { document, blob };
     let buffers = load_buffers(path, &doc, res)?;
-    let (mut raw, prims) = fenced(path, "reading", || read(path, &doc, &buffers))??;
-    if let Some(json) = source {
-        raw.document = Some(Document::Gltf(GltfDocument {
+    let (protos, instances) = fenced(path, "reading", || {
+        read(path, &doc, &buffers, source.as_ref())
+    })??;
+    let document = match source {
+        Some(json) => Some(Document::Gltf(GltfDocument {
             images: super::document::read_images(res, &json)?,
             json,
             buffers,
-            prims,
-        }));
-    }
-    Ok(raw)
+            prims: Vec::new(),
+        })),
+        None => None,
+    };
+    Ok(Scene {
+        path: path.to_path_buf(),
+        file_hash: 0,
+        protos,
+        instances,
+        document,
+    })
 }
 
 /// Run `f` (a call into the `gltf` crate); a panic in it becomes a parse error naming the file.
@@ -177,16 +187,17 @@ fn check_accessor(
     Ok(())
 }
 
-/// The mesh, and the primitive each vertex range came from.
-fn read(path: &Path, doc: &gltf::Gltf, buffers: &[Vec<u8>]) -> Result<(RawMesh, Vec<PrimRef>)> {
-    let mut raw = RawMesh::default();
-    let mut uv0 = Vec::new();
-    let mut uv1 = Vec::new();
-    let mut normals = Vec::new();
-    let mut all_uv0 = true;
-    let mut all_uv1 = true;
-    let mut all_normals = true;
-    let mut prims = Vec::new();
+/// The unique meshes (one proto per glTF mesh that a node of the scene uses) and their
+/// instances: one per node with a mesh, or one per element of its `EXT_mesh_gpu_instancing`.
+fn read(
+    path: &Path,
+    doc: &gltf::Gltf,
+    buffers: &[Vec<u8>],
+    json: Option<&serde_json::Value>,
+) -> Result<(Vec<Proto>, Vec<Instance>)> {
+    let mut protos: Vec<Proto> = Vec::new();
+    let mut proto_of: std::collections::HashMap<usize, u32> = Default::default();
+    let mut instances = Vec::new();
 
     let roots: Vec<gltf::Node> = match doc.default_scene().or_else(|| doc.scenes().next()) {
         Some(scene) => scene.nodes().collect(),
@@ -208,122 +219,240 @@ fn read(path: &Path, doc: &gltf::Gltf, buffers: &[Vec<u8>]) -> Result<(RawMesh, 
             stack.push((child, world));
         }
         let Some(mesh) = node.mesh() else { continue };
-        let normal_m = world.inverse().transpose();
-        for prim in mesh.primitives() {
-            use gltf::Semantic as S;
-            let f32x = |d| (DataType::F32, d);
-            let uv_types = [
-                f32x(Dimensions::Vec2),
-                (DataType::U8, Dimensions::Vec2),
-                (DataType::U16, Dimensions::Vec2),
-            ];
-            let index_types = [
-                (DataType::U8, Dimensions::Scalar),
-                (DataType::U16, Dimensions::Scalar),
-                (DataType::U32, Dimensions::Scalar),
-            ];
-            let attrs: [(S, &[(DataType, Dimensions)], &str); 4] = [
-                (S::Positions, &[f32x(Dimensions::Vec3)], "POSITION"),
-                (S::Normals, &[f32x(Dimensions::Vec3)], "NORMAL"),
-                (S::TexCoords(0), &uv_types, "TEXCOORD_0"),
-                (S::TexCoords(1), &uv_types, "TEXCOORD_1"),
-            ];
-            for (sem, want, what) in attrs {
-                if let Some(a) = prim.get(&sem) {
-                    check_accessor(path, &a, want, what, buffers)?;
-                }
+        let proto = match proto_of.get(&mesh.index()) {
+            Some(&p) => p,
+            None => {
+                let p = read_mesh(path, &mesh, buffers)?;
+                protos.push(p);
+                let id = (protos.len() - 1) as u32;
+                proto_of.insert(mesh.index(), id);
+                id
             }
-            if let Some(a) = prim.indices() {
-                check_accessor(path, &a, &index_types, "indices", buffers)?;
+        };
+        let name = node.name().unwrap_or("").to_string();
+        match gpu_instances(path, doc, buffers, json, node.index())? {
+            Some(list) => instances.extend(list.into_iter().map(|m| Instance {
+                proto,
+                transform: world * m,
+                node: Some(node.index()),
+                name: name.clone(),
+            })),
+            None => instances.push(Instance {
+                proto,
+                transform: world,
+                node: Some(node.index()),
+                name,
+            }),
+        }
+    }
+    Ok((protos, instances))
+}
+
+/// The per-instance transforms of a node's `EXT_mesh_gpu_instancing` (TRANSLATION, ROTATION,
+/// SCALE; float accessors), if it has the extension.
+fn gpu_instances(
+    path: &Path,
+    doc: &gltf::Gltf,
+    buffers: &[Vec<u8>],
+    json: Option<&serde_json::Value>,
+    node: usize,
+) -> Result<Option<Vec<DMat4>>> {
+    let Some(attrs) = json
+        .and_then(|j| {
+            j.pointer(&format!(
+                "/nodes/{node}/extensions/EXT_mesh_gpu_instancing/attributes"
+            ))
+        })
+        .and_then(|a| a.as_object())
+    else {
+        return Ok(None);
+    };
+    let bad = |m: String| {
+        Error::parse(
+            path,
+            None,
+            format!("invalid glTF: nodes[{node}] EXT_mesh_gpu_instancing: {m}"),
+        )
+    };
+    let accessor = |key: &str, dims: Dimensions| -> Result<Option<Vec<Vec<f32>>>> {
+        let Some(v) = attrs.get(key) else {
+            return Ok(None);
+        };
+        let idx = v
+            .as_u64()
+            .ok_or_else(|| bad(format!("{key} is not an accessor index")))?
+            as usize;
+        let a = doc.accessors().nth(idx).ok_or_else(|| {
+            bad(format!(
+                "{key} refers to accessor {idx}, which does not exist"
+            ))
+        })?;
+        check_accessor(path, &a, &[(DataType::F32, dims)], key, buffers)?;
+        let get = |b: gltf::Buffer| buffers.get(b.index()).map(|v| v.as_slice());
+        let out: Option<Vec<Vec<f32>>> = match dims {
+            Dimensions::Vec4 => gltf::accessor::Iter::<[f32; 4]>::new(a, get)
+                .map(|it| it.map(|x| x.to_vec()).collect()),
+            _ => gltf::accessor::Iter::<[f32; 3]>::new(a, get)
+                .map(|it| it.map(|x| x.to_vec()).collect()),
+        };
+        out.map(Some)
+            .ok_or_else(|| bad(format!("{key}'s accessor has no data")))
+    };
+    let t = accessor("TRANSLATION", Dimensions::Vec3)?;
+    let r = accessor("ROTATION", Dimensions::Vec4)?;
+    let s = accessor("SCALE", Dimensions::Vec3)?;
+    let counts: Vec<usize> = [&t, &r, &s]
+        .iter()
+        .filter_map(|x| x.as_ref().map(Vec::len))
+        .collect();
+    let Some(&n) = counts.first() else {
+        return Ok(None);
+    };
+    if counts.iter().any(|&c| c != n) {
+        return Err(bad(format!(
+            "its attributes have different counts ({counts:?})"
+        )));
+    }
+    let d3 = |v: &[f32]| DVec3::new(v[0].into(), v[1].into(), v[2].into());
+    Ok(Some(
+        (0..n)
+            .map(|k| {
+                let tr = t.as_ref().map_or(DVec3::ZERO, |t| d3(&t[k]));
+                let sc = s.as_ref().map_or(DVec3::ONE, |s| d3(&s[k]));
+                let q = r.as_ref().map_or(glam::DQuat::IDENTITY, |r| {
+                    let v = &r[k];
+                    glam::DQuat::from_xyzw(v[0].into(), v[1].into(), v[2].into(), v[3].into())
+                        .normalize()
+                });
+                let q = if q.is_finite() {
+                    q
+                } else {
+                    glam::DQuat::IDENTITY
+                };
+                DMat4::from_scale_rotation_translation(sc, q, tr)
+            })
+            .collect(),
+    ))
+}
+
+/// One glTF mesh, every triangle primitive, in mesh space.
+fn read_mesh(path: &Path, mesh: &gltf::Mesh, buffers: &[Vec<u8>]) -> Result<Proto> {
+    let mut proto = Proto::new(mesh.name().unwrap_or("").to_string());
+    for prim in mesh.primitives() {
+        use gltf::Semantic as S;
+        let f32x = |d| (DataType::F32, d);
+        let uv_types = [
+            f32x(Dimensions::Vec2),
+            (DataType::U8, Dimensions::Vec2),
+            (DataType::U16, Dimensions::Vec2),
+        ];
+        let index_types = [
+            (DataType::U8, Dimensions::Scalar),
+            (DataType::U16, Dimensions::Scalar),
+            (DataType::U32, Dimensions::Scalar),
+        ];
+        let attrs: [(S, &[(DataType, Dimensions)], &str); 4] = [
+            (S::Positions, &[f32x(Dimensions::Vec3)], "POSITION"),
+            (S::Normals, &[f32x(Dimensions::Vec3)], "NORMAL"),
+            (S::TexCoords(0), &uv_types, "TEXCOORD_0"),
+            (S::TexCoords(1), &uv_types, "TEXCOORD_1"),
+        ];
+        for (sem, want, what) in attrs {
+            if let Some(a) = prim.get(&sem) {
+                check_accessor(path, &a, want, what, buffers)?;
             }
-            let reader = prim.reader(|b| buffers.get(b.index()).map(|v| v.as_slice()));
-            let Some(pos) = reader.read_positions() else {
-                continue;
-            };
-            let base = raw.positions.len() as u32;
-            let pos: Vec<[f32; 3]> = pos.collect();
-            let n = pos.len() as u32;
-            let idx: Vec<u32> = match reader.read_indices() {
-                Some(i) => i.into_u32().collect(),
-                None => (0..n).collect(),
-            };
-            let tris: Vec<[u32; 3]> = match prim.mode() {
-                Mode::Triangles => idx.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect(),
-                Mode::TriangleStrip => (2..idx.len())
-                    .map(|i| {
-                        if i % 2 == 0 {
-                            [idx[i - 2], idx[i - 1], idx[i]]
-                        } else {
-                            [idx[i - 1], idx[i - 2], idx[i]]
-                        }
-                    })
-                    .collect(),
-                Mode::TriangleFan => (2..idx.len())
-                    .map(|i| [idx[0], idx[i - 1], idx[i]])
-                    .collect(),
-                _ => continue,
-            };
-            if let Some(&bad) = tris.iter().flatten().find(|&&i| i >= n) {
-                return Err(Error::parse(
-                    path,
-                    None,
-                    format!(
-                        "mesh '{}' refers to vertex {} but its primitive has {} vertices",
-                        mesh.name().unwrap_or("?"),
-                        bad,
-                        n
-                    ),
-                ));
+        }
+        if let Some(a) = prim.indices() {
+            check_accessor(path, &a, &index_types, "indices", buffers)?;
+        }
+        let reader = prim.reader(|b| buffers.get(b.index()).map(|v| v.as_slice()));
+        let Some(pos) = reader.read_positions() else {
+            continue;
+        };
+        let base = proto.positions.len() as u32;
+        let pos: Vec<[f32; 3]> = pos.collect();
+        let n = pos.len() as u32;
+        let idx: Vec<u32> = match reader.read_indices() {
+            Some(i) => i.into_u32().collect(),
+            None => (0..n).collect(),
+        };
+        let tris: Vec<[u32; 3]> = match prim.mode() {
+            Mode::Triangles => idx.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect(),
+            Mode::TriangleStrip => (2..idx.len())
+                .map(|i| {
+                    if i % 2 == 0 {
+                        [idx[i - 2], idx[i - 1], idx[i]]
+                    } else {
+                        [idx[i - 1], idx[i - 2], idx[i]]
+                    }
+                })
+                .collect(),
+            Mode::TriangleFan => (2..idx.len())
+                .map(|i| [idx[0], idx[i - 1], idx[i]])
+                .collect(),
+            _ => continue,
+        };
+        if let Some(&bad) = tris.iter().flatten().find(|&&i| i >= n) {
+            return Err(Error::parse(
+                path,
+                None,
+                format!(
+                    "mesh '{}' refers to vertex {} but its primitive has {} vertices",
+                    mesh.name().unwrap_or("?"),
+                    bad,
+                    n
+                ),
+            ));
+        }
+        proto.positions.extend(
+            pos.iter()
+                .map(|p| DVec3::new(p[0].into(), p[1].into(), p[2].into())),
+        );
+        let nv = n as usize;
+        let has_normals = match reader.read_normals() {
+            Some(ns) => {
+                let before = proto.normals.len();
+                proto.normals.extend(
+                    ns.take(nv)
+                        .map(|v| DVec3::new(v[0].into(), v[1].into(), v[2].into())),
+                );
+                let got = proto.normals.len() - before;
+                proto.normals.resize(before + nv, DVec3::ZERO);
+                got == nv
             }
-            raw.positions.extend(pos.iter().map(|p| {
-                world.transform_point3(DVec3::new(p[0].into(), p[1].into(), p[2].into()))
-            }));
-            match reader.read_normals() {
-                Some(ns) if all_normals => normals.extend(ns.map(|v| {
-                    normal_m
-                        .transform_vector3(DVec3::new(v[0].into(), v[1].into(), v[2].into()))
-                        .normalize_or_zero()
-                })),
-                _ => all_normals = false,
+            None => {
+                proto.normals.resize(proto.normals.len() + nv, DVec3::ZERO);
+                false
             }
-            match reader.read_tex_coords(0) {
-                Some(t) if all_uv0 => uv0.extend(t.into_f32()),
-                _ => all_uv0 = false,
+        };
+        let mut has_uv = [false; 2];
+        for (k, has) in has_uv.iter_mut().enumerate() {
+            let set = &mut proto.uv[k];
+            let before = set.len();
+            if let Some(t) = reader.read_tex_coords(k as u32) {
+                set.extend(t.into_f32().take(nv));
             }
-            match reader.read_tex_coords(1) {
-                Some(t) if all_uv1 => uv1.extend(t.into_f32()),
-                _ => all_uv1 = false,
-            }
-            let src = raw.sources.len() as u32;
-            prims.push(PrimRef {
-                node: node.index(),
+            *has = set.len() - before == nv;
+            set.resize(before + nv, [0.0; 2]);
+        }
+        let src = proto.sources.len() as u32;
+        proto.sources.push(Source {
+            name: format!("{}#{}", mesh.name().unwrap_or("mesh"), prim.index()),
+            first: base,
+            count: n,
+            tag: SourceTag::Gltf {
                 mesh: mesh.index(),
                 primitive: prim.index(),
-                base,
-                count: n,
-            });
-            raw.sources.push(format!(
-                "{}#{}",
-                mesh.name().unwrap_or("mesh"),
-                prim.index()
-            ));
-            for t in tris {
-                raw.triangles.push(t.map(|i| base + i));
-                raw.tri_source.push(src);
-            }
+            },
+            normals: has_normals,
+            uv: has_uv,
+        });
+        for t in tris {
+            proto.triangles.push(t.map(|i| base + i));
+            proto.tri_source.push(src);
         }
     }
-    let nv = raw.positions.len();
-    if all_normals && normals.len() == nv {
-        raw.normals = Some(normals);
-    }
-    if all_uv0 && uv0.len() == nv {
-        raw.uv_sets.push(uv0);
-        if all_uv1 && uv1.len() == nv {
-            raw.uv_sets.push(uv1);
-        }
-    }
-    Ok((raw, prims))
+    Ok(proto)
 }
 
 fn load_buffers(path: &Path, doc: &gltf::Gltf, res: &Resources) -> Result<Vec<Vec<u8>>> {

@@ -17,6 +17,7 @@
 pub mod confine;
 pub mod document;
 mod gltf;
+pub mod instanced;
 pub mod lights;
 mod obj;
 mod ply;
@@ -25,6 +26,8 @@ use crate::error::{Error, Result};
 use glam::{DVec3, Vec3};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+
+pub use instanced::{Instance, Placed, Scene, Selection, Split, Targets};
 
 /// Geometry as a loader produced it, in the file's own (f64) coordinates.
 #[derive(Clone, Debug, Default)]
@@ -195,39 +198,10 @@ impl Mesh {
     }
 
     /// Load an OBJ, glTF, GLB or PLY file: only a regular file is read, and its size counts
-    /// against the memory budget before it is read.
+    /// against the memory budget before it is read. Every instance is flattened
+    /// ([`Scene::flatten_all`]).
     pub fn load_with(path: &Path, opts: &LoadOptions) -> Result<Mesh> {
-        let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
-        if meta.is_dir() {
-            return Err(Error::parse(
-                path,
-                None,
-                "is a directory, expected a scene file",
-            ));
-        }
-        if !meta.is_file() {
-            return Err(Error::parse(
-                path,
-                None,
-                "is not a regular file (a device, FIFO or socket), expected a scene file",
-            ));
-        }
-        if let Some(budget) = opts.budget() {
-            if meta.len() > budget {
-                return Err(Error::parse(
-                    path,
-                    None,
-                    format!(
-                        "the file is {} but the memory budget is {} (--max-memory)",
-                        human_bytes(meta.len()),
-                        human_bytes(budget)
-                    ),
-                ));
-            }
-        }
-        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-        let res = confine::Resources::new(path, &opts.allow_paths);
-        Mesh::parse(path, &bytes, &res, opts.budget())
+        Scene::load_with(path, opts)?.flatten_checked(opts.budget())
     }
 
     /// Parse a scene file's `bytes`: `path` names it in messages and its extension decides
@@ -240,35 +214,7 @@ impl Mesh {
         res: &confine::Resources,
         budget: Option<u64>,
     ) -> Result<Mesh> {
-        let ext = path
-            .extension()
-            .and_then(|e| e.to_str())
-            .map(|e| e.to_ascii_lowercase())
-            .unwrap_or_default();
-        let raw = match ext.as_str() {
-            "obj" => obj::load(path, bytes, budget, res)?,
-            "gltf" | "glb" => gltf::load(path, bytes, res)?,
-            "ply" => ply::load(path, bytes, budget)?,
-            other => {
-                return Err(Error::parse(
-                    path,
-                    None,
-                    format!(
-                        "unsupported scene format '{}' (expected .obj, .gltf, .glb or .ply)",
-                        if other.is_empty() { "<none>" } else { other }
-                    ),
-                ));
-            }
-        };
-        check_budget(
-            path,
-            raw.positions.len() as u64,
-            raw.triangles.len() as u64,
-            budget,
-        )?;
-        let mut mesh = Mesh::from_raw(path, raw)?;
-        mesh.file_hash = fnv1a(bytes);
-        Ok(mesh)
+        Scene::parse(path, bytes, res, budget)?.flatten_checked(budget)
     }
 
     /// Validate, drop degenerate triangles, re-centre and round to f32.
@@ -457,6 +403,94 @@ impl Mesh {
     /// A re-centred point back to file coordinates.
     pub fn to_file(&self, p: Vec3) -> DVec3 {
         p.as_dvec3() + self.shift
+    }
+}
+
+impl Scene {
+    /// Load an OBJ, glTF, GLB or PLY file as a two-level scene (see [`Mesh::load_with`] for
+    /// the checks).
+    pub fn load_with(path: &Path, opts: &LoadOptions) -> Result<Scene> {
+        let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+        if meta.is_dir() {
+            return Err(Error::parse(
+                path,
+                None,
+                "is a directory, expected a scene file",
+            ));
+        }
+        if !meta.is_file() {
+            return Err(Error::parse(
+                path,
+                None,
+                "is not a regular file (a device, FIFO or socket), expected a scene file",
+            ));
+        }
+        if let Some(budget) = opts.budget() {
+            if meta.len() > budget {
+                return Err(Error::parse(
+                    path,
+                    None,
+                    format!(
+                        "the file is {} but the memory budget is {} (--max-memory)",
+                        human_bytes(meta.len()),
+                        human_bytes(budget)
+                    ),
+                ));
+            }
+        }
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let res = confine::Resources::new(path, &opts.allow_paths);
+        Scene::parse(path, &bytes, &res, opts.budget())
+    }
+
+    /// Parse a scene file's `bytes` (see [`Mesh::parse`]). The budget is checked against the
+    /// unique geometry plus a few hundred bytes per instance; flattening checks it again.
+    pub fn parse(
+        path: &Path,
+        bytes: &[u8],
+        res: &confine::Resources,
+        budget: Option<u64>,
+    ) -> Result<Scene> {
+        let ext = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(|e| e.to_ascii_lowercase())
+            .unwrap_or_default();
+        let mut scene = match ext.as_str() {
+            "obj" => Scene::single(path, obj::load(path, bytes, budget, res)?)?,
+            "gltf" | "glb" => gltf::load(path, bytes, res)?,
+            "ply" => Scene::single(path, ply::load(path, bytes, budget)?)?,
+            other => {
+                return Err(Error::parse(
+                    path,
+                    None,
+                    format!(
+                        "unsupported scene format '{}' (expected .obj, .gltf, .glb or .ply)",
+                        if other.is_empty() { "<none>" } else { other }
+                    ),
+                ));
+            }
+        };
+        let vertices: u64 = scene.protos.iter().map(|p| p.vertex_count() as u64).sum();
+        check_budget(
+            path,
+            vertices,
+            scene.unique_triangles(),
+            budget.map(|b| b.saturating_sub(200 * scene.instances.len() as u64)),
+        )?;
+        scene.file_hash = fnv1a(bytes);
+        Ok(scene)
+    }
+
+    /// [`Scene::flatten_all`] after checking the flattened size against `budget`.
+    pub fn flatten_checked(&self, budget: Option<u64>) -> Result<Mesh> {
+        let vertices: u64 = self
+            .instances
+            .iter()
+            .map(|i| self.protos[i.proto as usize].vertex_count() as u64)
+            .sum();
+        check_budget(&self.path, vertices, self.instanced_triangles(), budget)?;
+        self.flatten_all()
     }
 }
 
