@@ -12,6 +12,7 @@ mod conformance;
 mod convergence;
 mod determinism;
 mod hostile;
+mod instancing;
 mod lights;
 mod outputs;
 mod progress;
