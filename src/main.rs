@@ -112,7 +112,8 @@ struct BenchArgs {
     /// The shared scenes folder (teapot, table, chair, oakChair); measured only when given
     #[arg(long, value_name = "DIR")]
     shared: Option<PathBuf>,
-    /// Run only these parts (comma-separated: kernels, pipeline, convergence, relight)
+    /// Run only these parts (comma-separated: kernels, pipeline, convergence, relight, update,
+    /// forest)
     #[arg(long, value_name = "PARTS", value_delimiter = ',')]
     only: Option<Vec<String>>,
     /// Measure only these scenes (comma-separated names: the stems of the SCENE files, or

@@ -21,6 +21,7 @@ pub mod agreement;
 pub mod builds;
 pub mod compare;
 pub mod convergence;
+pub mod forest;
 pub mod html;
 pub mod kernels;
 pub mod pipeline;
@@ -33,6 +34,7 @@ pub mod update;
 pub use agreement::AgreementRow;
 pub use builds::BuildRow;
 pub use convergence::ConvergenceRow;
+pub use forest::ForestRow;
 pub use kernels::{KernelRow, Versus, versus};
 pub use pipeline::PipelineRow;
 pub use relight::RelightRow;
@@ -111,16 +113,19 @@ pub enum Part {
     Relight,
     /// An incremental update (`bake --update`) after moving one object against a full bake.
     Update,
+    /// A procedural forest through the two-level tracer ([`forest`]).
+    Forest,
 }
 
 impl Part {
     /// Every part, in run order.
-    pub const ALL: [Part; 5] = [
+    pub const ALL: [Part; 6] = [
         Part::Kernels,
         Part::Pipeline,
         Part::Convergence,
         Part::Relight,
         Part::Update,
+        Part::Forest,
     ];
 
     /// The name `--only` takes.
@@ -131,6 +136,7 @@ impl Part {
             Part::Convergence => "convergence",
             Part::Relight => "relight",
             Part::Update => "update",
+            Part::Forest => "forest",
         }
     }
 
@@ -141,7 +147,7 @@ impl Part {
             .find(|p| p.name() == s)
             .ok_or_else(|| {
                 Error::InvalidArgument(format!(
-                    "unknown bench part `{s}` (expected one of: kernels, pipeline, convergence, relight, update)"
+                    "unknown bench part `{s}` (expected one of: kernels, pipeline, convergence, relight, update, forest)"
                 ))
             })
     }
@@ -206,6 +212,8 @@ pub struct Report {
     pub relight: Vec<RelightRow>,
     /// Incremental updates against full bakes (extends the schema).
     pub update: Vec<UpdateRow>,
+    /// The procedural forest through the two-level tracer (extends the schema).
+    pub forest: Vec<ForestRow>,
     /// Scenes skipped and other remarks.
     pub notes: Vec<String>,
 }
@@ -263,6 +271,7 @@ pub fn run(opts: &BenchOptions, log: &mut dyn FnMut(&str)) -> Result<Report> {
         convergence: Vec::new(),
         relight: Vec::new(),
         update: Vec::new(),
+        forest: Vec::new(),
         notes: Vec::new(),
     };
     let thread_counts: Vec<usize> = if threads > 1 {
@@ -333,6 +342,10 @@ pub fn run(opts: &BenchOptions, log: &mut dyn FnMut(&str)) -> Result<Report> {
         report
             .update
             .extend(update(s, opts.quick, &work, &mut notes)?);
+    }
+    if opts.runs(Part::Forest) {
+        log("forest: 50,000 (quick: 5,000) instances of one tree over a ground");
+        report.forest = forest::forest(opts, &mut notes)?;
     }
     report.notes = notes;
     report.load_average_end = load_average();
