@@ -73,12 +73,10 @@ impl Instanced {
         let (mut unique, mut instanced, mut singular) = (0u64, 0u64, 0usize);
         for pl in occluders {
             let m = &pl.mesh;
-            let a = DMat3::from_mat4(pl.transform);
-            let det = a.determinant();
-            if !(det.is_finite() && det != 0.0) {
+            let Some((a, off)) = placement(frame, pl) else {
                 singular += 1;
                 continue;
-            }
+            };
             let key = Arc::as_ptr(m) as usize;
             let b = match blas_of.get(&key) {
                 Some(&b) => b,
@@ -89,9 +87,6 @@ impl Instanced {
                     (blas.len() - 1) as u32
                 }
             };
-            // Local (re-centred) → mesh space (+ shift) → scene (transform) → frame (− frame),
-            // in f64, rounded once.
-            let off = pl.transform.transform_point3(m.shift) - frame;
             let (lo, hi) = bounds(a, off, m.bounds_min.as_dvec3(), m.bounds_max.as_dvec3());
             let inv = a.inverse().as_mat3();
             if !inv.is_finite() || !lo.is_finite() || !hi.is_finite() {
@@ -206,6 +201,34 @@ impl Instanced {
         c.sort_unstable_by_key(|x| (x.0, x.1));
         c
     }
+}
+
+/// The affine map `(A, b)` from `pl`'s mesh frame (re-centred) to the frame shifted by `frame`:
+/// local → mesh space (+ shift) → scene (transform) → frame (− `frame`), composed in f64.
+/// `None` for a singular transform (the instance has no area).
+pub fn placement(frame: DVec3, pl: &Placed) -> Option<(DMat3, DVec3)> {
+    let a = DMat3::from_mat4(pl.transform);
+    let det = a.determinant();
+    if !(det.is_finite() && det != 0.0) {
+        return None;
+    }
+    Some((a, pl.transform.transform_point3(pl.mesh.shift) - frame))
+}
+
+/// The two-level backend of `kind`: Embree's own instances for Embree, else [`Instanced`]
+/// over the kind's per-mesh backends.
+pub fn build(
+    kind: BackendKind,
+    receivers: &Mesh,
+    occluders: &[Placed],
+) -> Result<Box<dyn Backend>> {
+    #[cfg(embree)]
+    if kind.resolve() == BackendKind::Embree {
+        return Ok(Box::new(super::embree::EmbreeInstanced::new(
+            receivers, occluders,
+        )?));
+    }
+    Ok(Box::new(Instanced::build(kind, receivers, occluders)?))
 }
 
 /// Groups of `c` (one instance each), nearest entry first.

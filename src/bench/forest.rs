@@ -17,6 +17,8 @@ use glam::{DMat4, DQuat, DVec3};
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct ForestRow {
     pub backend: String,
+    /// The tracer's own description (which two-level form, packet width).
+    pub tracer: String,
     pub instances: usize,
     pub ground_vertices: usize,
     pub tree_triangles: usize,
@@ -182,7 +184,8 @@ pub fn forest(opts: &BenchOptions, notes: &mut Vec<String>) -> Result<Vec<Forest
         let ground = ground(100, half);
         let occ = placements(&tree, instances, half);
         let t = Instant::now();
-        let two = Instanced::build(kind, &ground, &occ)?;
+        // The kind's own two-level tracer: Embree's instance geometries, the BVH's TLAS.
+        let two = crate::backend::instanced::build(kind, &ground, &occ)?;
         let build_seconds = t.elapsed().as_secs_f64();
         let rss1 = status_bytes("VmRSS:");
         let added = match kind {
@@ -194,7 +197,8 @@ pub fn forest(opts: &BenchOptions, notes: &mut Vec<String>) -> Result<Vec<Forest
                         + Bvh::build(&ground).bytes()
                         + mesh_bytes(&tree)
                         + mesh_bytes(&ground)
-                        + two.tlas_bytes()) as u64,
+                        + Instanced::build(kind, &ground, &occ)?.tlas_bytes())
+                        as u64,
                 )
             }
             _ => rss0.zip(rss1).map(|(a, b)| b.saturating_sub(a)),
@@ -205,9 +209,17 @@ pub fn forest(opts: &BenchOptions, notes: &mut Vec<String>) -> Result<Vec<Forest
             ..opts.params.clone()
         };
         let patches = vertex_patches(&ground, &vertex_normals(&ground));
-        let traced = bake::trace_patches(&two, &ground, &patches, &params, &Control::default())?;
+        let traced = bake::trace_patches(
+            two.as_ref(),
+            &ground,
+            &patches,
+            &params,
+            &Control::default(),
+        )?;
         let peak = status_bytes("VmHWM:");
-        let (unique, inst) = (two.unique_triangles, two.instanced_triangles);
+        let tracer = two.describe();
+        let unique = tree.triangle_count() as u64;
+        let inst = unique * instances as u64;
         let unique_all = unique + ground.triangle_count() as u64;
         drop(two);
 
@@ -215,7 +227,7 @@ pub fn forest(opts: &BenchOptions, notes: &mut Vec<String>) -> Result<Vec<Forest
         let sh = (small as f64 * 20.0).sqrt() / 2.0;
         let sground = ground_small(sh);
         let socc = placements(&tree, small, sh);
-        let stwo = Instanced::build(kind, &sground, &socc)?;
+        let stwo = crate::backend::instanced::build(kind, &sground, &socc)?;
         let flat = flatten(&sground, &socc)?;
         let sflat = be::build(kind, &flat)?;
         let sp = surface_patches(&sground, if opts.quick { 512 } else { 2048 });
@@ -229,10 +241,11 @@ pub fn forest(opts: &BenchOptions, notes: &mut Vec<String>) -> Result<Vec<Forest
             })
             .collect();
         let reps = opts.reps();
-        let two_m = mrays(&stwo, &rays, lmax as f32, reps);
+        let two_m = mrays(stwo.as_ref(), &rays, lmax as f32, reps);
         let flat_m = mrays(sflat.as_ref(), &frays, lmax as f32, reps);
         rows.push(ForestRow {
             backend: kind.name().into(),
+            tracer,
             instances,
             ground_vertices: ground.vertex_count(),
             tree_triangles: tree.triangle_count(),

@@ -143,11 +143,7 @@ pub fn open_scene(scene: &Path, opts: &BakeOptions, control: &Control) -> Result
     control.set_phase(Phase::Building);
     let tracer: Box<dyn Backend> = match occluders {
         None => crate::backend::build(opts.backend, &mesh)?,
-        Some(occ) => Box::new(crate::backend::instanced::Instanced::build(
-            opts.backend,
-            &mesh,
-            &occ,
-        )?),
+        Some(occ) => crate::backend::instanced::build(opts.backend, &mesh, &occ)?,
     };
     let t_build = t.elapsed().as_secs_f64();
     let t = Instant::now();

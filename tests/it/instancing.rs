@@ -6,9 +6,9 @@
 
 use crate::common::*;
 use glam::{DQuat, DVec3};
-use obscurance::backend::instanced::Instanced;
+use obscurance::backend::instanced::{self, Instanced};
 use obscurance::backend::{Backend, BackendKind, Ray};
-use obscurance::scene::{LoadOptions, Mesh, Scene, Targets};
+use obscurance::scene::{LoadOptions, Mesh, Placed, Scene, Targets};
 use std::path::Path;
 
 /// A glTF document of `meshes` (name, positions, triangle indices), `nodes` and `extra`
@@ -191,6 +191,21 @@ fn targets(include: &[&str]) -> Targets {
     }
 }
 
+/// Every two-level tracer of `kind`: [`Instanced`] over the kind's per-mesh backends, and
+/// the kind's own (Embree's instance geometries; the same `Instanced` for the BVH).
+fn two_levels(kind: BackendKind, rx: &Mesh, occ: &[Placed]) -> Vec<(String, Box<dyn Backend>)> {
+    vec![
+        (
+            format!("{kind:?} over per-mesh backends"),
+            Box::new(Instanced::build(kind, rx, occ).expect("two-level")) as Box<dyn Backend>,
+        ),
+        (
+            format!("{kind:?} native"),
+            instanced::build(kind, rx, occ).expect("native two-level"),
+        ),
+    ]
+}
+
 /// Random rays over the scene in file coordinates: origins in its box, directions uniform.
 fn file_rays(lo: DVec3, hi: DVec3, n: usize) -> Vec<(DVec3, DVec3)> {
     let mut x = 0x9e37_79b9_7f4a_7c15u64;
@@ -220,7 +235,7 @@ fn file_rays(lo: DVec3, hi: DVec3, n: usize) -> Vec<(DVec3, DVec3)> {
 
 /// One backend's hits on the two-level scene against the same backend on the flattened
 /// scene, single and batched: the same rays hit or miss, at the same distance.
-fn compare_hits(kind: BackendKind, two: &dyn Backend, rx: &Mesh, flat: &dyn Backend, fm: &Mesh) {
+fn compare_hits(kind: &str, two: &dyn Backend, rx: &Mesh, flat: &dyn Backend, fm: &Mesh) {
     let lo = fm.to_file(fm.bounds_min);
     let hi = fm.to_file(fm.bounds_max);
     let diag = (hi - lo).length() as f32;
@@ -311,7 +326,15 @@ fn two_level_hits_equal_flattened_hits_on_every_backend() {
             assert_eq!(two.instance_count(), 300);
             assert_eq!(two.unique_triangles, 24, "one tree stored once");
             let flat = obscurance::backend::build(kind, &flat_mesh).expect("flat");
-            compare_hits(kind, &two, &split.receivers, flat.as_ref(), &flat_mesh);
+            for (name, two) in two_levels(kind, &split.receivers, &split.occluders) {
+                compare_hits(
+                    &name,
+                    two.as_ref(),
+                    &split.receivers,
+                    flat.as_ref(),
+                    &flat_mesh,
+                );
+            }
         }
     }
 }
@@ -375,12 +398,14 @@ fn instanced_ceiling_meets_the_closed_form_on_every_backend() {
         .collect();
     let pts = patches(&split.receivers, &points);
     let mut checks = Checks::default();
-    for kind in backends() {
-        let two = Instanced::build(kind, &split.receivers, &split.occluders).expect("two");
+    for (name, two) in backends()
+        .into_iter()
+        .flat_map(|kind| two_levels(kind, &split.receivers, &split.occluders))
+    {
         for k in RHOS {
             let want = ceiling_reference(k, a);
             let est = obscurance::bake::trace_patches(
-                &two,
+                two.as_ref(),
                 &split.receivers,
                 &pts,
                 &params(k, lmax, KNOWN_SAMPLES, 0),
@@ -389,7 +414,7 @@ fn instanced_ceiling_meets_the_closed_form_on_every_backend() {
             .expect("trace");
             for (i, (p, _)) in points.iter().enumerate() {
                 checks.close(
-                    || format!("{kind:?} instanced ceiling at {p}, rho {}", k.name()),
+                    || format!("{name}: instanced ceiling at {p}, rho {}", k.name()),
                     want,
                     est.estimates[i].w,
                     TOL,
@@ -416,15 +441,25 @@ fn instanced_and_flattened_occluders_bake_the_same_ground() {
             .expect("patches");
     let params = params(RhoKind::Linear, 3.0, 256, 7);
     for kind in backends() {
-        let a = Instanced::build(kind, &inst.receivers, &inst.occluders).expect("a");
-        let b = Instanced::build(kind, &flat.receivers, &flat.occluders).expect("b");
+        let a = instanced::build(kind, &inst.receivers, &inst.occluders).expect("a");
+        let b = instanced::build(kind, &flat.receivers, &flat.occluders).expect("b");
         let ctl = Default::default();
-        let wa =
-            obscurance::bake::trace_patches(&a, &inst.receivers, &prepared.patches, &params, &ctl)
-                .expect("a");
-        let wb =
-            obscurance::bake::trace_patches(&b, &flat.receivers, &prepared.patches, &params, &ctl)
-                .expect("b");
+        let wa = obscurance::bake::trace_patches(
+            a.as_ref(),
+            &inst.receivers,
+            &prepared.patches,
+            &params,
+            &ctl,
+        )
+        .expect("a");
+        let wb = obscurance::bake::trace_patches(
+            b.as_ref(),
+            &flat.receivers,
+            &prepared.patches,
+            &params,
+            &ctl,
+        )
+        .expect("b");
         let worst = wa
             .estimates
             .iter()

@@ -14,6 +14,7 @@
 
 mod compat;
 mod device;
+mod instance;
 mod options;
 mod packet;
 mod scene;
@@ -21,6 +22,7 @@ mod sys;
 #[cfg(test)]
 mod tests;
 
+pub use instance::EmbreeInstanced;
 pub use options::{BuildQuality, DEFAULT_PACKET_WIDTH, EmbreeOptions};
 
 use crate::backend::{Backend, Hit, Ray};
@@ -72,20 +74,6 @@ impl EmbreeBackend {
                 )));
             }
         }
-        // Embree treats a triangle with a coordinate outside ±1.844e18 as invalid and skips it
-        // without an error; refuse the mesh rather than silently miss hits.
-        let reach = mesh
-            .bounds_min
-            .abs()
-            .max(mesh.bounds_max.abs())
-            .max_element();
-        if !(reach < EMBREE_COORD_LIMIT) {
-            return Err(Error::Embree(format!(
-                "{}: coordinates reach {reach:e} after re-centring, beyond the ±1.8e18 Embree \
-                 accepts; scale the scene down or use the bvh backend (`--backend bvh`)",
-                mesh.path.display()
-            )));
-        }
         let device = Device::new(None)?;
         let version = device.version()?;
         let native = |p| device.property(p).map(|v| v != 0);
@@ -98,19 +86,38 @@ impl EmbreeBackend {
             .packet_width
             .unwrap_or_else(|| auto_width(cpu_width(), &library));
 
-        let (positions, indices) = mesh.shared_buffers();
-        let mut geometry = Geometry::triangles(&device)?;
-        geometry.share_vertices(&device, 0, positions, mesh.vertex_count())?;
-        geometry.share_indices(&device, indices)?;
-        let mut builder = SceneBuilder::new(device, opts.quality, opts.robust)?;
-        builder.attach(geometry)?;
-        let scene = builder.commit()?;
+        let scene = committed(&device, mesh, opts)?;
         Ok(EmbreeBackend {
             scene,
             width,
             version,
         })
     }
+}
+
+/// A committed scene of `mesh` on `device`, sharing the mesh's buffers.
+fn committed(device: &Device, mesh: &Mesh, opts: &EmbreeOptions) -> Result<CommittedScene, Error> {
+    // Embree treats a triangle with a coordinate outside ±1.844e18 as invalid and skips it
+    // without an error; refuse the mesh rather than silently miss hits.
+    let reach = mesh
+        .bounds_min
+        .abs()
+        .max(mesh.bounds_max.abs())
+        .max_element();
+    if !(reach < EMBREE_COORD_LIMIT) {
+        return Err(Error::Embree(format!(
+            "{}: coordinates reach {reach:e} after re-centring, beyond the ±1.8e18 Embree \
+                 accepts; scale the scene down or use the bvh backend (`--backend bvh`)",
+            mesh.path.display()
+        )));
+    }
+    let (positions, indices) = mesh.shared_buffers();
+    let mut geometry = Geometry::triangles(device)?;
+    geometry.share_vertices(device, 0, positions, mesh.vertex_count())?;
+    geometry.share_indices(device, indices)?;
+    let mut builder = SceneBuilder::new(device.clone(), opts.quality, opts.robust)?;
+    builder.attach(geometry)?;
+    builder.commit()
 }
 
 /// The widest packet the CPU's vector units fill: 16 lanes with AVX-512, 8 with AVX/AVX2,

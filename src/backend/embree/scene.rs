@@ -263,6 +263,12 @@ unsafe impl Send for CommittedScene {}
 unsafe impl Sync for CommittedScene {}
 
 impl CommittedScene {
+    /// The scene handle, for instancing it in another scene of the same device
+    /// (`instance.rs`); the caller keeps `self` alive as long as that scene.
+    pub(super) fn raw(&self) -> sys::RTCScene {
+        self.scene.raw
+    }
+
     /// The closest hit with `0 ≤ t ≤ t_max` (Embree's segment is closed; `t` in units of dir).
     #[inline]
     pub(super) fn intersect1(&self, ray: &Ray, t_max: f32) -> Option<Hit> {
