@@ -94,15 +94,7 @@ impl Instanced {
                 continue;
             }
             let tris = m.triangle_count() as u64;
-            if base + tris > u64::from(u32::MAX) {
-                return Err(Error::invalid(
-                    "scene",
-                    format!(
-                        "has more than {} instanced triangles, which hit indices cannot number",
-                        u32::MAX
-                    ),
-                ));
-            }
+            check_numbering(base + tris)?;
             insts.push(Inst {
                 blas: b,
                 inv,
@@ -213,6 +205,20 @@ pub fn placement(frame: DVec3, pl: &Placed) -> Option<(DMat3, DVec3)> {
         return None;
     }
     Some((a, pl.transform.transform_point3(pl.mesh.shift) - frame))
+}
+
+/// Hits number the flattened scene's triangles in u32: refuse a scene of more.
+pub fn check_numbering(triangles: u64) -> Result<()> {
+    if triangles > u64::from(u32::MAX) {
+        return Err(Error::invalid(
+            "scene",
+            format!(
+                "has more than {} instanced triangles, which hit indices cannot number",
+                u32::MAX
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// The two-level backend of `kind`: Embree's own instances for Embree, else [`Instanced`]

@@ -119,15 +119,19 @@ fn tree(k: usize) -> (Vec<[f32; 3]>, Vec<u32>) {
     (pos, idx)
 }
 
-/// Deterministic placements: (translation, rotation about z, scale).
-fn placements(n: usize, s: f64) -> Vec<(DVec3, f64, DVec3)> {
-    let mut x = 0x2545_f491_4f6c_dd1du64;
-    let mut next = || {
+/// A deterministic uniform sequence in [0, 1) (xorshift64).
+fn uniform(mut x: u64) -> impl FnMut() -> f64 {
+    move || {
         x ^= x << 13;
         x ^= x >> 7;
         x ^= x << 17;
         (x >> 11) as f64 / (1u64 << 53) as f64
-    };
+    }
+}
+
+/// Deterministic placements: (translation, rotation about z, scale).
+fn placements(n: usize, s: f64) -> Vec<(DVec3, f64, DVec3)> {
+    let mut next = uniform(0x2545_f491_4f6c_dd1d);
     (0..n)
         .map(|_| {
             let t = DVec3::new((2.0 * next() - 1.0) * s, (2.0 * next() - 1.0) * s, 0.0);
@@ -208,13 +212,7 @@ fn two_levels(kind: BackendKind, rx: &Mesh, occ: &[Placed]) -> Vec<(String, Box<
 
 /// Random rays over the scene in file coordinates: origins in its box, directions uniform.
 fn file_rays(lo: DVec3, hi: DVec3, n: usize) -> Vec<(DVec3, DVec3)> {
-    let mut x = 0x9e37_79b9_7f4a_7c15u64;
-    let mut next = || {
-        x ^= x << 13;
-        x ^= x >> 7;
-        x ^= x << 17;
-        (x >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut next = uniform(0x9e37_79b9_7f4a_7c15);
     (0..n)
         .map(|i| {
             let o = lo + (hi - lo) * DVec3::new(next(), next(), next());
@@ -678,5 +676,66 @@ fn shards_of_a_targeted_instanced_bake_merge_to_the_single_bake() {
             std::fs::read(merged.join(f)).expect("merged"),
             "{f} of the merged shards equals the single bake's"
         );
+    }
+}
+
+/// The JSON chunk of a GLB.
+fn glb_json(path: &Path) -> serde_json::Value {
+    let b = std::fs::read(path).expect("scene.glb");
+    assert_eq!(&b[0..4], b"glTF");
+    let len = u32::from_le_bytes([b[12], b[13], b[14], b[15]]) as usize;
+    serde_json::from_slice(&b[20..20 + len]).expect("GLB JSON")
+}
+
+#[test]
+fn the_glb_of_a_targeted_bake_changes_only_the_targets() {
+    let dir = tempdir();
+    let path = dir.path().join("forest.gltf");
+    write_forest(&path, 20, false, DVec3::ZERO);
+    let out = dir.path().join("o");
+    ok(
+        bake_cli(&path, &out, &["--targets", "ground,tree-0"]),
+        "--targets ground,tree-0",
+    );
+    let before: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).expect("gltf")).expect("json");
+    let j = glb_json(&out.join("scene.glb"));
+    let nodes = j["nodes"].as_array().expect("nodes");
+    assert_eq!(nodes.len(), before["nodes"].as_array().map_or(0, Vec::len));
+    let by_name = |n: &str| {
+        nodes
+            .iter()
+            .find(|x| x["name"] == n)
+            .unwrap_or_else(|| panic!("node {n}"))
+    };
+    let has_colour = |m: &serde_json::Value| {
+        let k = m.as_u64().expect("mesh index") as usize;
+        j["meshes"][k]["primitives"][0]["attributes"]
+            .get("COLOR_0")
+            .is_some()
+    };
+    assert!(
+        has_colour(&by_name("ground")["mesh"]),
+        "the ground is baked"
+    );
+    assert!(has_colour(&by_name("tree-0")["mesh"]), "tree-0 is baked");
+    for k in 1..20 {
+        let n = by_name(&format!("tree-{k}"));
+        assert_eq!(n["mesh"], 1, "tree-{k} keeps the shared mesh");
+        assert!(!has_colour(&n["mesh"]), "tree-{k} carries no bake");
+        assert_eq!(n["translation"], before["nodes"][k + 1]["translation"]);
+    }
+    // Embree traces the same targeted bake through its own instances.
+    if backends().contains(&BackendKind::Embree) {
+        let e = dir.path().join("e");
+        ok(
+            bake_cli(&path, &e, &["--targets", "ground", "--backend", "embree"]),
+            "embree",
+        );
+        let report: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(e.join("report.json")).expect("report"))
+                .expect("json");
+        let desc = report["backend"]["description"].as_str().unwrap_or("");
+        assert!(desc.contains("instances: 20 of 1 meshes"), "{desc}");
     }
 }

@@ -12,7 +12,7 @@ use super::compat::{self, INVALID_ID};
 use super::device::Device;
 use super::scene::CommittedScene;
 use super::{EmbreeBackend, EmbreeOptions, packet, sys};
-use crate::backend::instanced::placement;
+use crate::backend::instanced::{check_numbering, placement};
 use crate::backend::{Backend, Hit, Ray};
 use crate::error::Error;
 use crate::scene::{Mesh, Placed};
@@ -91,15 +91,7 @@ impl EmbreeInstanced {
             x[6..9].copy_from_slice(&a.z_axis.to_array());
             x[9..12].copy_from_slice(&off.to_array());
             let tris = pl.mesh.triangle_count() as u64;
-            if base + tris > u64::from(u32::MAX) {
-                return Err(Error::invalid(
-                    "scene",
-                    format!(
-                        "has more than {} instanced triangles, which hit indices cannot number",
-                        u32::MAX
-                    ),
-                ));
-            }
+            check_numbering(base + tris)?;
             placed.push((b, x, base as u32));
             base += tris;
         }

@@ -24,7 +24,9 @@
 //! - **Instances**: the loader bakes each node's instance of a mesh separately. When a mesh is
 //!   used by several baked nodes and the bake is per instance (vertex colours or generated UVs),
 //!   the first node keeps the mesh and every further node gets its own copy (same name, same
-//!   primitives and materials), so each instance carries its own bake.
+//!   primitives and materials), so each instance carries its own bake. A mesh that a node
+//!   outside the bake's targets also uses stays as it was for that node: every baked node
+//!   gets a copy.
 
 use super::{ARRAY_BUFFER, Bin, CLAMP_TO_EDGE, ELEMENT_ARRAY_BUFFER, FLOAT, LINEAR, UNSIGNED_INT};
 use crate::error::{Error, Result};
@@ -192,6 +194,16 @@ fn push_accessor(json: &mut Value, acc: Value) -> usize {
 fn unique_meshes(json: &mut Value, prims: &[PrimRef]) -> Vec<(usize, usize)> {
     // node → mesh index it now uses
     let mut owner: BTreeMap<usize, usize> = BTreeMap::new(); // mesh → first node
+    // A mesh that a node outside the bake uses (`--targets`) stays as it was: every baked
+    // node gets a copy.
+    let baked: std::collections::BTreeSet<usize> = prims.iter().map(|p| p.node).collect();
+    for (n, node) in json["nodes"].as_array().into_iter().flatten().enumerate() {
+        if let Some(m) = node.get("mesh").and_then(Value::as_u64) {
+            if !baked.contains(&n) {
+                owner.entry(m as usize).or_insert(usize::MAX);
+            }
+        }
+    }
     let mut node_mesh: BTreeMap<usize, usize> = BTreeMap::new();
     let mut out = Vec::with_capacity(prims.len());
     for pr in prims {
