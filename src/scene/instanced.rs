@@ -45,7 +45,7 @@ pub(super) struct Source {
 }
 
 /// Unique geometry in its own (mesh-space, f64) coordinates. Attributes a source lacks are
-/// zero-filled; [`Source`] says which are real.
+/// zero-filled; each source says which are real.
 #[derive(Debug)]
 pub struct Proto {
     /// The glTF mesh's name (empty for OBJ and PLY).
