@@ -217,6 +217,15 @@ struct ModelArgs {
     /// Trace every point, even those an exact test proves open (w = 1) within L_max
     #[arg(long)]
     no_skip: bool,
+    /// Also bake bent normals, the ρ-weighted mean open direction (probe: columns bx,by,bz;
+    /// bake: bent-normals.exr or bx,by,bz in vertices.csv/PLY)
+    #[arg(long)]
+    bent_normals: bool,
+    /// Also bake the colour-bleeding obscurance W_r,W_g,W_b: blocked directions weighted by
+    /// the diffuse colour of what they hit (probe: columns wr,wg,wb; bake: albedo.exr or
+    /// wr,wg,wb in vertices.csv/PLY; with --lights, eq. (5) uses it per channel)
+    #[arg(long)]
+    albedo: bool,
 }
 
 impl ModelArgs {
@@ -233,6 +242,8 @@ impl ModelArgs {
             error: self.error,
             min_samples: self.min_samples,
             skip_open: !self.no_skip,
+            bent_normals: self.bent_normals,
+            albedo: self.albedo,
             ..BakeParams::production()
         };
         params.validate()?;
@@ -468,14 +479,28 @@ fn probe(a: ProbeArgs) -> Result<ExitCode> {
     );
     let Some((out, rgb)) = cancellable("", |control| {
         let out = bake::trace_patches(tracer.as_ref(), &mesh, &points, &params, control)?;
+        let w: Vec<f32> = out.estimates.iter().map(|e| e.w as f32).collect();
+        let albedo: Option<Vec<[f32; 3]>> = params
+            .albedo
+            .then(|| {
+                out.extras
+                    .as_ref()
+                    .map(|x| x.iter().map(|e| e.albedo).collect())
+            })
+            .flatten();
         let rgb = match &lights {
-            Some(l) => {
-                let w: Vec<f32> = out.estimates.iter().map(|e| e.w as f32).collect();
-                Some(
-                    bake::light_patches(tracer.as_ref(), &mesh, &points, &w, l, &params, control)?
-                        .0,
-                )
-            }
+            Some(l) => Some(
+                bake::light_patches_albedo(
+                    tracer.as_ref(),
+                    &mesh,
+                    &points,
+                    (&w, albedo.as_deref()),
+                    l,
+                    &params,
+                    control,
+                )?
+                .0,
+            ),
             None => None,
         };
         Ok((out, rgb))
@@ -483,7 +508,13 @@ fn probe(a: ProbeArgs) -> Result<ExitCode> {
     else {
         return Ok(ExitCode::from(130));
     };
-    let csv = obscurance::output::probe::csv(&out.estimates, rgb.as_deref());
+    let extras = out.extras.as_deref();
+    let csv = obscurance::output::probe::csv_with(
+        &out.estimates,
+        rgb.as_deref(),
+        extras.filter(|_| params.bent_normals),
+        extras.filter(|_| params.albedo),
+    );
     let mut stdout = std::io::stdout().lock();
     stdout
         .write_all(csv.as_bytes())

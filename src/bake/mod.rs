@@ -7,11 +7,13 @@
 //!
 //! May use: `backend`, `model`, `sampling`, `patch`, `scene`.
 
+mod extras;
 mod shadow;
 mod skip;
 
 pub use crate::baked::{BakeParams, DEFAULT_LMAX_FRACTION};
 pub use crate::model::light::ShadowStats;
+pub use extras::light_patches_albedo;
 pub use shadow::light_patches;
 
 use crate::backend::{Backend, Hit, Ray, offset_origin};
@@ -37,6 +39,8 @@ pub struct TraceOutput {
     /// One estimate per patch, by patch id.
     pub estimates: Vec<Estimate>,
     pub stats: TraceStats,
+    /// With `--bent-normals` or `--albedo`: one [`crate::model::extras::Extra`] per patch.
+    pub extras: Option<Vec<crate::model::extras::Extra>>,
 }
 
 /// Progress reporting and cancellation, shared with the caller (CLI progress bar, Ctrl-C).
@@ -171,6 +175,9 @@ pub fn trace_patch_ids(
             &own
         }
     };
+    if params.wants_extras() {
+        return extras::trace(backend, mesh, patches, keys, params, control);
+    }
     let lmax = params.lmax_for(mesh);
     let start = Instant::now();
     control
@@ -249,7 +256,11 @@ pub fn trace_patch_ids(
     }
     stats.rays_skipped_open = stats.patches_skipped_open * u64::from(params.samples);
     stats.trace_seconds = start.elapsed().as_secs_f64();
-    Ok(TraceOutput { estimates, stats })
+    Ok(TraceOutput {
+        estimates,
+        stats,
+        extras: None,
+    })
 }
 
 /// Where a patch's rays start: off its surface along the normal (`backend::offset_origin`),

@@ -12,6 +12,7 @@ pub use params::{BakeParams, DEFAULT_LMAX_FRACTION};
 
 use crate::error::{Error, Result};
 use crate::model::Estimate;
+use crate::model::extras::Extra;
 use crate::patch::{Layout, Patch, Prepared};
 use serde::{Deserialize, Serialize};
 
@@ -29,6 +30,9 @@ pub struct Counters {
     /// Seconds spent tracing (summed, for shards).
     #[serde(default)]
     pub trace_seconds: f64,
+    /// With bent normals: patches with no open direction (their bent normal is their normal).
+    #[serde(default)]
+    pub patches_no_open_direction: u64,
 }
 
 impl Counters {
@@ -49,6 +53,7 @@ impl std::ops::AddAssign<&Counters> for Counters {
         self.patches_skipped_open += o.patches_skipped_open;
         self.rays_skipped_open += o.rays_skipped_open;
         self.trace_seconds += o.trace_seconds;
+        self.patches_no_open_direction += o.patches_no_open_direction;
     }
 }
 
@@ -62,6 +67,9 @@ pub struct Baked {
     /// [`BakeParams::result_defining`] of the bake.
     pub params: BakeParams,
     pub stats: Counters,
+    /// With `--bent-normals` or `--albedo`: one per patch ([`crate::model::extras`]).
+    #[serde(default)]
+    pub extras: Option<Vec<Extra>>,
 }
 
 impl Baked {
@@ -78,7 +86,26 @@ impl Baked {
             estimates,
             params: params.result_defining(),
             stats,
+            extras: None,
         }
+    }
+
+    /// This bake with the traced extras (`None` when the bake took none).
+    pub fn with_extras(mut self, extras: Option<Vec<Extra>>) -> Baked {
+        self.extras = extras;
+        self
+    }
+
+    /// The bent normals per patch, when they were baked.
+    pub fn bent(&self) -> Option<Vec<[f32; 3]>> {
+        let x = self.extras.as_ref().filter(|_| self.params.bent_normals)?;
+        Some(x.iter().map(|e| e.bent).collect())
+    }
+
+    /// W_r, W_g, W_b per patch, when they were baked.
+    pub fn albedo(&self) -> Option<Vec<[f32; 3]>> {
+        let x = self.extras.as_ref().filter(|_| self.params.albedo)?;
+        Some(x.iter().map(|e| e.albedo).collect())
     }
 
     /// w per patch as the outputs store it (f32).
@@ -95,6 +122,10 @@ impl Baked {
             estimates: ids.iter().map(|&i| self.estimates[i as usize]).collect(),
             params: self.params.clone(),
             stats: Counters::default(),
+            extras: self
+                .extras
+                .as_ref()
+                .map(|x| ids.iter().map(|&i| x[i as usize]).collect()),
         }
     }
 
@@ -138,6 +169,11 @@ impl Baked {
                 });
             }
             self.estimates[id as usize] = part.estimates[k];
+            if let Some(theirs) = part.extras.as_ref() {
+                let n = self.patches.len();
+                self.extras.get_or_insert_with(|| vec![Extra::default(); n])[id as usize] =
+                    theirs[k];
+            }
         }
         self.stats += &part.stats;
         Ok(())

@@ -39,6 +39,12 @@ pub struct BakeParams {
     /// within L_max (an exact test). Never changes a result, only the rays spent.
     #[serde(default = "default_true")]
     pub skip_open: bool,
+    /// Also estimate each patch's bent normal ([`crate::model::extras`]).
+    #[serde(default)]
+    pub bent_normals: bool,
+    /// Also estimate the colour-bleeding obscurance W_r, W_g, W_b ([`crate::model::extras`]).
+    #[serde(default)]
+    pub albedo: bool,
 }
 
 fn default_min_samples() -> u32 {
@@ -69,6 +75,8 @@ impl BakeParams {
             error: None,
             min_samples: default_min_samples(),
             skip_open: true,
+            bent_normals: false,
+            albedo: false,
         }
     }
 
@@ -120,6 +128,11 @@ impl BakeParams {
             skip_open: true,
             ..self.clone()
         }
+    }
+
+    /// Whether the bake takes the extras path (closest hits, [`crate::model::extras`]).
+    pub fn wants_extras(&self) -> bool {
+        self.bent_normals || self.albedo
     }
 
     /// L_max for this mesh.

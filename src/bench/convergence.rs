@@ -86,6 +86,7 @@ fn reference(
         estimates: out.estimates,
         params: params.result_defining(),
         stats: Counters::default(),
+        extras: None,
     };
     let mut record = Cache::record(&s.mesh, &baked, None, None);
     record.scene_hash = hash;

@@ -5,6 +5,7 @@ use crate::bake::{Control, trace_patches};
 use crate::baked::{Baked, Counters};
 use crate::error::Result;
 use crate::model::Estimate;
+use crate::model::extras::Extra;
 use crate::output::report::{Report, Timings, UpdateReport};
 use crate::patch::Prepared;
 use std::path::Path;
@@ -39,7 +40,7 @@ pub fn bake_scene(
         &mesh,
         tracer.as_ref(),
         prepared,
-        (traced.estimates, traced.stats),
+        (traced.estimates, traced.stats, traced.extras),
         opts,
         out_dir,
         control,
@@ -56,7 +57,7 @@ pub(super) fn finish(
     mesh: &crate::scene::Mesh,
     tracer: &dyn crate::backend::Backend,
     prepared: Prepared,
-    (estimates, stats): (Vec<Estimate>, Counters),
+    (estimates, stats, extras): (Vec<Estimate>, Counters, Option<Vec<Extra>>),
     opts: &BakeOptions,
     out_dir: &Path,
     control: &Control,
@@ -67,7 +68,7 @@ pub(super) fn finish(
     // triangles in the same order, so the tracer and the lighting keep the loaded `mesh`).
     let atlas = prepared.atlas.clone();
     let out_mesh = atlas.as_ref().map_or(mesh, |g| &g.mesh);
-    let baked = &Baked::new(prepared, estimates, &opts.params, stats);
+    let baked = &Baked::new(prepared, estimates, &opts.params, stats).with_extras(extras);
     let t = Instant::now();
     let lit = match &opts.lights {
         Some(lights) => {

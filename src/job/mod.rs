@@ -28,7 +28,7 @@ pub use update::{UpdateMeasure, UpdateSource, measure_update, update_scene};
 pub use write::{OUTPUT_KINDS, WRITERS, Writer, lightmap_image, write_outputs};
 
 use crate::backend::{Backend, BackendKind};
-use crate::bake::{BakeParams, Control, Phase, ShadowStats, light_patches};
+use crate::bake::{BakeParams, Control, Phase, ShadowStats};
 use crate::baked::Baked;
 use crate::error::{Error, Result};
 use crate::model::light::Lights;
@@ -183,11 +183,13 @@ pub fn light(
     params: &BakeParams,
     control: &Control,
 ) -> Result<Lit> {
-    let (rgb, stats) = light_patches(
+    // With --albedo, eq. (5) per channel with W_c (bake::light_patches_albedo).
+    let albedo = baked.albedo();
+    let (rgb, stats) = crate::bake::light_patches_albedo(
         tracer,
         mesh,
         &baked.patches,
-        &baked.w(),
+        (&baked.w(), albedo.as_deref()),
         lights,
         params,
         control,

@@ -314,19 +314,24 @@ pub fn bake_shard_update(
         Some(p) => ids.iter().map(|&i| p.reuse[i as usize]).collect(),
         None => Vec::new(),
     };
+    let reuse_extras: Vec<_> = match &plan {
+        Some(p) => ids.iter().map(|&i| p.reuse_extras[i as usize]).collect(),
+        None => Vec::new(),
+    };
     let t_order = t.elapsed().as_secs_f64();
 
-    let (estimates, stats) = super::update::trace_missing(
+    let (estimates, stats, extras) = super::update::trace_missing(
         tracer.as_ref(),
         &mesh,
         &part.patches,
         &keys,
-        &reuse,
+        (&reuse, &reuse_extras),
         &opts.params,
         control,
     )?;
     part.estimates = estimates;
     part.stats = stats;
+    part.extras = extras;
     let reused = reuse.iter().flatten().count() as u64;
 
     let t = Instant::now();

@@ -23,6 +23,7 @@ use crate::bake::{BakeParams, Control, trace_patch_ids};
 use crate::baked::{Baked, Counters};
 use crate::error::{Error, Result};
 use crate::model::Estimate;
+use crate::model::extras::Extra;
 use crate::output::cache::{self, Cache, triangle_hash};
 use crate::output::report::{Report, UpdateReport};
 use crate::patch::{Layout, Patch, patch_keys, ray_inputs};
@@ -103,6 +104,10 @@ fn first_difference(prev: &BakeParams, now: &BakeParams) -> Option<String> {
 pub struct Plan {
     /// Per patch of the edited scene: the previous estimate to keep, or `None` to trace.
     pub reuse: Vec<Option<Estimate>>,
+    /// Per patch, the previous bent normal / W_c to keep with its estimate, where the previous
+    /// bake has them (a patch whose estimate is kept but has none is re-traced when they are
+    /// wanted: [`trace_missing`]).
+    pub reuse_extras: Vec<Option<Extra>>,
     /// Per patch, its sample key.
     pub keys: Vec<u64>,
     pub report: UpdateReport,
@@ -193,11 +198,13 @@ pub fn plan(
     let reach = lmax * (1.0 + 1e-6) + 1e-5 * scale;
     let grid = Grid::new(&changed, reach);
     let mut new = 0u64;
+    let mut reuse_extras = Vec::with_capacity(patches.len());
     let reuse: Vec<Option<Estimate>> = patches
         .iter()
         .zip(&keys)
         .map(|(p, &k)| {
             let j = by_rays.get(&ray_inputs(mesh, p, k)).copied().flatten();
+            reuse_extras.push(None);
             let Some(j) = j.filter(|&j| c.keys[j] == k) else {
                 new += 1;
                 return None;
@@ -206,6 +213,9 @@ pub fn plan(
             let m = pos.abs().max_element().max(scale);
             if grid.near(pos, reach + 1e-5 * m) {
                 return None;
+            }
+            if let Some(slot) = reuse_extras.last_mut() {
+                *slot = src.prev.extras.as_ref().and_then(|x| x.get(j).copied());
             }
             Some(src.prev.estimates[j])
         })
@@ -231,6 +241,7 @@ pub fn plan(
     };
     Plan {
         reuse,
+        reuse_extras,
         keys,
         report,
     }
@@ -336,12 +347,12 @@ pub fn update_scene(
     let lmax = opts.params.lmax_for(&mesh);
     let mut plan = plan(&src, &mesh, &prepared.layout, &prepared.patches, lmax);
 
-    let (estimates, stats) = trace_missing(
+    let (estimates, stats, extras) = trace_missing(
         tracer.as_ref(),
         &mesh,
         &prepared.patches,
         &plan.keys,
-        &plan.reuse,
+        (&plan.reuse, &plan.reuse_extras),
         &opts.params,
         control,
     )?;
@@ -350,7 +361,7 @@ pub fn update_scene(
         &mesh,
         tracer.as_ref(),
         prepared,
-        (estimates, stats),
+        (estimates, stats, extras),
         opts,
         out_dir,
         control,
@@ -360,19 +371,23 @@ pub fn update_scene(
 }
 
 /// Estimates for `patches` (sample keys `keys`): `reuse[i]` where given, else traced; with
-/// the counters of what was traced (`patches`: all of them).
+/// the counters of what was traced (`patches`: all of them), and the extras when `params`
+/// wants them (`reuse_extras[i]` kept with `reuse[i]`; a patch with no kept extra is traced).
 pub(super) fn trace_missing(
     tracer: &dyn crate::backend::Backend,
     mesh: &Mesh,
     patches: &[Patch],
     keys: &[u64],
-    reuse: &[Option<Estimate>],
+    (reuse, reuse_extras): (&[Option<Estimate>], &[Option<Extra>]),
     params: &BakeParams,
     control: &Control,
-) -> Result<(Vec<Estimate>, Counters)> {
-    let todo: Vec<usize> = (0..patches.len())
-        .filter(|&i| reuse.get(i).is_none_or(|r| r.is_none()))
-        .collect();
+) -> Result<(Vec<Estimate>, Counters, Option<Vec<Extra>>)> {
+    let wants = params.wants_extras();
+    let kept = |i: usize| {
+        reuse.get(i).is_some_and(|r| r.is_some())
+            && (!wants || reuse_extras.get(i).is_some_and(|x| x.is_some()))
+    };
+    let todo: Vec<usize> = (0..patches.len()).filter(|&i| !kept(i)).collect();
     let sub: Vec<Patch> = todo.iter().map(|&i| patches[i]).collect();
     let sub_keys: Vec<u64> = todo.iter().map(|&i| keys[i]).collect();
     let traced = trace_patch_ids(tracer, mesh, &sub, Some(&sub_keys), params, control)?;
@@ -382,11 +397,20 @@ pub(super) fn trace_missing(
     for (&i, e) in todo.iter().zip(&traced.estimates) {
         estimates[i] = *e;
     }
+    let extras = traced.extras.map(|x| {
+        let mut all: Vec<Extra> = (0..patches.len())
+            .map(|i| reuse_extras.get(i).copied().flatten().unwrap_or_default())
+            .collect();
+        for (&i, e) in todo.iter().zip(x) {
+            all[i] = e;
+        }
+        all
+    });
     let stats = Counters {
         patches: patches.len() as u64,
         ..traced.stats
     };
-    Ok((estimates, stats))
+    Ok((estimates, stats, extras))
 }
 
 /// What [`measure_update`] found: a full bake of the edited scene against an update to it.

@@ -7,6 +7,7 @@
 //!
 //! May use: nothing else in the crate but `error`.
 
+pub mod extras;
 pub mod light;
 
 use crate::error::{Error, Result};

@@ -21,6 +21,8 @@
 //! | 8·N | rays, u64: [`crate::patch::ray_inputs`] of each patch |
 //! | 8·T | tri_hash, u64: [`triangle_hash`] of each triangle of the scene |
 //! | 36·T | tri_corners, f32 × 9: its corners (re-centred frame) |
+//! | 12·N | bent, f32 × 3: bent normals (only when baked with `--bent-normals`) |
+//! | 12·N | albedo, f32 × 3: W_r, W_g, W_b (only when baked with `--albedo`) |
 //! | 8 | u64 FNV-1a 64 ([`crate::scene::fnv1a`]) of every byte before it |
 //!
 //! Reading checks, in order: size, magic, version, that the header's patch count accounts for
@@ -33,6 +35,10 @@
 //! The scene path is relative to the cache's folder when written by a bake
 //! ([`relative_scene`]), so the folder and the scene can move together.
 //!
+//! The two optional arrays are there exactly when the header's `arrays` lists them
+//! (`bent:f32x3`, `albedo:f32x3`): a cache without them has the bytes it always had, so version 2
+//! still describes both.
+//!
 //! Version 1 (before patch keys) is refused with a clear error: its estimates were sampled by
 //! patch index and cannot be reused.
 //!
@@ -41,6 +47,7 @@
 use crate::baked::{BakeParams, Baked, Counters};
 use crate::error::{Error, Result};
 use crate::model::Estimate;
+use crate::model::extras::Extra;
 use crate::patch::{Layout, Patch};
 use crate::scene::{Mesh, fnv1a};
 use glam::Vec3;
@@ -95,6 +102,9 @@ const ARRAYS: [&str; 7] = [
     "texel:u32",
 ];
 const ARRAYS_TAIL: [&str; 4] = ["keys:u64", "rays:u64", "tri_hash:u64", "tri_corners:f32x9"];
+/// The optional per-patch arrays after the per-triangle ones.
+const ARRAY_BENT: &str = "bent:f32x3";
+const ARRAY_ALBEDO: &str = "albedo:f32x3";
 
 /// One object (source) of the scene, as the cache records it.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -186,6 +196,10 @@ pub struct Cache {
     /// Per triangle, its corners in the re-centred frame.
     pub tri_corners: Vec<[f32; 9]>,
     pub objects: Vec<ObjectRecord>,
+    /// Per patch, the bent normal (empty when not baked).
+    pub bent: Vec<[f32; 3]>,
+    /// Per patch, W_r, W_g, W_b (empty when not baked).
+    pub albedo: Vec<[f32; 3]>,
 }
 
 /// How the patches of a [`Cache`] map to outputs.
@@ -327,6 +341,8 @@ impl Cache {
             tri_hash,
             tri_corners,
             objects,
+            bent: baked.bent().unwrap_or_default(),
+            albedo: baked.albedo().unwrap_or_default(),
         }
     }
 
@@ -388,6 +404,14 @@ impl Cache {
                 patches: self.patches() as u64,
                 ..Counters::default()
             },
+            extras: (!self.bent.is_empty() || !self.albedo.is_empty()).then(|| {
+                (0..self.patches())
+                    .map(|i| Extra {
+                        bent: self.bent.get(i).copied().unwrap_or_default(),
+                        albedo: self.albedo.get(i).copied().unwrap_or_default(),
+                    })
+                    .collect()
+            }),
         };
         Ok((baked, params))
     }
@@ -400,6 +424,11 @@ impl Cache {
     /// Check that every per-patch array has the same length and the layout agrees with it.
     fn check(&self) -> std::result::Result<(), String> {
         let n = self.patches();
+        for (name, len) in [("bent", self.bent.len()), ("albedo", self.albedo.len())] {
+            if len != 0 && len != n {
+                return Err(format!("{name} has {len} entries but w has {n}"));
+            }
+        }
         for (name, len) in [
             ("positions", self.positions.len()),
             ("normals", self.normals.len()),
@@ -500,7 +529,7 @@ pub fn encode(cache: &Cache) -> std::result::Result<Vec<u8>, String> {
         patches: n as u64,
         triangles: cache.tri_hash.len() as u64,
         objects: cache.objects.clone(),
-        arrays: array_names(lightmap),
+        arrays: array_names(lightmap, !cache.bent.is_empty(), !cache.albedo.is_empty()),
     };
     let json = serde_json::to_vec(&header)
         .map_err(|e| format!("could not serialize the cache header: {e}"))?;
@@ -511,6 +540,7 @@ pub fn encode(cache: &Cache) -> std::result::Result<Vec<u8>, String> {
             + json.len()
             + 8
             + n * per_patch(lightmap)
+            + (cache.bent.len() + cache.albedo.len()) * 12
             + cache.tri_hash.len() * PER_TRIANGLE
             + CHECKSUM,
     );
@@ -539,7 +569,13 @@ pub fn encode(cache: &Cache) -> std::result::Result<Vec<u8>, String> {
     for v in cache.keys.iter().chain(&cache.rays).chain(&cache.tri_hash) {
         b.extend_from_slice(&v.to_le_bytes());
     }
-    for v in cache.tri_corners.iter().flatten() {
+    for v in cache
+        .tri_corners
+        .iter()
+        .flatten()
+        .chain(cache.bent.iter().flatten())
+        .chain(cache.albedo.iter().flatten())
+    {
         b.extend_from_slice(&v.to_le_bytes());
     }
     let sum = fnv1a(&b);
@@ -555,13 +591,21 @@ fn per_patch(lightmap: bool) -> usize {
 /// Bytes per triangle in the arrays.
 const PER_TRIANGLE: usize = 8 + 36;
 
-/// The header's `arrays` for a layout.
-fn array_names(lightmap: bool) -> Vec<String> {
+/// The header's `arrays` for a layout, with or without the optional bent and albedo arrays.
+fn array_names(lightmap: bool, bent: bool, albedo: bool) -> Vec<String> {
     ARRAYS[..if lightmap { 7 } else { 6 }]
         .iter()
         .chain(&ARRAYS_TAIL)
+        .chain(bent.then_some(&ARRAY_BENT))
+        .chain(albedo.then_some(&ARRAY_ALBEDO))
         .map(|s| s.to_string())
         .collect()
+}
+
+/// Which optional arrays a header's `arrays` lists.
+fn optional_arrays(arrays: &[String]) -> (bool, bool) {
+    let has = |name: &str| arrays.iter().any(|a| a == name);
+    (has(ARRAY_BENT), has(ARRAY_ALBEDO))
 }
 
 /// Read a cache written by [`write()`].
@@ -609,9 +653,11 @@ pub fn decode(bytes: &[u8]) -> std::result::Result<Cache, String> {
     let arrays_at = (PREFIX + header_len).next_multiple_of(8);
     if let Ok(h) = &header {
         let lightmap = matches!(h.layout, LayoutHeader::Lightmap { .. });
+        let (bent, albedo) = optional_arrays(&h.arrays);
+        let extra = 12 * (usize::from(bent) + usize::from(albedo));
         // u128: a corrupt patch count cannot overflow, and nothing is allocated from it.
         let expected = arrays_at as u128
-            + u128::from(h.patches) * per_patch(lightmap) as u128
+            + u128::from(h.patches) * (per_patch(lightmap) + extra) as u128
             + u128::from(h.triangles) * PER_TRIANGLE as u128
             + CHECKSUM as u128;
         if expected != len as u128 {
@@ -630,7 +676,8 @@ pub fn decode(bytes: &[u8]) -> std::result::Result<Cache, String> {
     }
     let h = header?;
     let lightmap = matches!(h.layout, LayoutHeader::Lightmap { .. });
-    let want = array_names(lightmap);
+    let (has_bent, has_albedo) = optional_arrays(&h.arrays);
+    let want = array_names(lightmap, has_bent, has_albedo);
     if h.arrays != want {
         return Err(format!(
             "cache header lists arrays {:?}, version {version} has {:?}",
@@ -686,6 +733,8 @@ pub fn decode(bytes: &[u8]) -> std::result::Result<Cache, String> {
         .chunks_exact(36)
         .map(|c| std::array::from_fn(|k| f32_at(c, 4 * k)))
         .collect();
+    let bent = vec3(take_n(if has_bent { n } else { 0 }, 12));
+    let albedo = vec3(take_n(if has_albedo { n } else { 0 }, 12));
     let cache = Cache {
         scene_path: h.scene_path,
         scene_hash,
@@ -703,6 +752,8 @@ pub fn decode(bytes: &[u8]) -> std::result::Result<Cache, String> {
         tri_hash,
         tri_corners,
         objects: h.objects,
+        bent,
+        albedo,
     };
     cache
         .check()

@@ -18,6 +18,7 @@ pub mod confine;
 pub mod document;
 mod gltf;
 pub mod lights;
+pub mod material;
 mod obj;
 mod ply;
 

@@ -911,6 +911,8 @@ fn sample_cache(lightmap: bool) -> Cache {
             triangles: 5,
             hash: "00000000deadbeef".into(),
         }],
+        bent: Vec::new(),
+        albedo: Vec::new(),
     }
 }
 

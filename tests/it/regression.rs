@@ -111,7 +111,7 @@ fn bundled_scenes_are_what_compose_py_makes() {
         .output()
         .expect("run compose.py");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    for f in ["cornell-box.obj", "table-and-chair.obj"] {
+    for f in ["cornell-box.obj", "cornell-box.mtl", "table-and-chair.obj"] {
         let made = std::fs::read(dir.path().join(f)).expect("generated");
         let committed = std::fs::read(repo(&format!("scenes/{f}"))).expect("committed");
         assert!(
