@@ -11,8 +11,8 @@ use crate::output::cache::{self, Cache};
 use crate::output::glb::{self, GlbBake};
 use crate::output::lightmap::{Lightmap, dilate};
 use crate::output::report::{
-    BackendReport, LightingReport, LightmapReport, Report, SampleReport, SkipReport, Timings,
-    ValueRange,
+    BackendReport, BentReport, LightingReport, LightmapReport, Report, SampleReport, SkipReport,
+    Timings, ValueRange,
 };
 use crate::output::{exr, png, vertices};
 use crate::patch::{Layout, seams};
@@ -38,6 +38,10 @@ pub struct Outputs<'a> {
     page: std::cell::Cell<Option<usize>>,
     /// The lit previews' exposure factor (stated in report.json), when lights were given.
     pub exposure: Option<f32>,
+    /// Bent normals per patch and, for a lightmap layout, as a dilated map (RGB = b).
+    pub bent: Option<(Vec<[f32; 3]>, Option<ExtraMap>)>,
+    /// W_r, W_g, W_b per patch and, for a lightmap layout, as a dilated map.
+    pub albedo: Option<(Vec<[f32; 3]>, Option<ExtraMap>)>,
     pub opts: &'a BakeOptions,
     pub dir: &'a Path,
 }
@@ -67,6 +71,18 @@ impl Outputs<'_> {
         }
     }
 
+    /// The map of an extra (the current page, for a per-page writer).
+    fn extra_map<'m>(
+        &self,
+        extra: &'m Option<(Vec<[f32; 3]>, Option<ExtraMap>)>,
+    ) -> Option<&'m Lightmap> {
+        let m = extra.as_ref()?.1.as_ref()?;
+        match self.page.get() {
+            Some(k) => m.pages.get(k),
+            None => Some(&m.map),
+        }
+    }
+
     /// Lightmap pages (1 for a file UV set).
     fn page_count(&self) -> u32 {
         match &self.baked.layout {
@@ -74,6 +90,14 @@ impl Outputs<'_> {
             Layout::Vertex { .. } => 1,
         }
     }
+}
+
+/// A per-patch RGB quantity (bent normals, W_c) as a lightmap: `map.rgb` holds it, `map.w` and
+/// `map.coverage` are the obscurance map's; stitched and dilated like it.
+pub struct ExtraMap {
+    pub map: Lightmap,
+    /// Its pages when the lightmap has several (empty otherwise).
+    pub pages: Vec<Lightmap>,
 }
 
 /// One output file: its name, and how to write it (`Ok(false)`: not part of this bake). A
@@ -100,12 +124,12 @@ pub const WRITERS: &[Writer] = &[
     Writer {
         file: "vertices.csv",
         per_page: false,
-        write: |o, path| vertex_file(o, path, vertices::write_csv),
+        write: |o, path| vertex_file(o, path, vertices::write_csv_with),
     },
     Writer {
         file: "vertices.ply",
         per_page: false,
-        write: |o, path| vertex_file(o, path, vertices::write_ply),
+        write: |o, path| vertex_file(o, path, vertices::write_ply_with),
     },
     Writer {
         file: "scene.glb",
@@ -170,6 +194,65 @@ pub const WRITERS: &[Writer] = &[
         },
     },
     Writer {
+        file: "bent-normals.exr",
+        per_page: true,
+        write: |o, path| {
+            o.extra_map(&o.bent)
+                .map(|m| {
+                    exr::write_rgb(
+                        path,
+                        m,
+                        "RGB = bent normal (object space, unit), A = coverage",
+                    )
+                })
+                .transpose()
+                .map(|r| r.is_some())
+        },
+    },
+    Writer {
+        file: "albedo.exr",
+        per_page: true,
+        write: |o, path| {
+            o.extra_map(&o.albedo)
+                .map(|m| {
+                    exr::write_rgb(
+                        path,
+                        m,
+                        "RGB = colour-bleeding obscurance W_r, W_g, W_b (linear), A = coverage",
+                    )
+                })
+                .transpose()
+                .map(|r| r.is_some())
+        },
+    },
+    Writer {
+        file: "albedo.png",
+        per_page: true,
+        write: |o, path| match o.extra_map(&o.albedo) {
+            Some(m) if o.opts.preview => png::write_lit_preview(path, m).map(|_| true),
+            _ => Ok(false),
+        },
+    },
+    Writer {
+        file: "render-albedo.png",
+        per_page: false,
+        write: |o, path| match (&o.albedo, o.opts.preview) {
+            (Some((values, map)), true) => match preview::render_lit(
+                o.tracer,
+                o.mesh,
+                &o.baked.layout,
+                Some(values),
+                map.as_ref().map(|m| &m.map),
+                1.0,
+                o.opts.preview_size,
+            ) {
+                Some(img) => write_render(path, o.opts.preview_size, &img),
+                None => Ok(false),
+            },
+            _ => Ok(false),
+        },
+    },
+    Writer {
         file: "obscurance.cache",
         per_page: false,
         write: |o, path| {
@@ -183,15 +266,40 @@ pub const WRITERS: &[Writer] = &[
 ];
 
 /// The signature of the per-vertex writers in [`vertices`].
-type VertexWriter = fn(&Path, &Mesh, &[Vec3], &[f32], Option<&[[f32; 3]]>) -> Result<()>;
+type VertexWriter =
+    fn(&Path, &Mesh, &[Vec3], &[f32], Option<&[[f32; 3]]>, &vertices::Extras) -> Result<()>;
 
 /// A per-vertex file (`vertices.csv`, `vertices.ply`).
 fn vertex_file(o: &Outputs, path: &Path, write: VertexWriter) -> Result<bool> {
     let Some(normals) = o.normals() else {
         return Ok(false);
     };
-    write(path, o.mesh, normals, &o.w, o.rgb)?;
+    let extras = vertices::Extras {
+        bent: o.bent.as_ref().map(|b| b.0.as_slice()),
+        albedo: o.albedo.as_ref().map(|a| a.0.as_slice()),
+    };
+    write(path, o.mesh, normals, &o.w, o.rgb, &extras)?;
     Ok(true)
+}
+
+/// A per-patch RGB quantity as a lightmap beside `w` (its texels, seams and padding).
+fn extra_map(
+    layout: &Layout,
+    w: &[f32],
+    values: &[[f32; 3]],
+    pairs: &[(u32, u32)],
+    dilate_by: u32,
+    pages: u32,
+) -> Option<ExtraMap> {
+    let mut m = lightmap_image(layout, w, Some(values))?;
+    seams::stitch(&mut m.w, m.rgb.as_deref_mut(), &m.coverage, pairs, 4);
+    dilate(&mut m, dilate_by);
+    let pages = if pages > 1 {
+        m.split_pages(pages)
+    } else {
+        Vec::new()
+    };
+    Some(ExtraMap { map: m, pages })
 }
 
 fn write_glb(o: &Outputs, path: &Path) -> Result<bool> {
@@ -303,6 +411,8 @@ pub fn write_outputs(
     let mut warnings = Vec::new();
     let mut lightmap_report = None;
     let mut map = None;
+    let (bent, albedo) = (baked.bent(), baked.albedo());
+    let (mut bent_map, mut albedo_map) = (None, None);
     if let Layout::Lightmap {
         width,
         height,
@@ -335,6 +445,12 @@ pub fn write_outputs(
         dilate(&mut m, opts.dilate);
         map = Some(m);
         let pages = uv.pages.max(1);
+        let extra = |v: &Option<Vec<[f32; 3]>>| {
+            v.as_ref()
+                .and_then(|v| extra_map(&baked.layout, &w, v, &pairs, opts.dilate, pages))
+        };
+        bent_map = extra(&bent);
+        albedo_map = extra(&albedo);
         lightmap_report = Some(LightmapReport {
             width: *width,
             height: *height / pages,
@@ -386,6 +502,8 @@ pub fn write_outputs(
         pages,
         page: std::cell::Cell::new(None),
         exposure,
+        bent: bent.map(|b| (b, bent_map)),
+        albedo: albedo.map(|a| (a, albedo_map)),
         opts,
         dir: out_dir,
     };
@@ -475,5 +593,20 @@ pub fn write_outputs(
         update: None,
         w: ValueRange::of(o.w.iter().map(|&x| f64::from(x))),
         lighting,
+        bent_normals: o.bent.as_ref().map(|(b, _)| BentReport {
+            patches_no_open_direction: stats.patches_no_open_direction,
+            mean_tilt_degrees: ValueRange::of(baked.patches.iter().zip(b).filter_map(|(p, b)| {
+                (p.normal != Vec3::ZERO).then(|| {
+                    f64::from(p.normal.dot(Vec3::from_array(*b)).clamp(-1.0, 1.0))
+                        .acos()
+                        .to_degrees()
+                })
+            }))
+            .mean,
+        }),
+        albedo: o
+            .albedo
+            .as_ref()
+            .map(|(a, _)| [0, 1, 2].map(|c| ValueRange::of(a.iter().map(|v| f64::from(v[c]))))),
     })
 }

@@ -6,6 +6,9 @@
 //!   compositor or a merge can tell baked texels from dilated ones;
 //! - `R`, `G`, `B`: the lit result I(P), only when the bake had lights.
 //!
+//! The extras (`bent-normals.exr`, `albedo.exr`, [`write_rgb`]) hold `R`, `G`, `B` (the bent
+//! normal's x, y, z in object space, or W_r, W_g, W_b) and the same `A` coverage.
+//!
 //! Row 0 of the [`Lightmap`] is the first (top) scan line, as EXR stores it.
 //!
 //! May use: `error`, `output::lightmap`, `output::write_atomic`.
@@ -18,9 +21,31 @@ use std::path::Path;
 
 /// Write `map` to `path` (atomically: encoded in memory, then [`super::write_atomic`]).
 pub fn write_lightmap(path: &Path, map: &Lightmap) -> Result<()> {
+    write_channels(
+        path,
+        map,
+        true,
+        "Y = obscurance w (linear), A = coverage (1 = baked texel)",
+    )
+}
+
+/// Write `map.rgb` as `R`, `G`, `B` with the coverage `A` (no `Y`), saying `comment`.
+pub fn write_rgb(path: &Path, map: &Lightmap, comment: &str) -> Result<()> {
+    if map.rgb.is_none() {
+        return Err(Error::InvalidArgument(format!(
+            "{}: the map has no RGB values",
+            path.display()
+        )));
+    }
+    write_channels(path, map, false, comment)
+}
+
+fn write_channels(path: &Path, map: &Lightmap, with_w: bool, comment: &str) -> Result<()> {
     map.validate(&path.display().to_string())?;
     let mut channels: SmallVec<[AnyChannel<FlatSamples>; 4]> = SmallVec::new();
-    channels.push(AnyChannel::new("Y", FlatSamples::F32(map.w.clone())));
+    if with_w {
+        channels.push(AnyChannel::new("Y", FlatSamples::F32(map.w.clone())));
+    }
     channels.push(AnyChannel::new("A", FlatSamples::F32(map.coverage.clone())));
     if let Some(rgb) = &map.rgb {
         for (c, name) in ["R", "G", "B"].into_iter().enumerate() {
@@ -35,9 +60,7 @@ pub fn write_lightmap(path: &Path, map: &Lightmap) -> Result<()> {
             "obscurance ",
             env!("CARGO_PKG_VERSION")
         ))),
-        comments: Some(Text::from(
-            "Y = obscurance w (linear), A = coverage (1 = baked texel)",
-        )),
+        comments: Some(Text::from(comment)),
         ..LayerAttributes::default()
     };
     let layer = Layer::new(

@@ -50,6 +50,22 @@ pub struct Report {
     pub w: ValueRange,
     /// The lit result split into its terms, when lights were given.
     pub lighting: Option<LightingReport>,
+    /// With `--bent-normals`: what the bent normals are.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bent_normals: Option<BentReport>,
+    /// With `--albedo`: the colour-bleeding obscurance per channel (W_r, W_g, W_b).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub albedo: Option<[ValueRange; 3]>,
+}
+
+/// `bent_normals` of the report.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct BentReport {
+    /// Patches with no open direction (every sample blocked with ρ = 0): their bent normal is
+    /// their own normal.
+    pub patches_no_open_direction: u64,
+    /// Mean angle between the bent normal and the patch normal over the traced patches, degrees.
+    pub mean_tilt_degrees: f64,
 }
 
 /// Least, greatest and mean of a set of values (0 for an empty set).

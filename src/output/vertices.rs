@@ -17,6 +17,25 @@ use std::path::Path;
 /// This is a contract: scripts key on these names.
 pub const CSV_HEADER: &str = "index,x,y,z,nx,ny,nz,w";
 
+/// The extra per-vertex columns (`--bent-normals`: `bx,by,bz`; `--albedo`: `wr,wg,wb`).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Extras<'a> {
+    pub bent: Option<&'a [[f32; 3]]>,
+    pub albedo: Option<&'a [[f32; 3]]>,
+}
+
+impl<'a> Extras<'a> {
+    /// The columns present, with their names, in file order.
+    fn columns(&self) -> impl Iterator<Item = (&'a [[f32; 3]], [&'static str; 3])> {
+        [
+            self.bent.map(|b| (b, ["bx", "by", "bz"])),
+            self.albedo.map(|a| (a, ["wr", "wg", "wb"])),
+        ]
+        .into_iter()
+        .flatten()
+    }
+}
+
 /// Write one row per mesh vertex: `index,x,y,z,nx,ny,nz,w[,r,g,b]`, positions in file
 /// coordinates (f64), every number printed with the shortest text that reads back to the same
 /// value (Rust's `{}` for floats), so nothing is lost.
@@ -27,11 +46,30 @@ pub fn write_csv(
     w: &[f32],
     rgb: Option<&[[f32; 3]]>,
 ) -> Result<()> {
+    write_csv_with(path, mesh, normals, w, rgb, &Extras::default())
+}
+
+/// [`write_csv`] with the `extras` columns after the others: `[,bx,by,bz][,wr,wg,wb]`.
+pub fn write_csv_with(
+    path: &Path,
+    mesh: &Mesh,
+    normals: &[Vec3],
+    w: &[f32],
+    rgb: Option<&[[f32; 3]]>,
+    extras: &Extras,
+) -> Result<()> {
     check_lengths(path, mesh, normals, w, rgb)?;
+    check_extras(path, mesh, extras)?;
     let mut s = String::with_capacity(mesh.vertex_count() * 96 + 64);
     s.push_str(CSV_HEADER);
     if rgb.is_some() {
         s.push_str(",r,g,b");
+    }
+    for (_, names) in extras.columns() {
+        for n in names {
+            s.push(',');
+            s.push_str(n);
+        }
     }
     s.push('\n');
     for (i, p) in mesh.positions().iter().enumerate() {
@@ -45,6 +83,10 @@ pub fn write_csv(
         );
         if let Some(rgb) = rgb {
             let c = rgb[i];
+            let _ = write!(s, ",{},{},{}", c[0], c[1], c[2]);
+        }
+        for (values, _) in extras.columns() {
+            let c = values[i];
             let _ = write!(s, ",{},{},{}", c[0], c[1], c[2]);
         }
         s.push('\n');
@@ -63,7 +105,26 @@ pub fn write_ply(
     w: &[f32],
     rgb: Option<&[[f32; 3]]>,
 ) -> Result<()> {
+    write_ply_with(path, mesh, normals, w, rgb, &Extras::default())
+}
+
+/// [`write_ply`] with the `extras` as `float` properties after `w`: `bx,by,bz` (bent normal),
+/// `wr,wg,wb` (W_c).
+pub fn write_ply_with(
+    path: &Path,
+    mesh: &Mesh,
+    normals: &[Vec3],
+    w: &[f32],
+    rgb: Option<&[[f32; 3]]>,
+    extras: &Extras,
+) -> Result<()> {
     check_lengths(path, mesh, normals, w, rgb)?;
+    check_extras(path, mesh, extras)?;
+    let extra_props: String = extras
+        .columns()
+        .flat_map(|(_, names)| names)
+        .map(|n| format!("property float {n}\n"))
+        .collect();
     let nv = mesh.vertex_count();
     let nf = mesh.triangle_count();
     let colour = if rgb.is_some() {
@@ -80,12 +141,14 @@ pub fn write_ply(
          property float nx\nproperty float ny\nproperty float nz\n\
          property uchar red\nproperty uchar green\nproperty uchar blue\n\
          property float w\n\
+         {extra_props}\
          element face {nf}\n\
          property list uchar uint vertex_indices\n\
          end_header\n",
         env!("CARGO_PKG_VERSION")
     );
-    let mut b = Vec::with_capacity(header.len() + nv * VERTEX_BYTES + nf * 13);
+    let extra_bytes = 12 * extras.columns().count();
+    let mut b = Vec::with_capacity(header.len() + nv * (VERTEX_BYTES + extra_bytes) + nf * 13);
     b.extend_from_slice(header.as_bytes());
     for (i, p) in mesh.positions().iter().enumerate() {
         let f = mesh.to_file(Vec3::from_array(*p));
@@ -101,6 +164,11 @@ pub fn write_ply(
         };
         b.extend_from_slice(&c);
         b.extend_from_slice(&w[i].to_le_bytes());
+        for (values, _) in extras.columns() {
+            for v in values[i] {
+                b.extend_from_slice(&v.to_le_bytes());
+            }
+        }
     }
     for t in mesh.indices() {
         b.push(3);
@@ -113,6 +181,21 @@ pub fn write_ply(
 
 /// Bytes per PLY vertex record: 3 doubles, 3 floats, 3 uchars, 1 float.
 const VERTEX_BYTES: usize = 3 * 8 + 3 * 4 + 3 + 4;
+
+fn check_extras(path: &Path, mesh: &Mesh, extras: &Extras) -> Result<()> {
+    let nv = mesh.vertex_count();
+    for (values, names) in extras.columns() {
+        if values.len() != nv {
+            return Err(Error::InvalidArgument(format!(
+                "{}: {} {} values for a mesh of {nv} vertices",
+                path.display(),
+                values.len(),
+                names.join(",")
+            )));
+        }
+    }
+    Ok(())
+}
 
 fn check_lengths(
     path: &Path,
