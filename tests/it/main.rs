@@ -11,6 +11,7 @@ mod common;
 mod conformance;
 mod convergence;
 mod determinism;
+mod extras;
 mod hostile;
 mod lights;
 mod outputs;
