@@ -7,7 +7,7 @@
 //! - OBJ: `Kd` × `map_Kd` (repeat, as OBJ texture coordinates tile).
 //! - No document (PLY, meshes built in memory): R = 0 everywhere, so W_c = w.
 //!
-//! Images come from strangers: only PNG and JPEG are decoded, their declared size is checked
+//! Images come from strangers: only PNG and JPEG (8-bit grey or RGB) are decoded, their declared size is checked
 //! against [`MAX_TEXELS`] before anything is allocated, and a texture that cannot be decoded is
 //! an error naming the scene and the material.
 //!
@@ -348,10 +348,27 @@ fn decode(mesh: &Mesh, what: &str, bytes: &[u8], wrap_s: Wrap, wrap_t: Wrap) -> 
             }
         };
         (w, h, ch, buf)
+    } else if bytes.starts_with(&[0xff, 0xd8]) {
+        let mut dec = jpeg_decoder::Decoder::new(std::io::Cursor::new(bytes));
+        dec.set_max_decoding_buffer_size((MAX_TEXELS * 4) as usize);
+        dec.read_info()
+            .map_err(|e| bad(format!("not a readable JPEG ({e})")))?;
+        let info = dec
+            .info()
+            .ok_or_else(|| bad("not a readable JPEG (no header)".into()))?;
+        let (w, h) = (usize::from(info.width), usize::from(info.height));
+        check(w, h)?;
+        let data = dec
+            .decode()
+            .map_err(|e| bad(format!("not a readable JPEG ({e})")))?;
+        let ch = match info.pixel_format {
+            jpeg_decoder::PixelFormat::L8 => 1,
+            jpeg_decoder::PixelFormat::RGB24 => 3,
+            f => return Err(bad(format!("a JPEG in {f:?}, not 8-bit grey or RGB"))),
+        };
+        (w, h, ch, data)
     } else {
-        return Err(bad(
-            "not a PNG (only PNG colour textures are read so far)".into()
-        ));
+        return Err(bad("neither a PNG nor a JPEG".into()));
     };
     if data.len() < w * h * ch {
         return Err(bad("truncated image data".into()));

@@ -597,3 +597,95 @@ fn bake_writes_the_extras_and_keeps_them_in_the_cache() {
         }
     }
 }
+
+/// A CRC-32 (IEEE) for patching PNG chunks, written out here.
+fn crc32(bytes: &[u8]) -> u32 {
+    let mut c = !0u32;
+    for &b in bytes {
+        c ^= u32::from(b);
+        for _ in 0..8 {
+            c = if c & 1 != 0 {
+                0xedb8_8320 ^ (c >> 1)
+            } else {
+                c >> 1
+            };
+        }
+    }
+    !c
+}
+
+#[test]
+fn hostile_textures_are_refused_naming_the_scene_and_material() {
+    let dir = tempdir();
+    // A real 1×1 PNG whose IHDR then claims 100000 × 100000 texels (CRC fixed), and garbage.
+    let mut png_bytes = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut png_bytes, 1, 1);
+        enc.set_color(png::ColorType::Rgb);
+        let mut w = enc.write_header().expect("png header");
+        w.write_image_data(&[1, 2, 3]).expect("png data");
+    }
+    let mut huge = png_bytes.clone();
+    huge[16..20].copy_from_slice(&100_000u32.to_be_bytes());
+    huge[20..24].copy_from_slice(&100_000u32.to_be_bytes());
+    let crc = crc32(&huge[12..29]);
+    huge[29..33].copy_from_slice(&crc.to_be_bytes());
+    for (name, bytes, says) in [
+        ("huge", huge, "texels"),
+        ("garbage", b"\x89PNG\r\n\x1a\nnot really".to_vec(), "PNG"),
+    ] {
+        let sub = dir.path().join(name);
+        std::fs::create_dir_all(&sub).expect("dir");
+        std::fs::write(sub.join("t.png"), &bytes).expect("png");
+        std::fs::write(
+            sub.join("s.obj"),
+            "mtllib s.mtl\no q\nusemtl m\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 0 1\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nf 1/1 2/2 3/3\nf 1/1 3/3 4/4\n",
+        )
+        .expect("obj");
+        std::fs::write(sub.join("s.mtl"), "newmtl m\nKd 1 1 1\nmap_Kd t.png\n").expect("mtl");
+        let out = sub.join("out");
+        let o = run_cli([
+            "bake".as_ref(),
+            sub.join("s.obj").as_os_str(),
+            "-o".as_ref(),
+            out.as_os_str(),
+            "--albedo".as_ref(),
+            "--per-vertex".as_ref(),
+            "--samples".as_ref(),
+            "16".as_ref(),
+        ]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !o.status.success(),
+            "{name}: a bad texture must fail the bake"
+        );
+        assert!(
+            err.contains("s.obj") && err.contains("map_Kd of material 'm'") && err.contains(says),
+            "{name}: {err}"
+        );
+        assert!(
+            !out.join("vertices.csv").exists(),
+            "{name}: no partial output"
+        );
+    }
+}
+
+#[test]
+fn real_jpeg_base_colour_textures_decode() {
+    let spider = Path::new("/usr/share/assimp/models/OBJ/spider.obj");
+    if !spider.exists() {
+        eprintln!("skipped: assimp-testmodels is not installed (scripts/setup installs it)");
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "CI installs assimp-testmodels"
+        );
+        return;
+    }
+    let mesh = Mesh::load(spider).expect("spider");
+    let m = obscurance::scene::material::Materials::of(&mesh).expect("its JPEG textures decode");
+    assert!(!m.textures.is_empty(), "the spider's map_Kd JPEGs are read");
+    for t in &m.textures {
+        assert_eq!(t.texels.len(), t.width * t.height);
+        assert!(t.texels.iter().flatten().all(|c| (0.0..=1.0).contains(c)));
+    }
+}
