@@ -21,6 +21,7 @@ pub mod agreement;
 pub mod builds;
 pub mod compare;
 pub mod convergence;
+pub mod extras;
 pub mod html;
 pub mod kernels;
 pub mod pipeline;
@@ -206,6 +207,9 @@ pub struct Report {
     pub relight: Vec<RelightRow>,
     /// Incremental updates against full bakes (extends the schema).
     pub update: Vec<UpdateRow>,
+    /// Bent normals and colour-bleeding obscurances over plain w, with the pipeline part
+    /// (extends the schema).
+    pub extras: Vec<extras::ExtrasRow>,
     /// Scenes skipped and other remarks.
     pub notes: Vec<String>,
 }
@@ -263,6 +267,7 @@ pub fn run(opts: &BenchOptions, log: &mut dyn FnMut(&str)) -> Result<Report> {
         convergence: Vec::new(),
         relight: Vec::new(),
         update: Vec::new(),
+        extras: Vec::new(),
         notes: Vec::new(),
     };
     let thread_counts: Vec<usize> = if threads > 1 {
@@ -309,6 +314,9 @@ pub fn run(opts: &BenchOptions, log: &mut dyn FnMut(&str)) -> Result<Report> {
             report
                 .pipeline
                 .push(pipeline(s, &patches, &rays, opts.reps())?);
+            report
+                .extras
+                .push(extras::extras(s, &patches, opts.reps())?);
         }
     }
     for s in scenes.iter().filter(|s| conv && s.convergence) {
