@@ -320,7 +320,16 @@ fn write_glb(o: &Outputs, path: &Path) -> Result<bool> {
         },
         (None, None) => return Err(Error::InvalidArgument("no lightmap".into())),
     };
-    glb::write_glb(path, o.mesh, &bake)?;
+    let mut extra: Vec<(&'static str, &[[f32; 3]])> = Vec::new();
+    if matches!(bake, GlbBake::Vertex { .. }) {
+        if let Some((b, _)) = &o.bent {
+            extra.push((glb::BENT_NORMAL, b));
+        }
+        if let Some((a, _)) = &o.albedo {
+            extra.push((glb::ALBEDO_OBSCURANCE, a));
+        }
+    }
+    glb::write_glb_with(path, o.mesh, &bake, &extra)?;
     Ok(true)
 }
 

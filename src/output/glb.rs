@@ -15,6 +15,10 @@
 //!   [`super::png::encode_occlusion`]); the sampler filters linearly and clamps to the edge;
 //! - [`GlbBake::Vertex`]: `COLOR_0` (float VEC3), the grey w or the lit rgb, clamped to [0, 1]
 //!   (glTF vertex colours multiply the base colour, which is white here).
+//! - Per-vertex extras ([`write_glb_with`]), written from scratch and in the round trip alike:
+//!   application-specific float VEC3 attributes [`BENT_NORMAL`] (the bent normal, object space,
+//!   unit) and [`ALBEDO_OBSCURANCE`] (W_r, W_g, W_b). A lightmap bake's extras are not in the
+//!   GLB: they are `bent-normals.exr` and `albedo.exr` beside it, in the same UV set.
 //!
 //! The JSON is built with `serde_json` directly. Chunks and buffer views are 4-byte aligned.
 //!
@@ -62,14 +66,50 @@ const LINEAR: u32 = 9729;
 const CLAMP_TO_EDGE: u32 = 33071;
 const TRIANGLES: u32 = 4;
 
+/// The vertex attribute of the bent normals in a per-vertex GLB (float VEC3, unit, object space).
+pub const BENT_NORMAL: &str = "_BENT_NORMAL";
+/// The vertex attribute of the colour-bleeding obscurance W_r, W_g, W_b (float VEC3, linear).
+pub const ALBEDO_OBSCURANCE: &str = "_ALBEDO_OBSCURANCE";
+
+/// Per-vertex float VEC3 attributes added to a [`GlbBake::Vertex`] bake: (name, one per vertex).
+pub type ExtraAttributes<'a> = [(&'static str, &'a [[f32; 3]])];
+
 /// Write `mesh` with `bake` attached to `path` as GLB (atomically).
 pub fn write_glb(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<()> {
-    let bytes = encode_glb(path, mesh, bake)?;
+    write_glb_with(path, mesh, bake, &[])
+}
+
+/// [`write_glb`] with `extra` vertex attributes (only for a [`GlbBake::Vertex`] bake).
+pub fn write_glb_with(
+    path: &Path,
+    mesh: &Mesh,
+    bake: &GlbBake,
+    extra: &ExtraAttributes,
+) -> Result<()> {
+    let bytes = encode_glb_with(path, mesh, bake, extra)?;
     super::write_atomic(path, &bytes)
 }
 
 /// The GLB bytes [`write_glb`] writes; `path` only names the output in errors.
 pub fn encode_glb(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<Vec<u8>> {
+    encode_glb_with(path, mesh, bake, &[])
+}
+
+/// The GLB bytes [`write_glb_with`] writes.
+pub fn encode_glb_with(
+    path: &Path,
+    mesh: &Mesh,
+    bake: &GlbBake,
+    extra: &ExtraAttributes,
+) -> Result<Vec<u8>> {
+    let nv = mesh.vertex_count();
+    if let Some((name, v)) = extra.iter().find(|(_, v)| v.len() != nv) {
+        return Err(Error::InvalidArgument(format!(
+            "{}: {} values of {name} for a mesh of {nv} vertices",
+            path.display(),
+            v.len()
+        )));
+    }
     if let Some(Document::Gltf(doc)) = mesh.document.as_deref() {
         let nv = mesh.vertex_count();
         let rb = match bake {
@@ -90,6 +130,7 @@ pub fn encode_glb(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<Vec<u8>> {
             },
             GlbBake::Vertex { w, rgb, .. } => roundtrip::Bake::Vertex {
                 colours: vertex_colours(path, nv, w, *rgb)?,
+                extra,
             },
         };
         return roundtrip::encode(path, mesh, doc, &rb);
@@ -104,8 +145,9 @@ pub fn encode_glb(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<Vec<u8>> {
                 map: stacked,
                 uv_set: *uv_set,
             },
+            extra,
         ),
-        _ => encode_fresh(path, mesh, bake),
+        _ => encode_fresh(path, mesh, bake, extra),
     }
 }
 
@@ -134,7 +176,12 @@ fn vertex_colours(
 }
 
 /// The GLB of a mesh without a source document: one node, one mesh, one primitive.
-fn encode_fresh(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<Vec<u8>> {
+fn encode_fresh(
+    path: &Path,
+    mesh: &Mesh,
+    bake: &GlbBake,
+    extra: &ExtraAttributes,
+) -> Result<Vec<u8>> {
     let invalid = |msg: String| Error::InvalidArgument(format!("{}: {msg}", path.display()));
     let nv = mesh.vertex_count();
     let positions = mesh.positions();
@@ -247,6 +294,16 @@ fn encode_fresh(path: &Path, mesh: &Mesh, bake: &GlbBake) -> Result<Vec<u8>> {
             accessors.push(
                 json!({"bufferView": view, "componentType": FLOAT, "count": nv, "type": "VEC3"}),
             );
+            for (name, values) in extra {
+                let view = bin.push(
+                    &f32_bytes(values.iter().flatten().copied()),
+                    Some(ARRAY_BUFFER),
+                );
+                attributes.insert((*name).into(), json!(accessors.len()));
+                accessors.push(
+                    json!({"bufferView": view, "componentType": FLOAT, "count": nv, "type": "VEC3"}),
+                );
+            }
         }
     }
 

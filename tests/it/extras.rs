@@ -595,7 +595,52 @@ fn bake_writes_the_extras_and_keeps_them_in_the_cache() {
             assert_eq!(r[..3], cache.bent[i], "vertex {i}");
             assert_eq!(r[3..6], cache.albedo[i], "vertex {i}");
         }
+        glb_has_extras(&out.join("scene.glb"));
     }
+    // A glTF given back: every baked primitive carries them too.
+    let gltf = dir.path().join("textured.gltf");
+    write_textured_gltf(&gltf, 0.5, [1.0; 3], [[10, 20, 30], [200, 210, 220]], 4.0);
+    let out = dir.path().join("out-gltf");
+    let o = run_cli([
+        "bake".as_ref(),
+        gltf.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+        "--per-vertex".as_ref(),
+        "--samples".as_ref(),
+        "64".as_ref(),
+        "--bent-normals".as_ref(),
+        "--albedo".as_ref(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    glb_has_extras(&out.join("scene.glb"));
+}
+
+/// Every primitive of the GLB has the two extras attributes, float VEC3 with one per vertex.
+fn glb_has_extras(path: &Path) {
+    let bytes = std::fs::read(path).expect("scene.glb");
+    let (json, _) = obscurance::scene::document::split_glb(path, &bytes).expect("glb");
+    let j: serde_json::Value = serde_json::from_slice(json).expect("json");
+    let mut prims = 0;
+    for m in j["meshes"].as_array().expect("meshes") {
+        for p in m["primitives"].as_array().expect("primitives") {
+            let count = j["accessors"]
+                [p["attributes"]["POSITION"].as_u64().expect("POSITION") as usize]["count"]
+                .clone();
+            for name in ["_BENT_NORMAL", "_ALBEDO_OBSCURANCE"] {
+                let a = &j["accessors"][p["attributes"][name]
+                    .as_u64()
+                    .unwrap_or_else(|| panic!("{}: no {name}", path.display()))
+                    as usize];
+                assert_eq!(a["type"], "VEC3");
+                assert_eq!(a["componentType"], 5126);
+                assert_eq!(a["count"], count);
+            }
+            prims += 1;
+        }
+    }
+    assert!(prims > 0);
+    khronos_validate(path);
 }
 
 /// A CRC-32 (IEEE) for patching PNG chunks, written out here.

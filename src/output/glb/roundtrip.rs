@@ -44,8 +44,11 @@ pub(super) enum Bake<'a> {
         /// Page of each triangle and the page count, when the mesh's UV set stacks pages.
         page_of_tri: Option<(&'a [u32], u32)>,
     },
-    /// One RGB colour per vertex of the mesh, in [0, 1].
-    Vertex { colours: Vec<[f32; 3]> },
+    /// One RGB colour per vertex of the mesh, in [0, 1], and extra float VEC3 attributes.
+    Vertex {
+        colours: Vec<[f32; 3]>,
+        extra: &'a super::ExtraAttributes<'a>,
+    },
 }
 
 pub(super) fn encode(path: &Path, mesh: &Mesh, doc: &GltfDocument, bake: &Bake) -> Result<Vec<u8>> {
@@ -87,12 +90,26 @@ pub(super) fn encode(path: &Path, mesh: &Mesh, doc: &GltfDocument, bake: &Bake) 
             continue;
         }
         match bake {
-            Bake::Vertex { colours } => {
+            Bake::Vertex { colours, extra } => {
                 let range = pr.base as usize..(pr.base + pr.count) as usize;
                 let cols = colours
-                    .get(range)
+                    .get(range.clone())
                     .ok_or_else(|| invalid("fewer colours than vertices".into()))?;
                 add_colours(&mut json, &reader, &mut fresh, m, p, cols)?;
+                for (name, values) in extra.iter() {
+                    let v = values
+                        .get(range.clone())
+                        .ok_or_else(|| invalid(format!("fewer {name} values than vertices")))?;
+                    let view = fresh.push(
+                        v.iter().flatten().flat_map(|x| x.to_le_bytes()).collect(),
+                        Some(ARRAY_BUFFER),
+                    );
+                    let a = push_accessor(
+                        &mut json,
+                        json!({"bufferView": view, "componentType": FLOAT, "count": v.len(), "type": "VEC3"}),
+                    );
+                    json["meshes"][m]["primitives"][p]["attributes"][*name] = json!(a);
+                }
             }
             Bake::Lightmap {
                 uv_set,
