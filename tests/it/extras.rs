@@ -174,12 +174,35 @@ fn albedo_under_a_tinted_ceiling_is_w_plus_r_times_one_minus_w() {
         );
         let mesh = Mesh::load(&scene).expect("load");
         let points = [(shift, DVec3::Z)];
+        // The same room scaled by 1e-3 and 1e3 (L_max with it), through the library.
+        let scaled: Vec<(f64, Mesh)> = [1e-3, 1e3]
+            .map(|k| {
+                let r =
+                    |r: Rect| Rect::new(r.axis, r.at * k, r.lo.map(|x| x * k), r.hi.map(|x| x * k));
+                let f = write_obj(
+                    dir.path(),
+                    &format!("{name}-scaled{k}"),
+                    &[(r(floor), "black", [0.0; 3]), (r(ceiling), "tint", R)],
+                    shift,
+                );
+                (k, Mesh::load(&f).expect("load"))
+            })
+            .into();
         for backend in backends() {
             for kind in RHOS {
                 let want_w = ceiling_reference(kind, a);
                 let lib = trace_lib(backend, &mesh, &points, &extras_params(kind));
                 let (cli, _) = trace_cli(backend, &scene, &points, kind, &[]);
-                for (via, (w, bent, wc)) in [("library", lib[0]), ("cli", cli[0])] {
+                let mut runs = vec![("library", lib[0]), ("cli", cli[0])];
+                for (k, m) in &scaled {
+                    let p = BakeParams {
+                        lmax: Some(LMAX * k),
+                        rho: kind.rho(LMAX * k),
+                        ..extras_params(kind)
+                    };
+                    runs.push(("library, scaled", trace_lib(backend, m, &points, &p)[0]));
+                }
+                for (via, (w, bent, wc)) in runs {
                     let ctx = format!("{label}, {backend:?}, {}, {via}", kind.name());
                     assert!((w - want_w).abs() < TOL, "{ctx}: w {w} vs {want_w}");
                     for c in 0..3 {
@@ -733,4 +756,93 @@ fn real_jpeg_base_colour_textures_decode() {
         assert_eq!(t.texels.len(), t.width * t.height);
         assert!(t.texels.iter().flatten().all(|c| (0.0..=1.0).contains(c)));
     }
+}
+
+#[test]
+fn relight_and_update_keep_the_extras() {
+    let dir = tempdir();
+    let floor = Rect::new(2, 0.0, [0.0, -1.0], [2.0, 1.0]);
+    let wall = Rect::new(0, 0.0, [-1.0, 0.0], [1.0, 2.0]);
+    let scene = write_obj(
+        dir.path(),
+        "corner",
+        &[(floor, "white", [0.7; 3]), (wall, "green", [0.1, 0.8, 0.2])],
+        DVec3::ZERO,
+    );
+    let lights = dir.path().join("lights.toml");
+    std::fs::write(
+        &lights,
+        "ambient = [0.3, 0.3, 0.3]\nbeta = 0.0\n[[light]]\nposition = [1.0, 0.0, 1.5]\nintensity = [1.0, 1.0, 1.0]\n",
+    )
+    .expect("lights");
+    let run = |args: &[&std::ffi::OsStr]| {
+        let o = run_cli(args);
+        assert!(
+            o.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    };
+    let (baked, relit, updated) = (
+        dir.path().join("baked"),
+        dir.path().join("relit"),
+        dir.path().join("updated"),
+    );
+    let common = [
+        "--per-vertex",
+        "--samples",
+        "128",
+        "--lmax",
+        "1.0",
+        "--bent-normals",
+        "--albedo",
+    ];
+    let mut args: Vec<&std::ffi::OsStr> = vec![
+        "bake".as_ref(),
+        scene.as_os_str(),
+        "-o".as_ref(),
+        baked.as_os_str(),
+    ];
+    args.extend(common.iter().map(std::ffi::OsStr::new));
+    args.extend(["--lights".as_ref(), lights.as_os_str()]);
+    run(&args);
+    run(&[
+        "relight".as_ref(),
+        baked.join("obscurance.cache").as_os_str(),
+        "--lights".as_ref(),
+        lights.as_os_str(),
+        "-o".as_ref(),
+        relit.as_os_str(),
+    ]);
+    let mut args: Vec<&std::ffi::OsStr> = vec![
+        "bake".as_ref(),
+        scene.as_os_str(),
+        "-o".as_ref(),
+        updated.as_os_str(),
+    ];
+    args.extend(common.iter().map(std::ffi::OsStr::new));
+    args.extend([
+        "--lights".as_ref(),
+        lights.as_os_str(),
+        "--update".as_ref(),
+        baked.as_os_str(),
+    ]);
+    run(&args);
+    let csv = |d: &Path| std::fs::read_to_string(d.join("vertices.csv")).expect("vertices.csv");
+    let header = csv(&baked).lines().next().map(str::to_owned);
+    assert_eq!(
+        header.as_deref(),
+        Some("index,x,y,z,nx,ny,nz,w,r,g,b,bx,by,bz,wr,wg,wb")
+    );
+    // Relit from the cache: the lit columns come from the cached W_c, so all agree exactly.
+    assert_eq!(csv(&relit), csv(&baked), "relight");
+    assert_eq!(csv(&updated), csv(&baked), "update of an unchanged scene");
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(updated.join("report.json")).expect("report"))
+            .expect("json");
+    assert_eq!(
+        report["update"]["patches_retraced"], 0,
+        "{}",
+        report["update"]
+    );
 }
