@@ -846,3 +846,65 @@ fn relight_and_update_keep_the_extras() {
         report["update"]
     );
 }
+
+#[test]
+fn the_extras_path_gives_the_plain_w_and_does_not_depend_on_threads() {
+    let mesh = Mesh::load(&repo_scene("cornell-box.obj")).expect("cornell box");
+    let points: Vec<(DVec3, DVec3)> = (0..40)
+        .map(|i| {
+            let x = -0.95 + 1.9 * f64::from(i) / 39.0;
+            (
+                DVec3::new(x, -1.0, 0.1 * (f64::from(i) * 0.7).sin()),
+                DVec3::Y,
+            )
+        })
+        .collect();
+    let pts = patches(&mesh, &points);
+    for backend in backends() {
+        let tracer = backend::build(backend, &mesh).expect("backend");
+        let run = |p: &BakeParams| {
+            bake::trace_patches(tracer.as_ref(), &mesh, &pts, p, &Control::default())
+                .expect("trace")
+        };
+        let plain = BakeParams {
+            samples: 256,
+            ..params(RhoKind::Linear, 0.5, 256, 3)
+        };
+        let a = run(&plain);
+        let b = run(&BakeParams {
+            bent_normals: true,
+            albedo: true,
+            threads: 1,
+            tile_size: 3,
+            ..plain.clone()
+        });
+        let c = run(&BakeParams {
+            bent_normals: true,
+            albedo: true,
+            threads: 2,
+            tile_size: 7,
+            ..plain.clone()
+        });
+        // Same rays, same closest hits: w is bit-identical to the plain path's.
+        assert_eq!(a.estimates, b.estimates, "{backend:?}");
+        assert_eq!(b.estimates, c.estimates, "{backend:?}");
+        assert_eq!(
+            b.extras, c.extras,
+            "{backend:?}: extras depend on threads or tiles"
+        );
+        assert!(a.extras.is_none());
+        // The red wall is at x = −1, the green one at x = +1.
+        let x = b.extras.expect("extras");
+        let (first, last) = (x[0].albedo, x[39].albedo);
+        assert!(
+            first[0] > first[1] && last[1] > last[0],
+            "{first:?} {last:?}"
+        );
+    }
+}
+
+fn repo_scene(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("scenes")
+        .join(name)
+}
