@@ -224,7 +224,8 @@ pub fn barycentrics(mesh: &Mesh, ray: &Ray, hit: &Hit) -> (f32, f32) {
     let (d11, d12, d22) = (e1.dot(e1), e1.dot(e2), e2.dot(e2));
     let (d1, d2) = (d.dot(e1), d.dot(e2));
     let den = d11 * d22 - d12 * d12;
-    if !(den > 0.0) {
+    // A degenerate triangle (or NaN) has no barycentrics: its first vertex's.
+    if den.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
         return (0.0, 0.0);
     }
     let u = ((d22 * d1 - d12 * d2) / den).clamp(0.0, 1.0);

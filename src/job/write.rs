@@ -604,13 +604,18 @@ pub fn write_outputs(
         lighting,
         bent_normals: o.bent.as_ref().map(|(b, _)| BentReport {
             patches_no_open_direction: stats.patches_no_open_direction,
-            mean_tilt_degrees: ValueRange::of(baked.patches.iter().zip(b).filter_map(|(p, b)| {
-                (p.normal != Vec3::ZERO).then(|| {
-                    f64::from(p.normal.dot(Vec3::from_array(*b)).clamp(-1.0, 1.0))
-                        .acos()
-                        .to_degrees()
-                })
-            }))
+            mean_tilt_degrees: ValueRange::of(
+                baked
+                    .patches
+                    .iter()
+                    .zip(b)
+                    .filter(|(p, _)| p.normal != Vec3::ZERO)
+                    .map(|(p, b)| {
+                        f64::from(p.normal.dot(Vec3::from_array(*b)).clamp(-1.0, 1.0))
+                            .acos()
+                            .to_degrees()
+                    }),
+            )
             .mean,
         }),
         albedo: o

@@ -76,13 +76,16 @@ fn extras_params(kind: RhoKind) -> BakeParams {
     }
 }
 
+/// (w, bent normal, W_c) of one point.
+type Extras = (f64, [f64; 3], [f64; 3]);
+
 /// (w, bent, W_c) at each point, through the library.
 fn trace_lib(
     backend: BackendKind,
     mesh: &Mesh,
     points: &[(DVec3, DVec3)],
     p: &BakeParams,
-) -> Vec<(f64, [f64; 3], [f64; 3])> {
+) -> Vec<Extras> {
     let tracer = backend::build(backend, mesh).expect("backend");
     let out = bake::trace_patches(
         tracer.as_ref(),
@@ -107,7 +110,7 @@ fn trace_cli(
     points: &[(DVec3, DVec3)],
     kind: RhoKind,
     extra: &[&str],
-) -> (Vec<(f64, [f64; 3], [f64; 3])>, String) {
+) -> (Vec<Extras>, String) {
     let dir = scene.parent().expect("scene folder");
     let pts = dir.join("points.csv");
     write_points(&pts, points);
