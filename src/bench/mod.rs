@@ -21,6 +21,7 @@ pub mod agreement;
 pub mod builds;
 pub mod compare;
 pub mod convergence;
+pub mod extras;
 pub mod forest;
 pub mod html;
 pub mod kernels;
@@ -215,6 +216,9 @@ pub struct Report {
     pub update: Vec<UpdateRow>,
     /// The procedural forest through the two-level tracer (extends the schema).
     pub forest: Vec<ForestRow>,
+    /// Bent normals and colour-bleeding obscurances over plain w, with the pipeline part
+    /// (extends the schema).
+    pub extras: Vec<extras::ExtrasRow>,
     /// Scenes skipped and other remarks.
     pub notes: Vec<String>,
 }
@@ -273,6 +277,7 @@ pub fn run(opts: &BenchOptions, log: &mut dyn FnMut(&str)) -> Result<Report> {
         relight: Vec::new(),
         update: Vec::new(),
         forest: Vec::new(),
+        extras: Vec::new(),
         notes: Vec::new(),
     };
     let thread_counts: Vec<usize> = if threads > 1 {
@@ -322,6 +327,9 @@ pub fn run(opts: &BenchOptions, log: &mut dyn FnMut(&str)) -> Result<Report> {
                 pipeline::pipeline_samples(opts.quick),
                 opts.reps(),
             )?);
+            report
+                .extras
+                .push(extras::extras(s, &patches, opts.reps())?);
         }
     }
     for s in scenes.iter().filter(|s| conv && s.convergence) {

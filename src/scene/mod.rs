@@ -19,6 +19,7 @@ pub mod document;
 mod gltf;
 pub mod instanced;
 pub mod lights;
+pub mod material;
 mod obj;
 mod ply;
 
