@@ -217,8 +217,15 @@ fn bad_scenes() -> Vec<BadScene> {
         ),
         b(
             "short-face.obj",
-            text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2\n"),
+            text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf\n"),
             vec!["short-face.obj:4:"],
+        ),
+        // A two-vertex `f` is an edge (pybullet writes them): no triangle, so a scene of
+        // edges only has none.
+        b(
+            "edge-only.obj",
+            text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2\n"),
+            vec!["edge-only.obj", "no triangles"],
         ),
         b(
             "only-degenerate.obj",
