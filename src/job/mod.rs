@@ -138,6 +138,15 @@ pub fn open_scene(scene: &Path, opts: &BakeOptions, control: &Control) -> Result
     let two = Scene::load_with(scene, &opts.load)?;
     let (mesh, occluders) = receivers(&two, &opts.targets, opts.load.budget())?;
     drop(two);
+    if occluders.is_some() && opts.params.albedo {
+        // The colour-bleeding path reads the hit triangle's material and UVs from the
+        // receivers' mesh; occluders traced as instances have neither there.
+        return Err(Error::invalid(
+            "albedo",
+            "colour bleeding needs the materials of what rays hit, and parts left out by \
+             --targets/--exclude are traced without them: bake with --albedo over the whole scene",
+        ));
+    }
     let t_load = t.elapsed().as_secs_f64();
     let t = Instant::now();
     control.set_phase(Phase::Building);

@@ -642,6 +642,14 @@ fn targets_pick_obj_objects() {
     let o = bake_cli(&path, &bad, &["--targets", "chair"]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("'chair'"));
+    // Colour bleeding reads the hit's material, which occluders traced as instances lack:
+    // refused by name, nothing written.
+    let tinted = dir.path().join("tinted");
+    let o = bake_cli(&path, &tinted, &["--targets", "floor", "--albedo"]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("albedo") && err.contains("--targets"), "{err}");
+    assert!(!tinted.exists(), "no output for a refused bake");
 }
 
 #[test]
