@@ -156,12 +156,7 @@ impl Ctx<'_> {
             let e = acc.estimate(iid);
             match p.error {
                 Some(target) if done < p.samples && e.stderr > target => {
-                    let unit = REPLICATES * SUBNETS;
-                    let next = ((f64::from(done) * std::f64::consts::SQRT_2 / f64::from(unit))
-                        .ceil() as u32)
-                        .max(1)
-                        * unit;
-                    round_end = next.max(done + unit).min(p.samples);
+                    round_end = super::next_round(done, p.samples);
                 }
                 _ => {
                     let (x, open) = ex.finish(patch.normal);

@@ -360,6 +360,17 @@ fn first_batch(p: &BakeParams) -> u32 {
     round.min(BATCH as u32)
 }
 
+/// Where an adaptive patch's next round of samples ends, `done` taken so far and `cap` at
+/// most: grown by √2, in whole blocks of the error estimator (doubling would overshoot the
+/// samples a patch needs by 1.4× on average).
+pub(crate) fn next_round(done: u32, cap: u32) -> u32 {
+    let unit = REPLICATES * SUBNETS;
+    let next = ((f64::from(done) * std::f64::consts::SQRT_2 / f64::from(unit)).ceil() as u32)
+        .max(1)
+        * unit;
+    next.max(done + unit).min(cap)
+}
+
 struct PatchCtx<'a> {
     backend: &'a dyn Backend,
     mesh: &'a Mesh,
@@ -435,14 +446,7 @@ impl PatchCtx<'_> {
             let e = acc.estimate(iid);
             match p.error {
                 Some(target) if done < p.samples && e.stderr > target => {
-                    // Grow by √2, in whole blocks of the error estimator: doubling would
-                    // overshoot the samples a patch needs by 1.4× on average.
-                    let unit = REPLICATES * SUBNETS;
-                    let next = ((f64::from(done) * std::f64::consts::SQRT_2 / f64::from(unit))
-                        .ceil() as u32)
-                        .max(1)
-                        * unit;
-                    round_end = next.max(done + unit).min(p.samples);
+                    round_end = next_round(done, p.samples);
                 }
                 _ => return (e, false),
             }
