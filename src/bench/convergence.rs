@@ -87,7 +87,7 @@ fn reference(
         params: params.result_defining(),
         stats: Counters::default(),
     };
-    let mut record = Cache::record(&s.mesh, &baked, None, None);
+    let mut record = Cache::record(&s.mesh, &baked, &Default::default(), None, None);
     record.scene_hash = hash;
     std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
     cache::write(&path, &record)?;

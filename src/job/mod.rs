@@ -141,10 +141,7 @@ pub fn open_scene(scene: &Path, opts: &BakeOptions, control: &Control) -> Result
     let t_load = t.elapsed().as_secs_f64();
     let t = Instant::now();
     control.set_phase(Phase::Building);
-    let tracer: Box<dyn Backend> = match occluders {
-        None => crate::backend::build(opts.backend, &mesh)?,
-        Some(occ) => crate::backend::instanced::build(opts.backend, &mesh, &occ)?,
-    };
+    let tracer = build_tracer(opts.backend, &mesh, occluders.as_deref())?;
     let t_build = t.elapsed().as_secs_f64();
     let t = Instant::now();
     control.set_phase(Phase::Preparing);
@@ -175,6 +172,19 @@ pub fn receivers(
     Ok((split.receivers, Some(split.occluders)))
 }
 
+/// `kind` over the receivers' `mesh`, with the `occluders` around them as instances when the
+/// targets left some out: the whole scene, whatever receives.
+pub fn build_tracer(
+    kind: crate::backend::BackendKind,
+    mesh: &Mesh,
+    occluders: Option<&[crate::scene::Placed]>,
+) -> Result<Box<dyn Backend>> {
+    match occluders {
+        None => crate::backend::build(kind, mesh),
+        Some(occ) => crate::backend::instanced::build(kind, mesh, occ),
+    }
+}
+
 /// Load the scene a file made from it names (`from`: a cache or a shard manifest), refusing
 /// it with [`Error::Stale`] when the scene's hash is no longer `hash`: the one "scene changed"
 /// check.
@@ -195,8 +205,20 @@ pub fn load_receivers_unchanged(
     load: &crate::scene::LoadOptions,
     targets: &Targets,
 ) -> Result<Mesh> {
+    Ok(load_split_unchanged(scene, hash, from, load, targets)?.0)
+}
+
+/// [`load_receivers_unchanged`] with the occluders the targets leave out (`None`: none), so
+/// a tracer over the whole scene can be built again ([`build_tracer`]).
+pub fn load_split_unchanged(
+    scene: &Path,
+    hash: u64,
+    from: &Path,
+    load: &crate::scene::LoadOptions,
+    targets: &Targets,
+) -> Result<(Mesh, Option<Vec<crate::scene::Placed>>)> {
     let two = Scene::load_with(scene, load)?;
-    let (mesh, _) = receivers(&two, targets, load.budget())?;
+    let (mesh, occluders) = receivers(&two, targets, load.budget())?;
     if mesh.file_hash != hash {
         return Err(Error::Stale {
             path: from.to_path_buf(),
@@ -205,7 +227,7 @@ pub fn load_receivers_unchanged(
             found: format!("{:016x}", mesh.file_hash),
         });
     }
-    Ok(mesh)
+    Ok((mesh, occluders))
 }
 
 /// The lit result of eq. (5) per patch, and what its shadow rays cost.

@@ -11,6 +11,9 @@
 //! camera, so faces of equal w (white blocks on white walls) still read apart. Light (the lit
 //! result) is shown as it is, sRGB-encoded.
 //!
+//! Parts that only occlude (outside a bake's `--targets`: the tracer's triangles past the
+//! receivers' mesh) have no result to show: they are drawn flat [`OCCLUDER`] grey.
+//!
 //! What the pixels show (w, or the lit result) is in `preview.rs`.
 
 use crate::backend::{Backend, Ray};
@@ -106,6 +109,9 @@ pub fn render(
     px
 }
 
+/// The linear value of a surface that only occludes (no result of its own), facing the camera.
+pub const OCCLUDER: f32 = 0.3;
+
 /// The backdrop where no surface is hit: a dark blue-grey, below any lit w.
 const BACKDROP: [u8; 3] = [20, 23, 31];
 
@@ -123,6 +129,10 @@ fn trace_front(
     let mut left = t_max;
     for _ in 0..16 {
         let hit = backend.closest(&Ray { origin, dir }, left)?;
+        if hit.prim as usize >= mesh.triangle_count() {
+            // An occluder traced as an instance around the receivers: no corners here.
+            return Some(([OCCLUDER; 3], -dir));
+        }
         let [a, b, c] = mesh.triangle(hit.prim as usize);
         let n = (b - a).cross(c - a);
         let p = origin + dir * hit.t;

@@ -338,6 +338,7 @@ pub fn bake_shard_update(
     let partial = Cache::record(
         &mesh,
         &part,
+        &opts.targets,
         None,
         Some(ShardRecord {
             index: spec.index,

@@ -58,6 +58,13 @@ impl UpdateSource {
                 "this is a shard's partial cache: --update needs a whole bake's obscurance.cache (merge the shards first)",
             ));
         }
+        if !stored.targets.is_all() {
+            return Err(Error::parse(
+                &path,
+                None,
+                "this cache was baked with --targets/--exclude: --update needs a bake of the whole scene",
+            ));
+        }
         if c.tri_hash.is_empty() {
             return Err(Error::parse(
                 &path,

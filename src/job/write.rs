@@ -173,7 +173,7 @@ pub const WRITERS: &[Writer] = &[
         file: "obscurance.cache",
         per_page: false,
         write: |o, path| {
-            let mut c = Cache::record(o.mesh, o.baked, Some(o.opts.dilate), None);
+            let mut c = Cache::record(o.mesh, o.baked, &o.opts.targets, Some(o.opts.dilate), None);
             // Relative, so the folder and the scene can move together (`relight` resolves it
             // against the cache's folder).
             c.scene_path = cache::relative_scene(&o.mesh.path, o.dir);

@@ -42,7 +42,7 @@ use crate::baked::{BakeParams, Baked, Counters};
 use crate::error::{Error, Result};
 use crate::model::Estimate;
 use crate::patch::{Layout, Patch};
-use crate::scene::{Mesh, fnv1a};
+use crate::scene::{Mesh, Targets, fnv1a};
 use glam::Vec3;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -67,6 +67,11 @@ pub struct CacheParams {
     /// caches keep their bytes).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub uv: Option<crate::patch::UvInfo>,
+    /// `--targets` / `--exclude` of the bake: which parts of the scene its patches lie on
+    /// (the rest only occluded). Absent (older caches, and every bake without them): the
+    /// whole scene received, as before.
+    #[serde(default, skip_serializing_if = "Targets::is_all")]
+    pub targets: Targets,
 }
 
 /// `params.shard` of a partial cache.
@@ -236,11 +241,13 @@ const PREFIX: usize = 16;
 const CHECKSUM: usize = 8;
 
 impl Cache {
-    /// The cache record of `baked`, a bake of `mesh`: the one place a cache is built. For a
-    /// full bake `dilate` is the lightmap padding; a shard's part names its `shard` instead.
+    /// The cache record of `baked`, a bake of `mesh` (the receivers of `targets`): the one
+    /// place a cache is built. For a full bake `dilate` is the lightmap padding; a shard's part
+    /// names its `shard` instead.
     pub fn record(
         mesh: &Mesh,
         baked: &Baked,
+        targets: &Targets,
         dilate: Option<u32>,
         shard: Option<ShardRecord>,
     ) -> Cache {
@@ -281,6 +288,7 @@ impl Cache {
             shard,
             uv_degenerate_triangles: counts.as_ref().map(|c| c.1),
             uv: counts.map(|c| c.2).filter(|u| u.request.is_some()),
+            targets: targets.clone(),
         };
         // Absolute here; a bake's writer makes it relative to its folder.
         let scene = std::fs::canonicalize(&mesh.path).unwrap_or_else(|_| mesh.path.clone());

@@ -2,7 +2,9 @@
 //! bakes the same obscurances, meets the ceiling's closed form with the ceiling instanced,
 //! and `--targets` / `--exclude` pick the receivers by glTF node and OBJ object names (a
 //! pattern matching nothing is an error naming it). Shards of a targeted instanced bake merge
-//! to the single bake. The forests here have a few hundred instances; the big one is a bench.
+//! to the single bake, and `relight` of a targeted bake's cache equals the targeted bake with
+//! the lights (same receivers, shadow rays through the whole forest). The forests here have
+//! a few hundred instances; the big one is a bench.
 
 use crate::common::*;
 use glam::{DQuat, DVec3};
@@ -738,4 +740,169 @@ fn the_glb_of_a_targeted_bake_changes_only_the_targets() {
         let desc = report["backend"]["description"].as_str().unwrap_or("");
         assert!(desc.contains("instances: 20 of 1 meshes"), "{desc}");
     }
+}
+
+/// A point light above the forest, low enough that the trees shadow part of the ground.
+const FOREST_LIGHTS: &str = "ambient = [0.2, 0.2, 0.2]\nbeta = 0.5\n[[light]]\nposition = [3.0, -2.0, 6.0]\nintensity = [40.0, 36.0, 30.0]\n";
+
+fn relight_cli(cache: &Path, lights: &Path, out: &Path) -> std::process::Output {
+    run_cli([
+        "relight".as_ref(),
+        cache.as_os_str(),
+        "--lights".as_ref(),
+        lights.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+    ])
+}
+
+/// The lit columns (r, g, b) of vertices.csv, by row.
+fn lit_rows(dir: &Path) -> Vec<Vec<String>> {
+    let csv = std::fs::read_to_string(dir.join("vertices.csv")).expect("vertices.csv");
+    let mut lines = csv.lines();
+    let head: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let cols: Vec<usize> = ["r", "g", "b"]
+        .iter()
+        .map(|c| head.iter().position(|h| h == c).expect("lit column"))
+        .collect();
+    lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            cols.iter().map(|&c| f[c].to_string()).collect()
+        })
+        .collect()
+}
+
+#[test]
+fn relight_of_a_targeted_bake_equals_the_targeted_bake_with_lights() {
+    let dir = tempdir();
+    let path = dir.path().join("forest.gltf");
+    write_forest(&path, 60, false, DVec3::ZERO);
+    let lf = dir.path().join("lights.toml");
+    std::fs::write(&lf, FOREST_LIGHTS).expect("lights");
+    let lfs = lf.to_str().expect("utf-8 path");
+    let (plain, lit, relit) = (
+        dir.path().join("plain"),
+        dir.path().join("lit"),
+        dir.path().join("relit"),
+    );
+    let t = ["--lmax", "3", "--targets", "ground"];
+    ok(bake_cli(&path, &plain, &t), "bake --targets ground");
+    ok(
+        bake_cli(&path, &lit, &[&t[..], &["--lights", lfs]].concat()),
+        "bake --targets ground --lights",
+    );
+    ok(
+        relight_cli(&plain.join("obscurance.cache"), &lf, &relit),
+        "relight",
+    );
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(relit.join("report.json")).expect("report"))
+            .expect("report.json parses");
+    assert_eq!(r["rays_traced"], 0, "relight traces no obscurance rays");
+    let names = |v: &serde_json::Value| -> Vec<String> {
+        v["outputs"]
+            .as_array()
+            .expect("outputs")
+            .iter()
+            .map(|f| f.as_str().unwrap_or("").to_string())
+            .collect()
+    };
+    let lit_report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(lit.join("report.json")).expect("report"))
+            .expect("report.json parses");
+    let files = names(&lit_report);
+    // The same files, and the relight's previews (the bake here had none): the trees drawn
+    // as occluders around the ground.
+    let relit_files = names(&r);
+    assert!(
+        files.iter().all(|f| relit_files.contains(f))
+            && relit_files
+                .iter()
+                .all(|f| files.contains(f) || f.ends_with(".png")),
+        "relight writes what bake --lights writes, and previews: {files:?} vs {relit_files:?}"
+    );
+    assert!(relit.join("render-lit.png").exists(), "{relit_files:?}");
+    assert!(files.iter().any(|f| f == "vertices.csv"));
+    for f in files.iter().filter(|f| *f != "report.json") {
+        assert!(
+            std::fs::read(lit.join(f)).expect("lit file")
+                == std::fs::read(relit.join(f)).expect("relit file"),
+            "{f} differs between bake --targets --lights and relight of its cache"
+        );
+    }
+    // The ground only: as many rows as its vertices (25 × 25), not the forest's.
+    let w = rows(&relit);
+    let lit_w = lit_rows(&relit);
+    assert_eq!(w.len(), 25 * 25);
+    // Eq. (5) by hand: I = (I_A + I_S)·w + I_S, I_S = δ·I·cos α / r², δ = 1 when the light is
+    // seen, β = 0.5 when a tree hides it (visibility from a flat BVH over the whole forest).
+    let scene = Scene::load_with(&path, &LoadOptions::default()).expect("forest");
+    let flat = scene.flatten_all().expect("flatten");
+    let bvh = obscurance::backend::build(BackendKind::Bvh, &flat).expect("bvh");
+    let light = DVec3::new(3.0, -2.0, 6.0);
+    let (mut shadowed, mut lit_count) = (0, 0);
+    for ((p, w), rgb) in w.iter().zip(&lit_w) {
+        let p = DVec3::from_array(*p);
+        let d = light - p;
+        let r = d.length();
+        let ray = Ray {
+            origin: flat.to_local(p + DVec3::Z * 1e-4),
+            dir: (d / r).as_vec3(),
+        };
+        let hidden = bvh.occluded(&ray, (r - 1e-3) as f32);
+        let delta = if hidden { 0.5 } else { 1.0 };
+        if hidden {
+            shadowed += 1;
+        } else {
+            lit_count += 1;
+        }
+        let cos = d.z / r;
+        for (c, (i_a, i_j)) in [(0.2, 40.0), (0.2, 36.0), (0.2, 30.0)].iter().enumerate() {
+            let i_s = delta * i_j * cos / (r * r);
+            let want = (i_a + i_s) * w + i_s;
+            let got: f64 = rgb[c].parse().expect("number");
+            assert!(
+                (got - want).abs() <= 1e-4 * want.max(1.0),
+                "vertex {p}: channel {c} is {got}, eq. (5) with {} light gives {want}",
+                if hidden { "a hidden" } else { "a visible" }
+            );
+        }
+    }
+    assert!(
+        shadowed > 0 && lit_count > 0,
+        "the trees shadow part of the ground ({shadowed} hidden, {lit_count} lit)"
+    );
+}
+
+#[test]
+fn relight_refuses_a_targeted_cache_that_does_not_record_its_targets() {
+    let dir = tempdir();
+    let path = dir.path().join("forest.gltf");
+    write_forest(&path, 20, false, DVec3::ZERO);
+    let plain = dir.path().join("plain");
+    ok(
+        bake_cli(&path, &plain, &["--lmax", "3", "--targets", "ground"]),
+        "bake --targets ground",
+    );
+    let cache_path = plain.join("obscurance.cache");
+    let mut c = obscurance::output::cache::read(&cache_path).expect("cache");
+    assert_eq!(
+        c.params["targets"]["include"][0], "ground",
+        "the cache records the targets"
+    );
+    // What a build before the targets were recorded wrote.
+    c.params.as_object_mut().expect("params").remove("targets");
+    obscurance::output::cache::write(&cache_path, &c).expect("rewrite");
+    let lf = dir.path().join("lights.toml");
+    std::fs::write(&lf, FOREST_LIGHTS).expect("lights");
+    let out = dir.path().join("relit");
+    let o = relight_cli(&cache_path, &lf, &out);
+    assert!(!o.status.success(), "a cache of other receivers is refused");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("obscurance.cache") && err.contains("other receivers"),
+        "the error names the cache and why: {err}"
+    );
+    assert!(!out.join("vertices.csv").exists(), "nothing is written");
 }
