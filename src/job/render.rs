@@ -12,7 +12,8 @@
 //! result) is shown as it is, sRGB-encoded.
 //!
 //! Parts that only occlude (outside a bake's `--targets`: the tracer's triangles past the
-//! receivers' mesh) have no result to show: they are drawn flat [`OCCLUDER`] grey.
+//! receivers' mesh) have no result to show and are looked through like back faces, so the
+//! preview shows the targets (framed on them) with the shadows the occluders cast.
 //!
 //! What the pixels show (w, or the lit result) is in `preview.rs`.
 
@@ -109,9 +110,6 @@ pub fn render(
     px
 }
 
-/// The linear value of a surface that only occludes (no result of its own), facing the camera.
-pub const OCCLUDER: f32 = 0.3;
-
 /// The backdrop where no surface is hit: a dark blue-grey, below any lit w.
 const BACKDROP: [u8; 3] = [20, 23, 31];
 
@@ -129,14 +127,17 @@ fn trace_front(
     let mut left = t_max;
     for _ in 0..16 {
         let hit = backend.closest(&Ray { origin, dir }, left)?;
-        if hit.prim as usize >= mesh.triangle_count() {
-            // An occluder traced as an instance around the receivers: no corners here.
-            return Some(([OCCLUDER; 3], -dir));
-        }
-        let [a, b, c] = mesh.triangle(hit.prim as usize);
+        // An occluder traced as an instance around the receivers has no corners here (and no
+        // result): look through it.
+        let own = (hit.prim as usize) < mesh.triangle_count();
+        let [a, b, c] = if own {
+            mesh.triangle(hit.prim as usize)
+        } else {
+            [Vec3::ZERO; 3]
+        };
         let n = (b - a).cross(c - a);
         let p = origin + dir * hit.t;
-        if n.dot(dir) < 0.0 {
+        if own && n.dot(dir) < 0.0 {
             let bary = barycentric(a, b, c, p);
             return Some((
                 shade.shade(hit.prim, bary),
