@@ -3,12 +3,17 @@
 //! ends, `t` is in units of the ray's direction (which need not be unit length), and a batch
 //! answers exactly what single rays answer.
 //!
+//! Each backend also answers as a two-level scene (`backend::instanced::build`): the squares as
+//! receivers, and as occluder instances on top of them (identity) and far to the side.
+//!
 //! The scene is two axis-aligned squares at z = ±2, symmetric about the origin so the mesh's
 //! re-centring shift is zero and every hit distance is exact in f32.
 
 use glam::{DVec3, Vec3};
+use obscurance::backend::instanced;
 use obscurance::backend::{Backend, Hit, REGISTRY, Ray};
-use obscurance::scene::Mesh;
+use obscurance::scene::{Mesh, Placed};
+use std::sync::Arc;
 
 fn two_squares() -> Mesh {
     let mut v = Vec::new();
@@ -33,6 +38,22 @@ fn variants(mesh: &Mesh) -> Vec<(String, Box<dyn Backend>)> {
     let mut all = Vec::new();
     for e in REGISTRY.iter().filter(|e| e.available) {
         all.extend((e.variants)(mesh).unwrap_or_else(|err| panic!("{}: {err}", e.name)));
+    }
+    let copy = Arc::new(mesh.clone());
+    let occluders = [
+        Placed {
+            mesh: copy.clone(),
+            transform: glam::DMat4::IDENTITY,
+        },
+        Placed {
+            mesh: copy,
+            transform: glam::DMat4::from_translation(DVec3::new(100.0, 0.0, 0.0)),
+        },
+    ];
+    for e in REGISTRY.iter().filter(|e| e.available) {
+        let two = instanced::build(e.kind, mesh, &occluders)
+            .unwrap_or_else(|err| panic!("{} instanced: {err}", e.name));
+        all.push((format!("{} instanced", e.name), two));
     }
     assert!(!all.is_empty());
     all
