@@ -11,6 +11,10 @@
 //! camera, so faces of equal w (white blocks on white walls) still read apart. Light (the lit
 //! result) is shown as it is, sRGB-encoded.
 //!
+//! Parts that only occlude (outside a bake's `--targets`: the tracer's triangles past the
+//! receivers' mesh) have no result to show and are looked through like back faces, so the
+//! preview shows the targets (framed on them) with the shadows the occluders cast.
+//!
 //! What the pixels show (w, or the lit result) is in `preview.rs`.
 
 use crate::backend::{Backend, Ray};
@@ -123,10 +127,17 @@ fn trace_front(
     let mut left = t_max;
     for _ in 0..16 {
         let hit = backend.closest(&Ray { origin, dir }, left)?;
-        let [a, b, c] = mesh.triangle(hit.prim as usize);
+        // An occluder traced as an instance around the receivers has no corners here (and no
+        // result): look through it.
+        let own = (hit.prim as usize) < mesh.triangle_count();
+        let [a, b, c] = if own {
+            mesh.triangle(hit.prim as usize)
+        } else {
+            [Vec3::ZERO; 3]
+        };
         let n = (b - a).cross(c - a);
         let p = origin + dir * hit.t;
-        if n.dot(dir) < 0.0 {
+        if own && n.dot(dir) < 0.0 {
             let bary = barycentric(a, b, c, p);
             return Some((
                 shade.shade(hit.prim, bary),
