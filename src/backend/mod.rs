@@ -107,14 +107,17 @@ pub trait Backend: Send + Sync {
 /// Which backend to build. `Embree` stays one flag away.
 ///
 /// `Auto` is the BVH for both queries. The rule, per query, by measurement (`obscurance
-/// bench`, benches/README.md "Embree at its best"): `Auto` takes the fastest *watertight*
-/// kernel, and the BVH is that on every bench scene for closest hits (1.6–2.5× Embree's best
-/// call) and for occlusion (ahead of robust Embree's best call: its packets; robust streams
-/// are 2–3× slower than robust packets). The one faster occlusion kernel, non-robust Embree
-/// streams (up to 1.3× the BVH on table-and-chair), lets rays through shared edges (the
-/// bench's agreement rows count these leaks on the bake's own rays), which biases w upward,
-/// so `Auto` never picks it, nor mixes backends; `--backend embree` is robust too (it then
-/// runs packets for both queries, [`embree::Api::Auto`]).
+/// bench`, benches/README.md "Issue 20 on a quiet machine"): `Auto` takes the fastest
+/// *watertight* kernel. On every bench scene that is the BVH for closest hits (1.43–2.26×
+/// Embree's best call of any API and mode) and for occlusion (1.11–1.39× robust Embree's best
+/// call, its packets; robust streams are 2–4× slower than robust packets), except the Cornell
+/// box on 2 threads, where robust packets were 1.05× faster on the cheapest rays we have: too
+/// small a gap on too small a scene to switch backends for. The one faster occlusion kernel
+/// on larger scenes, non-robust Embree streams (1.02–1.03× the BVH on table-and-chair), lets
+/// rays aimed at shared edges through (tests/it/backends.rs; the bench's agreement rows count
+/// leaks on the bake's own rays), which biases w upward, so `Auto` never picks it, nor mixes
+/// backends; `--backend embree` is robust too (it then runs packets for both queries,
+/// [`embree::Api::Auto`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum BackendKind {
