@@ -18,6 +18,7 @@ use crate::output::{exr, png, vertices};
 use crate::patch::{Layout, seams};
 use crate::scene::Mesh;
 use glam::Vec3;
+use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
 /// What every writer is given: the bake and what is derived from it once.
@@ -34,8 +35,6 @@ pub struct Outputs<'a> {
     pub map: Option<Lightmap>,
     /// The pages of `map` when there are several (empty otherwise).
     pub pages: Vec<Lightmap>,
-    /// The page a per-page writer is writing now.
-    page: std::cell::Cell<Option<usize>>,
     /// The lit previews' exposure factor (stated in report.json), when lights were given.
     pub exposure: Option<f32>,
     /// Bent normals per patch and, for a lightmap layout, as a dilated map (RGB = b).
@@ -46,22 +45,24 @@ pub struct Outputs<'a> {
     pub dir: &'a Path,
 }
 
-impl Outputs<'_> {
-    fn path(&self, name: &str) -> PathBuf {
-        self.dir.join(name)
-    }
+/// What one writer sees: the outputs and the page it writes (`None`: the whole, stacked map).
+/// The page is the writer's own, not shared state, so writers can run concurrently.
+pub struct At<'a> {
+    outputs: &'a Outputs<'a>,
+    page: Option<usize>,
+}
 
-    /// The vertex normals of a vertex layout.
-    fn normals(&self) -> Option<&[Vec3]> {
-        match &self.baked.layout {
-            Layout::Vertex { normals } => Some(normals),
-            Layout::Lightmap { .. } => None,
-        }
+impl<'a> std::ops::Deref for At<'a> {
+    type Target = Outputs<'a>;
+    fn deref(&self) -> &Outputs<'a> {
+        self.outputs
     }
+}
 
+impl At<'_> {
     /// The lightmap (the current page, for a per-page writer) and its UV set.
     fn lightmap(&self) -> Option<(&Lightmap, usize)> {
-        let map = match self.page.get() {
+        let map = match self.page {
             Some(k) => self.pages.get(k),
             None => self.map.as_ref(),
         };
@@ -77,9 +78,23 @@ impl Outputs<'_> {
         extra: &'m Option<(Vec<[f32; 3]>, Option<ExtraMap>)>,
     ) -> Option<&'m Lightmap> {
         let m = extra.as_ref()?.1.as_ref()?;
-        match self.page.get() {
+        match self.page {
             Some(k) => m.pages.get(k),
             None => Some(&m.map),
+        }
+    }
+}
+
+impl Outputs<'_> {
+    fn path(&self, name: &str) -> PathBuf {
+        self.dir.join(name)
+    }
+
+    /// The vertex normals of a vertex layout.
+    fn normals(&self) -> Option<&[Vec3]> {
+        match &self.baked.layout {
+            Layout::Vertex { normals } => Some(normals),
+            Layout::Lightmap { .. } => None,
         }
     }
 
@@ -105,7 +120,7 @@ pub struct ExtraMap {
 /// `stem-K.ext` (`lightmap-0.exr`, `lightmap-1.exr`, …).
 pub struct Writer {
     pub file: &'static str,
-    pub write: fn(&Outputs, &Path) -> Result<bool>,
+    pub write: fn(&At, &Path) -> Result<bool>,
     pub per_page: bool,
 }
 
@@ -302,7 +317,7 @@ fn extra_map(
     Some(ExtraMap { map: m, pages })
 }
 
-fn write_glb(o: &Outputs, path: &Path) -> Result<bool> {
+fn write_glb(o: &At, path: &Path) -> Result<bool> {
     let pages = o.page_count();
     let page_of_tri = page_of_triangles(o, pages);
     let bake = match (o.lightmap(), o.normals()) {
@@ -335,7 +350,7 @@ fn write_glb(o: &Outputs, path: &Path) -> Result<bool> {
 
 /// Page of each triangle of a stacked multi-page UV set (page k spans v ∈ [k, k+1)/pages):
 /// from its UV centroid, which lies inside its chart's page.
-fn page_of_triangles(o: &Outputs, pages: u32) -> Vec<u32> {
+fn page_of_triangles(o: &At, pages: u32) -> Vec<u32> {
     let Some(uvs) = o.lightmap().and_then(|(_, s)| o.mesh.uv_sets.get(s)) else {
         return Vec::new();
     };
@@ -509,30 +524,42 @@ pub fn write_outputs(
         rgb,
         map,
         pages,
-        page: std::cell::Cell::new(None),
         exposure,
         bent: bent.map(|b| (b, bent_map)),
         albedo: albedo.map(|a| (a, albedo_map)),
         opts,
         dir: out_dir,
     };
-    let mut outputs: Vec<String> = Vec::new();
-    for wr in WRITERS {
-        if !wanted(opts, wr.file) {
-            continue;
-        }
+    // Every (writer, page) to write, in report order; they are independent (each its own file
+    // through `write_atomic` into the staging folder), so they run concurrently, and the first
+    // error in report order fails the bake (the staging folder is then dropped whole). The
+    // report's key check runs beside them.
+    let mut jobs: Vec<(&Writer, Option<usize>, String)> = Vec::new();
+    for wr in WRITERS.iter().filter(|wr| wanted(opts, wr.file)) {
         if wr.per_page && !o.pages.is_empty() {
-            for k in 0..o.pages.len() {
-                o.page.set(Some(k));
-                let name = page_file(wr.file, k);
-                let written = (wr.write)(&o, &o.path(&name));
-                o.page.set(None);
-                if written? {
-                    outputs.push(name);
-                }
-            }
-        } else if (wr.write)(&o, &o.path(wr.file))? {
-            outputs.push(wr.file.into());
+            jobs.extend((0..o.pages.len()).map(|k| (wr, Some(k), page_file(wr.file, k))));
+        } else {
+            jobs.push((wr, None, wr.file.into()));
+        }
+    }
+    let (written, patch_key_collisions) = rayon::join(
+        || {
+            jobs.par_iter()
+                .map(|(wr, page, name)| {
+                    let at = At {
+                        outputs: &o,
+                        page: *page,
+                    };
+                    (wr.write)(&at, &o.path(name))
+                })
+                .collect::<Vec<_>>()
+        },
+        || crate::patch::patch_keys(mesh, &baked.patches).collisions,
+    );
+    let mut outputs: Vec<String> = Vec::new();
+    for ((_, _, name), done) in jobs.into_iter().zip(written) {
+        if done? {
+            outputs.push(name);
         }
     }
     outputs.push("report.json".into());
@@ -598,7 +625,7 @@ pub fn write_outputs(
         outputs,
         warnings,
         relit_from: None,
-        patch_key_collisions: crate::patch::patch_keys(mesh, &baked.patches).collisions,
+        patch_key_collisions,
         update: None,
         w: ValueRange::of(o.w.iter().map(|&x| f64::from(x))),
         lighting,

@@ -52,6 +52,7 @@ use crate::model::extras::Extra;
 use crate::patch::{Layout, Patch};
 use crate::scene::{Mesh, Targets, fnv1a};
 use glam::Vec3;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -313,7 +314,7 @@ impl Cache {
         let scene = std::fs::canonicalize(&mesh.path).unwrap_or_else(|_| mesh.path.clone());
         let keys = crate::patch::patch_keys(mesh, p).keys;
         let rays = p
-            .iter()
+            .par_iter()
             .zip(&keys)
             .map(|(q, &k)| crate::patch::ray_inputs(mesh, q, k))
             .collect();

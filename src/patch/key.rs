@@ -118,19 +118,23 @@ pub fn patch_keys(mesh: &Mesh, patches: &[Patch]) -> PatchKeys {
 /// geometry they may hit and the bake parameters: equal values trace equal rays.
 pub fn ray_inputs(mesh: &Mesh, p: &Patch, key: u64) -> u64 {
     let v = |x: glam::Vec3| [x.x, x.y, x.z].map(|c| u64::from(c.to_bits()));
-    let tri: Vec<u64> = match p.tri {
-        Some(t) if (t as usize) < mesh.triangle_count() => mesh
-            .triangle(t as usize)
-            .iter()
-            .flat_map(|&c| v(c))
-            .collect(),
-        _ => vec![u64::MAX],
+    // The triangle's 9 corner words, or one u64::MAX word without a triangle (on the stack: this
+    // runs once per patch, a million times for a 1024² lightmap).
+    let (tri, tri_len) = match p.tri {
+        Some(t) if (t as usize) < mesh.triangle_count() => {
+            let mut w = [0u64; 9];
+            for (i, &c) in mesh.triangle(t as usize).iter().enumerate() {
+                w[3 * i..3 * i + 3].copy_from_slice(&v(c));
+            }
+            (w, 9)
+        }
+        _ => ([u64::MAX; 9], 1),
     };
     mix([key]
         .into_iter()
         .chain(v(p.position))
         .chain(v(p.normal))
-        .chain(tri)
+        .chain(tri.into_iter().take(tri_len))
         .chain([
             mesh.shift.x.to_bits(),
             mesh.shift.y.to_bits(),

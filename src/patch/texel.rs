@@ -11,6 +11,7 @@ use super::Patch;
 use crate::error::{Error, Result};
 use crate::scene::Mesh;
 use glam::{DVec2, DVec3, Vec3};
+use rayon::prelude::*;
 
 /// The lightmap's patches and how they map to texels.
 #[derive(Clone, Debug)]
@@ -62,89 +63,137 @@ pub fn texel_patches(mesh: &Mesh, uv_set: usize, width: u32, height: u32) -> Res
     }
     let (w, h) = (width as usize, height as usize);
     let n_tex = w * h;
-    // Per texel: best (coverage, triangle, sample point in texel units) and total coverage.
-    let mut best_cov = vec![0f32; n_tex];
-    let mut best_tri = vec![u32::MAX; n_tex];
-    let mut best_pt = vec![DVec2::ZERO; n_tex];
-    let mut sum_cov = vec![0f32; n_tex];
-    let mut overlap = vec![false; n_tex];
-    let mut uv_degenerate = 0usize;
     let radius = f64::from(mesh.radius());
-
-    for (t, tri) in mesh.indices().iter().enumerate() {
-        let q = tri.map(|i| {
+    let uv_of = |t: usize| {
+        mesh.indices()[t].map(|i| {
             let uv = uvs[i as usize];
             DVec2::new(f64::from(uv[0]) * w as f64, f64::from(uv[1]) * h as f64)
-        });
+        })
+    };
+    // Rows are rasterised in bands, concurrently; each band visits its triangles in file order,
+    // so every texel sees the same updates in the same order as a single pass (identical
+    // patches). A triangle is binned into every band its UV bounds touch.
+    const BAND_ROWS: usize = 16;
+    let bands = h.div_ceil(BAND_ROWS);
+    let mut bins: Vec<Vec<u32>> = vec![Vec::new(); bands];
+    let mut uv_degenerate = 0usize;
+    for t in 0..mesh.triangle_count() {
+        let q = uv_of(t);
         let area = cross2(q[1] - q[0], q[2] - q[0]) * 0.5;
         if !(area.abs() > 0.0) || !area.is_finite() {
             uv_degenerate += 1;
             continue;
         }
-        let lo = q[0].min(q[1]).min(q[2]);
-        let hi = q[0].max(q[1]).max(q[2]);
-        let x0 = (lo.x.floor().max(0.0)) as usize;
+        let (lo, hi) = (q[0].min(q[1]).min(q[2]), q[0].max(q[1]).max(q[2]));
         let y0 = (lo.y.floor().max(0.0)) as usize;
-        let x1 = (hi.x.ceil().min(w as f64)) as usize;
         let y1 = (hi.y.ceil().min(h as f64)) as usize;
-        for y in y0..y1 {
-            for x in x0..x1 {
-                let (cov_area, centroid) = clip_to_square(&q, x as f64, y as f64);
-                // Conservative: any positive overlap counts, however small.
-                if !(cov_area > 0.0) {
-                    continue;
-                }
-                let k = y * w + x;
-                let centre = DVec2::new(x as f64 + 0.5, y as f64 + 0.5);
-                let pt = if inside(&q, area, centre) {
-                    centre
-                } else {
-                    centroid
-                };
-                let cov = cov_area as f32;
-                if best_tri[k] != u32::MAX && sum_cov[k] + cov > 1.0 + 1e-3 && !overlap[k] {
-                    // Two triangles overlap inside this texel; a real overlap only if they put the
-                    // texel at different places on the surface.
-                    let a = surface_point(mesh, best_tri[k] as usize, uvs, best_pt[k], w, h);
-                    let b = surface_point(mesh, t, uvs, pt, w, h);
-                    if a.distance(b) > 1e-4 * radius {
-                        overlap[k] = true;
-                    }
-                }
-                sum_cov[k] += cov;
-                if cov > best_cov[k] {
-                    best_cov[k] = cov;
-                    best_tri[k] = t as u32;
-                    best_pt[k] = pt;
-                }
+        if y1 > y0 {
+            for bin in &mut bins[y0 / BAND_ROWS..=(y1 - 1) / BAND_ROWS] {
+                bin.push(t as u32);
             }
         }
     }
-
-    let mut patches = Vec::new();
-    let mut texel = Vec::new();
-    for k in 0..n_tex {
-        let t = best_tri[k];
-        if t == u32::MAX {
-            continue;
-        }
-        let (position, normal) = surface_point_normal(mesh, t as usize, uvs, best_pt[k], w, h);
-        patches.push(Patch {
-            position: position.as_vec3(),
-            normal,
-            tri: Some(t),
+    // Per texel: best (coverage, triangle, sample point in texel units) and total coverage.
+    let mut cells = vec![Cell::default(); n_tex];
+    cells
+        .par_chunks_mut(BAND_ROWS * w)
+        .zip(&bins)
+        .enumerate()
+        .for_each(|(band, (cells, bin))| {
+            let (band_lo, band_hi) = (band * BAND_ROWS, ((band + 1) * BAND_ROWS).min(h));
+            for &t in bin {
+                let t = t as usize;
+                let q = uv_of(t);
+                let area = cross2(q[1] - q[0], q[2] - q[0]) * 0.5;
+                let lo = q[0].min(q[1]).min(q[2]);
+                let hi = q[0].max(q[1]).max(q[2]);
+                let x0 = (lo.x.floor().max(0.0)) as usize;
+                let y0 = (lo.y.floor().max(0.0)) as usize;
+                let x1 = (hi.x.ceil().min(w as f64)) as usize;
+                let y1 = (hi.y.ceil().min(h as f64)) as usize;
+                for y in y0.max(band_lo)..y1.min(band_hi) {
+                    for x in x0..x1 {
+                        let (cov_area, centroid) = clip_to_square(&q, x as f64, y as f64);
+                        // Conservative: any positive overlap counts, however small.
+                        if !(cov_area > 0.0) {
+                            continue;
+                        }
+                        let c = &mut cells[(y - band_lo) * w + x];
+                        let centre = DVec2::new(x as f64 + 0.5, y as f64 + 0.5);
+                        let pt = if inside(&q, area, centre) {
+                            centre
+                        } else {
+                            centroid
+                        };
+                        let cov = cov_area as f32;
+                        if c.best_tri != u32::MAX && c.sum_cov + cov > 1.0 + 1e-3 && !c.overlap {
+                            // Two triangles overlap inside this texel; a real overlap only if
+                            // they put the texel at different places on the surface.
+                            let a = surface_point(mesh, c.best_tri as usize, uvs, c.best_pt, w, h);
+                            let b = surface_point(mesh, t, uvs, pt, w, h);
+                            if a.distance(b) > 1e-4 * radius {
+                                c.overlap = true;
+                            }
+                        }
+                        c.sum_cov += cov;
+                        if cov > c.best_cov {
+                            c.best_cov = cov;
+                            c.best_tri = t as u32;
+                            c.best_pt = pt;
+                        }
+                    }
+                }
+            }
         });
-        texel.push(k as u32);
-    }
+
+    let (patches, texel): (Vec<Patch>, Vec<u32>) = cells
+        .par_iter()
+        .enumerate()
+        .filter(|(_, c)| c.best_tri != u32::MAX)
+        .map(|(k, c)| {
+            let t = c.best_tri;
+            let (position, normal) = surface_point_normal(mesh, t as usize, uvs, c.best_pt, w, h);
+            let patch = Patch {
+                position: position.as_vec3(),
+                normal,
+                tri: Some(t),
+            };
+            (patch, k as u32)
+        })
+        .unzip();
+    let overlap = cells.iter().filter(|c| c.overlap).count();
     Ok(TexelPatches {
         width,
         height,
         uv_set,
         patches,
         texel,
-        overlapping_texels: overlap.iter().filter(|&&o| o).count(),
+        overlapping_texels: overlap,
         uv_degenerate_triangles: uv_degenerate,
     })
+}
+
+/// One texel's rasterisation state: the triangle covering most of it (its coverage and sample
+/// point in texel units), the total coverage, and whether a real overlap was seen.
+#[derive(Clone, Copy)]
+struct Cell {
+    best_cov: f32,
+    best_tri: u32,
+    best_pt: DVec2,
+    sum_cov: f32,
+    overlap: bool,
+}
+
+impl Default for Cell {
+    fn default() -> Cell {
+        Cell {
+            best_cov: 0.0,
+            best_tri: u32::MAX,
+            best_pt: DVec2::ZERO,
+            sum_cov: 0.0,
+            overlap: false,
+        }
+    }
 }
 
 fn cross2(a: DVec2, b: DVec2) -> f64 {
