@@ -64,12 +64,7 @@ pub fn texel_patches(mesh: &Mesh, uv_set: usize, width: u32, height: u32) -> Res
     let (w, h) = (width as usize, height as usize);
     let n_tex = w * h;
     let radius = f64::from(mesh.radius());
-    let uv_of = |t: usize| {
-        mesh.indices()[t].map(|i| {
-            let uv = uvs[i as usize];
-            DVec2::new(f64::from(uv[0]) * w as f64, f64::from(uv[1]) * h as f64)
-        })
-    };
+    let uv_of = |t: usize| uv_triangle(mesh, t, uvs, w, h);
     // Rows are rasterised in bands, concurrently; each band visits its triangles in file order,
     // so every texel sees the same updates in the same order as a single pass (identical
     // patches). A triangle is binned into every band its UV bounds touch.
