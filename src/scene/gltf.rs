@@ -13,7 +13,7 @@
 
 use super::confine::Resources;
 use super::document::{Document, GltfDocument};
-use super::instanced::{Instance, Proto, Scene, Source, SourceTag};
+use super::instanced::{INSTANCE_BYTES, Instance, Proto, Scene, Source, SourceTag};
 use crate::error::{Error, Result};
 use base64::Engine;
 use glam::{DMat4, DVec3};
@@ -23,7 +23,12 @@ use std::path::Path;
 
 /// Parse `bytes` (the file at `path`) into a two-level scene, reading external buffers and
 /// images through `res`.
-pub(super) fn load(path: &Path, bytes: &[u8], res: &Resources) -> Result<Scene> {
+pub(super) fn load(
+    path: &Path,
+    bytes: &[u8],
+    res: &Resources,
+    budget: Option<u64>,
+) -> Result<Scene> {
     // What we cannot decode is refused first, in one line, before the crate's validation
     // (which lists every accessor such a file leaves without data).
     let (json_bytes, _) = super::document::split_glb(path, bytes)?;
@@ -41,7 +46,7 @@ pub(super) fn load(path: &Path, bytes: &[u8], res: &Resources) -> Result<Scene> 
     let doc = gltf::Gltf { document, blob };
     let buffers = load_buffers(path, &doc, res)?;
     let (protos, instances) = fenced(path, "reading", || {
-        read(path, &doc, &buffers, source.as_ref())
+        read(path, &doc, &buffers, source.as_ref(), budget)
     })??;
     let document = match source {
         Some(json) => Some(Document::Gltf(GltfDocument {
@@ -189,11 +194,17 @@ fn check_accessor(
 
 /// The unique meshes (one proto per glTF mesh that a node of the scene uses) and their
 /// instances: one per node with a mesh, or one per element of its `EXT_mesh_gpu_instancing`.
+///
+/// Instances are cheap to declare, so their number is checked first ([`check_declared`]).
+/// Every world transform must be finite; an instance with a zero
+/// scale (a singular transform) is kept: its triangles have no area and are dropped as
+/// degenerate when flattened, and a two-level backend leaves it out.
 fn read(
     path: &Path,
     doc: &gltf::Gltf,
     buffers: &[Vec<u8>],
     json: Option<&serde_json::Value>,
+    budget: Option<u64>,
 ) -> Result<(Vec<Proto>, Vec<Instance>)> {
     let mut protos: Vec<Proto> = Vec::new();
     let mut proto_of: std::collections::HashMap<usize, u32> = Default::default();
@@ -205,16 +216,27 @@ fn read(
     };
     // Iterative walk; depth is bounded by the number of nodes (a cycle is invalid glTF, and the
     // visit count guards against it anyway).
+    check_declared(path, doc, json, &roots, budget)?;
     let mut stack: Vec<(gltf::Node, DMat4)> =
         roots.into_iter().map(|n| (n, DMat4::IDENTITY)).collect();
     let mut visits = 0usize;
     while let Some((node, parent)) = stack.pop() {
         visits += 1;
-        if visits > 16 * doc.nodes().len().max(1) + 1024 {
-            return Err(Error::parse(path, None, "node hierarchy has a cycle"));
+        if visits > max_visits(doc) {
+            return Err(cycle(path));
         }
         let local = DMat4::from_cols_array_2d(&node.transform().matrix().map(|c| c.map(f64::from)));
         let world = parent * local;
+        if !world.is_finite() {
+            return Err(Error::parse(
+                path,
+                None,
+                format!(
+                    "invalid glTF: nodes[{}] has a transform that is not finite (with its parents')",
+                    node.index()
+                ),
+            ));
+        }
         for child in node.children() {
             stack.push((child, world));
         }
@@ -231,12 +253,27 @@ fn read(
         };
         let name = node.name().unwrap_or("").to_string();
         match gpu_instances(path, doc, buffers, json, node.index())? {
-            Some(list) => instances.extend(list.into_iter().map(|m| Instance {
-                proto,
-                transform: world * m,
-                node: Some(node.index()),
-                name: name.clone(),
-            })),
+            Some(list) => {
+                for (k, m) in list.into_iter().enumerate() {
+                    let transform = world * m;
+                    if !transform.is_finite() {
+                        return Err(Error::parse(
+                            path,
+                            None,
+                            format!(
+                                "invalid glTF: nodes[{}] EXT_mesh_gpu_instancing: instance {k}'s transform (with the node's) is not finite",
+                                node.index()
+                            ),
+                        ));
+                    }
+                    instances.push(Instance {
+                        proto,
+                        transform,
+                        node: Some(node.index()),
+                        name: name.clone(),
+                    });
+                }
+            }
             None => instances.push(Instance {
                 proto,
                 transform: world,
@@ -248,8 +285,108 @@ fn read(
     Ok((protos, instances))
 }
 
+/// Node visits a walk of the hierarchy may make: a tree visits each node once; more means a
+/// cycle (or a node with several parents, which glTF forbids too).
+fn max_visits(doc: &gltf::Gltf) -> usize {
+    16 * doc.nodes().len().max(1) + 1024
+}
+
+fn cycle(path: &Path) -> Error {
+    Error::parse(
+        path,
+        None,
+        "invalid glTF: the node hierarchy has a cycle (a node is its own ancestor)",
+    )
+}
+
+/// The instances and instanced triangles the scene declares (nodes with a mesh, each element
+/// of an `EXT_mesh_gpu_instancing`, triangles from the accessors' counts), counted from the
+/// JSON before anything is read: a few bytes of nodes sharing one instancing accessor can
+/// declare billions. Refused over `budget` / [`INSTANCE_BYTES`] instances or over `u32::MAX`
+/// instanced triangles (what hit indices can number).
+fn check_declared(
+    path: &Path,
+    doc: &gltf::Gltf,
+    json: Option<&serde_json::Value>,
+    roots: &[gltf::Node],
+    budget: Option<u64>,
+) -> Result<()> {
+    let mesh_tris: Vec<u64> = doc
+        .meshes()
+        .map(|m| {
+            m.primitives()
+                .map(|p| {
+                    let n = p
+                        .indices()
+                        .or_else(|| p.get(&gltf::Semantic::Positions))
+                        .map_or(0, |a| a.count() as u64);
+                    match p.mode() {
+                        Mode::Triangles => n / 3,
+                        Mode::TriangleStrip | Mode::TriangleFan => n.saturating_sub(2),
+                        _ => 0,
+                    }
+                })
+                .sum()
+        })
+        .collect();
+    let (mut instances, mut tris) = (0u64, 0u64);
+    let mut stack: Vec<gltf::Node> = roots.to_vec();
+    let mut visits = 0usize;
+    while let Some(node) = stack.pop() {
+        visits += 1;
+        if visits > max_visits(doc) {
+            return Err(cycle(path));
+        }
+        stack.extend(node.children());
+        let Some(mesh) = node.mesh() else { continue };
+        // The largest attribute's count (differing counts are refused when they are read).
+        let n = json
+            .and_then(|j| {
+                j.pointer(&format!(
+                    "/nodes/{}/extensions/EXT_mesh_gpu_instancing/attributes",
+                    node.index()
+                ))
+            })
+            .and_then(|a| a.as_object())
+            .and_then(|a| {
+                a.values()
+                    .filter_map(|v| v.as_u64())
+                    .filter_map(|i| doc.accessors().nth(i as usize))
+                    .map(|a| a.count() as u64)
+                    .max()
+            })
+            .unwrap_or(1);
+        instances = instances.saturating_add(n);
+        tris = tris.saturating_add(n.saturating_mul(mesh_tris[mesh.index()]));
+    }
+    let max_instances = budget.map_or(u64::MAX, |b| b / INSTANCE_BYTES);
+    if instances > max_instances {
+        return Err(Error::parse(
+            path,
+            None,
+            format!(
+                "the scene declares {instances} instances, more than the {max_instances} the memory budget of {} holds at {INSTANCE_BYTES} B each (--max-memory SIZE raises it)",
+                super::human_bytes(budget.unwrap_or(0))
+            ),
+        ));
+    }
+    if tris > u64::from(u32::MAX) {
+        return Err(Error::parse(
+            path,
+            None,
+            format!(
+                "the scene declares {tris} instanced triangles ({instances} instances), more than the {} hit indices can number",
+                u32::MAX
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// The per-instance transforms of a node's `EXT_mesh_gpu_instancing` (TRANSLATION, ROTATION,
-/// SCALE; float accessors), if it has the extension.
+/// SCALE; float accessors), if it has the extension (its count was checked by
+/// [`check_declared`]). Every value must be finite and every rotation a
+/// quaternion of non-zero length (it is normalised).
 fn gpu_instances(
     path: &Path,
     doc: &gltf::Gltf,
@@ -295,8 +432,14 @@ fn gpu_instances(
             _ => gltf::accessor::Iter::<[f32; 3]>::new(a, get)
                 .map(|it| it.map(|x| x.to_vec()).collect()),
         };
-        out.map(Some)
-            .ok_or_else(|| bad(format!("{key}'s accessor has no data")))
+        let out = out.ok_or_else(|| bad(format!("{key}'s accessor has no data")))?;
+        if let Some(k) = out.iter().position(|v| !v.iter().all(|x| x.is_finite())) {
+            return Err(bad(format!(
+                "{key} of instance {k} is not finite ({:?})",
+                out[k]
+            )));
+        }
+        Ok(Some(out))
     };
     let t = accessor("TRANSLATION", Dimensions::Vec3)?;
     let r = accessor("ROTATION", Dimensions::Vec4)?;
@@ -314,25 +457,30 @@ fn gpu_instances(
         )));
     }
     let d3 = |v: &[f32]| DVec3::new(v[0].into(), v[1].into(), v[2].into());
-    Ok(Some(
-        (0..n)
-            .map(|k| {
-                let tr = t.as_ref().map_or(DVec3::ZERO, |t| d3(&t[k]));
-                let sc = s.as_ref().map_or(DVec3::ONE, |s| d3(&s[k]));
-                let q = r.as_ref().map_or(glam::DQuat::IDENTITY, |r| {
+    (0..n)
+        .map(|k| {
+            let tr = t.as_ref().map_or(DVec3::ZERO, |t| d3(&t[k]));
+            let sc = s.as_ref().map_or(DVec3::ONE, |s| d3(&s[k]));
+            let q = match &r {
+                None => glam::DQuat::IDENTITY,
+                Some(r) => {
                     let v = &r[k];
-                    glam::DQuat::from_xyzw(v[0].into(), v[1].into(), v[2].into(), v[3].into())
-                        .normalize()
-                });
-                let q = if q.is_finite() {
-                    q
-                } else {
-                    glam::DQuat::IDENTITY
-                };
-                DMat4::from_scale_rotation_translation(sc, q, tr)
-            })
-            .collect(),
-    ))
+                    let q =
+                        glam::DQuat::from_xyzw(v[0].into(), v[1].into(), v[2].into(), v[3].into());
+                    // Squares of f32 values in f64 cannot overflow: a length of 0 (or one
+                    // too small to normalise) is the only way this fails.
+                    if !(q.length() > 1e-30) {
+                        return Err(bad(format!(
+                            "ROTATION of instance {k} ({v:?}) is not a rotation (zero length)"
+                        )));
+                    }
+                    q.normalize()
+                }
+            };
+            Ok(DMat4::from_scale_rotation_translation(sc, q, tr))
+        })
+        .collect::<Result<Vec<_>>>()
+        .map(Some)
 }
 
 /// One glTF mesh, every triangle primitive, in mesh space.

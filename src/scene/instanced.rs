@@ -107,6 +107,10 @@ impl Proto {
     }
 }
 
+/// What one instance is counted as against the memory budget before any is stored (its record,
+/// its TLAS entry and its share of the bake's bookkeeping): a few hundred bytes.
+pub const INSTANCE_BYTES: u64 = 200;
+
 /// One placement of a proto.
 #[derive(Clone, Debug)]
 pub struct Instance {

@@ -17,6 +17,7 @@ use super::Mesh;
 use super::document::Document;
 use crate::error::{Error, Result};
 use serde_json::Value;
+use std::path::Path;
 
 /// The most texels a colour texture may have (64 Mi, 768 MiB decoded as f32 RGB… far above
 /// any real base-colour map; the check is against the declared size, before decoding).
@@ -136,7 +137,7 @@ impl Materials {
                     let texture = match &om.map_kd {
                         Some((bytes, _)) => {
                             let what = format!("map_Kd of material '{}'", om.name);
-                            let t = decode(mesh, &what, bytes, Wrap::Repeat, Wrap::Repeat)?;
+                            let t = decode(&mesh.path, &what, bytes, Wrap::Repeat, Wrap::Repeat)?;
                             m.textures.push(t);
                             Some((m.textures.len() - 1, 0))
                         }
@@ -286,7 +287,7 @@ fn gltf_texture(
     let Some(bytes) = bytes else {
         return Ok(None);
     };
-    let t = decode(mesh, what, bytes, wrap("wrapS"), wrap("wrapT"))?;
+    let t = decode(&mesh.path, what, bytes, wrap("wrapS"), wrap("wrapT"))?;
     m.textures.push(t);
     decoded[ti] = Some(m.textures.len() - 1);
     Ok(decoded[ti])
@@ -302,9 +303,19 @@ fn srgb_to_linear(c: u8) -> f32 {
     }
 }
 
+/// Decode the bytes of a colour texture exactly as the loader does for a glTF
+/// `baseColorTexture` or an OBJ `map_Kd`: PNG or JPEG (told apart by their magic bytes, not
+/// by a name or MIME type), 8-bit grey or RGB after the PNG decoder's expansion, sRGB-decoded
+/// to linear, the declared size checked against [`MAX_TEXELS`] before anything is allocated.
+/// `path` (the scene file) names the file in the error; wrap modes are repeat. Public for
+/// the `texture` fuzz target (fuzz/).
+pub fn decode_texture(path: &Path, bytes: &[u8]) -> Result<Texture> {
+    decode(path, "texture", bytes, Wrap::Repeat, Wrap::Repeat)
+}
+
 /// Decode a PNG or JPEG colour texture (sRGB) into linear RGB, its declared size checked first.
-fn decode(mesh: &Mesh, what: &str, bytes: &[u8], wrap_s: Wrap, wrap_t: Wrap) -> Result<Texture> {
-    let bad = |reason: String| Error::parse(&mesh.path, None, format!("{what}: {reason}"));
+fn decode(path: &Path, what: &str, bytes: &[u8], wrap_s: Wrap, wrap_t: Wrap) -> Result<Texture> {
+    let bad = |reason: String| Error::parse(path, None, format!("{what}: {reason}"));
     let lut: Vec<f32> = (0..=255u8).map(srgb_to_linear).collect();
     let check = |w: usize, h: usize| -> Result<()> {
         let n = (w as u64).saturating_mul(h as u64);

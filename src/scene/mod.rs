@@ -459,7 +459,7 @@ impl Scene {
             .unwrap_or_default();
         let mut scene = match ext.as_str() {
             "obj" => Scene::single(path, obj::load(path, bytes, budget, res)?)?,
-            "gltf" | "glb" => gltf::load(path, bytes, res)?,
+            "gltf" | "glb" => gltf::load(path, bytes, res, budget)?,
             "ply" => Scene::single(path, ply::load(path, bytes, budget)?)?,
             other => {
                 return Err(Error::parse(
@@ -477,7 +477,11 @@ impl Scene {
             path,
             vertices,
             scene.unique_triangles(),
-            budget.map(|b| b.saturating_sub(200 * scene.instances.len() as u64)),
+            budget.map(|b| {
+                b.saturating_sub(
+                    instanced::INSTANCE_BYTES.saturating_mul(scene.instances.len() as u64),
+                )
+            }),
         )?;
         scene.file_hash = fnv1a(bytes);
         Ok(scene)

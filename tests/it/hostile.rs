@@ -836,3 +836,303 @@ fn stale_lightmap_pages_of_a_multi_page_bake_are_removed() {
         "{names:?}"
     );
 }
+
+// ---------------------------------------------------------------------------------------------
+// Instancing (EXT_mesh_gpu_instancing, shared meshes, node hierarchies)
+// ---------------------------------------------------------------------------------------------
+
+/// A .gltf of one triangle (mesh 0) and `nodes`; after the mesh's two accessors come the
+/// float accessors `extra` (VEC3 or VEC4 rows, by their length), numbered from 2, each in its
+/// own buffer view of one data-URI buffer.
+fn instanced_gltf(nodes: serde_json::Value, roots: &[usize], extra: &[Vec<Vec<f32>>]) -> String {
+    use base64::Engine as _;
+    let mut bytes: Vec<u8> = Vec::new();
+    let mut views = Vec::new();
+    let mut accessors = Vec::new();
+    let mut push = |data: Vec<u8>| {
+        views.push(
+            serde_json::json!({"buffer": 0, "byteOffset": bytes.len(), "byteLength": data.len()}),
+        );
+        bytes.extend(data);
+        views.len() - 1
+    };
+    let pos: Vec<u8> = [[0f32, 0., 0.], [1., 0., 0.], [0., 1., 0.]]
+        .iter()
+        .flatten()
+        .flat_map(|c| c.to_le_bytes())
+        .collect();
+    let v = push(pos);
+    accessors.push(
+        serde_json::json!({"bufferView": v, "componentType": 5126, "count": 3,
+        "type": "VEC3", "min": [0.0, 0.0, 0.0], "max": [1.0, 1.0, 0.0]}),
+    );
+    let v = push([0u32, 1, 2].iter().flat_map(|i| i.to_le_bytes()).collect());
+    accessors.push(
+        serde_json::json!({"bufferView": v, "componentType": 5125, "count": 3, "type": "SCALAR"}),
+    );
+    for rows in extra {
+        let dims = rows.first().map_or(3, Vec::len);
+        let data = rows
+            .iter()
+            .flatten()
+            .flat_map(|c| c.to_le_bytes())
+            .collect();
+        let v = push(data);
+        accessors.push(serde_json::json!({"bufferView": v, "componentType": 5126,
+            "count": rows.len(), "type": if dims == 4 { "VEC4" } else { "VEC3" }}));
+    }
+    let uri = format!(
+        "data:application/octet-stream;base64,{}",
+        base64::engine::general_purpose::STANDARD.encode(&bytes)
+    );
+    let doc = serde_json::json!({
+        "asset": {"version": "2.0"},
+        "extensionsUsed": ["EXT_mesh_gpu_instancing"],
+        "scene": 0,
+        "scenes": [{"nodes": roots}],
+        "nodes": nodes,
+        "meshes": [{"name": "tri", "primitives": [{"attributes": {"POSITION": 0}, "indices": 1}]}],
+        "accessors": accessors,
+        "bufferViews": views,
+        "buffers": [{"byteLength": bytes.len(), "uri": uri}]
+    });
+    serde_json::to_string(&doc).unwrap_or_else(|e| panic!("serialising glTF JSON: {e}"))
+}
+
+/// One node of mesh 0 with `EXT_mesh_gpu_instancing` attributes `attrs` (accessor indices).
+fn instancing_node(attrs: serde_json::Value) -> serde_json::Value {
+    serde_json::json!([{"name": "trees", "mesh": 0,
+        "extensions": {"EXT_mesh_gpu_instancing": {"attributes": attrs}}}])
+}
+
+fn rows(n: usize, v: &[f32]) -> Vec<Vec<f32>> {
+    vec![v.to_vec(); n]
+}
+
+#[test]
+fn instancing_with_non_finite_or_zero_length_transforms_is_refused_naming_the_file() {
+    let (t, r, s) = (
+        rows(3, &[1.0, 2.0, 3.0]),
+        rows(3, &[0.0, 0.0, 0.0, 1.0]),
+        rows(3, &[1.0; 3]),
+    );
+    let attrs = serde_json::json!({"TRANSLATION": 2, "ROTATION": 3, "SCALE": 4});
+    let good = instanced_gltf(
+        instancing_node(attrs.clone()),
+        &[0],
+        &[t.clone(), r.clone(), s.clone()],
+    );
+    let m = parse("inst.gltf", good.as_bytes(), None).expect("the valid file loads");
+    assert_eq!(m.triangle_count(), 3);
+    for (which, bad_row, want) in [
+        (
+            "TRANSLATION",
+            vec![f32::NAN, 0.0, 0.0],
+            "TRANSLATION of instance 1 is not finite",
+        ),
+        (
+            "TRANSLATION",
+            vec![0.0, f32::INFINITY, 0.0],
+            "TRANSLATION of instance 1 is not finite",
+        ),
+        (
+            "ROTATION",
+            vec![0.0, f32::NAN, 0.0, 1.0],
+            "ROTATION of instance 1 is not finite",
+        ),
+        (
+            "ROTATION",
+            vec![0.0, 0.0, 0.0, 0.0],
+            "ROTATION of instance 1 ([0.0, 0.0, 0.0, 0.0]) is not a rotation",
+        ),
+        (
+            "SCALE",
+            vec![1.0, f32::NEG_INFINITY, 1.0],
+            "SCALE of instance 1 is not finite",
+        ),
+    ] {
+        let (mut t, mut r, mut s) = (t.clone(), r.clone(), s.clone());
+        match which {
+            "TRANSLATION" => t[1] = bad_row,
+            "ROTATION" => r[1] = bad_row,
+            _ => s[1] = bad_row,
+        }
+        let doc = instanced_gltf(instancing_node(attrs.clone()), &[0], &[t, r, s]);
+        let e = parse("inst.gltf", doc.as_bytes(), None).expect_err(want);
+        assert!(
+            e.contains("inst.gltf")
+                && e.contains("nodes[0] EXT_mesh_gpu_instancing")
+                && e.contains(want),
+            "{which}: {e}"
+        );
+    }
+    // A finite translation that overflows f32 once composed with the node's scale.
+    let nodes = serde_json::json!([{"name": "trees", "mesh": 0, "scale": [1e38, 1e38, 1e38],
+        "extensions": {"EXT_mesh_gpu_instancing": {"attributes": {"SCALE": 2}}}}]);
+    let doc = instanced_gltf(nodes, &[0], &[rows(2, &[1e38; 3])]);
+    let e = parse("inst.gltf", doc.as_bytes(), None).expect_err("huge composed scale");
+    assert!(e.contains("inst.gltf") && !e.contains("panicked"), "{e}");
+}
+
+#[test]
+fn instancing_attributes_whose_counts_disagree_are_refused() {
+    let attrs = serde_json::json!({"TRANSLATION": 2, "SCALE": 3});
+    let doc = instanced_gltf(
+        instancing_node(attrs),
+        &[0],
+        &[rows(3, &[0.0; 3]), rows(2, &[1.0; 3])],
+    );
+    let e = parse("inst.gltf", doc.as_bytes(), None).expect_err("counts 3 and 2");
+    assert!(
+        e.contains("inst.gltf") && e.contains("different counts"),
+        "{e}"
+    );
+}
+
+#[test]
+fn declared_instance_counts_over_the_budget_or_the_hit_index_range_are_refused_before_reading() {
+    // 2000 nodes (a few bytes each) share one instancing accessor of 4096 translations: 8.2
+    // million instances declared by a 200 KB file, refused from the counts before any is read.
+    let nodes: Vec<serde_json::Value> = (0..2000)
+        .map(|_| {
+            serde_json::json!({"mesh": 0,
+            "extensions": {"EXT_mesh_gpu_instancing": {"attributes": {"TRANSLATION": 2}}}})
+        })
+        .collect();
+    let roots: Vec<usize> = (0..2000).collect();
+    let t: Vec<Vec<f32>> = (0..4096).map(|i| vec![i as f32, 0.0, 0.0]).collect();
+    let doc = instanced_gltf(serde_json::Value::Array(nodes), &roots, &[t]);
+    let e = parse("forest.gltf", doc.as_bytes(), Some(64 << 20)).expect_err("over the budget");
+    assert!(
+        e.contains("forest.gltf")
+            && e.contains("declares 8192000 instances")
+            && e.contains("memory budget of 64.0 MiB")
+            && e.contains("--max-memory"),
+        "{e}"
+    );
+    // Without a budget, the instanced triangles must still fit u32 hit indices: the same
+    // instances of a mesh whose index accessor declares 600 triangles (over the bytes of the
+    // translations: refused before they are read as indices), 4.9e9 in all.
+    let mut big: serde_json::Value = serde_json::from_str(&doc).unwrap();
+    big["accessors"][1] = serde_json::json!({"bufferView": 2, "componentType": 5125, "count": 1800, "type": "SCALAR"});
+    let e = parse("forest.gltf", big.to_string().as_bytes(), None).expect_err("over u32");
+    assert!(
+        e.contains("forest.gltf") && e.contains("instanced triangles") && e.contains("4294967295"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_node_hierarchy_cycle_is_refused_naming_the_file() {
+    let nodes = serde_json::json!([
+        {"name": "a", "mesh": 0, "children": [1]},
+        {"name": "b", "mesh": 0, "children": [0]}
+    ]);
+    let doc = instanced_gltf(nodes, &[0], &[]);
+    let e = parse("loop.gltf", doc.as_bytes(), Some(1 << 30)).expect_err("a cycle");
+    assert!(e.contains("loop.gltf") && e.contains("cycle"), "{e}");
+}
+
+#[test]
+fn a_zero_scale_instance_is_dropped_as_degenerate_and_a_scene_of_only_those_is_refused() {
+    // Documented in scene/gltf.rs `read`: a singular instance has no area, its triangles are
+    // dropped like any degenerate triangle (counted in the load stats).
+    let attrs = serde_json::json!({"SCALE": 2});
+    let doc = instanced_gltf(
+        instancing_node(attrs.clone()),
+        &[0],
+        &[vec![vec![1.0; 3], vec![0.0; 3], vec![2.0, 2.0, 2.0]]],
+    );
+    let m = parse("inst.gltf", doc.as_bytes(), None).expect("one degenerate instance of three");
+    assert_eq!(m.triangle_count(), 2);
+    assert_eq!(m.stats.degenerate_dropped, 1);
+    let doc = instanced_gltf(instancing_node(attrs), &[0], &[rows(2, &[0.0; 3])]);
+    let e = parse("inst.gltf", doc.as_bytes(), None).expect_err("nothing left");
+    assert!(e.contains("inst.gltf") && !e.contains("panicked"), "{e}");
+}
+
+/// A PNG whose header declares `w`×`h` (valid CRC) and whose data is one empty IDAT.
+fn png_claiming(w: u32, h: u32) -> Vec<u8> {
+    fn crc(bytes: &[u8]) -> u32 {
+        let mut c = !0u32;
+        for &b in bytes {
+            c ^= u32::from(b);
+            for _ in 0..8 {
+                c = if c & 1 != 0 {
+                    0xedb8_8320 ^ (c >> 1)
+                } else {
+                    c >> 1
+                };
+            }
+        }
+        !c
+    }
+    let chunk = |out: &mut Vec<u8>, kind: &[u8], data: &[u8]| {
+        out.extend((data.len() as u32).to_be_bytes());
+        let mut body = kind.to_vec();
+        body.extend(data);
+        out.extend(&body);
+        out.extend(crc(&body).to_be_bytes());
+    };
+    let mut out = b"\x89PNG\r\n\x1a\n".to_vec();
+    let mut ihdr = Vec::new();
+    ihdr.extend(w.to_be_bytes());
+    ihdr.extend(h.to_be_bytes());
+    ihdr.extend([8, 2, 0, 0, 0]); // 8-bit RGB
+    chunk(&mut out, b"IHDR", &ihdr);
+    chunk(
+        &mut out,
+        b"IDAT",
+        &[0x78, 0x9c, 0x03, 0x00, 0x00, 0x00, 0x00, 0x01],
+    );
+    chunk(&mut out, b"IEND", &[]);
+    out
+}
+
+#[test]
+fn a_gltf_base_color_texture_declaring_huge_dimensions_is_refused_under_albedo() {
+    use base64::Engine as _;
+    let dir = tempdir();
+    let png = png_claiming(1 << 20, 1 << 20);
+    let mut doc: serde_json::Value = serde_json::from_str(&instanced_gltf(
+        serde_json::json!([{"name": "floor", "mesh": 0}]),
+        &[0],
+        &[],
+    ))
+    .unwrap();
+    doc["meshes"][0]["primitives"][0]["material"] = 0.into();
+    doc["materials"] =
+        serde_json::json!([{"pbrMetallicRoughness": {"baseColorTexture": {"index": 0}}}]);
+    doc["textures"] = serde_json::json!([{"source": 0}]);
+    doc["images"] = serde_json::json!([{"mimeType": "image/png", "uri": format!(
+        "data:image/png;base64,{}", base64::engine::general_purpose::STANDARD.encode(&png))}]);
+    let scene = dir.path().join("huge-texture.gltf");
+    std::fs::write(&scene, doc.to_string()).unwrap();
+    let out = dir.path().join("out");
+    let o = run_cli([
+        "bake".as_ref(),
+        scene.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+        "--per-vertex".as_ref(),
+        "--samples".as_ref(),
+        "16".as_ref(),
+        "--albedo".as_ref(),
+        "--no-preview".as_ref(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "accepted: {err}");
+    assert!(
+        err.contains("huge-texture.gltf")
+            && err.contains("baseColorTexture of material 0")
+            && err.contains("1048576×1048576")
+            && err.contains("texels")
+            && !err.contains("panicked"),
+        "{err}"
+    );
+    assert!(
+        !out.exists(),
+        "a refused bake left {} behind",
+        out.display()
+    );
+}
