@@ -1093,3 +1093,19 @@ pub fn khronos_validate(path: &Path) {
         );
     }
 }
+
+/// A CRC-32 (IEEE) for patching PNG chunks, written out here.
+pub fn crc32(bytes: &[u8]) -> u32 {
+    let mut c = !0u32;
+    for &b in bytes {
+        c ^= u32::from(b);
+        for _ in 0..8 {
+            c = if c & 1 != 0 {
+                0xedb8_8320 ^ (c >> 1)
+            } else {
+                c >> 1
+            };
+        }
+    }
+    !c
+}

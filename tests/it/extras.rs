@@ -669,22 +669,6 @@ fn glb_has_extras(path: &Path) {
     khronos_validate(path);
 }
 
-/// A CRC-32 (IEEE) for patching PNG chunks, written out here.
-fn crc32(bytes: &[u8]) -> u32 {
-    let mut c = !0u32;
-    for &b in bytes {
-        c ^= u32::from(b);
-        for _ in 0..8 {
-            c = if c & 1 != 0 {
-                0xedb8_8320 ^ (c >> 1)
-            } else {
-                c >> 1
-            };
-        }
-    }
-    !c
-}
-
 #[test]
 fn hostile_textures_are_refused_naming_the_scene_and_material() {
     let dir = tempdir();

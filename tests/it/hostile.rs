@@ -1053,26 +1053,12 @@ fn a_zero_scale_instance_is_dropped_as_degenerate_and_a_scene_of_only_those_is_r
 
 /// A PNG whose header declares `w`×`h` (valid CRC) and whose data is one empty IDAT.
 fn png_claiming(w: u32, h: u32) -> Vec<u8> {
-    fn crc(bytes: &[u8]) -> u32 {
-        let mut c = !0u32;
-        for &b in bytes {
-            c ^= u32::from(b);
-            for _ in 0..8 {
-                c = if c & 1 != 0 {
-                    0xedb8_8320 ^ (c >> 1)
-                } else {
-                    c >> 1
-                };
-            }
-        }
-        !c
-    }
     let chunk = |out: &mut Vec<u8>, kind: &[u8], data: &[u8]| {
         out.extend((data.len() as u32).to_be_bytes());
         let mut body = kind.to_vec();
         body.extend(data);
         out.extend(&body);
-        out.extend(crc(&body).to_be_bytes());
+        out.extend(crc32(&body).to_be_bytes());
     };
     let mut out = b"\x89PNG\r\n\x1a\n".to_vec();
     let mut ihdr = Vec::new();
