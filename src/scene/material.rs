@@ -23,6 +23,11 @@ use std::path::Path;
 /// any real base-colour map; the check is against the declared size, before decoding).
 pub const MAX_TEXELS: u64 = 1 << 26;
 
+/// The most texels one byte of a PNG or JPEG can encode: deflate expands a byte at most
+/// 1032-fold and a 1-bit PNG holds 8 texels per byte (8256); a JPEG needs at least one bit of
+/// DC code per 8×8 block (512 per byte for grey). Rounded up.
+pub const TEXELS_PER_BYTE: u64 = 8448;
+
 /// How a texture coordinate outside [0, 1] is brought back (glTF sampler wrap modes).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Wrap {
@@ -322,6 +327,16 @@ fn decode(path: &Path, what: &str, bytes: &[u8], wrap_s: Wrap, wrap_t: Wrap) -> 
         if w == 0 || h == 0 || n > MAX_TEXELS {
             return Err(bad(format!(
                 "a {w}×{h} image (at most {MAX_TEXELS} texels are read)"
+            )));
+        }
+        // A header is a few bytes; the texels it declares must be paid for by data. Neither
+        // format packs more than TEXELS_PER_BYTE texels into a byte (see there), so a larger
+        // claim is a truncated or hostile file, refused before its buffers are allocated.
+        let most = (bytes.len() as u64).saturating_mul(TEXELS_PER_BYTE);
+        if n > most {
+            return Err(bad(format!(
+                "a {w}×{h} image in {} bytes: more texels than the file can hold (at most {TEXELS_PER_BYTE} per byte)",
+                bytes.len()
             )));
         }
         Ok(())

@@ -1122,3 +1122,29 @@ fn a_gltf_base_color_texture_declaring_huge_dimensions_is_refused_under_albedo()
         out.display()
     );
 }
+
+#[test]
+fn a_texture_header_claiming_more_texels_than_its_bytes_can_hold_is_refused_before_decoding() {
+    use obscurance::scene::material::{MAX_TEXELS, decode_texture};
+    // 4096×4096 is within MAX_TEXELS, but 70 bytes cannot encode it: refused from the header,
+    // before the 64 MiB output buffer (and 200 MiB of texels) would be allocated.
+    let png = png_claiming(4096, 4096);
+    assert!(4096 * 4096 <= MAX_TEXELS);
+    let e = decode_texture(Path::new("scene.gltf"), &png)
+        .expect_err("accepted")
+        .to_string();
+    assert!(
+        e.contains("scene.gltf")
+            && e.contains("4096×4096")
+            && e.contains("more texels than the file can hold"),
+        "{e}"
+    );
+    // A header that its data can pay for gets as far as the decoder (which finds no data).
+    let e = decode_texture(Path::new("scene.gltf"), &png_claiming(8, 8))
+        .expect_err("no image data")
+        .to_string();
+    assert!(
+        e.contains("scene.gltf") && e.contains("not a readable PNG"),
+        "{e}"
+    );
+}
