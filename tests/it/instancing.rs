@@ -914,3 +914,21 @@ fn relight_refuses_a_targeted_cache_that_does_not_record_its_targets() {
     );
     assert!(!out.join("vertices.csv").exists(), "nothing is written");
 }
+
+#[test]
+fn a_gpu_instanced_textured_gltf_bakes_and_round_trips() {
+    // Several EXT_mesh_gpu_instancing instances on one node share its mesh: the GLB carries
+    // the first instance's bake (it once re-read a rewritten primitive and failed).
+    let dir = tempdir();
+    let scene = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fuzz/corpus/gltf/instanced-textured.gltf");
+    for extra in [&[][..], &["--albedo"][..]] {
+        let out = dir.path().join(format!("out{}", extra.len()));
+        ok(
+            bake_cli(&scene, &out, extra),
+            "bake of the GPU-instanced glTF",
+        );
+        let glb = glb_json(&out.join("scene.glb"));
+        assert!(glb["meshes"].as_array().is_some_and(|m| !m.is_empty()));
+    }
+}

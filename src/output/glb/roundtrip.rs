@@ -86,9 +86,13 @@ pub(super) fn encode(path: &Path, mesh: &Mesh, doc: &GltfDocument, bake: &Bake) 
         buffers: &doc.buffers,
         path,
     };
+    // GPU instances (`EXT_mesh_gpu_instancing`) of one node share its mesh: the document can
+    // carry one bake per primitive, so the first instance's is written (the per-vertex files
+    // carry every instance's).
+    let mut written = std::collections::BTreeSet::new();
     for (s, pr) in doc.prims.iter().enumerate() {
         let (m, p) = targets[s];
-        if tris_of[s].is_empty() {
+        if tris_of[s].is_empty() || !written.insert((m, p)) {
             continue;
         }
         match bake {
