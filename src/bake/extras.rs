@@ -17,7 +17,7 @@ use crate::error::{Error, Result};
 use crate::model::extras::{Extra, ExtraAccumulator};
 use crate::model::{Accumulator, Estimate};
 use crate::patch::Patch;
-use crate::sampling::Frame;
+use crate::sampling::{Frame, PatchSequence};
 use crate::scene::Mesh;
 use crate::scene::material::Materials;
 use glam::Vec3;
@@ -137,6 +137,7 @@ impl Ctx<'_> {
     fn evaluate(&self, id: u64, patch: &Patch, tri: Option<u32>) -> (Estimate, Extra, bool) {
         let p = self.params;
         let frame = Frame::new(patch.normal);
+        let seq = p.sampler.sequence(id, p.seed);
         let origin = ray_origin(self.mesh, patch, tri, self.scale);
         let iid = p.sampler.is_iid();
         let mut acc = if iid {
@@ -151,7 +152,7 @@ impl Ctx<'_> {
             None => p.samples,
         };
         loop {
-            self.sample_range(&frame, origin, id, done..round_end, &mut acc, &mut ex);
+            self.sample_range(&seq, &frame, origin, done..round_end, &mut acc, &mut ex);
             done = round_end;
             let e = acc.estimate(iid);
             match p.error {
@@ -169,9 +170,9 @@ impl Ctx<'_> {
     /// Trace samples `range` of one patch into both accumulators, [`BATCH`] rays at a time.
     fn sample_range(
         &self,
+        seq: &PatchSequence,
         frame: &Frame,
         origin: Vec3,
-        id: u64,
         range: std::ops::Range<u32>,
         acc: &mut Accumulator,
         ex: &mut ExtraAccumulator,
@@ -182,12 +183,15 @@ impl Ctx<'_> {
             origin,
             dir: frame.n,
         }; BATCH];
+        let mut dirs = [Vec3::ZERO; BATCH];
         let mut hits: [Option<Hit>; BATCH] = [None; BATCH];
         let mut i = range.start;
         while i < range.end {
             let m = ((range.end - i) as usize).min(BATCH);
-            for (k, r) in rays[..m].iter_mut().enumerate() {
-                r.dir = frame.to_world(p.sampler.local_direction(id, i + k as u32, p.seed));
+            // The plain path's generator (16 directions at a time, the same bits).
+            seq.world_directions(frame, i, &mut dirs[..m]);
+            for (r, d) in rays[..m].iter_mut().zip(&dirs[..m]) {
+                r.dir = *d;
             }
             self.backend
                 .closest_batch(&rays[..m], lmax32, &mut hits[..m]);
