@@ -564,17 +564,23 @@ fn lights_use_the_colour_bleeding_obscurance_per_channel_in_eq_5() {
     }
 }
 
+/// `corner.obj`: a white floor (x in 0..2, y in −1..1) meeting a wall at x = 0 of material
+/// `wall` (name, Kd).
+fn corner(dir: &Path, wall: (&str, [f64; 3])) -> PathBuf {
+    let floor = Rect::new(2, 0.0, [0.0, -1.0], [2.0, 1.0]);
+    let side = Rect::new(0, 0.0, [-1.0, 0.0], [1.0, 2.0]);
+    write_obj(
+        dir,
+        "corner",
+        &[(floor, "white", [0.7; 3]), (side, wall.0, wall.1)],
+        DVec3::ZERO,
+    )
+}
+
 #[test]
 fn bake_writes_the_extras_and_keeps_them_in_the_cache() {
     let dir = tempdir();
-    let floor = Rect::new(2, 0.0, [0.0, -1.0], [2.0, 1.0]);
-    let wall = Rect::new(0, 0.0, [-1.0, 0.0], [1.0, 2.0]);
-    let scene = write_obj(
-        dir.path(),
-        "corner",
-        &[(floor, "white", [0.7; 3]), (wall, "red", [0.9, 0.1, 0.1])],
-        DVec3::ZERO,
-    );
+    let scene = corner(dir.path(), ("red", [0.9, 0.1, 0.1]));
     for backend in backends() {
         let out = dir.path().join(format!("out-{}", backend_name(backend)));
         let o = run_cli([
@@ -748,14 +754,7 @@ fn real_jpeg_base_colour_textures_decode() {
 #[test]
 fn relight_and_update_keep_the_extras() {
     let dir = tempdir();
-    let floor = Rect::new(2, 0.0, [0.0, -1.0], [2.0, 1.0]);
-    let wall = Rect::new(0, 0.0, [-1.0, 0.0], [1.0, 2.0]);
-    let scene = write_obj(
-        dir.path(),
-        "corner",
-        &[(floor, "white", [0.7; 3]), (wall, "green", [0.1, 0.8, 0.2])],
-        DVec3::ZERO,
-    );
+    let scene = corner(dir.path(), ("green", [0.1, 0.8, 0.2]));
     let lights = dir.path().join("lights.toml");
     std::fs::write(
         &lights,
