@@ -20,7 +20,7 @@ use crate::backend::{Backend, Hit, Ray, offset_origin};
 use crate::error::{Error, Result};
 use crate::model::{Accumulator, Estimate};
 use crate::patch::{Patch, morton};
-use crate::sampling::{Frame, PatchSequence, REPLICATES, SUBNETS};
+use crate::sampling::{Frame, PatchSequence, REPLICATES, SUBNETS, TRACE_CHUNK, coherent_order};
 use crate::scene::Mesh;
 use glam::Vec3;
 use rayon::prelude::*;
@@ -208,6 +208,7 @@ pub fn trace_patch_ids(
                 let mut out = Vec::with_capacity(ids.len());
                 let mut rays = 0u64;
                 let mut n_open = 0u64;
+                let mut scratch = Scratch::new();
                 for &id in ids {
                     // Checked per patch too: a tile at high sample counts can take seconds.
                     if control.is_cancelled() {
@@ -222,6 +223,7 @@ pub fn trace_patch_ids(
                         p,
                         tris[id as usize],
                         open.as_ref().map(|f| f as &dyn Fn() -> bool),
+                        &mut scratch,
                     );
                     n_open += u64::from(was_open);
                     rays += u64::from(e.samples);
@@ -399,6 +401,7 @@ impl PatchCtx<'_> {
         patch: &Patch,
         tri: Option<u32>,
         open: Option<&dyn Fn() -> bool>,
+        scratch: &mut Scratch,
     ) -> (Estimate, bool) {
         let p = self.params;
         if patch.normal == Vec3::ZERO {
@@ -426,7 +429,7 @@ impl PatchCtx<'_> {
         };
         if let Some(open) = open {
             let first = first_batch(p);
-            self.sample_range(&seq, &frame, origin, 0, first, &mut acc);
+            self.sample_range(&seq, &frame, origin, 0, first, &mut acc, scratch);
             done = first;
             // Only where it can save rays: with nothing left to trace (64 samples, or an
             // adaptive first round of 64, which stops at a zero error), the traced batch is
@@ -441,7 +444,7 @@ impl PatchCtx<'_> {
             }
         }
         loop {
-            self.sample_range(&seq, &frame, origin, done, round_end, &mut acc);
+            self.sample_range(&seq, &frame, origin, done, round_end, &mut acc, scratch);
             done = round_end;
             let e = acc.estimate(iid);
             match p.error {
@@ -453,8 +456,12 @@ impl PatchCtx<'_> {
         }
     }
 
-    /// Trace samples `from..to` of one patch into `acc`, in batches of [`BATCH`] rays whose
-    /// directions are generated 16 at a time ([`PatchSequence::world_directions`]).
+    /// Trace samples `from..to` of one patch into `acc`: in chunks of [`TRACE_CHUNK`] whose
+    /// directions are generated 16 at a time ([`PatchSequence::world_directions`]), traced in
+    /// [`coherent_order`] (one backend call per chunk, so its packets are narrow cones), and
+    /// scattered back to sample order before they are summed in batches of [`BATCH`], so the
+    /// estimate is the one sample order gives, bit for bit.
+    #[allow(clippy::too_many_arguments)]
     fn sample_range(
         &self,
         seq: &PatchSequence,
@@ -463,44 +470,83 @@ impl PatchCtx<'_> {
         from: u32,
         to: u32,
         acc: &mut Accumulator,
+        s: &mut Scratch,
     ) {
         let p = self.params;
         let lmax32 = self.lmax as f32;
-        let mut rays = [Ray {
-            origin,
-            dir: frame.n,
-        }; BATCH];
-        let mut dirs = [Vec3::ZERO; BATCH];
-        let mut hits: [Option<Hit>; BATCH] = [None; BATCH];
-        let mut occ = [false; BATCH];
-        let mut values = [0.0f64; BATCH];
-        let mut dist = [0.0f64; BATCH];
         let mut i = from;
         while i < to {
-            let m = ((to - i) as usize).min(BATCH);
-            seq.world_directions(frame, i, &mut dirs[..m]);
-            for (r, d) in rays[..m].iter_mut().zip(&dirs[..m]) {
-                r.dir = *d;
+            let m = ((to - i) as usize).min(TRACE_CHUNK);
+            let dirs = &mut s.dirs[..m];
+            seq.world_directions(frame, i, dirs);
+            let order = &mut s.order[..m];
+            if m > self.backend.packet_width() {
+                coherent_order(frame, dirs, order);
+            } else {
+                // One packet holds them all: their order would change nothing.
+                for (k, o) in order.iter_mut().enumerate() {
+                    *o = k as u16;
+                }
             }
+            for (r, &k) in s.rays[..m].iter_mut().zip(order.iter()) {
+                *r = Ray {
+                    origin,
+                    dir: dirs[k as usize],
+                };
+            }
+            let values = &mut s.values[..m];
             if p.rho.needs_distance() {
-                self.backend
-                    .closest_batch(&rays[..m], lmax32, &mut hits[..m]);
-                for (d, h) in dist.iter_mut().zip(&hits[..m]) {
-                    *d = match h {
+                let hits = &mut s.hits[..m];
+                self.backend.closest_batch(&s.rays[..m], lmax32, hits);
+                for (h, &k) in hits.iter().zip(order.iter()) {
+                    s.dist[k as usize] = match h {
                         Some(h) => f64::from(h.t),
                         None => f64::INFINITY,
                     };
                 }
-                p.rho.eval_batch(&dist[..m], self.lmax, &mut values[..m]);
+                p.rho.eval_batch(&s.dist[..m], self.lmax, values);
             } else {
-                self.backend
-                    .occluded_batch(&rays[..m], lmax32, &mut occ[..m]);
-                for (v, &o) in values.iter_mut().zip(&occ[..m]) {
-                    *v = if o { 0.0 } else { 1.0 };
+                let occ = &mut s.occ[..m];
+                self.backend.occluded_batch(&s.rays[..m], lmax32, occ);
+                for (&o, &k) in occ.iter().zip(order.iter()) {
+                    values[k as usize] = if o { 0.0 } else { 1.0 };
                 }
             }
-            acc.extend_batch(&values[..m]);
+            for c in values.chunks(BATCH) {
+                acc.extend_batch(c);
+            }
             i += m as u32;
+        }
+    }
+}
+
+/// The buffers [`PatchCtx::sample_range`] works in, one set per tile (not per patch).
+struct Scratch {
+    dirs: Vec<Vec3>,
+    order: Vec<u16>,
+    rays: Vec<Ray>,
+    hits: Vec<Option<Hit>>,
+    occ: Vec<bool>,
+    dist: Vec<f64>,
+    values: Vec<f64>,
+}
+
+impl Scratch {
+    fn new() -> Scratch {
+        Scratch {
+            dirs: vec![Vec3::ZERO; TRACE_CHUNK],
+            order: vec![0; TRACE_CHUNK],
+            rays: vec![
+                Ray {
+                    origin: Vec3::ZERO,
+                    dir: Vec3::Z,
+                };
+                TRACE_CHUNK
+            ],
+            hits: vec![None; TRACE_CHUNK],
+            occ: vec![false; TRACE_CHUNK],
+            dist: vec![0.0; TRACE_CHUNK],
+            values: vec![0.0; TRACE_CHUNK],
         }
     }
 }

@@ -4,8 +4,10 @@
 //!
 //! May use: nothing else in the crate.
 
+mod order;
 mod sequence;
 
+pub use order::{TRACE_CHUNK, coherent_order};
 pub use sequence::PatchSequence;
 
 use glam::Vec3;
