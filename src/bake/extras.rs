@@ -42,9 +42,10 @@ pub(super) fn trace(
         Materials::default()
     };
     let lmax = params.lmax_for(mesh);
+    // `fetch_max`: a twin-skipping caller has already set the whole set's count.
     control
         .patches_total
-        .store(patches.len() as u64, Ordering::Relaxed);
+        .fetch_max(patches.len() as u64, Ordering::Relaxed);
     control.set_phase(Phase::Tracing);
     let order = tile_order(mesh, patches);
     let prox = params.skip_open.then(|| skip::Proximity::build(mesh));

@@ -175,14 +175,18 @@ pub fn trace_patch_ids(
             &own
         }
     };
+    if let Some(rep) = crate::patch::twins(patches, keys) {
+        return trace_twins_once(backend, mesh, patches, keys, &rep, params, control);
+    }
     if params.wants_extras() {
         return extras::trace(backend, mesh, patches, keys, params, control);
     }
     let lmax = params.lmax_for(mesh);
     let start = Instant::now();
+    // `fetch_max`: a twin-skipping caller has already set the whole set's count.
     control
         .patches_total
-        .store(patches.len() as u64, Ordering::Relaxed);
+        .fetch_max(patches.len() as u64, Ordering::Relaxed);
     control.set_phase(Phase::Tracing);
     let order = tile_order(mesh, patches);
     let tile = params.tile_size.max(1);
@@ -266,6 +270,55 @@ pub fn trace_patch_ids(
         estimates,
         stats,
         extras: None,
+    })
+}
+
+/// [`trace_patch_ids`] where some patches are twins (`rep[i]`: the first patch like patch `i`,
+/// [`crate::patch::twins`]): only the first of each kind is traced; its twins get its
+/// estimate (and extras), the one their own identical rays would give, and are counted as
+/// skipped.
+fn trace_twins_once(
+    backend: &dyn Backend,
+    mesh: &Mesh,
+    patches: &[Patch],
+    keys: &[u64],
+    rep: &[u32],
+    params: &BakeParams,
+    control: &Control,
+) -> Result<TraceOutput> {
+    let firsts: Vec<usize> = (0..patches.len())
+        .filter(|&i| rep[i] as usize == i)
+        .collect();
+    let mut at = vec![u32::MAX; patches.len()];
+    for (k, &i) in firsts.iter().enumerate() {
+        at[i] = k as u32;
+    }
+    let sub: Vec<Patch> = firsts.iter().map(|&i| patches[i]).collect();
+    let sub_keys: Vec<u64> = firsts.iter().map(|&i| keys[i]).collect();
+    // Progress counts the whole set: the twins are done already.
+    control
+        .patches_total
+        .fetch_max(patches.len() as u64, Ordering::Relaxed);
+    control
+        .patches_done
+        .fetch_add((patches.len() - firsts.len()) as u64, Ordering::Relaxed);
+    let out = trace_patch_ids(backend, mesh, &sub, Some(&sub_keys), params, control)?;
+    let of = |i: usize| at[rep[i] as usize] as usize;
+    let estimates: Vec<Estimate> = (0..patches.len()).map(|i| out.estimates[of(i)]).collect();
+    let extras = out
+        .extras
+        .map(|x| (0..patches.len()).map(|i| x[of(i)]).collect());
+    let mut stats = out.stats;
+    stats.patches = patches.len() as u64;
+    stats.patches_skipped_twin = (patches.len() - firsts.len()) as u64;
+    stats.rays_skipped_twin = (0..patches.len())
+        .filter(|&i| rep[i] as usize != i)
+        .map(|i| u64::from(estimates[i].samples))
+        .sum();
+    Ok(TraceOutput {
+        estimates,
+        stats,
+        extras,
     })
 }
 

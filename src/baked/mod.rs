@@ -34,6 +34,13 @@ pub struct Counters {
     /// With bent normals: patches with no open direction (their bent normal is their normal).
     #[serde(default)]
     pub patches_no_open_direction: u64,
+    /// Twins: patches with the same position, normal, triangle and key as an earlier one (a
+    /// UV seam's split vertices), given its estimate without rays of their own.
+    #[serde(default)]
+    pub patches_skipped_twin: u64,
+    /// Rays the twins would have traced.
+    #[serde(default)]
+    pub rays_skipped_twin: u64,
 }
 
 impl Counters {
@@ -55,6 +62,8 @@ impl std::ops::AddAssign<&Counters> for Counters {
         self.rays_skipped_open += o.rays_skipped_open;
         self.trace_seconds += o.trace_seconds;
         self.patches_no_open_direction += o.patches_no_open_direction;
+        self.patches_skipped_twin += o.patches_skipped_twin;
+        self.rays_skipped_twin += o.rays_skipped_twin;
     }
 }
 

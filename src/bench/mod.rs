@@ -58,7 +58,7 @@ use crate::bake::{self, BakeParams, Control};
 use crate::error::{Error, Result};
 use crate::model::light::{Light, LightKind, Lights};
 use crate::patch::{Patch, vertex_normals, vertex_patches};
-use crate::sampling::{Frame, Sampler};
+use crate::sampling::{Frame, Sampler, TRACE_CHUNK, coherent_order};
 use crate::scene::{Mesh, fnv1a};
 use glam::Vec3;
 use rayon::prelude::*;
@@ -411,7 +411,9 @@ pub fn patch_rays(
 }
 
 /// [`patch_rays`] with patch `i` keyed `keys[i]`: with the keys of
-/// [`crate::patch::patch_keys`], exactly the rays `bake::trace_patches` traces.
+/// [`crate::patch::patch_keys`], exactly the rays `bake::trace_patches` traces, in the order
+/// it traces them when `dirs` is above one packet (chunks of [`TRACE_CHUNK`] in
+/// [`coherent_order`]; at 64 or fewer, as generated).
 pub fn keyed_patch_rays(
     mesh: &Mesh,
     patches: &[Patch],
@@ -423,13 +425,24 @@ pub fn keyed_patch_rays(
     let scale = mesh.radius();
     let mut rays = Vec::with_capacity(patches.len() * dirs as usize);
     let mut d = vec![Vec3::ZERO; dirs as usize];
+    let mut order = vec![0u16; TRACE_CHUNK];
     for (p, &key) in patches.iter().zip(keys) {
         let origin = bake::ray_origin(mesh, p, p.tri, scale);
         let frame = Frame::new(p.normal);
         sampler
             .sequence(key, seed)
             .world_directions(&frame, 0, &mut d);
-        rays.extend(d.iter().map(|&dir| Ray { origin, dir }));
+        for chunk in d.chunks(TRACE_CHUNK) {
+            if chunk.len() > 64 {
+                coherent_order(&frame, chunk, &mut order[..chunk.len()]);
+                rays.extend(order[..chunk.len()].iter().map(|&k| Ray {
+                    origin,
+                    dir: chunk[k as usize],
+                }));
+            } else {
+                rays.extend(chunk.iter().map(|&dir| Ray { origin, dir }));
+            }
+        }
     }
     rays
 }

@@ -193,12 +193,18 @@ pub fn plan(
     objects.sort();
     objects.dedup();
 
-    // Previous patches by ray inputs; a value seen twice is not trusted.
+    // Previous patches by ray inputs. Twins (the same key and ray inputs) traced the same rays
+    // and hold the same estimate, so the first stands for them all; a value seen twice with
+    // different keys is not trusted.
     let mut by_rays: HashMap<u64, Option<usize>> = HashMap::with_capacity(c.rays.len());
     for (j, &r) in c.rays.iter().enumerate() {
         by_rays
             .entry(r)
-            .and_modify(|e| *e = None)
+            .and_modify(|e| {
+                if e.is_some_and(|i| c.keys[i] != c.keys[j]) {
+                    *e = None;
+                }
+            })
             .or_insert(Some(j));
     }
     let scale = f64::from(mesh.radius());

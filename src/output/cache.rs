@@ -1,7 +1,7 @@
 //! The obscurance cache: everything `relight` and cluster merges need to reuse a bake without
 //! tracing again, in one binary, versioned, checksummed file.
 //!
-//! Format (version 3; the layout of version 2), all integers little-endian:
+//! Format (version 4; the layout of version 2), all integers little-endian:
 //!
 //! | bytes | content |
 //! | --- | --- |
@@ -98,10 +98,13 @@ pub const MAGIC: [u8; 8] = *b"\x89OBSCACH";
 /// layout; its estimates come from directions whose concentric-map sine and cosine are our own
 /// polynomial (`sampling::sin_cos_quarter_pi`) instead of the C library's, a last-bit change
 /// of every direction, so a version 2 cache's estimates are not what this build would trace
-/// (an update would mix the two).
-pub const VERSION: u32 = 3;
+/// (an update would mix the two). Version 4 has the same layout; in its bakes, vertices a UV
+/// seam splits are one patch (normals without a file's own are summed per position, twins
+/// share a triangle and a key, `patch::twins`), so a version 3 cache's seam vertices are not
+/// what this build traces.
+pub const VERSION: u32 = 4;
 
-/// The per-patch array names of versions 2 and 3 in file order (texel only for a lightmap layout),
+/// The per-patch array names of versions 2 to 4 in file order (texel only for a lightmap layout),
 /// then the per-triangle ones, as listed in the header.
 const ARRAYS: [&str; 7] = [
     "positions:f32x3",
@@ -648,6 +651,9 @@ pub fn decode(bytes: &[u8]) -> std::result::Result<Cache, String> {
         let why = match version {
             1 => " (it predates patch keys: its samples were keyed by patch index)",
             2 => " (its directions came from the C library's sine and cosine: re-bake)",
+            3 => {
+                " (its UV-seam twin vertices were traced apart, with normals per split vertex: re-bake)"
+            }
             _ => "",
         };
         return Err(format!(

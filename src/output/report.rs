@@ -226,6 +226,11 @@ pub struct SkipReport {
     pub patches_open: u64,
     /// Rays those open patches would have taken at the fixed sample count.
     pub rays_skipped_open: u64,
+    /// Twins (a UV seam's split vertices: same position, normal and triangle as an earlier
+    /// patch), given that patch's estimate without tracing.
+    pub patches_twin: u64,
+    /// Rays the twins would have traced.
+    pub rays_skipped_twin: u64,
     /// Shadow rays not traced: β = 1, or the light behind the patch (or its whole tile).
     pub shadow_rays_skipped: u64,
     /// (tile, light) pairs skipped whole: the light is behind every patch of the tile.
@@ -239,6 +244,8 @@ impl SkipReport {
             patches_no_normal: trace.patches_skipped_no_normal,
             patches_open: trace.patches_skipped_open,
             rays_skipped_open: trace.rays_skipped_open,
+            patches_twin: trace.patches_skipped_twin,
+            rays_skipped_twin: trace.rays_skipped_twin,
             shadow_rays_skipped: shadow.map_or(0, |s| s.rays_skipped()),
             shadow_tiles_skipped: shadow.map_or(0, |s| s.tiles_skipped),
         }

@@ -1,9 +1,11 @@
 //! Patch keys: what a patch's sample sequence is keyed by. A key is a hash of the patch's own
 //! geometry (its file-space position and its normal), never of its index, so an edit elsewhere
 //! in the file (an object deleted before it, triangles reordered) leaves its samples, and so
-//! its estimate, unchanged. Equal geometry (a UV seam's twin vertices, overlapping texels)
-//! would give equal keys: [`patch_keys`] detects every duplicate and disambiguates it by its
-//! rank among its equals in patch order (a stable tiebreak), counting them.
+//! its estimate, unchanged. Equal geometry on different triangles (overlapping texels) would
+//! give equal keys for different rays: [`patch_keys`] detects every such duplicate and
+//! disambiguates it by its rank among its equals in patch order (a stable tiebreak), counting
+//! them. Twins, equal geometry on the same triangle (a UV seam's split vertices), trace the
+//! same rays and keep one key; [`twins`] finds them so the bake traces each once.
 //!
 //! [`ray_inputs`] hashes everything besides the geometry around it that fixes a patch's rays
 //! (key, position, normal, its triangle's corners, the frame's shift and scale): two patches
@@ -43,7 +45,8 @@ type KeySet = HashSet<u64, BuildHasherDefault<PreMixed>>;
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct PatchKeys {
     pub keys: Vec<u64>,
-    /// Patches whose geometry key equalled an earlier patch's (re-keyed by rank).
+    /// Patches whose geometry key equalled an earlier patch's on another triangle (re-keyed
+    /// by rank; twins on the same triangle are not counted).
     pub collisions: u64,
 }
 
@@ -91,27 +94,65 @@ pub fn patch_keys(mesh: &Mesh, patches: &[Patch]) -> PatchKeys {
     }
     let mut used: KeySet = seen.keys().copied().collect();
     let mut rank: KeyMap<u64> = KeyMap::default();
+    // Twins (equal geometry and the same triangle) trace the same rays: they share a key, so
+    // the bake traces them once (`twins`). Only patches on different triangles are re-keyed.
+    let mut twin: HashMap<(u64, Option<u32>), u64> = HashMap::new();
     let mut collisions = 0;
     let keys = raw
         .iter()
-        .map(|&r| {
+        .zip(patches)
+        .map(|(&r, p)| {
             if seen[&r] == 1 {
                 return r;
             }
+            if let Some(&key) = twin.get(&(r, p.tri)) {
+                return key;
+            }
             let k = rank.entry(r).or_insert(0);
             *k += 1;
-            if *k == 1 {
-                return r;
-            }
-            collisions += 1;
-            let mut key = mix([r, *k]);
-            while !used.insert(key) {
-                key = mix([key, *k]);
-            }
+            let key = if *k == 1 {
+                r
+            } else {
+                collisions += 1;
+                let mut key = mix([r, *k]);
+                while !used.insert(key) {
+                    key = mix([key, *k]);
+                }
+                key
+            };
+            twin.insert((r, p.tri), key);
             key
         })
         .collect();
     PatchKeys { keys, collisions }
+}
+
+/// For each patch the index of the first patch with the same key, position, normal and
+/// triangle (itself when it is the first): twins trace the same rays, so the bake traces the
+/// first and copies its estimate. `None` when every patch is the only one of its kind.
+pub fn twins(patches: &[Patch], keys: &[u64]) -> Option<Vec<u32>> {
+    let mut first: KeyMap<u32> = KeyMap::with_capacity_and_hasher(keys.len(), Default::default());
+    let mut any = false;
+    let rep = keys
+        .iter()
+        .enumerate()
+        .map(|(i, &k)| {
+            let j = *first.entry(k).or_insert(i as u32);
+            let (a, b) = (&patches[i], &patches[j as usize]);
+            // Equal keys of different geometry (a 64-bit hash collision) are not twins.
+            let same = a.position.to_array().map(f32::to_bits)
+                == b.position.to_array().map(f32::to_bits)
+                && a.normal.to_array().map(f32::to_bits) == b.normal.to_array().map(f32::to_bits)
+                && a.tri == b.tri;
+            if j as usize != i && same {
+                any = true;
+                j
+            } else {
+                i as u32
+            }
+        })
+        .collect();
+    any.then_some(rep)
 }
 
 /// A hash of what fixes the rays of patch `p` keyed `key` in `mesh`'s frame, besides the

@@ -13,14 +13,14 @@ pub mod seams;
 mod texel;
 mod vertex;
 
-pub use key::{PatchKeys, mix, patch_keys, ray_inputs};
+pub use key::{PatchKeys, mix, patch_keys, ray_inputs, twins};
 pub use layout::{
     DEFAULT_DILATE, DEFAULT_LIGHTMAP_RESOLUTION, Layout, Prepared, Target, UvInfo, UvRequest,
     prepare, prepare_with, regenerate_atlas,
 };
 pub use points::{parse_points_csv, read_points_csv};
 pub use texel::{TexelPatches, default_uv_set, texel_patches};
-pub use vertex::{area_weighted_normals, vertex_normals, vertex_patches};
+pub use vertex::{area_weighted_normals, vertex_normals, vertex_patches, welded_normals};
 
 use glam::Vec3;
 

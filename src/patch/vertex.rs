@@ -4,7 +4,8 @@ use super::Patch;
 use crate::scene::Mesh;
 use glam::{DVec3, Vec3};
 
-/// Vertex normals: the file's where present, else area-weighted face normals.
+/// Vertex normals: the file's where present, else area-weighted face normals welded across
+/// UV seams ([`welded_normals`]).
 ///
 /// Area weighting is the sum of the unnormalised face normals (|cross| = 2·area) of the
 /// triangles around the vertex, so large faces dominate and slivers do not tilt the normal.
@@ -13,11 +14,12 @@ pub fn vertex_normals(mesh: &Mesh) -> Vec<Vec3> {
     if let Some(n) = &mesh.normals {
         return n.clone();
     }
-    area_weighted_normals(mesh)
+    welded_normals(mesh)
 }
 
-/// Area-weighted vertex normals, unit length (zero for a vertex no triangle uses): the one
-/// computation, for the bake and for the GLB writer's repair of bad file normals.
+/// Area-weighted vertex normals, unit length (zero for a vertex no triangle uses), per vertex
+/// index: the GLB writer's repair of bad file normals, which must not reach past the vertex's
+/// own triangles.
 pub fn area_weighted_normals(mesh: &Mesh) -> Vec<Vec3> {
     let mut acc = vec![DVec3::ZERO; mesh.vertex_count()];
     for (t, tri) in mesh.indices().iter().enumerate() {
@@ -32,6 +34,56 @@ pub fn area_weighted_normals(mesh: &Mesh) -> Vec<Vec3> {
         .collect()
 }
 
+/// The bake's normals for a file without its own: area-weighted, summed over all the
+/// triangles at the vertex's position within its object, as if the object were welded there
+/// (Blender's and Assimp's smooth normals do the same). A file without normals says nothing
+/// about creases, so a seam in its UV layout (one corner split into several vertices) must not
+/// become a seam in its shading; the twins then share one patch ([`vertex_patches`]). Other
+/// objects touching the position (a box's corner on a floor) are not welded in. A vertex no
+/// triangle uses gets a zero normal.
+pub fn welded_normals(mesh: &Mesh) -> Vec<Vec3> {
+    let n_v = mesh.vertex_count();
+    // Each vertex's object: that of the first triangle using it.
+    let mut object = vec![u32::MAX; n_v];
+    for (t, tri) in mesh.indices().iter().enumerate() {
+        let s = mesh.tri_source.get(t).copied().unwrap_or(0);
+        for &i in tri {
+            if object[i as usize] == u32::MAX {
+                object[i as usize] = s;
+            }
+        }
+    }
+    let mut first: std::collections::HashMap<([u32; 3], u32), u32> =
+        std::collections::HashMap::with_capacity(n_v);
+    let group: Vec<u32> = (0..n_v)
+        .map(|i| {
+            let key = (
+                mesh.vertex(i as u32).to_array().map(f32::to_bits),
+                object[i],
+            );
+            let next = first.len() as u32;
+            *first.entry(key).or_insert(next)
+        })
+        .collect();
+    let mut acc = vec![DVec3::ZERO; first.len()];
+    for (t, tri) in mesh.indices().iter().enumerate() {
+        let [a, b, c] = mesh.triangle(t).map(|v| v.as_dvec3());
+        let n = (b - a).cross(c - a);
+        for &i in tri {
+            acc[group[i as usize] as usize] += n;
+        }
+    }
+    (0..n_v)
+        .map(|i| {
+            if object[i] == u32::MAX {
+                Vec3::ZERO
+            } else {
+                acc[group[i] as usize].normalize_or_zero().as_vec3()
+            }
+        })
+        .collect()
+}
+
 /// One patch per vertex, id = vertex index. Vertices with a zero normal (unused by any
 /// triangle) still get a patch, with a zero normal, so ids stay vertex indices; the bake skips
 /// them.
@@ -42,26 +94,42 @@ pub fn area_weighted_normals(mesh: &Mesh) -> Vec<Vec3> {
 /// side, not into the leg's bottom face, which lies in the floor's plane and would leave the
 /// origin on the floor.
 pub fn vertex_patches(mesh: &Mesh, normals: &[Vec3]) -> Vec<Patch> {
+    // Twins (the same position and normal, as a UV seam makes them) choose among the triangles
+    // around all of them, so they choose alike and are one patch to the bake.
+    let mut first: std::collections::HashMap<([u32; 3], [u32; 3]), u32> =
+        std::collections::HashMap::with_capacity(mesh.vertex_count());
+    let twin: Vec<u32> = (0..mesh.vertex_count())
+        .map(|i| {
+            let key = (
+                mesh.vertex(i as u32).to_array().map(f32::to_bits),
+                normals[i].to_array().map(f32::to_bits),
+            );
+            *first.entry(key).or_insert(i as u32)
+        })
+        .collect();
     let mut tri_of = vec![u32::MAX; mesh.vertex_count()];
     let mut best = vec![f32::NEG_INFINITY; mesh.vertex_count()];
     for (t, tri) in mesh.indices().iter().enumerate() {
         let [a, b, c] = mesh.triangle(t);
         let face = (b - a).cross(c - a).normalize_or_zero();
         for &i in tri {
-            let i = i as usize;
-            let along = face.dot(normals[i]);
+            let g = twin[i as usize] as usize;
+            let along = face.dot(normals[g]);
             // Strictly greater: the first of equally aligned triangles, as before.
-            if tri_of[i] == u32::MAX || along > best[i] {
-                tri_of[i] = t as u32;
-                best[i] = along;
+            if tri_of[g] == u32::MAX || along > best[g] {
+                tri_of[g] = t as u32;
+                best[g] = along;
             }
         }
     }
     (0..mesh.vertex_count())
-        .map(|i| Patch {
-            position: mesh.vertex(i as u32),
-            normal: normals[i],
-            tri: (tri_of[i] != u32::MAX).then_some(tri_of[i]),
+        .map(|i| {
+            let t = tri_of[twin[i] as usize];
+            Patch {
+                position: mesh.vertex(i as u32),
+                normal: normals[i],
+                tri: (t != u32::MAX).then_some(t),
+            }
         })
         .collect()
 }

@@ -460,3 +460,130 @@ fn ctrl_c_stops_cleanly_and_leaves_no_partial_output() {
         .unwrap_or_default();
     assert!(left.is_empty(), "partial output after Ctrl-C: {left:?}");
 }
+
+/// A floor (a 4 × 4 grid with a gentle bump, no normals in the file) before a wall; with
+/// `seam`, the floor's middle column is split by a UV seam (its vertices get a second `vt` on
+/// the right half), as an exporter writes a mesh whose UV charts meet there.
+fn seam_scene(seam: bool) -> String {
+    let mut s = String::new();
+    let n = 4;
+    for j in 0..=n {
+        for i in 0..=n {
+            let (x, y) = (i as f64, j as f64);
+            let z = 0.15 * (x * 0.9).sin() * (y * 0.7).cos();
+            s += &format!("v {x} {y} {z}\n");
+        }
+    }
+    let floor = (n + 1) * (n + 1);
+    for [x, z] in [[0.0, 0.0], [4.0, 0.0], [4.0, 2.0], [0.0, 2.0]] {
+        s += &format!("v {x} 4.5 {z}\n");
+    }
+    for j in 0..=n {
+        for i in 0..=n {
+            s += &format!("vt {} {}\n", i as f64 / 8.0, j as f64 / 4.0);
+        }
+    }
+    // The right chart's copy of the seam column, elsewhere in UV space.
+    for j in 0..=n {
+        s += &format!("vt 0.75 {}\n", j as f64 / 4.0);
+    }
+    let corner = |i: usize, j: usize, right: bool| {
+        let v = j * (n + 1) + i + 1;
+        let t = if seam && right && i == 2 {
+            floor + j + 1
+        } else {
+            v
+        };
+        if seam {
+            format!("{v}/{t}")
+        } else {
+            format!("{v}")
+        }
+    };
+    for j in 0..n {
+        for i in 0..n {
+            let right = i >= 2;
+            let (a, b, c, d) = (
+                corner(i, j, right),
+                corner(i + 1, j, right),
+                corner(i + 1, j + 1, right),
+                corner(i, j + 1, right),
+            );
+            s += &format!("f {a} {b} {c}\nf {a} {c} {d}\n");
+        }
+    }
+    // The wall faces the floor (−y).
+    let w = |k: usize| {
+        let v = floor + 1 + k;
+        if seam {
+            format!("{v}/1")
+        } else {
+            format!("{v}")
+        }
+    };
+    s += &format!(
+        "f {} {} {}\nf {} {} {}\n",
+        w(0),
+        w(2),
+        w(1),
+        w(0),
+        w(3),
+        w(2)
+    );
+    s
+}
+
+/// A UV seam splits vertices (one `v`, two `vt`). Without file normals the split vertices get
+/// the normal of all the triangles at their position; they are one patch, traced once (the
+/// report counts the twins and their rays), and each w is bit for bit the w of the same mesh
+/// without the seam, where every position is one vertex.
+#[test]
+fn uv_seam_twins_trace_once_and_equal_the_welded_mesh() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let args = [
+        "--per-vertex",
+        "--samples",
+        "256",
+        "--lmax",
+        "10",
+        "--no-preview",
+    ];
+    let mut w_of = Vec::new();
+    let mut traced = serde_json::Value::Null;
+    for seam in [false, true] {
+        let scene = dir.path().join(format!("seam-{seam}.obj"));
+        std::fs::write(&scene, seam_scene(seam)).expect("write");
+        let out = dir.path().join(format!("out-{seam}"));
+        bake_ok(&scene, &out, &args);
+        let csv = std::fs::read_to_string(out.join("vertices.csv")).expect("csv");
+        let rows: Vec<(String, String)> = csv
+            .lines()
+            .skip(1)
+            .map(|l| {
+                let f: Vec<&str> = l.split(',').collect();
+                (f[1..4].join(","), f[7].to_string())
+            })
+            .collect();
+        let r = report(&out);
+        let twins = r["skipped"]["patches_twin"].as_u64().expect("patches_twin");
+        let skipped = r["skipped"]["rays_skipped_twin"].as_u64().expect("rays");
+        if seam {
+            assert_eq!(rows.len(), 25 + 5 + 4, "the seam splits its 5 vertices");
+            assert_eq!(twins, 5, "{r}");
+            assert_eq!(skipped, 5 * 256);
+            assert_eq!(r["rays_traced"], traced, "the seam costs no rays");
+        } else {
+            assert_eq!((rows.len(), twins, skipped), (29, 0, 0));
+            traced = r["rays_traced"].clone();
+        }
+        w_of.push(rows);
+    }
+    let welded: std::collections::HashMap<&String, &String> =
+        w_of[0].iter().map(|(p, w)| (p, w)).collect();
+    let mut varied = std::collections::HashSet::new();
+    for (p, w) in &w_of[1] {
+        assert_eq!(Some(&w), welded.get(p), "w at {p}");
+        varied.insert(w);
+    }
+    assert!(varied.len() > 10, "the wall occludes the floor unevenly");
+}

@@ -284,9 +284,16 @@ fn objects_farther_apart_than_lmax_trace_one_batch_for_open_sky() {
         m.rect(Rect::new(1, 1.0, [x0, -1.0], [x0 + 2.0, 1.0]), [3, 3]);
     }
     let mesh = m.mesh();
-    let tops: Vec<Patch> = (0..mesh.vertex_count() as u32)
+    // Each top position once (the side faces' top rows repeat the lid's edge vertices, and
+    // such twins would be traced once and counted as twins, not as open).
+    let mut top_vertices: Vec<glam::Vec3> = (0..mesh.vertex_count() as u32)
         .map(|i| mesh.vertex(i))
         .filter(|v| (mesh.to_file(*v).z - 1.0).abs() < 1e-9)
+        .collect();
+    top_vertices.sort_by(|a, b| a.to_array().partial_cmp(&b.to_array()).expect("finite"));
+    top_vertices.dedup();
+    let tops: Vec<Patch> = top_vertices
+        .into_iter()
         .map(|v| Patch {
             position: v,
             normal: glam::Vec3::Z,

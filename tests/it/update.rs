@@ -583,30 +583,46 @@ fn sharded_update_merges_to_a_full_bake() {
 }
 
 #[test]
-fn patches_with_equal_geometry_get_distinct_counted_keys() {
-    use obscurance::patch::{Patch, patch_keys};
+fn twins_share_a_key_and_equal_geometry_on_another_triangle_gets_a_distinct_counted_one() {
+    use obscurance::patch::{Patch, patch_keys, twins};
     let mesh = obscurance::scene::Mesh::from_triangles(
         vec![
             glam::DVec3::new(0.0, 0.0, 0.0),
             glam::DVec3::new(1.0, 0.0, 0.0),
             glam::DVec3::new(0.0, 1.0, 0.0),
+            glam::DVec3::new(0.0, 0.0, 1.0),
         ],
-        vec![[0, 1, 2]],
+        vec![[0, 1, 2], [0, 1, 3]],
     )
     .unwrap();
-    let p = |x: f32| Patch {
+    let p = |x: f32, tri: u32| Patch {
         position: glam::Vec3::new(x, 0.1, 0.0),
         normal: glam::Vec3::Z,
-        tri: Some(0),
+        tri: Some(tri),
     };
-    // Two twins of patch 0 (a UV seam's split vertices), one of patch 1.
-    let patches = [p(0.1), p(0.2), p(0.1), p(0.1), p(0.2)];
+    // A twin of patch 0 (a UV seam's split vertex: same triangle), and the same two points
+    // again on the other triangle (overlapping texels), one of them twice.
+    let patches = [
+        p(0.1, 0),
+        p(0.2, 0),
+        p(0.1, 0),
+        p(0.1, 1),
+        p(0.2, 1),
+        p(0.1, 1),
+    ];
     let k = patch_keys(&mesh, &patches);
-    assert_eq!(k.collisions, 3);
-    let mut sorted = k.keys.clone();
-    sorted.sort();
-    sorted.dedup();
-    assert_eq!(sorted.len(), patches.len(), "every key is unique");
+    assert_eq!(
+        k.collisions, 2,
+        "the two on the other triangle are re-keyed"
+    );
+    let key = &k.keys;
+    assert_eq!((key[2], key[5]), (key[0], key[3]), "twins share a key");
+    let mut distinct = vec![key[0], key[1], key[3], key[4]];
+    distinct.sort();
+    distinct.dedup();
+    assert_eq!(distinct.len(), 4, "different rays, different keys");
+    assert_eq!(twins(&patches, key), Some(vec![0, 1, 0, 3, 4, 3]));
+    assert_eq!(twins(&patches[..2], &key[..2]), None);
     // Deterministic, and the first of each group keeps its plain key (an unrelated patch
     // removed elsewhere leaves it alone).
     assert_eq!(patch_keys(&mesh, &patches), k);
