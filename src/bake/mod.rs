@@ -212,7 +212,7 @@ pub fn trace_patch_ids(
                 let mut out = Vec::with_capacity(ids.len());
                 let mut rays = 0u64;
                 let mut n_open = 0u64;
-                let mut scratch = Scratch::new();
+                let mut scratch = Scratch::default();
                 for &id in ids {
                     // Checked per patch too: a tile at high sample counts can take seconds.
                     if control.is_cancelled() {
@@ -530,6 +530,7 @@ impl PatchCtx<'_> {
         let mut i = from;
         while i < to {
             let m = ((to - i) as usize).min(TRACE_CHUNK);
+            s.fit(m);
             let dirs = &mut s.dirs[..m];
             seq.world_directions(frame, i, dirs);
             let order = &mut s.order[..m];
@@ -573,7 +574,10 @@ impl PatchCtx<'_> {
     }
 }
 
-/// The buffers [`PatchCtx::sample_range`] works in, one set per tile (not per patch).
+/// The buffers [`PatchCtx::sample_range`] works in, one set per tile (not per patch), grown
+/// to the largest chunk the tile's patches trace: a 64-sample lightmap touches 64 entries, not
+/// [`TRACE_CHUNK`] (zeroing 60 KB per tile of 64 texels cost more than their set-up).
+#[derive(Default)]
 struct Scratch {
     dirs: Vec<Vec3>,
     order: Vec<u16>,
@@ -585,21 +589,23 @@ struct Scratch {
 }
 
 impl Scratch {
-    fn new() -> Scratch {
-        Scratch {
-            dirs: vec![Vec3::ZERO; TRACE_CHUNK],
-            order: vec![0; TRACE_CHUNK],
-            rays: vec![
-                Ray {
-                    origin: Vec3::ZERO,
-                    dir: Vec3::Z,
-                };
-                TRACE_CHUNK
-            ],
-            hits: vec![None; TRACE_CHUNK],
-            occ: vec![false; TRACE_CHUNK],
-            dist: vec![0.0; TRACE_CHUNK],
-            values: vec![0.0; TRACE_CHUNK],
+    /// Room for `m` rays.
+    fn fit(&mut self, m: usize) {
+        if self.rays.len() >= m {
+            return;
         }
+        self.dirs.resize(m, Vec3::ZERO);
+        self.order.resize(m, 0);
+        self.rays.resize(
+            m,
+            Ray {
+                origin: Vec3::ZERO,
+                dir: Vec3::Z,
+            },
+        );
+        self.hits.resize(m, None);
+        self.occ.resize(m, false);
+        self.dist.resize(m, 0.0);
+        self.values.resize(m, 0.0);
     }
 }

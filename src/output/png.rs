@@ -14,6 +14,12 @@ use super::lightmap::Lightmap;
 use crate::error::{Error, Result};
 use std::path::Path;
 
+/// How every PNG here is compressed: `fdeflate`'s PNG-tuned encoder. On the 1M-texel
+/// lightmap it writes `lightmap.png` and the GLB's occlusion texture several times faster than
+/// the default level (a single-threaded zlib pass was most of the bake's write time), for files
+/// a few percent larger; the pixels are the same either way.
+const COMPRESSION: ::png::Compression = ::png::Compression::Fast;
+
 /// Colour of empty texels (neither baked nor dilated) in [`write_lit_preview`]: a dark
 /// magenta, which no lit value can be mistaken for. (The viewer page shows the same colour
 /// behind `lightmap.png`'s transparent empty texels.)
@@ -81,6 +87,7 @@ pub fn write_lightmap_preview(path: &Path, map: &Lightmap) -> Result<()> {
         let mut enc = ::png::Encoder::new(&mut out, map.width, map.height);
         enc.set_color(::png::ColorType::GrayscaleAlpha);
         enc.set_depth(::png::BitDepth::Sixteen);
+        enc.set_compression(COMPRESSION);
         let mut writer = enc.write_header().map_err(fail)?;
         writer.write_image_data(&px).map_err(fail)?;
         writer.finish().map_err(fail)?;
@@ -174,6 +181,7 @@ fn encode(
         let mut enc = ::png::Encoder::new(&mut out, width, height);
         enc.set_color(color);
         enc.set_depth(::png::BitDepth::Eight);
+        enc.set_compression(COMPRESSION);
         if srgb {
             enc.set_source_srgb(::png::SrgbRenderingIntent::Perceptual);
         }
