@@ -27,7 +27,8 @@ use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Instant;
 
-/// Rays handed to the backend per call: a multiple of every packet width.
+/// A patch's first batch (traced before the open-sky test) and the blocks its values are
+/// summed in: a multiple of every packet width.
 const BATCH: usize = 64;
 
 /// Counts a bake reports (the one counters type, [`crate::baked::Counters`]).
