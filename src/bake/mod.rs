@@ -533,21 +533,23 @@ impl PatchCtx<'_> {
             let m = ((to - i) as usize).min(TRACE_CHUNK);
             s.fit(m);
             let dirs = &mut s.dirs[..m];
-            seq.world_directions(frame, i, dirs);
             let order = &mut s.order[..m];
             if m > self.backend.packet_width() {
-                coherent_order(frame, dirs, order);
+                let cells = &mut s.cells[..m];
+                seq.world_directions_cells(frame, i, dirs, cells);
+                coherent_order(cells, order);
             } else {
+                seq.world_directions(frame, i, dirs);
                 // One packet holds them all: their order would change nothing.
                 for (k, o) in order.iter_mut().enumerate() {
                     *o = k as u16;
                 }
             }
+            // Field by field: a whole-`Ray` store went through a stack copy whose mixed-width
+            // stores stalled the next load (14 % of a cheap-ray bake on this one loop).
             for (r, &k) in s.rays[..m].iter_mut().zip(order.iter()) {
-                *r = Ray {
-                    origin,
-                    dir: dirs[k as usize],
-                };
+                r.origin = origin;
+                r.dir = dirs[k as usize];
             }
             let values = &mut s.values[..m];
             if p.rho.needs_distance() {
@@ -581,6 +583,7 @@ impl PatchCtx<'_> {
 #[derive(Default)]
 struct Scratch {
     dirs: Vec<Vec3>,
+    cells: Vec<u8>,
     order: Vec<u16>,
     rays: Vec<Ray>,
     hits: Vec<Option<Hit>>,
@@ -596,6 +599,7 @@ impl Scratch {
             return;
         }
         self.dirs.resize(m, Vec3::ZERO);
+        self.cells.resize(m, 0);
         self.order.resize(m, 0);
         self.rays.resize(
             m,

@@ -425,16 +425,17 @@ pub fn keyed_patch_rays(
     let scale = mesh.radius();
     let mut rays = Vec::with_capacity(patches.len() * dirs as usize);
     let mut d = vec![Vec3::ZERO; dirs as usize];
+    let mut cells = vec![0u8; dirs as usize];
     let mut order = vec![0u16; TRACE_CHUNK];
     for (p, &key) in patches.iter().zip(keys) {
         let origin = bake::ray_origin(mesh, p, p.tri, scale);
         let frame = Frame::new(p.normal);
         sampler
             .sequence(key, seed)
-            .world_directions(&frame, 0, &mut d);
-        for chunk in d.chunks(TRACE_CHUNK) {
+            .world_directions_cells(&frame, 0, &mut d, &mut cells);
+        for (chunk, cells) in d.chunks(TRACE_CHUNK).zip(cells.chunks(TRACE_CHUNK)) {
             if chunk.len() > 64 {
-                coherent_order(&frame, chunk, &mut order[..chunk.len()]);
+                coherent_order(cells, &mut order[..chunk.len()]);
                 rays.extend(order[..chunk.len()].iter().map(|&k| Ray {
                     origin,
                     dir: chunk[k as usize],

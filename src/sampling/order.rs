@@ -10,9 +10,6 @@
 //!
 //! May use: nothing outside `sampling`.
 
-use super::Frame;
-use glam::Vec3;
-
 /// Samples of one patch generated, ordered and traced together: the unit the ordering sorts
 /// within (more samples per unit, narrower cones per packet; a multiple of every packet width).
 pub const TRACE_CHUNK: usize = 1024;
@@ -21,46 +18,46 @@ pub const TRACE_CHUNK: usize = 1024;
 const GRID: usize = 8;
 const CELLS: usize = GRID * GRID;
 
-/// Morton codes of the 8 × 8 cells, row by row (`MORTON[8y + x]`).
-const MORTON: [u8; CELLS] = {
-    let mut m = [0u8; CELLS];
-    let mut i = 0;
-    while i < CELLS {
-        let (x, y) = (i % GRID, i / GRID);
-        let sx = (x & 1) | (x & 2) << 1 | (x & 4) << 2;
-        let sy = (y & 1) | (y & 2) << 1 | (y & 4) << 2;
-        m[i] = (sx | sy << 1) as u8;
-        i += 1;
-    }
-    m
-};
+/// The bits of `v` (below 8) spread to every other bit: half a Morton code.
+#[inline(always)]
+fn spread3(v: u32) -> u32 {
+    (v & 1) | (v & 2) << 1 | (v & 4) << 2
+}
 
-/// `order[k]`: the index in `dirs` of the `k`-th ray to trace: the directions sorted by their
-/// cell on the disk of `frame` (tangent-plane coordinates in [-1, 1]² on a `GRID × GRID` grid,
-/// cells in Morton order), stably, so ties keep sample order. `dirs.len()` ≤ [`TRACE_CHUNK`].
-pub fn coherent_order(frame: &Frame, dirs: &[Vec3], order: &mut [u16]) {
-    let n = dirs.len();
-    debug_assert!(n <= TRACE_CHUNK && order.len() >= n);
-    let mut cells = [0u8; TRACE_CHUNK];
-    // A plain loop over f32 and i32 (no saturating float-to-usize casts) so it vectorises.
+/// The cell of a point `(x, y)` of the unit disk (a sample's tangent-plane coordinates, as
+/// the concentric map makes them) on a `GRID × GRID` grid over [-1, 1]², as its Morton code:
+/// the key [`coherent_order`] sorts by. The direction generator computes it beside each
+/// direction ([`super::PatchSequence::world_directions_cells`]), where `x` and `y` are still
+/// in registers.
+#[inline(always)]
+pub fn disk_cell(x: f32, y: f32) -> u8 {
+    // Clamped as floats (`max` first also turns a NaN into 0), then truncated without Rust's
+    // saturating cast, whose NaN and range checks keep a loop of these scalar.
     let half = GRID as f32 * 0.5;
-    let (t, b) = (frame.t, frame.b);
-    for (c, d) in cells[..n].iter_mut().zip(dirs) {
-        let x = ((d.x * t.x + d.y * t.y + d.z * t.z + 1.0) * half) as i32;
-        let y = ((d.x * b.x + d.y * b.y + d.z * b.z + 1.0) * half) as i32;
-        let (x, y) = (x.clamp(0, GRID as i32 - 1), y.clamp(0, GRID as i32 - 1));
-        *c = (y * GRID as i32 + x) as u8;
-    }
+    let top = (GRID - 1) as f32;
+    let cx = ((x + 1.0) * half).max(0.0).min(top);
+    let cy = ((y + 1.0) * half).max(0.0).min(top);
+    // SAFETY: `cx` and `cy` are finite and in [0, GRID − 1] (max/min above), so they fit a
+    // u32.
+    let (cx, cy): (u32, u32) = unsafe { (cx.to_int_unchecked(), cy.to_int_unchecked()) };
+    (spread3(cx) | spread3(cy) << 1) as u8
+}
+
+/// `order[k]`: the index of the `k`-th ray to trace: the samples sorted by their
+/// [`disk_cell`] (`cells[i]`, below `GRID²`), stably, so ties keep sample order.
+/// `cells.len()` ≤ [`TRACE_CHUNK`].
+pub fn coherent_order(cells: &[u8], order: &mut [u16]) {
+    let n = cells.len();
+    debug_assert!(n <= TRACE_CHUNK && order.len() >= n);
     let mut start = [0u16; CELLS + 1];
-    for c in &mut cells[..n] {
-        *c = MORTON[*c as usize];
-        start[*c as usize + 1] += 1;
+    for &c in cells {
+        start[c as usize % CELLS + 1] += 1;
     }
     for i in 0..CELLS {
         start[i + 1] += start[i];
     }
-    for (i, &c) in cells[..n].iter().enumerate() {
-        let at = &mut start[c as usize];
+    for (i, &c) in cells.iter().enumerate() {
+        let at = &mut start[c as usize % CELLS];
         order[*at as usize] = i as u16;
         *at += 1;
     }
@@ -69,7 +66,28 @@ pub fn coherent_order(frame: &Frame, dirs: &[Vec3], order: &mut [u16]) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sampling::Sampler;
+    use crate::sampling::{Frame, Sampler};
+    use glam::Vec3;
+
+    /// Cells are Morton codes of the 8 × 8 grid over [-1, 1]²: x in the even bits, y in the
+    /// odd ones; the edges and a NaN land in the border cells.
+    #[test]
+    fn disk_cells_are_morton_codes_of_the_grid() {
+        let at = |i: u32| -1.0 + (i as f32 + 0.5) / 4.0;
+        for j in 0..8u32 {
+            for i in 0..8u32 {
+                let mut want = 0u32;
+                for b in 0..3 {
+                    want |= (i >> b & 1) << (2 * b) | (j >> b & 1) << (2 * b + 1);
+                }
+                assert_eq!(u32::from(disk_cell(at(i), at(j))), want, "cell ({i}, {j})");
+            }
+        }
+        assert_eq!(disk_cell(-1.0, -1.0), 0);
+        assert_eq!(disk_cell(1.0, 1.0), 63);
+        assert_eq!(disk_cell(f32::NAN, -2.0), 0);
+        assert_eq!(disk_cell(f32::INFINITY, f32::NEG_INFINITY), 0b010101);
+    }
 
     /// The order is a permutation, and its 64-ray packets are narrow cones: their directions'
     /// spread (1 − the length of their mean) is under a quarter of the sample order's packets,
@@ -79,9 +97,10 @@ mod tests {
         let frame = Frame::new(Vec3::new(0.3, -0.5, 0.8).normalize());
         let seq = Sampler::Sobol.sequence(42, 7);
         let mut dirs = vec![Vec3::ZERO; 512];
-        seq.world_directions(&frame, 0, &mut dirs);
+        let mut cells = vec![0u8; 512];
+        seq.world_directions_cells(&frame, 0, &mut dirs, &mut cells);
         let mut order = vec![0u16; 512];
-        coherent_order(&frame, &dirs, &mut order);
+        coherent_order(&cells, &mut order);
         let mut seen = order.clone();
         seen.sort_unstable();
         assert_eq!(seen, (0..512).collect::<Vec<u16>>());

@@ -9,7 +9,7 @@
 //! selects instead of branching, and its sine and cosine are a polynomial
 //! ([`super::sin_cos_quarter_pi`]) the vector units evaluate 16 lanes at a time.
 
-use super::{Frame, REPLICATES, Sampler, hash3, sin_cos_quarter_pi};
+use super::{Frame, REPLICATES, Sampler, disk_cell, hash3, sin_cos_quarter_pi};
 use glam::Vec3;
 
 /// Lanes per block.
@@ -106,24 +106,51 @@ impl PatchSequence {
     /// World directions of samples `from .. from + out.len()` through `frame`:
     /// `out[k] = frame.to_world(sampler.local_direction(patch, from + k, seed))`, bit for bit.
     pub fn world_directions(&self, frame: &Frame, from: u32, out: &mut [Vec3]) {
+        self.directions::<false>(frame, from, out, &mut []);
+    }
+
+    /// [`Self::world_directions`], and `cells[k]`: the [`super::disk_cell`] of sample
+    /// `from + k`'s tangent-plane point (its local direction's x and y), the key the bake
+    /// orders its rays by. `cells.len()` must equal `out.len()`.
+    pub fn world_directions_cells(
+        &self,
+        frame: &Frame,
+        from: u32,
+        out: &mut [Vec3],
+        cells: &mut [u8],
+    ) {
+        assert_eq!(out.len(), cells.len(), "one cell per direction");
+        self.directions::<true>(frame, from, out, cells);
+    }
+
+    #[inline(always)]
+    fn directions<const CELLS: bool>(
+        &self,
+        frame: &Frame,
+        from: u32,
+        out: &mut [Vec3],
+        cells: &mut [u8],
+    ) {
         match self.sampler {
             Sampler::Sobol => {
                 #[cfg(target_arch = "x86_64")]
                 if avx512() {
                     // SAFETY: the CPU has the features `sobol_avx512` is compiled for
                     // (checked at run time just above).
-                    unsafe { sobol_avx512(self, frame, from, out) };
+                    unsafe { sobol_avx512::<CELLS>(self, frame, from, out, cells) };
                     return;
                 }
-                sobol_portable(self, frame, from, out);
+                sobol_portable::<CELLS>(self, frame, from, out, cells);
             }
             Sampler::Random => {
                 for (k, d) in out.iter_mut().enumerate() {
-                    *d = frame.to_world(self.sampler.local_direction(
-                        self.patch,
-                        from + k as u32,
-                        self.seed,
-                    ));
+                    let local =
+                        self.sampler
+                            .local_direction(self.patch, from + k as u32, self.seed);
+                    if CELLS {
+                        cells[k] = disk_cell(local.x, local.y);
+                    }
+                    *d = frame.to_world(local);
                 }
             }
         }
@@ -144,33 +171,64 @@ fn avx512() -> bool {
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512dq,avx2,fma")]
-fn sobol_avx512(seq: &PatchSequence, frame: &Frame, from: u32, out: &mut [Vec3]) {
+fn sobol_avx512<const CELLS: bool>(
+    seq: &PatchSequence,
+    frame: &Frame,
+    from: u32,
+    out: &mut [Vec3],
+    cells: &mut [u8],
+) {
     // `fma` is enabled for the vector units only: Rust never contracts a * b + c into an FMA,
     // so the arithmetic (and every bit of the result) is the portable build's.
-    sobol_blocks(seq, frame, from, out);
+    sobol_blocks::<CELLS>(seq, frame, from, out, cells);
 }
 
-fn sobol_portable(seq: &PatchSequence, frame: &Frame, from: u32, out: &mut [Vec3]) {
-    sobol_blocks(seq, frame, from, out);
+fn sobol_portable<const CELLS: bool>(
+    seq: &PatchSequence,
+    frame: &Frame,
+    from: u32,
+    out: &mut [Vec3],
+    cells: &mut [u8],
+) {
+    sobol_blocks::<CELLS>(seq, frame, from, out, cells);
 }
 
-/// The blocks of 16 (the last one partial), each through [`sobol_block`].
+/// The blocks of 16 (the last one partial), each through [`sobol_block`]; with `CELLS`, each
+/// direction's disk cell into `cells` (as long as `out`).
 #[inline(always)]
-fn sobol_blocks(seq: &PatchSequence, frame: &Frame, from: u32, out: &mut [Vec3]) {
+fn sobol_blocks<const CELLS: bool>(
+    seq: &PatchSequence,
+    frame: &Frame,
+    from: u32,
+    out: &mut [Vec3],
+    cells: &mut [u8],
+) {
     let mut start = from;
-    for chunk in out.chunks_mut(LANES) {
+    for (b, chunk) in out.chunks_mut(LANES).enumerate() {
         let mut block = [Vec3::ZERO; LANES];
-        sobol_block(seq, frame, start, &mut block);
+        let mut cell = [0u8; LANES];
+        sobol_block::<CELLS>(seq, frame, start, &mut block, &mut cell);
         chunk.copy_from_slice(&block[..chunk.len()]);
+        if CELLS {
+            let at = b * LANES;
+            cells[at..at + chunk.len()].copy_from_slice(&cell[..chunk.len()]);
+        }
         start = start.wrapping_add(LANES as u32);
     }
 }
 
 /// 16 directions, samples `from .. from + 16`: Burley's Owen-scrambled Sobol (as
 /// `sobol_burley::sample_4d`, dimensions 0 and 1), the concentric map and the frame, in the
-/// arithmetic of `Sampler::unit_square`, `cosine_hemisphere` and `Frame::to_world`.
+/// arithmetic of `Sampler::unit_square`, `cosine_hemisphere` and `Frame::to_world`; with
+/// `CELLS`, each one's [`disk_cell`].
 #[inline(always)]
-fn sobol_block(seq: &PatchSequence, frame: &Frame, from: u32, out: &mut [Vec3; LANES]) {
+fn sobol_block<const CELLS: bool>(
+    seq: &PatchSequence,
+    frame: &Frame,
+    from: u32,
+    out: &mut [Vec3; LANES],
+    cells: &mut [u8; LANES],
+) {
     let [s0, s1] = seq.scrambles;
     let mut a = [0f32; LANES];
     let mut b = [0f32; LANES];
@@ -220,6 +278,9 @@ fn sobol_block(seq: &PatchSequence, frame: &Frame, from: u32, out: &mut [Vec3; L
         let x = r[l] * cos[l];
         let y = r[l] * sin[l];
         let z = (1.0 - x * x - y * y).max(0.0).sqrt();
+        if CELLS {
+            cells[l] = disk_cell(x, y);
+        }
         out[l] = Vec3::new(
             t.x * x + bt.x * y + n.x * z,
             t.y * x + bt.y * y + n.y * z,
@@ -241,7 +302,8 @@ mod tests {
     }
 
     /// Both builds give `local_direction` through the frame bit for bit, for unaligned starts,
-    /// partial blocks and the last indices a patch may use.
+    /// partial blocks and the last indices a patch may use, with and without cells; the cells
+    /// are the disk cells of the local directions' x and y.
     #[test]
     fn blocks_equal_one_sample_at_a_time() {
         let frames = [
@@ -257,21 +319,26 @@ mod tests {
                     for (from, len) in [(0u32, 64usize), (5, 37), (1000, 16), (131_000, 72)] {
                         let mut out = vec![Vec3::ZERO; len];
                         seq.world_directions(frame, from, &mut out);
+                        let mut with = vec![Vec3::ZERO; len];
+                        let mut cells = vec![0u8; len];
+                        seq.world_directions_cells(frame, from, &mut with, &mut cells);
                         let mut port = vec![Vec3::ZERO; len];
+                        let mut port_cells = vec![0u8; len];
                         if s == Sampler::Sobol {
-                            sobol_portable(&seq, frame, from, &mut port);
+                            sobol_portable::<true>(&seq, frame, from, &mut port, &mut port_cells);
                         } else {
                             port.copy_from_slice(&out);
+                            port_cells.copy_from_slice(&cells);
                         }
                         for k in 0..len {
-                            let want = bits(reference(s, frame, patch, seed, from + k as u32));
-                            assert_eq!(
-                                bits(out[k]),
-                                want,
-                                "{s:?} patch {patch} sample {}",
-                                from + k as u32
-                            );
-                            assert_eq!(bits(port[k]), want, "portable, sample {}", from + k as u32);
+                            let i = from + k as u32;
+                            let want = bits(reference(s, frame, patch, seed, i));
+                            assert_eq!(bits(out[k]), want, "{s:?} patch {patch} sample {i}");
+                            assert_eq!(bits(with[k]), want, "with cells, sample {i}");
+                            assert_eq!(bits(port[k]), want, "portable, sample {i}");
+                            let local = s.local_direction(patch, i, seed);
+                            assert_eq!(cells[k], disk_cell(local.x, local.y), "cell, sample {i}");
+                            assert_eq!(port_cells[k], cells[k], "portable cell, sample {i}");
                         }
                     }
                 }

@@ -325,7 +325,12 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
     prim: &mut [u32; PACKET],
 ) -> u64 {
     let n = rays.len();
-    debug_assert!(n >= 1 && n <= PACKET && rays.iter().all(|r| r.origin == rays[0].origin));
+    debug_assert!(
+        n >= 1
+            && n <= PACKET
+            && rays.iter().all(|r| r.origin.to_array().map(f32::to_bits)
+                == rays[0].origin.to_array().map(f32::to_bits))
+    );
     if bvh.nodes.is_empty() {
         return 0;
     }
@@ -525,17 +530,26 @@ pub(super) fn nearest_lane(mask: u32, t: &[f32; 4]) -> usize {
 /// The packet holds the same rays either way: its traversal order and each ray's arithmetic are
 /// unchanged (a pure permutation of lanes), so results are the same bit for bit. Measured:
 /// 3–6 % faster (benches/README.md).
+/// `false` (and nothing written) when every ray is in one octant already: the bake's coherent
+/// order hands over packets that mostly are, and the copy cost more than the test.
 #[inline(always)]
-fn by_octant<'a>(
-    chunk: &[Ray],
-    sorted: &'a mut [Ray; PACKET],
-    order: &'a mut [u8; PACKET],
-) -> (&'a [Ray], &'a [u8; PACKET]) {
+fn by_octant(chunk: &[Ray], sorted: &mut [Ray; PACKET], order: &mut [u8; PACKET]) -> bool {
     let oct = |r: &Ray| {
         (r.dir.x.is_sign_negative() as usize)
             | (r.dir.y.is_sign_negative() as usize) << 1
             | (r.dir.z.is_sign_negative() as usize) << 2
     };
+    // One octant iff the sign bits' AND equals their OR (a reduction that vectorises; the
+    // counting sort below is a chain of dependent increments).
+    let (mut all, mut any) = (7usize, 0usize);
+    for r in chunk {
+        let o = oct(r);
+        all &= o;
+        any |= o;
+    }
+    if all == any {
+        return false;
+    }
     let mut count = [0u8; 9];
     for r in chunk {
         count[oct(r) + 1] += 1;
@@ -550,7 +564,7 @@ fn by_octant<'a>(
         sorted[at] = *r;
         order[at] = i as u8;
     }
-    (&sorted[..chunk.len()], order)
+    true
 }
 
 impl Bvh {
@@ -570,9 +584,14 @@ impl Bvh {
         let mut order = [0u8; PACKET];
         let mut start = 0;
         while start < rays.len() {
-            let o = rays[start].origin;
+            // Origins compared as bits: integer compares without the float compare's NaN
+            // branches (this loop was a third of the batch wrapper's time on cheap rays).
+            // Bitwise-equal origins are one origin, NaN included; 0.0 and −0.0 part ways, and
+            // each is traced as its own.
+            let bits = |v: Vec3| [v.x.to_bits(), v.y.to_bits(), v.z.to_bits()];
+            let o = bits(rays[start].origin);
             let mut end = start + 1;
-            while end < rays.len() && end - start < PACKET && rays[end].origin == o {
+            while end < rays.len() && end - start < PACKET && bits(rays[end].origin) == o {
                 end += 1;
             }
             let chunk = &rays[start..end];
@@ -581,7 +600,12 @@ impl Bvh {
                     emit(start + i, self.query::<ANY>(r, t_max));
                 }
             } else {
-                let (chunk, order) = by_octant(chunk, &mut sorted, &mut order);
+                let permuted = by_octant(chunk, &mut sorted, &mut order);
+                let chunk = if permuted {
+                    &sorted[..chunk.len()]
+                } else {
+                    chunk
+                };
                 let hit = match self.simd {
                     #[cfg(target_arch = "x86_64")]
                     // SAFETY: `self.simd` is Avx2 only if the CPU reported AVX2, which is
@@ -601,7 +625,7 @@ impl Bvh {
                     },
                 };
                 for i in 0..chunk.len() {
-                    let at = order[i] as usize;
+                    let at = if permuted { order[i] as usize } else { i };
                     emit(
                         start + at,
                         (hit >> i & 1 != 0).then(|| Hit {
