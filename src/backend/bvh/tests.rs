@@ -533,7 +533,8 @@ fn huge_and_tiny_coordinates() {
 #[test]
 fn batches_agree_with_single_rays() {
     // Obscurance-like rays: origins on the surface, hemisphere directions, short t_max, in
-    // packets of one origin, runs of a few rays, and batches mixing origins.
+    // packets of one origin, runs of a few rays, and batches mixing origins; batches of 512
+    // (8 packets of one origin) exercise the occlusion packets' remembered occluders.
     let mesh = soup(3000, 1.0, DVec3::ZERO, 31);
     let bin = BinaryBvh::build(&mesh);
     let mut r = Rng(3);
@@ -542,7 +543,7 @@ fn batches_agree_with_single_rays() {
             let [a, bb, c] = mesh.triangle(k * 37 % mesh.triangle_count());
             let nrm = (bb - a).cross(c - a).normalize();
             let origin = crate::backend::offset_origin((a + bb + c) / 3.0, nrm, mesh.radius());
-            let len = [64, 1, 3, 4, 17, 100][k % 6];
+            let len = [64, 1, 3, 4, 17, 100, 512][k % 7];
             let mut rays: Vec<Ray> = (0..len)
                 .map(|_| {
                     let d = r.dir();
