@@ -8,8 +8,7 @@
 //! culling from the root and an early exit for occlusion. Batches of rays that share an origin
 //! (the bake's 64 rays per patch) go as packets: each node is fetched once for all the rays that
 //! reach it, and the per-ray tests overlap (see `trace_packet`); that is 1.4–1.9× faster than
-//! single rays on obscurance rays (benches/README.md). Occlusion packets first try the leaves that
-//! blocked earlier packets of the same batch call (`Occluders`; any hit will do). The kernels (`simd`) are chosen at run
+//! single rays on obscurance rays (benches/README.md). The kernels (`simd`) are chosen at run
 //! time ([`Simd::detect`]): AVX2, or the same kernels compiled with AVX-512, where the CPU has
 //! them, else a portable scalar path that gives the same answers bit for bit.
 //!
@@ -309,33 +308,6 @@ fn trace_avx2<const ANY: bool>(bvh: &Bvh, ray: &Ray, t_max: f32) -> Option<Hit> 
     unsafe { trace::<simd::Avx2, ANY>(bvh, ray, t_max) }
 }
 
-/// Leaf blocks that occluded rays of earlier packets in one batch call, most recent last
-/// (round robin): the occlusion packets of one origin test them before traversing.
-pub(super) struct Occluders {
-    blocks: [u32; OCCLUDERS],
-    next: usize,
-}
-
-/// Leaf blocks an occlusion batch remembers.
-const OCCLUDERS: usize = 8;
-
-impl Occluders {
-    fn new() -> Occluders {
-        Occluders {
-            blocks: [u32::MAX; OCCLUDERS],
-            next: 0,
-        }
-    }
-
-    #[inline(always)]
-    fn remember(&mut self, block: u32) {
-        if !self.blocks.contains(&block) {
-            self.blocks[self.next] = block;
-            self.next = (self.next + 1) % OCCLUDERS;
-        }
-    }
-}
-
 /// Packet traversal of up to [`PACKET`] rays sharing one origin: each node is fetched once for
 /// all the rays that reach it, and the per-ray box and triangle tests (the same arithmetic as
 /// single rays) are independent of each other, so their latencies overlap. Children are
@@ -351,7 +323,6 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
     t_max: f32,
     t: &mut [f32; PACKET],
     prim: &mut [u32; PACKET],
-    occ: &mut Occluders,
 ) -> u64 {
     let n = rays.len();
     debug_assert!(
@@ -380,48 +351,6 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
     let mut sp = 0usize;
     let (mut cur, mut mask) = (0u32, all);
     let mut tl = [0.0f32; 4];
-    // The leaf test of `trace` per ray, or 16 rays per instruction when enough reach it. (A
-    // macro, not a closure: a closure would not inherit the target features.)
-    macro_rules! leaf {
-        ($b:expr, $mask:expr) => {{
-            let (b, mask): (&TriBlock, u64) = ($b, $mask);
-            if mask.count_ones() as usize >= K::LEAF_SOA_MIN_RAYS {
-                // SAFETY: the caller guarantees K's instruction set (this function's contract).
-                unsafe { K::block_packet_soa(b, org, &pre, &soa, t, prim, mask) }
-            } else {
-                let mut h = 0u64;
-                let mut m = mask;
-                while m != 0 {
-                    let r = m.trailing_zeros() as usize;
-                    m &= m - 1;
-                    // SAFETY: as above.
-                    let lanes = unsafe { K::block(b, &pre[r], t[r], &mut tl) };
-                    if lanes != 0 {
-                        let best = nearest_lane(lanes, &tl);
-                        t[r] = tl[best];
-                        prim[r] = b.prim[best];
-                        h |= 1 << r;
-                    }
-                }
-                h
-            }
-        }};
-    }
-    if ANY {
-        // Occlusion is any hit, so a leaf that blocked earlier rays of this batch (nearby
-        // directions from the same origin) is tried first; the rays it blocks skip the
-        // traversal. Same answers: a ray one of these leaves hits is one the traversal reports
-        // occluded (the per-ray leaf arithmetic is the traversal's).
-        for &bi in &occ.blocks {
-            if let Some(b) = bvh.blocks.get(bi as usize) {
-                hit |= leaf!(b, all & !hit);
-            }
-        }
-        if hit == all {
-            return hit;
-        }
-        mask = all & !hit;
-    }
     loop {
         if cur & LEAF == 0 {
             let node = &bvh.nodes[cur as usize];
@@ -467,11 +396,24 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
             }
         } else if let Some(b) = bvh.blocks.get((cur & !LEAF) as usize) {
             // (`get`: see `trace`; an empty child slot holds nothing.)
-            let h = leaf!(b, mask);
-            if ANY && h & !hit != 0 {
-                occ.remember(cur & !LEAF);
+            if mask.count_ones() as usize >= K::LEAF_SOA_MIN_RAYS {
+                // SAFETY: as above.
+                hit |= unsafe { K::block_packet_soa(b, org, &pre, &soa, t, prim, mask) };
+            } else {
+                let mut m = mask;
+                while m != 0 {
+                    let r = m.trailing_zeros() as usize;
+                    m &= m - 1;
+                    // SAFETY: as above.
+                    let lanes = unsafe { K::block(b, &pre[r], t[r], &mut tl) };
+                    if lanes != 0 {
+                        let best = nearest_lane(lanes, &tl);
+                        t[r] = tl[best];
+                        prim[r] = b.prim[best];
+                        hit |= 1 << r;
+                    }
+                }
             }
-            hit |= h;
             if ANY && hit == all {
                 return hit;
             }
@@ -509,11 +451,10 @@ fn trace_packet_avx512<const ANY: bool>(
     t_max: f32,
     t: &mut [f32; PACKET],
     prim: &mut [u32; PACKET],
-    occ: &mut Occluders,
 ) -> u64 {
     // SAFETY: this function is compiled for AVX-512 (which includes AVX2) and only called
     // after `Simd::supported`.
-    unsafe { trace_packet::<simd::Avx512, ANY>(bvh, rays, t_max, t, prim, occ) }
+    unsafe { trace_packet::<simd::Avx512, ANY>(bvh, rays, t_max, t, prim) }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -524,10 +465,9 @@ fn trace_packet_avx2<const ANY: bool>(
     t_max: f32,
     t: &mut [f32; PACKET],
     prim: &mut [u32; PACKET],
-    occ: &mut Occluders,
 ) -> u64 {
     // SAFETY: this function is compiled for AVX2 and only called after `Simd::supported`.
-    unsafe { trace_packet::<simd::Avx2, ANY>(bvh, rays, t_max, t, prim, occ) }
+    unsafe { trace_packet::<simd::Avx2, ANY>(bvh, rays, t_max, t, prim) }
 }
 
 /// Keys of the lanes of `m` (at least one) ordered by `near`, farthest first (see [`lane`]),
@@ -642,7 +582,6 @@ impl Bvh {
             dir: Vec3::ZERO,
         }; PACKET];
         let mut order = [0u8; PACKET];
-        let mut occ = Occluders::new();
         let mut start = 0;
         while start < rays.len() {
             // Origins compared as bits: integer compares without the float compare's NaN
@@ -672,19 +611,17 @@ impl Bvh {
                     // SAFETY: `self.simd` is Avx2 only if the CPU reported AVX2, which is
                     // `trace_packet_avx2`'s target-feature precondition.
                     Simd::Avx2 => unsafe {
-                        trace_packet_avx2::<ANY>(self, chunk, t_max, &mut t, &mut prim, &mut occ)
+                        trace_packet_avx2::<ANY>(self, chunk, t_max, &mut t, &mut prim)
                     },
                     #[cfg(target_arch = "x86_64")]
                     // SAFETY: `self.simd` is Avx512 only if the CPU reported the AVX-512 subsets
                     // `trace_packet_avx512` is compiled for.
                     Simd::Avx512 => unsafe {
-                        trace_packet_avx512::<ANY>(self, chunk, t_max, &mut t, &mut prim, &mut occ)
+                        trace_packet_avx512::<ANY>(self, chunk, t_max, &mut t, &mut prim)
                     },
                     // SAFETY: the scalar kernel has no precondition.
                     _ => unsafe {
-                        trace_packet::<simd::Scalar, ANY>(
-                            self, chunk, t_max, &mut t, &mut prim, &mut occ,
-                        )
+                        trace_packet::<simd::Scalar, ANY>(self, chunk, t_max, &mut t, &mut prim)
                     },
                 };
                 for i in 0..chunk.len() {

@@ -534,7 +534,7 @@ fn huge_and_tiny_coordinates() {
 fn batches_agree_with_single_rays() {
     // Obscurance-like rays: origins on the surface, hemisphere directions, short t_max, in
     // packets of one origin, runs of a few rays, and batches mixing origins; batches of 512
-    // (8 packets of one origin) exercise the occlusion packets' remembered occluders.
+    // (8 packets of one origin) exercise runs of packets.
     let mesh = soup(3000, 1.0, DVec3::ZERO, 31);
     let bin = BinaryBvh::build(&mesh);
     let mut r = Rng(3);
