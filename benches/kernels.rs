@@ -174,6 +174,7 @@ fn embree_options(
                 quality,
                 robust,
                 packet_width: None,
+                ..EmbreeOptions::default()
             };
             let Ok(e) = EmbreeBackend::with_options(mesh, &opts) else {
                 continue;
