@@ -137,10 +137,10 @@ impl PatchSequence {
                 if avx512() {
                     // SAFETY: the CPU has the features `sobol_avx512` is compiled for
                     // (checked at run time just above).
-                    unsafe { sobol_avx512::<CELLS>(self, frame, from, out, cells) };
+                    unsafe { sobol_avx512::<CELLS>(self, frame, from, Out { dirs: out, cells }) };
                     return;
                 }
-                sobol_portable::<CELLS>(self, frame, from, out, cells);
+                sobol_portable::<CELLS>(self, frame, from, Out { dirs: out, cells });
             }
             Sampler::Random => {
                 for (k, d) in out.iter_mut().enumerate() {
@@ -169,49 +169,38 @@ fn avx512() -> bool {
     })
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512dq,avx2,fma")]
-fn sobol_avx512<const CELLS: bool>(
-    seq: &PatchSequence,
-    frame: &Frame,
-    from: u32,
-    out: &mut [Vec3],
-    cells: &mut [u8],
-) {
-    // `fma` is enabled for the vector units only: Rust never contracts a * b + c into an FMA,
-    // so the arithmetic (and every bit of the result) is the portable build's.
-    sobol_blocks::<CELLS>(seq, frame, from, out, cells);
+/// Where a block run writes: the directions, and with `CELLS` each one's disk cell (`cells` as
+/// long as `dirs`; empty without).
+struct Out<'a> {
+    dirs: &'a mut [Vec3],
+    cells: &'a mut [u8],
 }
 
-fn sobol_portable<const CELLS: bool>(
-    seq: &PatchSequence,
-    frame: &Frame,
-    from: u32,
-    out: &mut [Vec3],
-    cells: &mut [u8],
-) {
-    sobol_blocks::<CELLS>(seq, frame, from, out, cells);
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512dq,avx2,fma")]
+fn sobol_avx512<const CELLS: bool>(seq: &PatchSequence, frame: &Frame, from: u32, out: Out) {
+    // `fma` is enabled for the vector units only: Rust never contracts a * b + c into an FMA,
+    // so the arithmetic (and every bit of the result) is the portable build's.
+    sobol_blocks::<CELLS>(seq, frame, from, out);
+}
+
+fn sobol_portable<const CELLS: bool>(seq: &PatchSequence, frame: &Frame, from: u32, out: Out) {
+    sobol_blocks::<CELLS>(seq, frame, from, out);
 }
 
 /// The blocks of 16 (the last one partial), each through [`sobol_block`]; with `CELLS`, each
-/// direction's disk cell into `cells` (as long as `out`).
+/// direction's disk cell into `out.cells`.
 #[inline(always)]
-fn sobol_blocks<const CELLS: bool>(
-    seq: &PatchSequence,
-    frame: &Frame,
-    from: u32,
-    out: &mut [Vec3],
-    cells: &mut [u8],
-) {
+fn sobol_blocks<const CELLS: bool>(seq: &PatchSequence, frame: &Frame, from: u32, out: Out) {
     let mut start = from;
-    for (b, chunk) in out.chunks_mut(LANES).enumerate() {
+    for (b, chunk) in out.dirs.chunks_mut(LANES).enumerate() {
         let mut block = [Vec3::ZERO; LANES];
         let mut cell = [0u8; LANES];
         sobol_block::<CELLS>(seq, frame, start, &mut block, &mut cell);
         chunk.copy_from_slice(&block[..chunk.len()]);
         if CELLS {
             let at = b * LANES;
-            cells[at..at + chunk.len()].copy_from_slice(&cell[..chunk.len()]);
+            out.cells[at..at + chunk.len()].copy_from_slice(&cell[..chunk.len()]);
         }
         start = start.wrapping_add(LANES as u32);
     }
@@ -325,7 +314,15 @@ mod tests {
                         let mut port = vec![Vec3::ZERO; len];
                         let mut port_cells = vec![0u8; len];
                         if s == Sampler::Sobol {
-                            sobol_portable::<true>(&seq, frame, from, &mut port, &mut port_cells);
+                            sobol_portable::<true>(
+                                &seq,
+                                frame,
+                                from,
+                                Out {
+                                    dirs: &mut port,
+                                    cells: &mut port_cells,
+                                },
+                            );
                         } else {
                             port.copy_from_slice(&out);
                             port_cells.copy_from_slice(&cells);
