@@ -20,7 +20,7 @@ use crate::backend::{Backend, Hit, Ray, offset_origin};
 use crate::error::{Error, Result};
 use crate::model::{Accumulator, Estimate};
 use crate::patch::{Patch, morton};
-use crate::sampling::{Frame, PatchSequence, REPLICATES, SUBNETS, TRACE_CHUNK, coherent_order};
+use crate::sampling::{Frame, PatchSequence, REPLICATES, SUBNETS, TRACE_CHUNK, trace_order};
 use crate::scene::Mesh;
 use glam::Vec3;
 use rayon::prelude::*;
@@ -511,8 +511,8 @@ impl PatchCtx<'_> {
     }
 
     /// Trace samples `from..to` of one patch into `acc`: in chunks of [`TRACE_CHUNK`] whose
-    /// directions are generated 16 at a time ([`PatchSequence::world_directions`]), traced in
-    /// [`coherent_order`] (one backend call per chunk, so its packets are narrow cones), and
+    /// directions are generated 16 at a time, traced in [`trace_order`] (one backend call per
+    /// chunk, so its packets are narrow cones), and
     /// scattered back to sample order before they are summed in batches of [`BATCH`], so the
     /// estimate is the one sample order gives, bit for bit.
     #[allow(clippy::too_many_arguments)]
@@ -534,17 +534,8 @@ impl PatchCtx<'_> {
             s.fit(m);
             let dirs = &mut s.dirs[..m];
             let order = &mut s.order[..m];
-            if m > self.backend.packet_width() {
-                let cells = &mut s.cells[..m];
-                seq.world_directions_cells(frame, i, dirs, cells);
-                coherent_order(cells, order);
-            } else {
-                seq.world_directions(frame, i, dirs);
-                // One packet holds them all: their order would change nothing.
-                for (k, o) in order.iter_mut().enumerate() {
-                    *o = k as u16;
-                }
-            }
+            let width = self.backend.packet_width();
+            trace_order(seq, frame, i, width, dirs, &mut s.cells[..m], order);
             // Field by field: a whole-`Ray` store went through a stack copy whose mixed-width
             // stores stalled the next load (14 % of a cheap-ray bake on this one loop).
             for (r, &k) in s.rays[..m].iter_mut().zip(order.iter()) {

@@ -58,7 +58,7 @@ use crate::bake::{self, BakeParams, Control};
 use crate::error::{Error, Result};
 use crate::model::light::{Light, LightKind, Lights};
 use crate::patch::{Patch, vertex_normals, vertex_patches};
-use crate::sampling::{Frame, Sampler, TRACE_CHUNK, coherent_order};
+use crate::sampling::{Frame, Sampler, TRACE_CHUNK, trace_order};
 use crate::scene::{Mesh, fnv1a};
 use glam::Vec3;
 use rayon::prelude::*;
@@ -412,8 +412,8 @@ pub fn patch_rays(
 
 /// [`patch_rays`] with patch `i` keyed `keys[i]`: with the keys of
 /// [`crate::patch::patch_keys`], exactly the rays `bake::trace_patches` traces, in the order
-/// it traces them when `dirs` is above one packet (chunks of [`TRACE_CHUNK`] in
-/// [`coherent_order`]; at 64 or fewer, as generated).
+/// it traces them on the BVH (chunks of [`TRACE_CHUNK`] in [`trace_order`]: reordered above
+/// one 64-ray packet, as generated at 64 or fewer).
 pub fn keyed_patch_rays(
     mesh: &Mesh,
     patches: &[Patch],
@@ -424,25 +424,23 @@ pub fn keyed_patch_rays(
 ) -> Vec<Ray> {
     let scale = mesh.radius();
     let mut rays = Vec::with_capacity(patches.len() * dirs as usize);
-    let mut d = vec![Vec3::ZERO; dirs as usize];
-    let mut cells = vec![0u8; dirs as usize];
+    let mut d = vec![Vec3::ZERO; TRACE_CHUNK];
+    let mut cells = vec![0u8; TRACE_CHUNK];
     let mut order = vec![0u16; TRACE_CHUNK];
     for (p, &key) in patches.iter().zip(keys) {
         let origin = bake::ray_origin(mesh, p, p.tri, scale);
         let frame = Frame::new(p.normal);
-        sampler
-            .sequence(key, seed)
-            .world_directions_cells(&frame, 0, &mut d, &mut cells);
-        for (chunk, cells) in d.chunks(TRACE_CHUNK).zip(cells.chunks(TRACE_CHUNK)) {
-            if chunk.len() > 64 {
-                coherent_order(cells, &mut order[..chunk.len()]);
-                rays.extend(order[..chunk.len()].iter().map(|&k| Ray {
-                    origin,
-                    dir: chunk[k as usize],
-                }));
-            } else {
-                rays.extend(chunk.iter().map(|&dir| Ray { origin, dir }));
-            }
+        let seq = sampler.sequence(key, seed);
+        let mut from = 0;
+        while from < dirs {
+            let m = ((dirs - from) as usize).min(TRACE_CHUNK);
+            // The BVH's packet width (64): the bake's chunks of more rays are reordered.
+            trace_order(&seq, &frame, from, 64, &mut d[..m], &mut cells, &mut order);
+            rays.extend(order[..m].iter().map(|&k| Ray {
+                origin,
+                dir: d[k as usize],
+            }));
+            from += m as u32;
         }
     }
     rays

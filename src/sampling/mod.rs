@@ -7,7 +7,7 @@
 mod order;
 mod sequence;
 
-pub use order::{TRACE_CHUNK, coherent_order, disk_cell};
+pub use order::{TRACE_CHUNK, coherent_order, disk_cell, trace_order};
 pub use sequence::PatchSequence;
 
 use glam::Vec3;

@@ -10,6 +10,9 @@
 //!
 //! May use: nothing outside `sampling`.
 
+use super::{Frame, PatchSequence};
+use glam::Vec3;
+
 /// Samples of one patch generated, ordered and traced together: the unit the ordering sorts
 /// within (more samples per unit, narrower cones per packet; a multiple of every packet width).
 pub const TRACE_CHUNK: usize = 1024;
@@ -63,11 +66,36 @@ pub fn coherent_order(cells: &[u8], order: &mut [u16]) {
     }
 }
 
+/// Samples `from .. from + dirs.len()` (at most [`TRACE_CHUNK`]) of `seq` through `frame` into
+/// `dirs`, and into `order` the order to trace them in: [`coherent_order`] when they fill more
+/// than one packet of `packet` rays, else as generated (one packet holds them all, so their
+/// order would change nothing). `cells` is scratch as long as `dirs`. The bake traces its
+/// chunks in this order, and the bench's pipeline rows give the kernel the same rays through it.
+pub fn trace_order(
+    seq: &PatchSequence,
+    frame: &Frame,
+    from: u32,
+    packet: usize,
+    dirs: &mut [Vec3],
+    cells: &mut [u8],
+    order: &mut [u16],
+) {
+    let m = dirs.len();
+    if m > packet {
+        seq.world_directions_cells(frame, from, dirs, &mut cells[..m]);
+        coherent_order(&cells[..m], &mut order[..m]);
+    } else {
+        seq.world_directions(frame, from, dirs);
+        for (k, o) in order[..m].iter_mut().enumerate() {
+            *o = k as u16;
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sampling::{Frame, Sampler};
-    use glam::Vec3;
+    use crate::sampling::Sampler;
 
     /// Cells are Morton codes of the 8 × 8 grid over [-1, 1]²: x in the even bits, y in the
     /// odd ones; the edges and a NaN land in the border cells.
