@@ -326,10 +326,7 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
 ) -> u64 {
     let n = rays.len();
     debug_assert!(
-        n >= 1
-            && n <= PACKET
-            && rays.iter().all(|r| r.origin.to_array().map(f32::to_bits)
-                == rays[0].origin.to_array().map(f32::to_bits))
+        n >= 1 && n <= PACKET && rays.iter().all(|r| bits(r.origin) == bits(rays[0].origin))
     );
     if bvh.nodes.is_empty() {
         return 0;
@@ -523,6 +520,13 @@ pub(super) fn nearest_lane(mask: u32, t: &[f32; 4]) -> usize {
     best
 }
 
+/// A point as the batch groups origins: bitwise-equal origins are one origin (NaN included);
+/// 0.0 and −0.0 part ways, and each is traced as its own.
+#[inline(always)]
+fn bits(v: Vec3) -> [u32; 3] {
+    [v.x.to_bits(), v.y.to_bits(), v.z.to_bits()]
+}
+
 /// The rays of `chunk` (at most [`PACKET`]) grouped by the octant of their direction (a
 /// stable counting sort on the three sign bits), written to `sorted`; `order[i]` is the index
 /// in `chunk` of `sorted[i]`. Same-octant rays enter the same children, so the packet's masks
@@ -584,11 +588,9 @@ impl Bvh {
         let mut order = [0u8; PACKET];
         let mut start = 0;
         while start < rays.len() {
-            // Origins compared as bits: integer compares without the float compare's NaN
-            // branches (this loop was a third of the batch wrapper's time on cheap rays).
-            // Bitwise-equal origins are one origin, NaN included; 0.0 and −0.0 part ways, and
-            // each is traced as its own.
-            let bits = |v: Vec3| [v.x.to_bits(), v.y.to_bits(), v.z.to_bits()];
+            // Origins compared as bits ([`bits`]): integer compares without the float
+            // compare's NaN branches (this loop was a third of the batch wrapper's time on
+            // cheap rays).
             let o = bits(rays[start].origin);
             let mut end = start + 1;
             while end < rays.len() && end - start < PACKET && bits(rays[end].origin) == o {
