@@ -21,17 +21,24 @@ pub fn vertex_normals(mesh: &Mesh) -> Vec<Vec3> {
 /// index: the GLB writer's repair of bad file normals, which must not reach past the vertex's
 /// own triangles.
 pub fn area_weighted_normals(mesh: &Mesh) -> Vec<Vec3> {
-    let mut acc = vec![DVec3::ZERO; mesh.vertex_count()];
+    face_normal_sums(mesh, mesh.vertex_count(), |i| i)
+        .into_iter()
+        .map(|n| n.normalize_or_zero().as_vec3())
+        .collect()
+}
+
+/// The unnormalised face normals of each vertex's triangles (|cross| = 2·area), summed into
+/// `groups` sums by `group(vertex index)`, in triangle order.
+fn face_normal_sums(mesh: &Mesh, groups: usize, group: impl Fn(usize) -> usize) -> Vec<DVec3> {
+    let mut acc = vec![DVec3::ZERO; groups];
     for (t, tri) in mesh.indices().iter().enumerate() {
         let [a, b, c] = mesh.triangle(t).map(|v| v.as_dvec3());
         let n = (b - a).cross(c - a);
         for &i in tri {
-            acc[i as usize] += n;
+            acc[group(i as usize)] += n;
         }
     }
-    acc.into_iter()
-        .map(|n| n.normalize_or_zero().as_vec3())
-        .collect()
+    acc
 }
 
 /// The bake's normals for a file without its own: area-weighted, summed over all the
@@ -65,22 +72,11 @@ pub fn welded_normals(mesh: &Mesh) -> Vec<Vec3> {
             *first.entry(key).or_insert(next)
         })
         .collect();
-    let mut acc = vec![DVec3::ZERO; first.len()];
-    for (t, tri) in mesh.indices().iter().enumerate() {
-        let [a, b, c] = mesh.triangle(t).map(|v| v.as_dvec3());
-        let n = (b - a).cross(c - a);
-        for &i in tri {
-            acc[group[i as usize] as usize] += n;
-        }
-    }
-    (0..n_v)
-        .map(|i| {
-            if object[i] == u32::MAX {
-                Vec3::ZERO
-            } else {
-                acc[group[i] as usize].normalize_or_zero().as_vec3()
-            }
-        })
+    // An unused vertex's group gets no triangle (its object is none), so its sum stays zero.
+    let acc = face_normal_sums(mesh, first.len(), |i| group[i] as usize);
+    group
+        .iter()
+        .map(|&g| acc[g as usize].normalize_or_zero().as_vec3())
         .collect()
 }
 
