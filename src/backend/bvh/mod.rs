@@ -356,7 +356,7 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
             // SAFETY: the caller guarantees K's instruction set (this function's contract).
             let m = unsafe {
                 if mask.count_ones() as usize >= K::SOA_MIN_RAYS {
-                    K::node_packet_soa(node, org, &pr, &soa, t, mask, &mut cm, &mut near)
+                    K::node_packet_soa::<ANY>(node, org, &pr, &soa, t, mask, &mut cm, &mut near)
                 } else {
                     K::node_packet(node, org, &pr, t, mask, &mut cm, &mut near)
                 }
@@ -395,7 +395,7 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
             // (`get`: see `trace`; an empty child slot holds nothing.)
             if mask.count_ones() as usize >= K::LEAF_SOA_MIN_RAYS {
                 // SAFETY: as above.
-                hit |= unsafe { K::block_packet_soa(b, org, &pre, &soa, t, prim, mask) };
+                hit |= unsafe { K::block_packet_soa::<ANY>(b, org, &pre, &soa, t, prim, mask) };
             } else {
                 let mut m = mask;
                 while m != 0 {

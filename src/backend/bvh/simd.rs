@@ -59,12 +59,13 @@ pub(super) trait Kernel {
     /// active (`usize::MAX`: never; the default).
     const SOA_MIN_RAYS: usize = usize::MAX;
     /// [`Kernel::node_packet`] transposed: each child's box against many rays per instruction,
-    /// the rays' inverse directions read from `soa`. The same results bit for bit.
+    /// the rays' inverse directions read from `soa`. The same results bit for bit, except that
+    /// with `ANY` (occlusion: the traversal orders no children) `near` may be left as it was.
     ///
     /// # Safety
     /// See the trait.
     #[inline(always)]
-    unsafe fn node_packet_soa(
+    unsafe fn node_packet_soa<const ANY: bool>(
         n: &Node8,
         org: Vec3,
         pr: &[PacketRay; PACKET],
@@ -106,11 +107,13 @@ pub(super) trait Kernel {
     /// against many rays per instruction, in lane order; a ray's `t[r]`/`prim[r]` are
     /// replaced by a strictly nearer hit. Returns the mask of rays hit. Per (ray, triangle),
     /// the same arithmetic as [`Kernel::block`], so the results are those of the per-ray loop.
+    /// With `ANY` (occlusion) a ray hit by one triangle is not tested against the rest: the
+    /// mask is the same, but `t[r]`/`prim[r]` are then those of a hit, not the nearest.
     ///
     /// # Safety
     /// See the trait.
     #[inline(always)]
-    unsafe fn block_packet_soa(
+    unsafe fn block_packet_soa<const ANY: bool>(
         b: &TriBlock,
         org: Vec3,
         pre: &[RayPre; PACKET],
@@ -694,7 +697,7 @@ mod x86 {
         }
 
         #[inline(always)]
-        unsafe fn block_packet_soa(
+        unsafe fn block_packet_soa<const ANY: bool>(
             b: &TriBlock,
             org: Vec3,
             pre: &[RayPre; PACKET],
@@ -709,8 +712,10 @@ mod x86 {
                 if lane > 0 && b.prim[lane] == b.prim[lane - 1] {
                     continue;
                 }
+                // Occlusion: a ray one triangle hit is done.
+                let live = if ANY { active & !hit } else { active };
                 for g in 0..PACKET / 16 {
-                    let gm = (active >> (16 * g)) as u16;
+                    let gm = (live >> (16 * g)) as u16;
                     if gm == 0 {
                         continue;
                     }
@@ -780,7 +785,7 @@ mod x86 {
         }
 
         #[inline(always)]
-        unsafe fn node_packet_soa(
+        unsafe fn node_packet_soa<const ANY: bool>(
             n: &Node8,
             org: Vec3,
             _pr: &[PacketRay; PACKET],
@@ -790,38 +795,52 @@ mod x86 {
             rays: &mut [u64; 8],
             near: &mut [f32; 8],
         ) -> u32 {
-            // SAFETY: the caller guarantees AVX-512 F (trait contract). `soa` is 64-byte
-            // aligned and each group `16 g .. 16 g + 16` of a row is in bounds (PACKET = 64),
-            // so the aligned loads are valid; `t` is read with unaligned loads in bounds.
+            // Groups of rays outside, children inside: each group's inverse directions and
+            // distances are loaded once per node, not once per child, and the children's
+            // `plane − o` (computed 8 at a time, as the 8-lane kernels do) are broadcast from
+            // memory into the products.
+            // SAFETY: the caller guarantees AVX-512 F (trait contract), which includes AVX. The
+            // node's planes are 32-byte aligned (aligned 8-lane loads in bounds); `soa` is
+            // 64-byte aligned and each group `16 g .. 16 g + 16` of a row is in bounds
+            // (PACKET = 64), so the aligned loads are valid; `t` is read with unaligned loads
+            // in bounds.
             unsafe {
+                #[repr(C, align(32))]
+                struct Rel([[f32; 8]; 6]);
+                let mut rel = Rel([[0.0; 8]; 6]);
+                let o = [org.x, org.y, org.z];
+                for (i, row) in rel.0.iter_mut().enumerate() {
+                    let d =
+                        _mm256_sub_ps(_mm256_load_ps(n.b[i].as_ptr()), _mm256_set1_ps(o[i / 2]));
+                    _mm256_store_ps(row.as_mut_ptr(), d);
+                }
+                // Empty lanes (inverted boxes) would pass the min/max slab test below.
+                let mut used = 0u32;
+                for c in 0..8 {
+                    used |= u32::from(n.child[c] != EMPTY) << c;
+                }
                 let zero = _mm512_setzero_ps();
                 let widen = _mm512_set1_ps(WIDEN);
-                let mut any = 0u32;
-                for c in 0..8 {
-                    // Empty lanes (inverted boxes) would pass the min/max slab test below.
-                    if n.child[c] == EMPTY {
+                let mut cm = [0u64; 8];
+                let mut nv = [_mm512_set1_ps(f32::INFINITY); 8];
+                for g in 0..PACKET / 16 {
+                    let gm = (active >> (16 * g)) as u16;
+                    if gm == 0 {
                         continue;
                     }
-                    // `plane − o` as the 8-lane kernels compute it, broadcast.
-                    macro_rules! rel {
-                        ($i:expr, $o:expr) => {
-                            _mm512_set1_ps(n.b[$i][c] - $o)
-                        };
-                    }
-                    let (lx, hx) = (rel!(0, org.x), rel!(1, org.x));
-                    let (ly, hy) = (rel!(2, org.y), rel!(3, org.y));
-                    let (lz, hz) = (rel!(4, org.z), rel!(5, org.z));
-                    let mut cm = 0u64;
-                    let mut nm = f32::INFINITY;
-                    for g in 0..PACKET / 16 {
-                        let gm = (active >> (16 * g)) as u16;
-                        if gm == 0 {
-                            continue;
-                        }
-                        let at = 16 * g;
-                        let ix = _mm512_load_ps(soa.inv[0].as_ptr().add(at));
-                        let iy = _mm512_load_ps(soa.inv[1].as_ptr().add(at));
-                        let iz = _mm512_load_ps(soa.inv[2].as_ptr().add(at));
+                    let at = 16 * g;
+                    let ix = _mm512_load_ps(soa.inv[0].as_ptr().add(at));
+                    let iy = _mm512_load_ps(soa.inv[1].as_ptr().add(at));
+                    let iz = _mm512_load_ps(soa.inv[2].as_ptr().add(at));
+                    let tg = _mm512_loadu_ps(t.as_ptr().add(at));
+                    let mut left = used;
+                    while left != 0 {
+                        let c = left.trailing_zeros() as usize;
+                        left &= left - 1;
+                        let r = &rel.0;
+                        let (lx, hx) = (_mm512_set1_ps(r[0][c]), _mm512_set1_ps(r[1][c]));
+                        let (ly, hy) = (_mm512_set1_ps(r[2][c]), _mm512_set1_ps(r[3][c]));
+                        let (lz, hz) = (_mm512_set1_ps(r[4][c]), _mm512_set1_ps(r[5][c]));
                         let (ax, bx) = (_mm512_mul_ps(lx, ix), _mm512_mul_ps(hx, ix));
                         let (ay, by) = (_mm512_mul_ps(ly, iy), _mm512_mul_ps(hy, iy));
                         let (az, bz) = (_mm512_mul_ps(lz, iz), _mm512_mul_ps(hz, iz));
@@ -833,21 +852,25 @@ mod x86 {
                         );
                         let tf = _mm512_min_ps(
                             _mm512_min_ps(_mm512_max_ps(ax, bx), _mm512_max_ps(ay, by)),
-                            _mm512_min_ps(
-                                _mm512_max_ps(az, bz),
-                                _mm512_loadu_ps(t.as_ptr().add(at)),
-                            ),
+                            _mm512_min_ps(_mm512_max_ps(az, bz), tg),
                         );
                         let hit =
                             _mm512_mask_cmp_ps_mask::<_CMP_LE_OQ>(gm, tn, _mm512_mul_ps(tf, widen));
-                        if hit != 0 {
-                            cm |= u64::from(hit) << at;
-                            nm = nm.min(_mm512_mask_reduce_min_ps(hit, tn));
+                        cm[c] |= u64::from(hit) << at;
+                        if !ANY {
+                            nv[c] = _mm512_mask_min_ps(nv[c], hit, nv[c], tn);
                         }
                     }
-                    if cm != 0 {
-                        rays[c] |= cm;
-                        near[c] = near[c].min(nm);
+                }
+                let mut any = 0u32;
+                for c in 0..8 {
+                    if cm[c] != 0 {
+                        rays[c] |= cm[c];
+                        if !ANY {
+                            // Entry distances are ≥ +0 and never NaN: the lane-wise minimum
+                            // over groups reduces to the same value as per-group reductions.
+                            near[c] = near[c].min(_mm512_reduce_min_ps(nv[c]));
+                        }
                         any |= 1 << c;
                     }
                 }

@@ -251,7 +251,9 @@ fn transposed_leaf_test_matches_the_per_ray_loop() {
                 t_soa[i] = if i % 5 == 3 { 0.7 } else { f32::INFINITY };
             }
             let mut t_ref = t_soa;
+            let mut t_any = t_soa;
             let (mut p_soa, mut p_ref) = ([u32::MAX; PACKET], [u32::MAX; PACKET]);
+            let mut p_any = [u32::MAX; PACKET];
             let active = if len == 64 {
                 u64::MAX
             } else {
@@ -259,17 +261,22 @@ fn transposed_leaf_test_matches_the_per_ray_loop() {
             };
             // SAFETY: AVX-512 was reported by the CPU (checked above); the scalar kernel has
             // no requirement.
-            let (h_soa, h_ref) = unsafe {
+            let (h_soa, h_ref, h_any) = unsafe {
                 (
-                    Avx512::block_packet_soa(
+                    Avx512::block_packet_soa::<false>(
                         &block, origin, &pre, &soa, &mut t_soa, &mut p_soa, active,
                     ),
-                    Scalar::block_packet_soa(
+                    Scalar::block_packet_soa::<false>(
                         &block, origin, &pre, &soa, &mut t_ref, &mut p_ref, active,
+                    ),
+                    Avx512::block_packet_soa::<true>(
+                        &block, origin, &pre, &soa, &mut t_any, &mut p_any, active,
                     ),
                 )
             };
             assert_eq!(h_soa, h_ref, "packet {k}");
+            // Occlusion stops at a ray's first hit: the same rays are hit.
+            assert_eq!(h_any, h_ref, "packet {k} (any hit)");
             for i in 0..len {
                 assert_eq!(t_soa[i].to_bits(), t_ref[i].to_bits(), "packet {k} ray {i}");
                 assert_eq!(p_soa[i], p_ref[i], "packet {k} ray {i}");
