@@ -117,7 +117,7 @@ impl BuildPreset {
 pub enum Simd {
     /// Portable code, no SIMD intrinsics.
     Scalar,
-    /// AVX2 (x86-64).
+    /// AVX2 (x86-64), with POPCNT and BMI1.
     Avx2,
     /// AVX-512 (F, VL, BW, DQ): the AVX2 kernels compiled with it, plus transposed packet
     /// tests — one triangle against 16 rays per instruction where ≥ 8 rays reach a leaf, one
@@ -142,10 +142,16 @@ impl Simd {
         match self {
             Simd::Scalar => true,
             #[cfg(target_arch = "x86_64")]
-            Simd::Avx2 => std::arch::is_x86_feature_detected!("avx2"),
+            // (popcnt and bmi1: the traversal counts and walks ray masks; every CPU with AVX2
+            // has them, but they are checked rather than assumed.)
+            Simd::Avx2 => {
+                std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("popcnt")
+                    && std::arch::is_x86_feature_detected!("bmi1")
+            }
             #[cfg(target_arch = "x86_64")]
             Simd::Avx512 => {
-                std::arch::is_x86_feature_detected!("avx2")
+                Simd::Avx2.supported()
                     && std::arch::is_x86_feature_detected!("avx512f")
                     && std::arch::is_x86_feature_detected!("avx512vl")
                     && std::arch::is_x86_feature_detected!("avx512bw")
@@ -302,7 +308,7 @@ unsafe fn trace<K: Kernel, const ANY: bool>(bvh: &Bvh, ray: &Ray, t_max: f32) ->
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,popcnt,bmi1")]
 fn trace_avx2<const ANY: bool>(bvh: &Bvh, ray: &Ray, t_max: f32) -> Option<Hit> {
     // SAFETY: this function is compiled for AVX2 and only called after `Simd::supported`.
     unsafe { trace::<simd::Avx2, ANY>(bvh, ray, t_max) }
@@ -311,8 +317,9 @@ fn trace_avx2<const ANY: bool>(bvh: &Bvh, ray: &Ray, t_max: f32) -> Option<Hit> 
 /// Packet traversal of up to [`PACKET`] rays sharing one origin: each node is fetched once for
 /// all the rays that reach it, and the per-ray box and triangle tests (the same arithmetic as
 /// single rays) are independent of each other, so their latencies overlap. Children are
-/// visited nearest first by the smallest entry distance over the packet. Writes `t[r]`,
-/// `prim[r]` and returns the mask of rays hit (`ANY`: occluded).
+/// visited nearest first by the smallest entry distance over the packet. Lane `r` of the
+/// packet is ray `order[r]`. Writes `t[r]`, `prim[r]` and returns the mask of lanes hit
+/// (`ANY`: occluded).
 ///
 /// # Safety
 /// The CPU must support `K`'s instruction set.
@@ -320,6 +327,7 @@ fn trace_avx2<const ANY: bool>(bvh: &Bvh, ray: &Ray, t_max: f32) -> Option<Hit> 
 unsafe fn trace_packet<K: Kernel, const ANY: bool>(
     bvh: &Bvh,
     rays: &[Ray],
+    order: &[u8; PACKET],
     t_max: f32,
     t: &mut [f32; PACKET],
     prim: &mut [u32; PACKET],
@@ -341,7 +349,7 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
     let mut pr = [PacketRay::default(); PACKET];
     let mut soa = PacketSoa::new();
     // SAFETY: the caller guarantees K's instruction set (this function's contract).
-    unsafe { K::setup(rays, &mut pre, &mut pr, &mut soa) };
+    unsafe { K::setup(rays, order, &mut pre, &mut pr, &mut soa) };
     t[..n].fill(t_max);
     let mut hit = 0u64;
     let mut stack = [const { MaybeUninit::<(u32, u64)>::uninit() }; STACK];
@@ -433,7 +441,7 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,avx512f,avx512vl,avx512bw,avx512dq")]
+#[target_feature(enable = "avx2,popcnt,bmi1,avx512f,avx512vl,avx512bw,avx512dq")]
 fn trace_avx512<const ANY: bool>(bvh: &Bvh, ray: &Ray, t_max: f32) -> Option<Hit> {
     // SAFETY: this function is compiled for AVX-512 (which includes AVX2) and only called
     // after `Simd::supported`.
@@ -441,30 +449,32 @@ fn trace_avx512<const ANY: bool>(bvh: &Bvh, ray: &Ray, t_max: f32) -> Option<Hit
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,avx512f,avx512vl,avx512bw,avx512dq")]
+#[target_feature(enable = "avx2,popcnt,bmi1,avx512f,avx512vl,avx512bw,avx512dq")]
 fn trace_packet_avx512<const ANY: bool>(
     bvh: &Bvh,
     rays: &[Ray],
+    order: &[u8; PACKET],
     t_max: f32,
     t: &mut [f32; PACKET],
     prim: &mut [u32; PACKET],
 ) -> u64 {
     // SAFETY: this function is compiled for AVX-512 (which includes AVX2) and only called
     // after `Simd::supported`.
-    unsafe { trace_packet::<simd::Avx512, ANY>(bvh, rays, t_max, t, prim) }
+    unsafe { trace_packet::<simd::Avx512, ANY>(bvh, rays, order, t_max, t, prim) }
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,popcnt,bmi1")]
 fn trace_packet_avx2<const ANY: bool>(
     bvh: &Bvh,
     rays: &[Ray],
+    order: &[u8; PACKET],
     t_max: f32,
     t: &mut [f32; PACKET],
     prim: &mut [u32; PACKET],
 ) -> u64 {
     // SAFETY: this function is compiled for AVX2 and only called after `Simd::supported`.
-    unsafe { trace_packet::<simd::Avx2, ANY>(bvh, rays, t_max, t, prim) }
+    unsafe { trace_packet::<simd::Avx2, ANY>(bvh, rays, order, t_max, t, prim) }
 }
 
 /// Keys of the lanes of `m` (at least one) ordered by `near`, farthest first (see [`lane`]),
@@ -527,17 +537,29 @@ fn bits(v: Vec3) -> [u32; 3] {
     [v.x.to_bits(), v.y.to_bits(), v.z.to_bits()]
 }
 
+/// The lanes of the identity order: lane `r` is ray `r`.
+const IDENTITY: [u8; PACKET] = {
+    let mut o = [0u8; PACKET];
+    let mut i = 0;
+    while i < PACKET {
+        o[i] = i as u8;
+        i += 1;
+    }
+    o
+};
+
 /// The rays of `chunk` (at most [`PACKET`]) grouped by the octant of their direction (a
-/// stable counting sort on the three sign bits), written to `sorted`; `order[i]` is the index
-/// in `chunk` of `sorted[i]`. Same-octant rays enter the same children, so the packet's masks
-/// become runs of lanes and the 16-ray groups of the transposed tests are skipped more often.
-/// The packet holds the same rays either way: its traversal order and each ray's arithmetic are
+/// stable counting sort on the three sign bits): `order[i]` is the index in `chunk` of the
+/// packet's lane `i`. Same-octant rays enter the same children, so the packet's masks become
+/// runs of lanes and the 16-ray groups of the transposed tests are skipped more often. The
+/// packet holds the same rays either way: its traversal order and each ray's arithmetic are
 /// unchanged (a pure permutation of lanes), so results are the same bit for bit. Measured:
-/// 3–6 % faster (benches/README.md).
+/// 3–6 % faster (benches/README.md). The rays stay where they are (the packet's set-up reads
+/// them through `order`): copying them was most of the batch wrapper's time.
 /// `false` (and nothing written) when every ray is in one octant already: the bake's coherent
-/// order hands over packets that mostly are, and the copy cost more than the test.
+/// order hands over packets that mostly are.
 #[inline(always)]
-fn by_octant(chunk: &[Ray], sorted: &mut [Ray; PACKET], order: &mut [u8; PACKET]) -> bool {
+fn by_octant(chunk: &[Ray], order: &mut [u8; PACKET]) -> bool {
     let oct = |r: &Ray| {
         (r.dir.x.is_sign_negative() as usize)
             | (r.dir.y.is_sign_negative() as usize) << 1
@@ -563,10 +585,8 @@ fn by_octant(chunk: &[Ray], sorted: &mut [Ray; PACKET], order: &mut [u8; PACKET]
     }
     for (i, r) in chunk.iter().enumerate() {
         let o = oct(r);
-        let at = count[o] as usize;
+        order[count[o] as usize] = i as u8;
         count[o] += 1;
-        sorted[at] = *r;
-        order[at] = i as u8;
     }
     true
 }
@@ -581,10 +601,6 @@ impl Bvh {
     ) {
         let mut t = [0.0f32; PACKET];
         let mut prim = [0u32; PACKET];
-        let mut sorted = [Ray {
-            origin: Vec3::ZERO,
-            dir: Vec3::ZERO,
-        }; PACKET];
         let mut order = [0u8; PACKET];
         let mut start = 0;
         while start < rays.len() {
@@ -602,32 +618,33 @@ impl Bvh {
                     emit(start + i, self.query::<ANY>(r, t_max));
                 }
             } else {
-                let permuted = by_octant(chunk, &mut sorted, &mut order);
-                let chunk = if permuted {
-                    &sorted[..chunk.len()]
+                let order = if by_octant(chunk, &mut order) {
+                    &order
                 } else {
-                    chunk
+                    &IDENTITY
                 };
                 let hit = match self.simd {
                     #[cfg(target_arch = "x86_64")]
                     // SAFETY: `self.simd` is Avx2 only if the CPU reported AVX2, which is
                     // `trace_packet_avx2`'s target-feature precondition.
                     Simd::Avx2 => unsafe {
-                        trace_packet_avx2::<ANY>(self, chunk, t_max, &mut t, &mut prim)
+                        trace_packet_avx2::<ANY>(self, chunk, order, t_max, &mut t, &mut prim)
                     },
                     #[cfg(target_arch = "x86_64")]
                     // SAFETY: `self.simd` is Avx512 only if the CPU reported the AVX-512 subsets
                     // `trace_packet_avx512` is compiled for.
                     Simd::Avx512 => unsafe {
-                        trace_packet_avx512::<ANY>(self, chunk, t_max, &mut t, &mut prim)
+                        trace_packet_avx512::<ANY>(self, chunk, order, t_max, &mut t, &mut prim)
                     },
                     // SAFETY: the scalar kernel has no precondition.
                     _ => unsafe {
-                        trace_packet::<simd::Scalar, ANY>(self, chunk, t_max, &mut t, &mut prim)
+                        trace_packet::<simd::Scalar, ANY>(
+                            self, chunk, order, t_max, &mut t, &mut prim,
+                        )
                     },
                 };
                 for i in 0..chunk.len() {
-                    let at = if permuted { order[i] as usize } else { i };
+                    let at = order[i] as usize;
                     emit(
                         start + at,
                         (hit >> i & 1 != 0).then(|| Hit {

@@ -78,8 +78,8 @@ pub(super) trait Kernel {
         // SAFETY: the caller upholds the trait contract.
         unsafe { Self::node_packet(n, org, pr, t, active, rays, near) }
     }
-    /// The per-ray constants of a packet (`rays` share an origin, at most [`PACKET`]):
-    /// `pre[r]`, `pr[r]` and, where the kernel uses it, `soa`. The default is the scalar code
+    /// The per-ray constants of a packet (`rays` share an origin, at most [`PACKET`]; lane
+    /// `r` is ray `order[r]`): `pre[r]`, `pr[r]` and, where the kernel uses it, `soa`. The default is the scalar code
     /// ([`RayPre::new`], [`PacketRay::new`]); a kernel may compute the same values in SIMD.
     ///
     /// # Safety
@@ -87,12 +87,14 @@ pub(super) trait Kernel {
     #[inline(always)]
     unsafe fn setup(
         rays: &[super::Ray],
+        order: &[u8; PACKET],
         pre: &mut [RayPre; PACKET],
         pr: &mut [PacketRay; PACKET],
         soa: &mut PacketSoa,
     ) {
         let soa_used = Self::SOA_MIN_RAYS <= PACKET || Self::LEAF_SOA_MIN_RAYS <= PACKET;
-        for (r, ray) in rays.iter().enumerate() {
+        for r in 0..rays.len() {
+            let ray = &rays[order[r] as usize];
             pre[r] = RayPre::new(ray);
             pr[r] = PacketRay::new(super::inv_dir(ray.dir));
             if soa_used {
@@ -607,6 +609,7 @@ mod x86 {
         #[inline(always)]
         unsafe fn setup(
             rays: &[crate::backend::Ray],
+            order: &[u8; PACKET],
             pre: &mut [RayPre; PACKET],
             pr: &mut [PacketRay; PACKET],
             soa: &mut PacketSoa,
@@ -615,7 +618,8 @@ mod x86 {
             #[repr(C, align(64))]
             struct Dirs([[f32; PACKET]; 3]);
             let mut d = Dirs([[1.0; PACKET]; 3]);
-            for (r, ray) in rays[..n].iter().enumerate() {
+            for r in 0..n {
+                let ray = &rays[order[r] as usize];
                 d.0[0][r] = ray.dir.x;
                 d.0[1][r] = ray.dir.y;
                 d.0[2][r] = ray.dir.z;
@@ -684,7 +688,7 @@ mod x86 {
                     pr[r] = PacketRay::new(Vec3::from_array(inv));
                     pre[r] = RayPre {
                         org,
-                        dir: rays[r].dir,
+                        dir: rays[order[r] as usize].dir,
                         kx,
                         ky: (kx + 1) % 3,
                         kz,

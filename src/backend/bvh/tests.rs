@@ -325,9 +325,9 @@ fn simd_packet_setup_matches_scalar() {
             // SAFETY: AVX-512 was reported by the CPU (checked above); the scalar kernel has
             // no requirement.
             unsafe {
-                Avx512::setup(&rays, &mut pa, &mut ra, &mut sa);
+                Avx512::setup(&rays, &super::IDENTITY, &mut pa, &mut ra, &mut sa);
                 // The scalar kernel's default setup fills no SoA; fill it as Avx512's would.
-                Scalar::setup(&rays, &mut pb, &mut rb, &mut sb);
+                Scalar::setup(&rays, &super::IDENTITY, &mut pb, &mut rb, &mut sb);
             }
             for i in 0..len {
                 let what = format!("packet {k} ray {i} dir {:?}", rays[i].dir);
