@@ -378,14 +378,17 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
                 if ANY {
                     // Any hit: a nearest-first order buys little (measured: skipping the sort
                     // is 3–10 % faster on occlusion, benches/README.md); visit the lowest
-                    // lane, push the rest.
+                    // lane, push the rest. Pushed without branches: every lane is written
+                    // and the stack pointer moves past the lanes of `rest` only (a loop over
+                    // the set bits mispredicted its exit at most nodes; 5 % of the engine's
+                    // occlusion bake). A lane not pushed is written at the final stack
+                    // pointer at most (at most 7 per level, so within `STACK`) and overwritten
+                    // before anything reads it.
                     let i = m.trailing_zeros() as usize;
-                    let mut rest = m & (m - 1);
-                    while rest != 0 {
-                        let j = rest.trailing_zeros() as usize;
-                        rest &= rest - 1;
+                    let rest = m & (m - 1);
+                    for j in 0..WIDTH {
                         stack[sp].write((node.child[j], cm[j]));
-                        sp += 1;
+                        sp += ((rest >> j) & 1) as usize;
                     }
                     (cur, mask) = (node.child[i], cm[i]);
                     continue;
