@@ -434,8 +434,17 @@ pub fn keyed_patch_rays(
         let mut from = 0;
         while from < dirs {
             let m = ((dirs - from) as usize).min(TRACE_CHUNK);
-            // The BVH's packet width (64): the bake's chunks of more rays are reordered.
-            trace_order(&seq, &frame, from, 64, &mut d[..m], &mut cells, &mut order);
+            // The BVH's packet width: the bake's chunks of more rays are reordered.
+            let packet = crate::backend::bvh::PACKET;
+            trace_order(
+                &seq,
+                &frame,
+                from,
+                packet,
+                &mut d[..m],
+                &mut cells,
+                &mut order,
+            );
             rays.extend(order[..m].iter().map(|&k| Ray {
                 origin,
                 dir: d[k as usize],

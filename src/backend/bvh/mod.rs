@@ -45,7 +45,7 @@ const EMPTY: u32 = u32::MAX;
 /// never culls a box the ray touches.
 const WIDEN: f32 = 1.0 + 2.0 * triangle::gamma(3);
 /// Rays traced together by the batch queries (the bake hands over 64 that share an origin).
-const PACKET: usize = 64;
+pub(crate) const PACKET: usize = 64;
 /// Each level pushes at most `WIDTH − 1` entries and the tree is at most `MAX_DEPTH` deep.
 const STACK: usize = (WIDTH - 1) * builder::MAX_DEPTH + 1;
 
@@ -355,7 +355,6 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
     let mut stack = [const { MaybeUninit::<(u32, u64)>::uninit() }; STACK];
     let mut sp = 0usize;
     let (mut cur, mut mask) = (0u32, all);
-    let mut tl = [0.0f32; 4];
     loop {
         if cur & LEAF == 0 {
             let node = &bvh.nodes[cur as usize];
@@ -386,8 +385,8 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
                     // before anything reads it.
                     let i = m.trailing_zeros() as usize;
                     let rest = m & (m - 1);
-                    for j in 0..WIDTH {
-                        stack[sp].write((node.child[j], cm[j]));
+                    for (j, (&c, &mk)) in node.child.iter().zip(&cm).enumerate() {
+                        stack[sp].write((c, mk));
                         sp += ((rest >> j) & 1) as usize;
                     }
                     (cur, mask) = (node.child[i], cm[i]);
@@ -408,19 +407,8 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
                 // SAFETY: as above.
                 hit |= unsafe { K::block_packet_soa::<ANY>(b, org, &pre, &soa, t, prim, mask) };
             } else {
-                let mut m = mask;
-                while m != 0 {
-                    let r = m.trailing_zeros() as usize;
-                    m &= m - 1;
-                    // SAFETY: as above.
-                    let lanes = unsafe { K::block(b, &pre[r], t[r], &mut tl) };
-                    if lanes != 0 {
-                        let best = nearest_lane(lanes, &tl);
-                        t[r] = tl[best];
-                        prim[r] = b.prim[best];
-                        hit |= 1 << r;
-                    }
-                }
+                // SAFETY: as above.
+                hit |= unsafe { K::block_each(b, &pre, t, prim, mask) };
             }
             if ANY && hit == all {
                 return hit;

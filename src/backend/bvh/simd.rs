@@ -79,8 +79,9 @@ pub(super) trait Kernel {
         unsafe { Self::node_packet(n, org, pr, t, active, rays, near) }
     }
     /// The per-ray constants of a packet (`rays` share an origin, at most [`PACKET`]; lane
-    /// `r` is ray `order[r]`): `pre[r]`, `pr[r]` and, where the kernel uses it, `soa`. The default is the scalar code
-    /// ([`RayPre::new`], [`PacketRay::new`]); a kernel may compute the same values in SIMD.
+    /// `r` is ray `order[r]`): `pre[r]`, `pr[r]` and, where the kernel uses it, `soa`. The
+    /// default is the scalar code ([`RayPre::new`], [`PacketRay::new`]); a kernel may compute
+    /// the same values in SIMD.
     ///
     /// # Safety
     /// See the trait.
@@ -125,6 +126,24 @@ pub(super) trait Kernel {
         active: u64,
     ) -> u64 {
         let _ = (org, soa);
+        // SAFETY: the caller upholds the trait contract.
+        unsafe { Self::block_each(b, pre, t, prim, active) }
+    }
+    /// The rays of `active` against `b` one at a time ([`Kernel::block`]): a ray's
+    /// `t[r]`/`prim[r]` are replaced by its nearest hit in the block. Returns the mask of rays
+    /// hit. What the packet traversal does where few rays reach a leaf, and the default of
+    /// [`Kernel::block_packet_soa`].
+    ///
+    /// # Safety
+    /// See the trait.
+    #[inline(always)]
+    unsafe fn block_each(
+        b: &TriBlock,
+        pre: &[RayPre; PACKET],
+        t: &mut [f32; PACKET],
+        prim: &mut [u32; PACKET],
+        active: u64,
+    ) -> u64 {
         let mut hit = 0;
         let mut tl = [0.0f32; 4];
         let mut m = active;
