@@ -72,6 +72,45 @@ pub trait Backend: Send + Sync {
         }
     }
 
+    /// Closest hits for rays from one `origin` along `dirs` (one `t_max`), traced in `order`:
+    /// a permutation of `0..dirs.len()` (the bake's coherent order, [`crate::sampling`]'s
+    /// `trace_order`), which may change the speed but not the answers. `out[i]` answers
+    /// `dirs[i]`; `order.len()` and `out.len()` must equal `dirs.len()`. The default builds
+    /// the rays in that order and calls [`Backend::closest_batch`]; a backend that finds shared
+    /// origins inside its batches overrides it to skip the rays and the search.
+    fn closest_from(
+        &self,
+        origin: Vec3,
+        dirs: &[Vec3],
+        order: &[u16],
+        t_max: f32,
+        out: &mut [Option<Hit>],
+    ) {
+        let rays = rays_in_order(origin, dirs, order);
+        let mut hits = vec![None; rays.len()];
+        self.closest_batch(&rays, t_max, &mut hits);
+        for (h, &k) in hits.into_iter().zip(order) {
+            out[k as usize] = h;
+        }
+    }
+
+    /// Occlusion for rays from one `origin`, as [`Backend::closest_from`].
+    fn occluded_from(
+        &self,
+        origin: Vec3,
+        dirs: &[Vec3],
+        order: &[u16],
+        t_max: f32,
+        out: &mut [bool],
+    ) {
+        let rays = rays_in_order(origin, dirs, order);
+        let mut occ = vec![false; rays.len()];
+        self.occluded_batch(&rays, t_max, &mut occ);
+        for (o, &k) in occ.into_iter().zip(order) {
+            out[k as usize] = o;
+        }
+    }
+
     /// The packet width the batch methods use internally (1 where they loop over single rays).
     fn packet_width(&self) -> usize {
         1
@@ -102,6 +141,21 @@ pub trait Backend: Send + Sync {
     fn mesh_only(&self) -> Option<&dyn Backend> {
         None
     }
+}
+
+/// The rays of a [`Backend::closest_from`] call, in its trace order.
+fn rays_in_order(origin: Vec3, dirs: &[Vec3], order: &[u16]) -> Vec<Ray> {
+    assert!(
+        dirs.len() == order.len(),
+        "one trace position per direction"
+    );
+    order
+        .iter()
+        .map(|&k| Ray {
+            origin,
+            dir: dirs[k as usize],
+        })
+        .collect()
 }
 
 /// Which backend to build. `Embree` stays one flag away.

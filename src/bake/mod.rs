@@ -16,7 +16,7 @@ pub use crate::model::light::ShadowStats;
 pub use extras::light_patches_albedo;
 pub use shadow::light_patches;
 
-use crate::backend::{Backend, Hit, Ray, offset_origin};
+use crate::backend::{Backend, Hit, offset_origin};
 use crate::error::{Error, Result};
 use crate::model::{Accumulator, Estimate};
 use crate::patch::{Patch, morton};
@@ -511,10 +511,10 @@ impl PatchCtx<'_> {
     }
 
     /// Trace samples `from..to` of one patch into `acc`: in chunks of [`TRACE_CHUNK`] whose
-    /// directions are generated 16 at a time, traced in [`trace_order`] (one backend call per
-    /// chunk, so its packets are narrow cones), and
-    /// scattered back to sample order before they are summed in batches of [`BATCH`], so the
-    /// estimate is the one sample order gives, bit for bit.
+    /// directions are generated 16 at a time and traced from the patch's origin in
+    /// [`trace_order`] (one backend call per chunk, so its packets are narrow cones), whose
+    /// answers come back in sample order and are summed in batches of [`BATCH`]: the estimate
+    /// is the one sample order gives, bit for bit.
     #[allow(clippy::too_many_arguments)]
     fn sample_range(
         &self,
@@ -536,28 +536,24 @@ impl PatchCtx<'_> {
             let order = &mut s.order[..m];
             let width = self.backend.packet_width();
             trace_order(seq, frame, i, width, dirs, &mut s.cells[..m], order);
-            // Field by field: a whole-`Ray` store went through a stack copy whose mixed-width
-            // stores stalled the next load (14 % of a cheap-ray bake on this one loop).
-            for (r, &k) in s.rays[..m].iter_mut().zip(order.iter()) {
-                r.origin = origin;
-                r.dir = dirs[k as usize];
-            }
+            // Answers come back in sample order: no rays built, nothing to scatter.
             let values = &mut s.values[..m];
             if p.rho.needs_distance() {
                 let hits = &mut s.hits[..m];
-                self.backend.closest_batch(&s.rays[..m], lmax32, hits);
-                for (h, &k) in hits.iter().zip(order.iter()) {
-                    s.dist[k as usize] = match h {
+                self.backend.closest_from(origin, dirs, order, lmax32, hits);
+                let dist = &mut s.dist[..m];
+                for (d, h) in dist.iter_mut().zip(hits.iter()) {
+                    *d = match h {
                         Some(h) => f64::from(h.t),
                         None => f64::INFINITY,
                     };
                 }
-                p.rho.eval_batch(&s.dist[..m], self.lmax, values);
+                p.rho.eval_batch(dist, self.lmax, values);
             } else {
                 let occ = &mut s.occ[..m];
-                self.backend.occluded_batch(&s.rays[..m], lmax32, occ);
-                for (&o, &k) in occ.iter().zip(order.iter()) {
-                    values[k as usize] = if o { 0.0 } else { 1.0 };
+                self.backend.occluded_from(origin, dirs, order, lmax32, occ);
+                for (v, &o) in values.iter_mut().zip(occ.iter()) {
+                    *v = if o { 0.0 } else { 1.0 };
                 }
             }
             for c in values.chunks(BATCH) {
@@ -576,7 +572,6 @@ struct Scratch {
     dirs: Vec<Vec3>,
     cells: Vec<u8>,
     order: Vec<u16>,
-    rays: Vec<Ray>,
     hits: Vec<Option<Hit>>,
     occ: Vec<bool>,
     dist: Vec<f64>,
@@ -586,19 +581,12 @@ struct Scratch {
 impl Scratch {
     /// Room for `m` rays.
     fn fit(&mut self, m: usize) {
-        if self.rays.len() >= m {
+        if self.dirs.len() >= m {
             return;
         }
         self.dirs.resize(m, Vec3::ZERO);
         self.cells.resize(m, 0);
         self.order.resize(m, 0);
-        self.rays.resize(
-            m,
-            Ray {
-                origin: Vec3::ZERO,
-                dir: Vec3::Z,
-            },
-        );
         self.hits.resize(m, None);
         self.occ.resize(m, false);
         self.dist.resize(m, 0.0);

@@ -6,8 +6,10 @@
 //! (1024 × 1024), so the bake's set-up (patch keys, Morton order, tiles) is measured but does
 //! not dominate. The kernel's rays are generated the way the bake generates them (the bake's patch
 //! keys, origins, frames and Sobol sequences), so both sides trace the same rays; the kernel
-//! side is a timed loop of batch calls over a prepared array, the bake side is the whole
-//! `trace_patches` call.
+//! side is a timed loop of batch calls over a prepared array (`closest_batch` /
+//! `occluded_batch`, the calls of the kernel table), the bake side is the whole
+//! `trace_patches` call, which hands each chunk to the backend as one origin and its
+//! directions (`closest_from` / `occluded_from`: no rays built, no origins compared).
 
 use super::kernels::{Query, best_of, trace_once};
 use super::*;

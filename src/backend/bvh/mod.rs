@@ -314,42 +314,42 @@ fn trace_avx2<const ANY: bool>(bvh: &Bvh, ray: &Ray, t_max: f32) -> Option<Hit> 
     unsafe { trace::<simd::Avx2, ANY>(bvh, ray, t_max) }
 }
 
-/// Packet traversal of up to [`PACKET`] rays sharing one origin: each node is fetched once for
-/// all the rays that reach it, and the per-ray box and triangle tests (the same arithmetic as
-/// single rays) are independent of each other, so their latencies overlap. Children are
-/// visited nearest first by the smallest entry distance over the packet. Lane `r` of the
-/// packet is ray `order[r]`. Writes `t[r]`, `prim[r]` and returns the mask of lanes hit
-/// (`ANY`: occluded).
+/// Packet traversal of `n` rays (1 to [`PACKET`]) from one origin `org`, lane `r` along
+/// `dir(r)`: each node is fetched once for all the rays that reach it, and the per-ray box and
+/// triangle tests (the same arithmetic as single rays) are independent of each other, so
+/// their latencies overlap. Children are visited nearest first by the smallest entry distance
+/// over the packet. Writes `t[r]`, `prim[r]` and returns the mask of lanes hit (`ANY`:
+/// occluded).
 ///
 /// # Safety
 /// The CPU must support `K`'s instruction set.
 #[inline(always)]
 unsafe fn trace_packet<K: Kernel, const ANY: bool>(
     bvh: &Bvh,
-    rays: &[Ray],
-    order: &[u8; PACKET],
+    org: Vec3,
+    n: usize,
+    dir: impl Fn(usize) -> Vec3,
     t_max: f32,
     t: &mut [f32; PACKET],
     prim: &mut [u32; PACKET],
 ) -> u64 {
-    let n = rays.len();
-    debug_assert!(
-        n >= 1 && n <= PACKET && rays.iter().all(|r| bits(r.origin) == bits(rays[0].origin))
-    );
+    debug_assert!(n >= 1 && n <= PACKET);
     if bvh.nodes.is_empty() {
         return 0;
     }
-    let org = rays[0].origin;
     let all = if n == PACKET {
         u64::MAX
     } else {
         (1u64 << n) - 1
     };
-    let mut pre = [RayPre::new(&rays[0]); PACKET];
+    let mut pre = [RayPre::new(&Ray {
+        origin: org,
+        dir: dir(0),
+    }); PACKET];
     let mut pr = [PacketRay::default(); PACKET];
     let mut soa = PacketSoa::new();
     // SAFETY: the caller guarantees K's instruction set (this function's contract).
-    unsafe { K::setup(rays, order, &mut pre, &mut pr, &mut soa) };
+    unsafe { K::setup(org, n, dir, &mut pre, &mut pr, &mut soa) };
     t[..n].fill(t_max);
     let mut hit = 0u64;
     let mut stack = [const { MaybeUninit::<(u32, u64)>::uninit() }; STACK];
@@ -443,29 +443,31 @@ fn trace_avx512<const ANY: bool>(bvh: &Bvh, ray: &Ray, t_max: f32) -> Option<Hit
 #[target_feature(enable = "avx2,popcnt,bmi1,avx512f,avx512vl,avx512bw,avx512dq")]
 fn trace_packet_avx512<const ANY: bool>(
     bvh: &Bvh,
-    rays: &[Ray],
-    order: &[u8; PACKET],
+    org: Vec3,
+    n: usize,
+    dir: impl Fn(usize) -> Vec3,
     t_max: f32,
     t: &mut [f32; PACKET],
     prim: &mut [u32; PACKET],
 ) -> u64 {
     // SAFETY: this function is compiled for AVX-512 (which includes AVX2) and only called
     // after `Simd::supported`.
-    unsafe { trace_packet::<simd::Avx512, ANY>(bvh, rays, order, t_max, t, prim) }
+    unsafe { trace_packet::<simd::Avx512, ANY>(bvh, org, n, dir, t_max, t, prim) }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,popcnt,bmi1")]
 fn trace_packet_avx2<const ANY: bool>(
     bvh: &Bvh,
-    rays: &[Ray],
-    order: &[u8; PACKET],
+    org: Vec3,
+    n: usize,
+    dir: impl Fn(usize) -> Vec3,
     t_max: f32,
     t: &mut [f32; PACKET],
     prim: &mut [u32; PACKET],
 ) -> u64 {
     // SAFETY: this function is compiled for AVX2 and only called after `Simd::supported`.
-    unsafe { trace_packet::<simd::Avx2, ANY>(bvh, rays, order, t_max, t, prim) }
+    unsafe { trace_packet::<simd::Avx2, ANY>(bvh, org, n, dir, t_max, t, prim) }
 }
 
 /// Keys of the lanes of `m` (at least one) ordered by `near`, farthest first (see [`lane`]),
@@ -539,9 +541,8 @@ const IDENTITY: [u8; PACKET] = {
     o
 };
 
-/// The rays of `chunk` (at most [`PACKET`]) grouped by the octant of their direction (a
-/// stable counting sort on the three sign bits): `order[i]` is the index in `chunk` of the
-/// packet's lane `i`. Same-octant rays enter the same children, so the packet's masks become
+/// The `n` directions `dir(i)` (at most [`PACKET`]) grouped by their octant (a stable
+/// counting sort on the three sign bits): `order[i]` is the `i` of the packet's lane `i`. Same-octant rays enter the same children, so the packet's masks become
 /// runs of lanes and the 16-ray groups of the transposed tests are skipped more often. The
 /// packet holds the same rays either way: its traversal order and each ray's arithmetic are
 /// unchanged (a pure permutation of lanes), so results are the same bit for bit. Measured:
@@ -550,39 +551,65 @@ const IDENTITY: [u8; PACKET] = {
 /// `false` (and nothing written) when every ray is in one octant already: the bake's coherent
 /// order hands over packets that mostly are.
 #[inline(always)]
-fn by_octant(chunk: &[Ray], order: &mut [u8; PACKET]) -> bool {
-    let oct = |r: &Ray| {
-        (r.dir.x.is_sign_negative() as usize)
-            | (r.dir.y.is_sign_negative() as usize) << 1
-            | (r.dir.z.is_sign_negative() as usize) << 2
-    };
-    // One octant iff the sign bits' AND equals their OR (a reduction that vectorises; the
-    // counting sort below is a chain of dependent increments).
-    let (mut all, mut any) = (7usize, 0usize);
-    for r in chunk {
-        let o = oct(r);
-        all &= o;
-        any |= o;
+fn by_octant(n: usize, dir: impl Fn(usize) -> Vec3, order: &mut [u8; PACKET]) -> bool {
+    debug_assert!((1..=PACKET).contains(&n));
+    // The sign bits as three lane masks, then each octant's lanes in ascending order: bit
+    // scans in registers. (A counting sort over a byte histogram chained every increment
+    // through a store and a reload: a third of the batch wrapper's time on cheap rays.)
+    let (mut sx, mut sy, mut sz) = (0u64, 0u64, 0u64);
+    for i in 0..n {
+        let d = dir(i);
+        sx |= u64::from(d.x.to_bits() >> 31) << i;
+        sy |= u64::from(d.y.to_bits() >> 31) << i;
+        sz |= u64::from(d.z.to_bits() >> 31) << i;
     }
-    if all == any {
+    let all = u64::MAX >> (64 - n);
+    let uniform = |s: u64| s == 0 || s == all;
+    if uniform(sx) && uniform(sy) && uniform(sz) {
         return false;
     }
-    let mut count = [0u8; 9];
-    for r in chunk {
-        count[oct(r) + 1] += 1;
-    }
+    let mut k = 0;
     for o in 0..8 {
-        count[o + 1] += count[o];
-    }
-    for (i, r) in chunk.iter().enumerate() {
-        let o = oct(r);
-        order[count[o] as usize] = i as u8;
-        count[o] += 1;
+        let pick = |s: u64, bit: usize| if o & bit != 0 { s } else { !s };
+        let mut m = all & pick(sx, 1) & pick(sy, 2) & pick(sz, 4);
+        while m != 0 {
+            order[k] = m.trailing_zeros() as u8;
+            k += 1;
+            m &= m - 1;
+        }
     }
     true
 }
 
 impl Bvh {
+    /// One packet of `n` rays from `org`, lane `r` along `dir(r)`, through the detected
+    /// kernel ([`trace_packet`]).
+    #[inline(always)]
+    fn packet<const ANY: bool>(
+        &self,
+        org: Vec3,
+        n: usize,
+        dir: impl Fn(usize) -> Vec3,
+        t_max: f32,
+        t: &mut [f32; PACKET],
+        prim: &mut [u32; PACKET],
+    ) -> u64 {
+        match self.simd {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `self.simd` is Avx2 only if the CPU reported AVX2, which is
+            // `trace_packet_avx2`'s target-feature precondition.
+            Simd::Avx2 => unsafe { trace_packet_avx2::<ANY>(self, org, n, dir, t_max, t, prim) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `self.simd` is Avx512 only if the CPU reported the AVX-512 subsets
+            // `trace_packet_avx512` is compiled for.
+            Simd::Avx512 => unsafe {
+                trace_packet_avx512::<ANY>(self, org, n, dir, t_max, t, prim)
+            },
+            // SAFETY: the scalar kernel has no precondition.
+            _ => unsafe { trace_packet::<simd::Scalar, ANY>(self, org, n, dir, t_max, t, prim) },
+        }
+    }
+
     /// Batch queries: packets of rays that share an origin, single rays otherwise.
     fn batch<const ANY: bool>(
         &self,
@@ -609,35 +636,18 @@ impl Bvh {
                     emit(start + i, self.query::<ANY>(r, t_max));
                 }
             } else {
-                let order = if by_octant(chunk, &mut order) {
+                let n = chunk.len();
+                let order = if by_octant(n, |i| chunk[i].dir, &mut order) {
                     &order
                 } else {
                     &IDENTITY
                 };
-                let hit = match self.simd {
-                    #[cfg(target_arch = "x86_64")]
-                    // SAFETY: `self.simd` is Avx2 only if the CPU reported AVX2, which is
-                    // `trace_packet_avx2`'s target-feature precondition.
-                    Simd::Avx2 => unsafe {
-                        trace_packet_avx2::<ANY>(self, chunk, order, t_max, &mut t, &mut prim)
-                    },
-                    #[cfg(target_arch = "x86_64")]
-                    // SAFETY: `self.simd` is Avx512 only if the CPU reported the AVX-512 subsets
-                    // `trace_packet_avx512` is compiled for.
-                    Simd::Avx512 => unsafe {
-                        trace_packet_avx512::<ANY>(self, chunk, order, t_max, &mut t, &mut prim)
-                    },
-                    // SAFETY: the scalar kernel has no precondition.
-                    _ => unsafe {
-                        trace_packet::<simd::Scalar, ANY>(
-                            self, chunk, order, t_max, &mut t, &mut prim,
-                        )
-                    },
-                };
-                for i in 0..chunk.len() {
-                    let at = order[i] as usize;
+                let org = chunk[0].origin;
+                let dir = |r: usize| chunk[order[r] as usize].dir;
+                let hit = self.packet::<ANY>(org, n, dir, t_max, &mut t, &mut prim);
+                for i in 0..n {
                     emit(
-                        start + at,
+                        start + order[i] as usize,
                         (hit >> i & 1 != 0).then(|| Hit {
                             t: t[i],
                             prim: prim[i],
@@ -646,6 +656,52 @@ impl Bvh {
                 }
             }
             start = end;
+        }
+    }
+
+    /// Batch queries of rays from one origin ([`Backend::occluded_from`]): packets of
+    /// [`PACKET`] consecutive entries of `order`, with no origins to compare and no rays to
+    /// build; `emit(i, hit)` for direction `i`.
+    fn batch_from<const ANY: bool>(
+        &self,
+        origin: Vec3,
+        dirs: &[Vec3],
+        order: &[u16],
+        t_max: f32,
+        mut emit: impl FnMut(usize, Option<Hit>),
+    ) {
+        assert_eq!(dirs.len(), order.len(), "one trace position per direction");
+        let mut t = [0.0f32; PACKET];
+        let mut prim = [0u32; PACKET];
+        let mut oct = [0u8; PACKET];
+        for chunk in order.chunks(PACKET) {
+            let n = chunk.len();
+            if n < 4 {
+                for &k in chunk {
+                    let ray = Ray {
+                        origin,
+                        dir: dirs[k as usize],
+                    };
+                    emit(k as usize, self.query::<ANY>(&ray, t_max));
+                }
+                continue;
+            }
+            let lanes = if by_octant(n, |i| dirs[chunk[i] as usize], &mut oct) {
+                &oct
+            } else {
+                &IDENTITY
+            };
+            let dir = |r: usize| dirs[chunk[lanes[r] as usize] as usize];
+            let hit = self.packet::<ANY>(origin, n, dir, t_max, &mut t, &mut prim);
+            for i in 0..n {
+                emit(
+                    chunk[lanes[i] as usize] as usize,
+                    (hit >> i & 1 != 0).then(|| Hit {
+                        t: t[i],
+                        prim: prim[i],
+                    }),
+                );
+            }
         }
     }
 
@@ -687,6 +743,30 @@ impl Backend for Bvh {
     fn occluded_batch(&self, rays: &[Ray], t_max: f32, out: &mut [bool]) {
         debug_assert_eq!(rays.len(), out.len());
         self.batch::<true>(rays, t_max, |i, h| out[i] = h.is_some());
+    }
+
+    fn closest_from(
+        &self,
+        origin: Vec3,
+        dirs: &[Vec3],
+        order: &[u16],
+        t_max: f32,
+        out: &mut [Option<Hit>],
+    ) {
+        assert_eq!(dirs.len(), out.len());
+        self.batch_from::<false>(origin, dirs, order, t_max, |i, h| out[i] = h);
+    }
+
+    fn occluded_from(
+        &self,
+        origin: Vec3,
+        dirs: &[Vec3],
+        order: &[u16],
+        t_max: f32,
+        out: &mut [bool],
+    ) {
+        assert_eq!(dirs.len(), out.len());
+        self.batch_from::<true>(origin, dirs, order, t_max, |i, h| out[i] = h.is_some());
     }
 
     /// Batches of rays sharing an origin are traced as packets of up to this many.

@@ -78,8 +78,8 @@ pub(super) trait Kernel {
         // SAFETY: the caller upholds the trait contract.
         unsafe { Self::node_packet(n, org, pr, t, active, rays, near) }
     }
-    /// The per-ray constants of a packet (`rays` share an origin, at most [`PACKET`]; lane
-    /// `r` is ray `order[r]`): `pre[r]`, `pr[r]` and, where the kernel uses it, `soa`. The
+    /// The per-ray constants of a packet of `n` rays (at most [`PACKET`]) from `org`, lane
+    /// `r` along `dir(r)`: `pre[r]`, `pr[r]` and, where the kernel uses it, `soa`. The
     /// default is the scalar code ([`RayPre::new`], [`PacketRay::new`]); a kernel may compute
     /// the same values in SIMD.
     ///
@@ -87,15 +87,19 @@ pub(super) trait Kernel {
     /// See the trait.
     #[inline(always)]
     unsafe fn setup(
-        rays: &[super::Ray],
-        order: &[u8; PACKET],
+        org: Vec3,
+        n: usize,
+        dir: impl Fn(usize) -> Vec3,
         pre: &mut [RayPre; PACKET],
         pr: &mut [PacketRay; PACKET],
         soa: &mut PacketSoa,
     ) {
         let soa_used = Self::SOA_MIN_RAYS <= PACKET || Self::LEAF_SOA_MIN_RAYS <= PACKET;
-        for r in 0..rays.len() {
-            let ray = &rays[order[r] as usize];
+        for r in 0..n.min(PACKET) {
+            let ray = &super::Ray {
+                origin: org,
+                dir: dir(r),
+            };
             pre[r] = RayPre::new(ray);
             pr[r] = PacketRay::new(super::inv_dir(ray.dir));
             if soa_used {
@@ -627,23 +631,23 @@ mod x86 {
         /// ray in vector form (same IEEE operations, so the same bits).
         #[inline(always)]
         unsafe fn setup(
-            rays: &[crate::backend::Ray],
-            order: &[u8; PACKET],
+            org: Vec3,
+            n: usize,
+            dir: impl Fn(usize) -> Vec3,
             pre: &mut [RayPre; PACKET],
             pr: &mut [PacketRay; PACKET],
             soa: &mut PacketSoa,
         ) {
-            let n = rays.len().min(PACKET);
+            let n = n.min(PACKET);
             #[repr(C, align(64))]
             struct Dirs([[f32; PACKET]; 3]);
             let mut d = Dirs([[1.0; PACKET]; 3]);
             for r in 0..n {
-                let ray = &rays[order[r] as usize];
-                d.0[0][r] = ray.dir.x;
-                d.0[1][r] = ray.dir.y;
-                d.0[2][r] = ray.dir.z;
+                let v = dir(r);
+                d.0[0][r] = v.x;
+                d.0[1][r] = v.y;
+                d.0[2][r] = v.z;
             }
-            let org = rays[0].origin;
             for g in 0..n.div_ceil(16) {
                 let at = 16 * g;
                 // SAFETY: the caller guarantees AVX-512 F (trait contract); the rows of `d`
@@ -707,7 +711,7 @@ mod x86 {
                     pr[r] = PacketRay::new(Vec3::from_array(inv));
                     pre[r] = RayPre {
                         org,
-                        dir: rays[order[r] as usize].dir,
+                        dir: Vec3::new(d.0[0][r], d.0[1][r], d.0[2][r]),
                         kx,
                         ky: (kx + 1) % 3,
                         kz,

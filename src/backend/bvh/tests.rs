@@ -325,9 +325,10 @@ fn simd_packet_setup_matches_scalar() {
             // SAFETY: AVX-512 was reported by the CPU (checked above); the scalar kernel has
             // no requirement.
             unsafe {
-                Avx512::setup(&rays, &super::IDENTITY, &mut pa, &mut ra, &mut sa);
+                let dir = |r: usize| rays[r].dir;
+                Avx512::setup(origin, len, dir, &mut pa, &mut ra, &mut sa);
                 // The scalar kernel's default setup fills no SoA; fill it as Avx512's would.
-                Scalar::setup(&rays, &super::IDENTITY, &mut pb, &mut rb, &mut sb);
+                Scalar::setup(origin, len, dir, &mut pb, &mut rb, &mut sb);
             }
             for i in 0..len {
                 let what = format!("packet {k} ray {i} dir {:?}", rays[i].dir);
@@ -581,6 +582,83 @@ fn batches_agree_with_single_rays() {
                 }
             }
         }
+    }
+}
+
+/// Rays from one origin given as directions and a trace order (`closest_from`,
+/// `occluded_from`, the bake's call) get the answers the same rays get as a batch, each at its
+/// direction's index, whatever the order: chunks of every length around the packet width,
+/// directions in every octant and mixed, orders reversed and interleaved.
+#[test]
+fn shared_origin_calls_answer_each_direction_as_the_batch_does() {
+    let mesh = soup(3000, 1.0, DVec3::ZERO, 41);
+    let mut r = Rng(43);
+    for b in variants(&mesh) {
+        for k in 0..40 {
+            let [a, bb, c] = mesh.triangle(k * 53 % mesh.triangle_count());
+            let nrm = (bb - a).cross(c - a).normalize();
+            let origin = crate::backend::offset_origin((a + bb + c) / 3.0, nrm, mesh.radius());
+            let len = [64, 1, 3, 4, 63, 65, 200, 1024][k % 8];
+            let dirs: Vec<Vec3> = (0..len)
+                .map(|i| {
+                    let d = r.dir();
+                    // Every fourth call in one hemisphere of one axis (few octants).
+                    if k % 4 == 0 {
+                        d.with_x(d.x.abs())
+                    } else if i % 2 == 0 {
+                        d
+                    } else {
+                        -d
+                    }
+                })
+                .collect();
+            let order: Vec<u16> = match k % 3 {
+                0 => (0..len as u16).collect(),
+                1 => (0..len as u16).rev().collect(),
+                _ => (0..len as u16)
+                    .step_by(2)
+                    .chain((1..len as u16).step_by(2))
+                    .collect(),
+            };
+            let t_max = [0.5, 2.0, f32::INFINITY][k % 3];
+            let rays: Vec<Ray> = dirs.iter().map(|&dir| Ray { origin, dir }).collect();
+            let (mut want_h, mut want_o) = (vec![None; len], vec![false; len]);
+            b.closest_batch(&rays, t_max, &mut want_h);
+            b.occluded_batch(&rays, t_max, &mut want_o);
+            let (mut hits, mut occ) = (vec![None; len], vec![false; len]);
+            b.closest_from(origin, &dirs, &order, t_max, &mut hits);
+            b.occluded_from(origin, &dirs, &order, t_max, &mut occ);
+            let what = format!("{:?}/{:?} call {k}", b.preset, b.simd);
+            for i in 0..len {
+                check_same(&format!("{what} dir {i}"), hits[i], want_h[i]);
+                assert_eq!(occ[i], want_o[i], "{what} dir {i}");
+            }
+            // The trait's default (rays built in order, then the batch) agrees too.
+            let (mut dh, mut dox) = (vec![None; len], vec![false; len]);
+            ViaBatch(&b).closest_from(origin, &dirs, &order, t_max, &mut dh);
+            ViaBatch(&b).occluded_from(origin, &dirs, &order, t_max, &mut dox);
+            assert_eq!(dh, want_h, "{what}: default closest_from");
+            assert_eq!(dox, want_o, "{what}: default occluded_from");
+        }
+    }
+}
+
+/// A backend with only the batch calls of the one it wraps: the trait's default
+/// `closest_from` / `occluded_from`.
+struct ViaBatch<'a>(&'a Bvh);
+
+impl Backend for ViaBatch<'_> {
+    fn name(&self) -> &'static str {
+        "default"
+    }
+    fn closest(&self, ray: &Ray, t_max: f32) -> Option<Hit> {
+        self.0.closest(ray, t_max)
+    }
+    fn closest_batch(&self, rays: &[Ray], t_max: f32, out: &mut [Option<Hit>]) {
+        self.0.closest_batch(rays, t_max, out)
+    }
+    fn occluded_batch(&self, rays: &[Ray], t_max: f32, out: &mut [bool]) {
+        self.0.occluded_batch(rays, t_max, out)
     }
 }
 
