@@ -17,7 +17,7 @@
 //!
 //! What the pixels show (w, or the lit result) is in `preview.rs`.
 
-use crate::backend::{Backend, Ray};
+use crate::backend::{Backend, Hit, Ray};
 use crate::output::png::{linear_encode, srgb_encode};
 use crate::scene::Mesh;
 use glam::Vec3;
@@ -88,23 +88,48 @@ pub fn render(
     let t_max = 2.0 * dist + 4.0 * radius;
     let key = (right * KEY_DIR[0] + up * KEY_DIR[1] + view * KEY_DIR[2]).normalize();
     let obscurance = shade.obscurance();
-    let mut px = vec![0u8; (width * height * 3) as usize];
-    px.par_chunks_mut((width * 3) as usize)
+    let pixel = |x: usize, y: usize| {
+        let sx = (2.0 * (x as f32 + 0.5) / width as f32 - 1.0) * tan * aspect;
+        let sy = (1.0 - 2.0 * (y as f32 + 0.5) / height as f32) * tan;
+        (fwd + right * sx + up * sy).normalize()
+    };
+    // Camera rays share the eye: blocks of TILE × TILE pixels go to the backend as one call
+    // from there (packets of neighbouring pixels, which enter the same nodes); only rays
+    // that first meet a back face or an occluder continue one at a time.
+    const TILE: usize = 8;
+    let order: Vec<u16> = (0..(TILE * TILE) as u16).collect();
+    let w = width as usize;
+    let mut px = vec![0u8; w * height as usize * 3];
+    px.par_chunks_mut(w * 3 * TILE)
         .enumerate()
-        .for_each(|(y, row)| {
-            for x in 0..width as usize {
-                let sx = (2.0 * (x as f32 + 0.5) / width as f32 - 1.0) * tan * aspect;
-                let sy = (1.0 - 2.0 * (y as f32 + 0.5) / height as f32) * tan;
-                let dir = (fwd + right * sx + up * sy).normalize();
-                let code = match trace_front(backend, mesh, shade, eye, dir, t_max) {
-                    Some((c, n)) if obscurance => {
-                        let k = KEY_AMBIENT + (1.0 - KEY_AMBIENT) * n.dot(key).max(0.0);
-                        c.map(|v| linear_encode(v * k))
+        .for_each(|(ty, rows)| {
+            let rows_here = rows.len() / (w * 3);
+            let mut dirs = Vec::with_capacity(TILE * TILE);
+            let mut at = Vec::with_capacity(TILE * TILE);
+            let mut hits = vec![None; TILE * TILE];
+            for tx in (0..w).step_by(TILE) {
+                dirs.clear();
+                at.clear();
+                for dy in 0..rows_here {
+                    for x in tx..(tx + TILE).min(w) {
+                        dirs.push(pixel(x, ty * TILE + dy));
+                        at.push(dy * w * 3 + 3 * x);
                     }
-                    Some((c, _)) => c.map(srgb_encode),
-                    None => BACKDROP,
-                };
-                row[3 * x..3 * x + 3].copy_from_slice(&code);
+                }
+                let n = dirs.len();
+                backend.closest_from(eye, &dirs, &order[..n], t_max, &mut hits[..n]);
+                for k in 0..n {
+                    let code = match trace_front(backend, mesh, shade, eye, dirs[k], t_max, hits[k])
+                    {
+                        Some((c, n)) if obscurance => {
+                            let k = KEY_AMBIENT + (1.0 - KEY_AMBIENT) * n.dot(key).max(0.0);
+                            c.map(|v| linear_encode(v * k))
+                        }
+                        Some((c, _)) => c.map(srgb_encode),
+                        None => BACKDROP,
+                    };
+                    rows[at[k]..at[k] + 3].copy_from_slice(&code);
+                }
             }
         });
     px
@@ -115,6 +140,7 @@ const BACKDROP: [u8; 3] = [20, 23, 31];
 
 /// The first camera-facing surface along the ray: its shade and its unit normal (the file's
 /// vertex normals interpolated when it has them, else the face normal), turned to the camera.
+/// `first`: the ray's closest hit from the eye, already traced.
 fn trace_front(
     backend: &dyn Backend,
     mesh: &Mesh,
@@ -122,11 +148,16 @@ fn trace_front(
     eye: Vec3,
     dir: Vec3,
     t_max: f32,
+    first: Option<Hit>,
 ) -> Option<([f32; 3], Vec3)> {
     let mut origin = eye;
     let mut left = t_max;
-    for _ in 0..16 {
-        let hit = backend.closest(&Ray { origin, dir }, left)?;
+    for i in 0..16 {
+        let hit = if i == 0 {
+            first?
+        } else {
+            backend.closest(&Ray { origin, dir }, left)?
+        };
         // An occluder traced as an instance around the receivers has no corners here (and no
         // result): look through it.
         let own = (hit.prim as usize) < mesh.triangle_count();
