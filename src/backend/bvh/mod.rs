@@ -314,6 +314,30 @@ fn trace_avx2<const ANY: bool>(bvh: &Bvh, ray: &Ray, t_max: f32) -> Option<Hit> 
     unsafe { trace::<simd::Avx2, ANY>(bvh, ray, t_max) }
 }
 
+/// A packet's per-ray constants ([`Kernel::setup`]), kept across the packets of one batch
+/// call: each packet's set-up overwrites the lanes it uses, and the traversal reads no other
+/// lane, so nothing needs clearing in between. (Filling these 8 KB afresh for every packet,
+/// before the set-up wrote them again, cost as much as the set-up itself.)
+struct PacketState {
+    pre: [RayPre; PACKET],
+    pr: [PacketRay; PACKET],
+    soa: PacketSoa,
+}
+
+impl PacketState {
+    fn new() -> PacketState {
+        let blank = RayPre::new(&Ray {
+            origin: Vec3::ZERO,
+            dir: Vec3::Z,
+        });
+        PacketState {
+            pre: [blank; PACKET],
+            pr: [PacketRay::default(); PACKET],
+            soa: PacketSoa::new(),
+        }
+    }
+}
+
 /// Packet traversal of `n` rays (1 to [`PACKET`]) from one origin `org`, lane `r` along
 /// `dir(r)`: each node is fetched once for all the rays that reach it, and the per-ray box and
 /// triangle tests (the same arithmetic as single rays) are independent of each other, so
@@ -332,6 +356,7 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
     t_max: f32,
     t: &mut [f32; PACKET],
     prim: &mut [u32; PACKET],
+    st: &mut PacketState,
 ) -> u64 {
     debug_assert!(n >= 1 && n <= PACKET);
     if bvh.nodes.is_empty() {
@@ -342,14 +367,10 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
     } else {
         (1u64 << n) - 1
     };
-    let mut pre = [RayPre::new(&Ray {
-        origin: org,
-        dir: dir(0),
-    }); PACKET];
-    let mut pr = [PacketRay::default(); PACKET];
-    let mut soa = PacketSoa::new();
+    let PacketState { pre, pr, soa } = st;
+    let (pre, pr, soa) = (&mut *pre, &mut *pr, &mut *soa);
     // SAFETY: the caller guarantees K's instruction set (this function's contract).
-    unsafe { K::setup(org, n, dir, &mut pre, &mut pr, &mut soa) };
+    unsafe { K::setup(org, n, dir, pre, pr, soa) };
     t[..n].fill(t_max);
     let mut hit = 0u64;
     let mut stack = [const { MaybeUninit::<(u32, u64)>::uninit() }; STACK];
@@ -363,9 +384,9 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
             // SAFETY: the caller guarantees K's instruction set (this function's contract).
             let m = unsafe {
                 if mask.count_ones() as usize >= K::SOA_MIN_RAYS {
-                    K::node_packet_soa::<ANY>(node, org, &pr, &soa, t, mask, &mut cm, &mut near)
+                    K::node_packet_soa::<ANY>(node, org, pr, soa, t, mask, &mut cm, &mut near)
                 } else {
-                    K::node_packet(node, org, &pr, t, mask, &mut cm, &mut near)
+                    K::node_packet(node, org, pr, t, mask, &mut cm, &mut near)
                 }
             };
             if m != 0 {
@@ -405,10 +426,10 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
             // (`get`: see `trace`; an empty child slot holds nothing.)
             if mask.count_ones() as usize >= K::LEAF_SOA_MIN_RAYS {
                 // SAFETY: as above.
-                hit |= unsafe { K::block_packet_soa::<ANY>(b, org, &pre, &soa, t, prim, mask) };
+                hit |= unsafe { K::block_packet_soa::<ANY>(b, org, pre, soa, t, prim, mask) };
             } else {
                 // SAFETY: as above.
-                hit |= unsafe { K::block_each(b, &pre, t, prim, mask) };
+                hit |= unsafe { K::block_each(b, pre, t, prim, mask) };
             }
             if ANY && hit == all {
                 return hit;
@@ -449,10 +470,11 @@ fn trace_packet_avx512<const ANY: bool>(
     t_max: f32,
     t: &mut [f32; PACKET],
     prim: &mut [u32; PACKET],
+    st: &mut PacketState,
 ) -> u64 {
     // SAFETY: this function is compiled for AVX-512 (which includes AVX2) and only called
     // after `Simd::supported`.
-    unsafe { trace_packet::<simd::Avx512, ANY>(bvh, org, n, dir, t_max, t, prim) }
+    unsafe { trace_packet::<simd::Avx512, ANY>(bvh, org, n, dir, t_max, t, prim, st) }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -465,9 +487,10 @@ fn trace_packet_avx2<const ANY: bool>(
     t_max: f32,
     t: &mut [f32; PACKET],
     prim: &mut [u32; PACKET],
+    st: &mut PacketState,
 ) -> u64 {
     // SAFETY: this function is compiled for AVX2 and only called after `Simd::supported`.
-    unsafe { trace_packet::<simd::Avx2, ANY>(bvh, org, n, dir, t_max, t, prim) }
+    unsafe { trace_packet::<simd::Avx2, ANY>(bvh, org, n, dir, t_max, t, prim, st) }
 }
 
 /// Keys of the lanes of `m` (at least one) ordered by `near`, farthest first (see [`lane`]),
@@ -593,20 +616,25 @@ impl Bvh {
         t_max: f32,
         t: &mut [f32; PACKET],
         prim: &mut [u32; PACKET],
+        st: &mut PacketState,
     ) -> u64 {
         match self.simd {
             #[cfg(target_arch = "x86_64")]
             // SAFETY: `self.simd` is Avx2 only if the CPU reported AVX2, which is
             // `trace_packet_avx2`'s target-feature precondition.
-            Simd::Avx2 => unsafe { trace_packet_avx2::<ANY>(self, org, n, dir, t_max, t, prim) },
+            Simd::Avx2 => unsafe {
+                trace_packet_avx2::<ANY>(self, org, n, dir, t_max, t, prim, st)
+            },
             #[cfg(target_arch = "x86_64")]
             // SAFETY: `self.simd` is Avx512 only if the CPU reported the AVX-512 subsets
             // `trace_packet_avx512` is compiled for.
             Simd::Avx512 => unsafe {
-                trace_packet_avx512::<ANY>(self, org, n, dir, t_max, t, prim)
+                trace_packet_avx512::<ANY>(self, org, n, dir, t_max, t, prim, st)
             },
             // SAFETY: the scalar kernel has no precondition.
-            _ => unsafe { trace_packet::<simd::Scalar, ANY>(self, org, n, dir, t_max, t, prim) },
+            _ => unsafe {
+                trace_packet::<simd::Scalar, ANY>(self, org, n, dir, t_max, t, prim, st)
+            },
         }
     }
 
@@ -620,6 +648,7 @@ impl Bvh {
         let mut t = [0.0f32; PACKET];
         let mut prim = [0u32; PACKET];
         let mut order = [0u8; PACKET];
+        let mut st = PacketState::new();
         let mut start = 0;
         while start < rays.len() {
             // Origins compared as bits ([`bits`]): integer compares without the float
@@ -644,7 +673,7 @@ impl Bvh {
                 };
                 let org = chunk[0].origin;
                 let dir = |r: usize| chunk[order[r] as usize].dir;
-                let hit = self.packet::<ANY>(org, n, dir, t_max, &mut t, &mut prim);
+                let hit = self.packet::<ANY>(org, n, dir, t_max, &mut t, &mut prim, &mut st);
                 for i in 0..n {
                     emit(
                         start + order[i] as usize,
@@ -674,6 +703,7 @@ impl Bvh {
         let mut t = [0.0f32; PACKET];
         let mut prim = [0u32; PACKET];
         let mut oct = [0u8; PACKET];
+        let mut st = PacketState::new();
         for chunk in order.chunks(PACKET) {
             let n = chunk.len();
             if n < 4 {
@@ -692,7 +722,7 @@ impl Bvh {
                 &IDENTITY
             };
             let dir = |r: usize| dirs[chunk[lanes[r] as usize] as usize];
-            let hit = self.packet::<ANY>(origin, n, dir, t_max, &mut t, &mut prim);
+            let hit = self.packet::<ANY>(origin, n, dir, t_max, &mut t, &mut prim, &mut st);
             for i in 0..n {
                 emit(
                     chunk[lanes[i] as usize] as usize,

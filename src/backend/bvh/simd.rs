@@ -200,6 +200,10 @@ impl PacketSoa {
         self.shear[1][r] = pre.sy;
         self.shear[2][r] = pre.sz;
         let (g, bit) = (r / 16, 1u16 << (r % 16));
+        // Lanes are rewritten packet after packet (`PacketState`): clear this one first.
+        for m in &mut self.perm[g] {
+            *m &= !bit;
+        }
         for (a, k) in [pre.kx, pre.ky, pre.kz].into_iter().enumerate() {
             if k == 1 {
                 self.perm[g][2 * a] |= bit;
