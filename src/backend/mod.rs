@@ -76,8 +76,9 @@ pub trait Backend: Send + Sync {
     /// a permutation of `0..dirs.len()` (the bake's coherent order, [`crate::sampling`]'s
     /// `trace_order`), which may change the speed but not the answers. `out[i]` answers
     /// `dirs[i]`; `order.len()` and `out.len()` must equal `dirs.len()`. The default builds
-    /// the rays in that order and calls [`Backend::closest_batch`]; a backend that finds shared
-    /// origins inside its batches overrides it to skip the rays and the search.
+    /// the rays in that order, [`FROM_CHUNK`] at a time on the stack, and calls
+    /// [`Backend::closest_batch`]; a backend that finds shared origins inside its batches
+    /// overrides it to skip the rays and the search.
     fn closest_from(
         &self,
         origin: Vec3,
@@ -86,12 +87,15 @@ pub trait Backend: Send + Sync {
         t_max: f32,
         out: &mut [Option<Hit>],
     ) {
-        let rays = rays_in_order(origin, dirs, order);
-        let mut hits = vec![None; rays.len()];
-        self.closest_batch(&rays, t_max, &mut hits);
-        for (h, &k) in hits.into_iter().zip(order) {
-            out[k as usize] = h;
-        }
+        assert!(dirs.len() == order.len() && out.len() == dirs.len());
+        let mut hits = [None; FROM_CHUNK];
+        for_rays_in_order(origin, dirs, order, |rays, at| {
+            let hits = &mut hits[..rays.len()];
+            self.closest_batch(rays, t_max, hits);
+            for (&h, &k) in hits.iter().zip(at) {
+                out[k as usize] = h;
+            }
+        });
     }
 
     /// Occlusion for rays from one `origin`, as [`Backend::closest_from`].
@@ -103,12 +107,15 @@ pub trait Backend: Send + Sync {
         t_max: f32,
         out: &mut [bool],
     ) {
-        let rays = rays_in_order(origin, dirs, order);
-        let mut occ = vec![false; rays.len()];
-        self.occluded_batch(&rays, t_max, &mut occ);
-        for (o, &k) in occ.into_iter().zip(order) {
-            out[k as usize] = o;
-        }
+        assert!(dirs.len() == order.len() && out.len() == dirs.len());
+        let mut occ = [false; FROM_CHUNK];
+        for_rays_in_order(origin, dirs, order, |rays, at| {
+            let occ = &mut occ[..rays.len()];
+            self.occluded_batch(rays, t_max, occ);
+            for (&o, &k) in occ.iter().zip(at) {
+                out[k as usize] = o;
+            }
+        });
     }
 
     /// The packet width the batch methods use internally (1 where they loop over single rays).
@@ -143,19 +150,28 @@ pub trait Backend: Send + Sync {
     }
 }
 
-/// The rays of a [`Backend::closest_from`] call, in its trace order.
-fn rays_in_order(origin: Vec3, dirs: &[Vec3], order: &[u16]) -> Vec<Ray> {
-    assert!(
-        dirs.len() == order.len(),
-        "one trace position per direction"
-    );
-    order
-        .iter()
-        .map(|&k| Ray {
-            origin,
-            dir: dirs[k as usize],
-        })
-        .collect()
+/// Rays per batch call of the default [`Backend::closest_from`]: a multiple of every packet
+/// width Embree offers, and few enough to build on the stack (6 KB).
+pub const FROM_CHUNK: usize = 256;
+
+/// The rays of a [`Backend::closest_from`] call in its trace order, [`FROM_CHUNK`] at a time:
+/// `f(rays, order_chunk)`, where `rays[j]` goes along `dirs[order_chunk[j]]`.
+fn for_rays_in_order(
+    origin: Vec3,
+    dirs: &[Vec3],
+    order: &[u16],
+    mut f: impl FnMut(&[Ray], &[u16]),
+) {
+    let mut rays = [Ray {
+        origin,
+        dir: Vec3::Z,
+    }; FROM_CHUNK];
+    for at in order.chunks(FROM_CHUNK) {
+        for (r, &k) in rays.iter_mut().zip(at) {
+            r.dir = dirs[k as usize];
+        }
+        f(&rays[..at.len()], at);
+    }
 }
 
 /// Which backend to build. `Embree` stays one flag away.
