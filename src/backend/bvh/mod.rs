@@ -314,14 +314,17 @@ fn trace_avx2<const ANY: bool>(bvh: &Bvh, ray: &Ray, t_max: f32) -> Option<Hit> 
     unsafe { trace::<simd::Avx2, ANY>(bvh, ray, t_max) }
 }
 
-/// A packet's per-ray constants ([`Kernel::setup`]), kept across the packets of one batch
-/// call: each packet's set-up overwrites the lanes it uses, and the traversal reads no other
-/// lane, so nothing needs clearing in between. (Filling these 8 KB afresh for every packet,
-/// before the set-up wrote them again, cost as much as the set-up itself.)
+/// A packet's per-ray constants ([`Kernel::setup`]) and answers (`t`, `prim` per lane), kept
+/// across the packets of one batch call: each packet's set-up overwrites the lanes it uses, and
+/// the traversal reads no other lane, so nothing needs clearing in between. (Filling the 8 KB
+/// of constants afresh for every packet, before the set-up wrote them again, cost as much as
+/// the set-up itself.)
 struct PacketState {
     pre: [RayPre; PACKET],
     pr: [PacketRay; PACKET],
     soa: PacketSoa,
+    t: [f32; PACKET],
+    prim: [u32; PACKET],
 }
 
 impl PacketState {
@@ -334,6 +337,8 @@ impl PacketState {
             pre: [blank; PACKET],
             pr: [PacketRay::default(); PACKET],
             soa: PacketSoa::new(),
+            t: [0.0; PACKET],
+            prim: [0; PACKET],
         }
     }
 }
@@ -354,11 +359,9 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
     n: usize,
     dir: impl Fn(usize) -> Vec3,
     t_max: f32,
-    t: &mut [f32; PACKET],
-    prim: &mut [u32; PACKET],
     st: &mut PacketState,
 ) -> u64 {
-    debug_assert!(n >= 1 && n <= PACKET);
+    debug_assert!((1..=PACKET).contains(&n));
     if bvh.nodes.is_empty() {
         return 0;
     }
@@ -367,8 +370,13 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
     } else {
         (1u64 << n) - 1
     };
-    let PacketState { pre, pr, soa } = st;
-    let (pre, pr, soa) = (&mut *pre, &mut *pr, &mut *soa);
+    let PacketState {
+        pre,
+        pr,
+        soa,
+        t,
+        prim,
+    } = st;
     // SAFETY: the caller guarantees K's instruction set (this function's contract).
     unsafe { K::setup(org, n, dir, pre, pr, soa) };
     t[..n].fill(t_max);
@@ -468,13 +476,11 @@ fn trace_packet_avx512<const ANY: bool>(
     n: usize,
     dir: impl Fn(usize) -> Vec3,
     t_max: f32,
-    t: &mut [f32; PACKET],
-    prim: &mut [u32; PACKET],
     st: &mut PacketState,
 ) -> u64 {
     // SAFETY: this function is compiled for AVX-512 (which includes AVX2) and only called
     // after `Simd::supported`.
-    unsafe { trace_packet::<simd::Avx512, ANY>(bvh, org, n, dir, t_max, t, prim, st) }
+    unsafe { trace_packet::<simd::Avx512, ANY>(bvh, org, n, dir, t_max, st) }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -485,12 +491,10 @@ fn trace_packet_avx2<const ANY: bool>(
     n: usize,
     dir: impl Fn(usize) -> Vec3,
     t_max: f32,
-    t: &mut [f32; PACKET],
-    prim: &mut [u32; PACKET],
     st: &mut PacketState,
 ) -> u64 {
     // SAFETY: this function is compiled for AVX2 and only called after `Simd::supported`.
-    unsafe { trace_packet::<simd::Avx2, ANY>(bvh, org, n, dir, t_max, t, prim, st) }
+    unsafe { trace_packet::<simd::Avx2, ANY>(bvh, org, n, dir, t_max, st) }
 }
 
 /// Keys of the lanes of `m` (at least one) ordered by `near`, farthest first (see [`lane`]),
@@ -614,27 +618,19 @@ impl Bvh {
         n: usize,
         dir: impl Fn(usize) -> Vec3,
         t_max: f32,
-        t: &mut [f32; PACKET],
-        prim: &mut [u32; PACKET],
         st: &mut PacketState,
     ) -> u64 {
         match self.simd {
             #[cfg(target_arch = "x86_64")]
             // SAFETY: `self.simd` is Avx2 only if the CPU reported AVX2, which is
             // `trace_packet_avx2`'s target-feature precondition.
-            Simd::Avx2 => unsafe {
-                trace_packet_avx2::<ANY>(self, org, n, dir, t_max, t, prim, st)
-            },
+            Simd::Avx2 => unsafe { trace_packet_avx2::<ANY>(self, org, n, dir, t_max, st) },
             #[cfg(target_arch = "x86_64")]
             // SAFETY: `self.simd` is Avx512 only if the CPU reported the AVX-512 subsets
             // `trace_packet_avx512` is compiled for.
-            Simd::Avx512 => unsafe {
-                trace_packet_avx512::<ANY>(self, org, n, dir, t_max, t, prim, st)
-            },
+            Simd::Avx512 => unsafe { trace_packet_avx512::<ANY>(self, org, n, dir, t_max, st) },
             // SAFETY: the scalar kernel has no precondition.
-            _ => unsafe {
-                trace_packet::<simd::Scalar, ANY>(self, org, n, dir, t_max, t, prim, st)
-            },
+            _ => unsafe { trace_packet::<simd::Scalar, ANY>(self, org, n, dir, t_max, st) },
         }
     }
 
@@ -645,8 +641,6 @@ impl Bvh {
         t_max: f32,
         mut emit: impl FnMut(usize, Option<Hit>),
     ) {
-        let mut t = [0.0f32; PACKET];
-        let mut prim = [0u32; PACKET];
         let mut order = [0u8; PACKET];
         let mut st = PacketState::new();
         let mut start = 0;
@@ -673,13 +667,13 @@ impl Bvh {
                 };
                 let org = chunk[0].origin;
                 let dir = |r: usize| chunk[order[r] as usize].dir;
-                let hit = self.packet::<ANY>(org, n, dir, t_max, &mut t, &mut prim, &mut st);
+                let hit = self.packet::<ANY>(org, n, dir, t_max, &mut st);
                 for i in 0..n {
                     emit(
                         start + order[i] as usize,
                         (hit >> i & 1 != 0).then(|| Hit {
-                            t: t[i],
-                            prim: prim[i],
+                            t: st.t[i],
+                            prim: st.prim[i],
                         }),
                     );
                 }
@@ -700,8 +694,6 @@ impl Bvh {
         mut emit: impl FnMut(usize, Option<Hit>),
     ) {
         assert_eq!(dirs.len(), order.len(), "one trace position per direction");
-        let mut t = [0.0f32; PACKET];
-        let mut prim = [0u32; PACKET];
         let mut oct = [0u8; PACKET];
         let mut st = PacketState::new();
         for chunk in order.chunks(PACKET) {
@@ -722,13 +714,13 @@ impl Bvh {
                 &IDENTITY
             };
             let dir = |r: usize| dirs[chunk[lanes[r] as usize] as usize];
-            let hit = self.packet::<ANY>(origin, n, dir, t_max, &mut t, &mut prim, &mut st);
+            let hit = self.packet::<ANY>(origin, n, dir, t_max, &mut st);
             for i in 0..n {
                 emit(
                     chunk[lanes[i] as usize] as usize,
                     (hit >> i & 1 != 0).then(|| Hit {
-                        t: t[i],
-                        prim: prim[i],
+                        t: st.t[i],
+                        prim: st.prim[i],
                     }),
                 );
             }
