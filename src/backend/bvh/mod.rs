@@ -341,13 +341,25 @@ impl PacketState {
             prim: [0; PACKET],
         }
     }
+
+    /// `f(lane, hit)` for the first `n` lanes of a traced packet whose hit mask is `hit`.
+    #[inline(always)]
+    fn answers(&self, hit: u64, n: usize, mut f: impl FnMut(usize, Option<Hit>)) {
+        for i in 0..n {
+            let h = (hit >> i & 1 != 0).then(|| Hit {
+                t: self.t[i],
+                prim: self.prim[i],
+            });
+            f(i, h);
+        }
+    }
 }
 
 /// Packet traversal of `n` rays (1 to [`PACKET`]) from one origin `org`, lane `r` along
 /// `dir(r)`: each node is fetched once for all the rays that reach it, and the per-ray box and
 /// triangle tests (the same arithmetic as single rays) are independent of each other, so
 /// their latencies overlap. Children are visited nearest first by the smallest entry distance
-/// over the packet. Writes `t[r]`, `prim[r]` and returns the mask of lanes hit (`ANY`:
+/// over the packet. Writes `st.t[r]`, `st.prim[r]` and returns the mask of lanes hit (`ANY`:
 /// occluded).
 ///
 /// # Safety
@@ -668,15 +680,7 @@ impl Bvh {
                 let org = chunk[0].origin;
                 let dir = |r: usize| chunk[order[r] as usize].dir;
                 let hit = self.packet::<ANY>(org, n, dir, t_max, &mut st);
-                for i in 0..n {
-                    emit(
-                        start + order[i] as usize,
-                        (hit >> i & 1 != 0).then(|| Hit {
-                            t: st.t[i],
-                            prim: st.prim[i],
-                        }),
-                    );
-                }
+                st.answers(hit, n, |i, h| emit(start + order[i] as usize, h));
             }
             start = end;
         }
@@ -715,15 +719,7 @@ impl Bvh {
             };
             let dir = |r: usize| dirs[chunk[lanes[r] as usize] as usize];
             let hit = self.packet::<ANY>(origin, n, dir, t_max, &mut st);
-            for i in 0..n {
-                emit(
-                    chunk[lanes[i] as usize] as usize,
-                    (hit >> i & 1 != 0).then(|| Hit {
-                        t: st.t[i],
-                        prim: st.prim[i],
-                    }),
-                );
-            }
+            st.answers(hit, n, |i, h| emit(chunk[lanes[i] as usize] as usize, h));
         }
     }
 
