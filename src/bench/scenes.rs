@@ -196,7 +196,11 @@ pub(super) fn collect(
             }
         }
         if let Some(bad) = names.iter().find(|n| !known.contains(&n.as_str())) {
-            let hint = if all.contains(&bad.as_str()) && opts.shared.is_none() {
+            // Why a name we know of is missing: its folder was not found, or not given.
+            let hint = if BUNDLED.iter().any(|b| b.0 == bad.as_str()) {
+                " (a bundled scene, but the bundled scenes were not found: run the binary from \
+                 the source tree, or install them as <exe>/../share/obscurance/scenes)"
+            } else if all.contains(&bad.as_str()) && opts.shared.is_none() {
                 " (a shared scene: give --shared DIR)"
             } else {
                 ""

@@ -547,3 +547,36 @@ fn bench_refuses_an_unknown_scene_name_or_a_missing_path() {
         "bench.json written for a failed run"
     );
 }
+
+/// A bundled scene named while the bundled scenes cannot be found (a binary copied out of the
+/// tree) is refused with that reason, not mistaken for a shared scene.
+#[test]
+fn bench_says_when_the_bundled_scenes_are_not_found() {
+    let dir = tempdir();
+    let exe = dir.path().join("obscurance");
+    std::fs::copy(bin(), &exe).unwrap();
+    let out = std::process::Command::new(&exe)
+        .args([
+            "bench",
+            "--quick",
+            "--only",
+            "pipeline",
+            "--scenes",
+            "cornell-box",
+            "-o",
+        ])
+        .arg(dir.path())
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success(),
+        "accepted without its folder: {stderr}"
+    );
+    assert!(
+        stderr.contains("cornell-box") && stderr.contains("bundled scenes were not found"),
+        "error does not say why: {stderr}"
+    );
+    assert!(!stderr.contains("--shared"), "sent to --shared: {stderr}");
+}
