@@ -87,14 +87,8 @@ pub trait Backend: Send + Sync {
         t_max: f32,
         out: &mut [Option<Hit>],
     ) {
-        assert!(dirs.len() == order.len() && out.len() == dirs.len());
-        let mut hits = [None; FROM_CHUNK];
-        for_rays_in_order(origin, dirs, order, |rays, at| {
-            let hits = &mut hits[..rays.len()];
-            self.closest_batch(rays, t_max, hits);
-            for (&h, &k) in hits.iter().zip(at) {
-                out[k as usize] = h;
-            }
+        via_batch(origin, dirs, order, out, |rays, o| {
+            self.closest_batch(rays, t_max, o)
         });
     }
 
@@ -107,14 +101,8 @@ pub trait Backend: Send + Sync {
         t_max: f32,
         out: &mut [bool],
     ) {
-        assert!(dirs.len() == order.len() && out.len() == dirs.len());
-        let mut occ = [false; FROM_CHUNK];
-        for_rays_in_order(origin, dirs, order, |rays, at| {
-            let occ = &mut occ[..rays.len()];
-            self.occluded_batch(rays, t_max, occ);
-            for (&o, &k) in occ.iter().zip(at) {
-                out[k as usize] = o;
-            }
+        via_batch(origin, dirs, order, out, |rays, o| {
+            self.occluded_batch(rays, t_max, o)
         });
     }
 
@@ -154,23 +142,31 @@ pub trait Backend: Send + Sync {
 /// width Embree offers, and few enough to build on the stack (6 KB).
 pub const FROM_CHUNK: usize = 256;
 
-/// The rays of a [`Backend::closest_from`] call in its trace order, [`FROM_CHUNK`] at a time:
-/// `f(rays, order_chunk)`, where `rays[j]` goes along `dirs[order_chunk[j]]`.
-fn for_rays_in_order(
+/// The default [`Backend::closest_from`] / [`Backend::occluded_from`]: the rays built in
+/// trace order, [`FROM_CHUNK`] at a time on the stack, answered by `batch(rays, answers)` (the
+/// backend's batch call) and each answer stored at its direction's index in `out`.
+fn via_batch<T: Copy + Default>(
     origin: Vec3,
     dirs: &[Vec3],
     order: &[u16],
-    mut f: impl FnMut(&[Ray], &[u16]),
+    out: &mut [T],
+    mut batch: impl FnMut(&[Ray], &mut [T]),
 ) {
+    assert!(dirs.len() == order.len() && out.len() == dirs.len());
     let mut rays = [Ray {
         origin,
         dir: Vec3::Z,
     }; FROM_CHUNK];
+    let mut answers = [T::default(); FROM_CHUNK];
     for at in order.chunks(FROM_CHUNK) {
+        let n = at.len();
         for (r, &k) in rays.iter_mut().zip(at) {
             r.dir = dirs[k as usize];
         }
-        f(&rays[..at.len()], at);
+        batch(&rays[..n], &mut answers[..n]);
+        for (&a, &k) in answers.iter().zip(at) {
+            out[k as usize] = a;
+        }
     }
 }
 

@@ -118,8 +118,8 @@ pub fn render(
                 }
                 let n = dirs.len();
                 backend.closest_from(eye, &dirs, &order[..n], t_max, &mut hits[..n]);
-                for k in 0..n {
-                    let code = match trace_front(backend, mesh, shade, eye, dirs[k], t_max, hits[k])
+                for j in 0..n {
+                    let code = match trace_front(backend, mesh, shade, eye, dirs[j], t_max, hits[j])
                     {
                         Some((c, n)) if obscurance => {
                             let k = KEY_AMBIENT + (1.0 - KEY_AMBIENT) * n.dot(key).max(0.0);
@@ -128,7 +128,7 @@ pub fn render(
                         Some((c, _)) => c.map(srgb_encode),
                         None => BACKDROP,
                     };
-                    rows[at[k]..at[k] + 3].copy_from_slice(&code);
+                    rows[at[j]..at[j] + 3].copy_from_slice(&code);
                 }
             }
         });

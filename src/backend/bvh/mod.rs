@@ -580,9 +580,9 @@ const IDENTITY: [u8; PACKET] = {
     o
 };
 
-/// The `n` directions `dir(i)` (at most [`PACKET`]) grouped by their octant (a stable
-/// counting sort on the three sign bits): `order[i]` is the `i` of the packet's lane `i`. Same-octant rays enter the same children, so the packet's masks become
-/// runs of lanes and the 16-ray groups of the transposed tests are skipped more often. The
+/// The `n` directions `dir(i)` (at most [`PACKET`]) grouped by their octant, stably (each
+/// octant's directions in ascending `i`): `order[l]` is the `i` of the packet's lane `l`.
+/// Same-octant rays enter the same children, so the packet's masks become runs of lanes and the 16-ray groups of the transposed tests are skipped more often. The
 /// packet holds the same rays either way: its traversal order and each ray's arithmetic are
 /// unchanged (a pure permutation of lanes), so results are the same bit for bit. Measured:
 /// 3–6 % faster (benches/README.md). The rays stay where they are (the packet's set-up reads
@@ -646,6 +646,40 @@ impl Bvh {
         }
     }
 
+    /// `n` rays (1 to [`PACKET`]) from `org`, ray `i` along `dir(i)`: one packet in octant
+    /// order ([`by_octant`], `oct` its scratch), or single rays where there are fewer than 4;
+    /// `emit(i, hit)` for each.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn chunk<const ANY: bool>(
+        &self,
+        org: Vec3,
+        n: usize,
+        dir: impl Fn(usize) -> Vec3 + Copy,
+        t_max: f32,
+        st: &mut PacketState,
+        oct: &mut [u8; PACKET],
+        mut emit: impl FnMut(usize, Option<Hit>),
+    ) {
+        if n < 4 {
+            for i in 0..n {
+                let ray = Ray {
+                    origin: org,
+                    dir: dir(i),
+                };
+                emit(i, self.query::<ANY>(&ray, t_max));
+            }
+            return;
+        }
+        let lanes = if by_octant(n, dir, oct) {
+            &*oct
+        } else {
+            &IDENTITY
+        };
+        let hit = self.packet::<ANY>(org, n, |l| dir(lanes[l] as usize), t_max, st);
+        st.answers(hit, n, |l, h| emit(lanes[l] as usize, h));
+    }
+
     /// Batch queries: packets of rays that share an origin, single rays otherwise.
     fn batch<const ANY: bool>(
         &self,
@@ -666,22 +700,16 @@ impl Bvh {
                 end += 1;
             }
             let chunk = &rays[start..end];
-            if chunk.len() < 4 {
-                for (i, r) in chunk.iter().enumerate() {
-                    emit(start + i, self.query::<ANY>(r, t_max));
-                }
-            } else {
-                let n = chunk.len();
-                let order = if by_octant(n, |i| chunk[i].dir, &mut order) {
-                    &order
-                } else {
-                    &IDENTITY
-                };
-                let org = chunk[0].origin;
-                let dir = |r: usize| chunk[order[r] as usize].dir;
-                let hit = self.packet::<ANY>(org, n, dir, t_max, &mut st);
-                st.answers(hit, n, |i, h| emit(start + order[i] as usize, h));
-            }
+            let dir = |i: usize| chunk[i].dir;
+            self.chunk::<ANY>(
+                chunk[0].origin,
+                chunk.len(),
+                dir,
+                t_max,
+                &mut st,
+                &mut order,
+                |i, h| emit(start + i, h),
+            );
             start = end;
         }
     }
@@ -701,25 +729,16 @@ impl Bvh {
         let mut oct = [0u8; PACKET];
         let mut st = PacketState::new();
         for chunk in order.chunks(PACKET) {
-            let n = chunk.len();
-            if n < 4 {
-                for &k in chunk {
-                    let ray = Ray {
-                        origin,
-                        dir: dirs[k as usize],
-                    };
-                    emit(k as usize, self.query::<ANY>(&ray, t_max));
-                }
-                continue;
-            }
-            let lanes = if by_octant(n, |i| dirs[chunk[i] as usize], &mut oct) {
-                &oct
-            } else {
-                &IDENTITY
-            };
-            let dir = |r: usize| dirs[chunk[lanes[r] as usize] as usize];
-            let hit = self.packet::<ANY>(origin, n, dir, t_max, &mut st);
-            st.answers(hit, n, |i, h| emit(chunk[lanes[i] as usize] as usize, h));
+            let dir = |i: usize| dirs[chunk[i] as usize];
+            self.chunk::<ANY>(
+                origin,
+                chunk.len(),
+                dir,
+                t_max,
+                &mut st,
+                &mut oct,
+                |i, h| emit(chunk[i] as usize, h),
+            );
         }
     }
 
