@@ -88,7 +88,8 @@ fn reference(
         stats: Counters::default(),
         extras: None,
     };
-    let mut record = Cache::record(&s.mesh, &baked, &Default::default(), None, None);
+    let keys = crate::patch::patch_keys(&s.mesh, &baked.patches).keys;
+    let mut record = Cache::record(&s.mesh, &baked, &keys, &Default::default(), None, None);
     record.scene_hash = hash;
     std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
     cache::write(&path, &record)?;

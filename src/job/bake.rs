@@ -1,13 +1,16 @@
 //! Bake one scene file into a folder: load → prepare → trace → light → write, with timings.
 
-use super::{BakeOptions, Opened, check_output_dir, light, open_scene, write_outputs};
-use crate::bake::{Control, trace_patches};
+use super::{
+    BakeOptions, Opened, check_output_dir, light, open_scene, write_outputs, write_outputs_keyed,
+};
+use crate::bake::{Control, trace_patch_ids};
 use crate::baked::{Baked, Counters};
 use crate::error::Result;
 use crate::model::Estimate;
 use crate::model::extras::Extra;
 use crate::output::report::{Report, Timings, UpdateReport};
 use crate::patch::Prepared;
+use crate::patch::{PatchKeys, patch_keys};
 use std::path::Path;
 use std::time::Instant;
 
@@ -29,10 +32,14 @@ pub fn bake_scene(
         seconds: [t_load, t_build, t_patches],
     } = open_scene(scene, opts, control)?;
 
-    let traced = trace_patches(
+    // The sample keys once, for the trace and for the writers (the cache records them, the
+    // report counts their collisions): 30–90 ms each on a million texels.
+    let keys = patch_keys(&mesh, &prepared.patches);
+    let traced = trace_patch_ids(
         tracer.as_ref(),
         &mesh,
         &prepared.patches,
+        Some(&keys.keys),
         &opts.params,
         control,
     )?;
@@ -45,13 +52,14 @@ pub fn bake_scene(
         out_dir,
         control,
         (t0, [t_load, t_build, t_patches]),
-        None,
+        (None, Some(keys)),
     )
 }
 
 /// The end of a bake (and of an update): the [`Baked`] value of `prepared` and its estimates,
 /// light if asked, write every output, then report.json with the timings (`t0` and the load,
-/// build and patch seconds) and `update`.
+/// build and patch seconds) and `update`. `keys`: the patches' sample keys where the caller
+/// computed them.
 #[allow(clippy::too_many_arguments)]
 pub(super) fn finish(
     mesh: &crate::scene::Mesh,
@@ -62,7 +70,7 @@ pub(super) fn finish(
     out_dir: &Path,
     control: &Control,
     (t0, [t_load, t_build, t_patches]): (Instant, [f64; 3]),
-    mut update: Option<UpdateReport>,
+    (mut update, keys): (Option<UpdateReport>, Option<PatchKeys>),
 ) -> Result<Report> {
     // The writers describe the split mesh when the lightmap's UVs were generated (same
     // triangles in the same order, so the tracer and the lighting keep the loaded `mesh`).
@@ -86,7 +94,12 @@ pub(super) fn finish(
     // Previews show the receivers alone (their hits index `mesh`); the report names the
     // whole tracer.
     let preview = tracer.mesh_only().unwrap_or(tracer);
-    let mut report = write_outputs(out_mesh, preview, baked, lit.as_ref(), opts, out_dir)?;
+    // Keys are of file coordinates (`Mesh::to_file`): the split mesh's are the loaded one's
+    // where their shifts agree.
+    let mut report = match keys.filter(|_| out_mesh.shift == mesh.shift) {
+        Some(k) => write_outputs_keyed(out_mesh, preview, baked, lit.as_ref(), opts, out_dir, k),
+        None => write_outputs(out_mesh, preview, baked, lit.as_ref(), opts, out_dir),
+    }?;
     report.backend.description = tracer.describe();
     report.timings = Timings {
         load: t_load,

@@ -340,9 +340,11 @@ pub fn bake_shard_update(
 
     let t = Instant::now();
     let scene_abs = std::fs::canonicalize(&mesh.path).unwrap_or_else(|_| mesh.path.clone());
+    // The part's own keys (as its cache has always recorded them), not the whole set's.
     let partial = Cache::record(
         &mesh,
         &part,
+        &patch_keys(&mesh, &part.patches).keys,
         &opts.targets,
         None,
         Some(ShardRecord {

@@ -379,7 +379,7 @@ pub fn update_scene(
         out_dir,
         control,
         (t0, [t_load, t_build, t_patches]),
-        Some(plan.report),
+        (Some(plan.report), None),
     )
 }
 

@@ -15,7 +15,7 @@ use crate::output::report::{
     Timings, ValueRange,
 };
 use crate::output::{exr, png, vertices};
-use crate::patch::{Layout, seams};
+use crate::patch::{Layout, PatchKeys, seams};
 use crate::scene::Mesh;
 use glam::Vec3;
 use rayon::prelude::*;
@@ -43,6 +43,8 @@ pub struct Outputs<'a> {
     pub albedo: Option<(Vec<[f32; 3]>, Option<ExtraMap>)>,
     pub opts: &'a BakeOptions,
     pub dir: &'a Path,
+    /// The patches' sample keys ([`crate::patch::patch_keys`] in `mesh`).
+    pub keys: PatchKeys,
 }
 
 /// What one writer sees: the outputs and the page it writes (`None`: the whole, stacked map).
@@ -271,7 +273,14 @@ pub const WRITERS: &[Writer] = &[
         file: "obscurance.cache",
         per_page: false,
         write: |o, path| {
-            let mut c = Cache::record(o.mesh, o.baked, &o.opts.targets, Some(o.opts.dilate), None);
+            let mut c = Cache::record(
+                o.mesh,
+                o.baked,
+                &o.keys.keys,
+                &o.opts.targets,
+                Some(o.opts.dilate),
+                None,
+            );
             // Relative, so the folder and the scene can move together (`relight` resolves it
             // against the cache's folder).
             c.scene_path = cache::relative_scene(&o.mesh.path, o.dir);
@@ -430,6 +439,26 @@ pub fn write_outputs(
     opts: &BakeOptions,
     out_dir: &Path,
 ) -> Result<Report> {
+    let keys = crate::patch::patch_keys(mesh, &baked.patches);
+    write_outputs_keyed(mesh, tracer, baked, lit, opts, out_dir, keys)
+}
+
+/// [`write_outputs`] given the patches' sample keys in `mesh` ([`crate::patch::patch_keys`]),
+/// where the caller has them already (the bake traced with them).
+pub fn write_outputs_keyed(
+    mesh: &Mesh,
+    tracer: &dyn Backend,
+    baked: &Baked,
+    lit: Option<&Lit>,
+    opts: &BakeOptions,
+    out_dir: &Path,
+    keys: PatchKeys,
+) -> Result<Report> {
+    assert_eq!(
+        keys.keys.len(),
+        baked.patches.len(),
+        "one sample key per patch"
+    );
     let rgb = lit.map(|l| l.rgb.as_slice());
     let w = baked.w();
     let mut warnings = Vec::new();
@@ -529,11 +558,12 @@ pub fn write_outputs(
         albedo: albedo.map(|a| (a, albedo_map)),
         opts,
         dir: out_dir,
+        keys,
     };
     // Every (writer, page) to write, in report order; they are independent (each its own file
     // through `write_atomic` into the staging folder), so they run concurrently, and the first
     // error in report order fails the bake (the staging folder is then dropped whole). The
-    // report's key check runs beside them.
+    // report's key count is the bake's.
     let mut jobs: Vec<(&Writer, Option<usize>, String)> = Vec::new();
     for wr in WRITERS.iter().filter(|wr| wanted(opts, wr.file)) {
         if wr.per_page && !o.pages.is_empty() {
@@ -542,20 +572,17 @@ pub fn write_outputs(
             jobs.push((wr, None, wr.file.into()));
         }
     }
-    let (written, patch_key_collisions) = rayon::join(
-        || {
-            jobs.par_iter()
-                .map(|(wr, page, name)| {
-                    let at = At {
-                        outputs: &o,
-                        page: *page,
-                    };
-                    (wr.write)(&at, &o.path(name))
-                })
-                .collect::<Vec<_>>()
-        },
-        || crate::patch::patch_keys(mesh, &baked.patches).collisions,
-    );
+    let written: Vec<_> = jobs
+        .par_iter()
+        .map(|(wr, page, name)| {
+            let at = At {
+                outputs: &o,
+                page: *page,
+            };
+            (wr.write)(&at, &o.path(name))
+        })
+        .collect();
+    let patch_key_collisions = o.keys.collisions;
     let mut outputs: Vec<String> = Vec::new();
     for ((_, _, name), done) in jobs.into_iter().zip(written) {
         if done? {

@@ -264,12 +264,14 @@ const PREFIX: usize = 16;
 const CHECKSUM: usize = 8;
 
 impl Cache {
-    /// The cache record of `baked`, a bake of `mesh` (the receivers of `targets`): the one
+    /// The cache record of `baked`, a bake of `mesh` (the receivers of `targets`), whose
+    /// patches have the sample keys `keys` ([`crate::patch::patch_keys`] of them): the one
     /// place a cache is built. For a full bake `dilate` is the lightmap padding; a shard's part
     /// names its `shard` instead.
     pub fn record(
         mesh: &Mesh,
         baked: &Baked,
+        keys: &[u64],
         targets: &Targets,
         dilate: Option<u32>,
         shard: Option<ShardRecord>,
@@ -315,10 +317,10 @@ impl Cache {
         };
         // Absolute here; a bake's writer makes it relative to its folder.
         let scene = std::fs::canonicalize(&mesh.path).unwrap_or_else(|_| mesh.path.clone());
-        let keys = crate::patch::patch_keys(mesh, p).keys;
+        assert_eq!(keys.len(), p.len(), "one sample key per patch");
         let rays = p
             .par_iter()
-            .zip(&keys)
+            .zip(keys)
             .map(|(q, &k)| crate::patch::ray_inputs(mesh, q, k))
             .collect();
         let (tri_hash, tri_corners): (Vec<u64>, Vec<[f32; 9]>) = if full {
@@ -353,7 +355,7 @@ impl Cache {
             w: est.iter().map(|e| e.w as f32).collect(),
             stderr: est.iter().map(|e| e.stderr as f32).collect(),
             samples: est.iter().map(|e| e.samples).collect(),
-            keys,
+            keys: keys.to_vec(),
             rays,
             tri_hash,
             tri_corners,
