@@ -257,9 +257,20 @@ fn surface_point_normal(
 }
 
 /// Area and centroid of triangle `q` clipped to the unit square at (x, y) (Sutherland–Hodgman).
+/// The polygons live on the stack: this runs once per (texel, triangle) pair, a million times
+/// or more per lightmap, and two heap vectors per call were a good part of the texel set-up.
+/// A triangle cut by four half-planes keeps at most 7 vertices; should rounding ever make more
+/// (each cut at most doubles them: 48 after four), the larger buffers take the same steps.
 fn clip_to_square(q: &[DVec2; 3], x: f64, y: f64) -> (f64, DVec2) {
-    let mut poly: Vec<DVec2> = q.to_vec();
-    let mut next = Vec::with_capacity(8);
+    clip_in::<8>(q, x, y).unwrap_or_else(|| clip_in::<48>(q, x, y).unwrap_or((0.0, DVec2::ZERO)))
+}
+
+/// [`clip_to_square`] in polygons of at most `CAP` vertices (`None` if a cut makes more).
+fn clip_in<const CAP: usize>(q: &[DVec2; 3], x: f64, y: f64) -> Option<(f64, DVec2)> {
+    let mut poly = [DVec2::ZERO; CAP];
+    poly[..3].copy_from_slice(q);
+    let mut len = 3;
+    let mut next = [DVec2::ZERO; CAP];
     // Each edge of the square as (axis, bound, keep-if-greater).
     for (axis, bound, greater) in [
         (0, x, true),
@@ -267,7 +278,7 @@ fn clip_to_square(q: &[DVec2; 3], x: f64, y: f64) -> (f64, DVec2) {
         (1, y, true),
         (1, y + 1.0, false),
     ] {
-        next.clear();
+        let mut n = 0;
         let inside = |p: DVec2| {
             if greater {
                 p[axis] >= bound
@@ -275,23 +286,27 @@ fn clip_to_square(q: &[DVec2; 3], x: f64, y: f64) -> (f64, DVec2) {
                 p[axis] <= bound
             }
         };
-        for i in 0..poly.len() {
+        for i in 0..len {
             let a = poly[i];
-            let b = poly[(i + 1) % poly.len()];
+            let b = poly[(i + 1) % len];
             let (ia, ib) = (inside(a), inside(b));
             if ia {
-                next.push(a);
+                *next.get_mut(n)? = a;
+                n += 1;
             }
             if ia != ib {
                 let s = (bound - a[axis]) / (b[axis] - a[axis]);
-                next.push(a + (b - a) * s);
+                *next.get_mut(n)? = a + (b - a) * s;
+                n += 1;
             }
         }
         std::mem::swap(&mut poly, &mut next);
-        if poly.is_empty() {
-            return (0.0, DVec2::ZERO);
+        len = n;
+        if len == 0 {
+            return Some((0.0, DVec2::ZERO));
         }
     }
+    let poly = &poly[..len];
     // Shoelace area and centroid.
     let mut a2 = 0.0;
     let mut c = DVec2::ZERO;
@@ -304,9 +319,9 @@ fn clip_to_square(q: &[DVec2; 3], x: f64, y: f64) -> (f64, DVec2) {
     }
     if a2 == 0.0 {
         // Touches the texel along an edge or at a corner only: no coverage.
-        return (0.0, DVec2::ZERO);
+        return Some((0.0, DVec2::ZERO));
     }
-    (a2.abs() * 0.5, c / (3.0 * a2))
+    Some((a2.abs() * 0.5, c / (3.0 * a2)))
 }
 
 #[cfg(test)]
@@ -345,6 +360,43 @@ mod tests {
         assert_eq!(tp.overlapping_texels, 0);
         for p in &tp.patches {
             assert!(p.position.z.abs() < 1e-6 && p.normal.z.abs() > 0.999);
+        }
+    }
+
+    /// Clipping a triangle to a texel: known areas and centroids (a triangle over the whole
+    /// square, half of it, a corner of it, none of it), and on random triangles the 8-vertex
+    /// buffers give exactly what the 48-vertex ones do, which can hold any cut.
+    #[test]
+    fn texel_clip_areas_and_buffers_agree() {
+        let v = |x: f64, y: f64| DVec2::new(x, y);
+        let big = [v(-10.0, -10.0), v(10.0, -10.0), v(0.0, 10.0)];
+        let (a, c) = clip_to_square(&big, 0.0, 0.0);
+        assert!((a - 1.0).abs() < 1e-12 && (c - v(0.5, 0.5)).length() < 1e-12);
+        let half = [v(3.0, 4.0), v(4.0, 4.0), v(4.0, 5.0)];
+        let (a, c) = clip_to_square(&half, 3.0, 4.0);
+        assert!((a - 0.5).abs() < 1e-12, "{a}");
+        assert!(
+            (c - v(3.0 + 2.0 / 3.0, 4.0 + 1.0 / 3.0)).length() < 1e-12,
+            "{c}"
+        );
+        let corner = [v(0.5, 0.5), v(2.0, 0.5), v(0.5, 2.0)];
+        assert!((clip_to_square(&corner, 0.0, 0.0).0 - 0.25).abs() < 1e-12);
+        assert_eq!(clip_to_square(&half, 7.0, 7.0).0, 0.0);
+        let mut r = 12345u64;
+        let mut f = || {
+            r = crate::sampling::hash3(r, 3, 5);
+            (r >> 11) as f64 / (1u64 << 53) as f64 * 4.0 - 1.0
+        };
+        for _ in 0..20_000 {
+            let q = [v(f(), f()), v(f(), f()), v(f(), f())];
+            let (x, y) = ((f() * 0.5).floor(), (f() * 0.5).floor());
+            let small = clip_in::<8>(&q, x, y).expect("a triangle's cut fits in 8");
+            let large = clip_in::<48>(&q, x, y).expect("48 holds any cut");
+            assert_eq!(small.0.to_bits(), large.0.to_bits());
+            assert_eq!(
+                small.1.to_array().map(f64::to_bits),
+                large.1.to_array().map(f64::to_bits)
+            );
         }
     }
 
