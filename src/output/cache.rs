@@ -508,33 +508,20 @@ fn check_layout(layout: &CacheLayout, n: usize) -> std::result::Result<(), Strin
     Ok(())
 }
 
-/// Write `cache` to `path` atomically: the bytes of [`encode`], the checksum computed while the
-/// rest is written (its serial FNV-1a takes about 70 ms over a 1M-texel cache's 58 MB).
+/// Write `cache` to `path` atomically.
 pub fn write(path: &Path, cache: &Cache) -> Result<()> {
-    let body = encode_body(cache).map_err(|m| refused(path, m))?;
-    super::write_atomic_tailed(path, &body, |b| fnv1a(b).to_le_bytes().to_vec())
+    let bytes = encode_for(path, cache)?;
+    super::write_atomic(path, &bytes)
 }
 
 /// [`encode`] for the file `path`: a cache whose arrays do not fit together is refused
 /// ([`Error::InvalidArgument`]) rather than written unreadable.
 pub fn encode_for(path: &Path, cache: &Cache) -> Result<Vec<u8>> {
-    encode(cache).map_err(|m| refused(path, m))
+    encode(cache).map_err(|m| Error::InvalidArgument(format!("{}: {m}", path.display())))
 }
 
-fn refused(path: &Path, m: String) -> Error {
-    Error::InvalidArgument(format!("{}: {m}", path.display()))
-}
-
-/// The bytes [`write()`] writes: [`encode_body`] and its checksum.
+/// The bytes [`write()`] writes.
 pub fn encode(cache: &Cache) -> std::result::Result<Vec<u8>, String> {
-    let mut b = encode_body(cache)?;
-    let sum = fnv1a(&b);
-    b.extend_from_slice(&sum.to_le_bytes());
-    Ok(b)
-}
-
-/// Everything [`encode`] gives but the trailing checksum (room for it reserved).
-fn encode_body(cache: &Cache) -> std::result::Result<Vec<u8>, String> {
     cache.check()?;
     let n = cache.patches();
     let lightmap = matches!(cache.layout, CacheLayout::Lightmap { .. });
@@ -610,6 +597,8 @@ fn encode_body(cache: &Cache) -> std::result::Result<Vec<u8>, String> {
     {
         b.extend_from_slice(&v.to_le_bytes());
     }
+    let sum = fnv1a(&b);
+    b.extend_from_slice(&sum.to_le_bytes());
     Ok(b)
 }
 

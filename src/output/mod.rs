@@ -24,33 +24,10 @@ use std::path::{Path, PathBuf};
 
 /// Write `bytes` to `path` atomically: a temporary file in the same directory, then a rename.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    write_with(path, |f| f.write_all(bytes))
-}
-
-/// [`write_atomic`] of `body` followed by `tail(body)`, the tail computed (on the thread pool)
-/// while the body is being written: a checksum over a large file overlaps its write.
-pub fn write_atomic_tailed(
-    path: &Path,
-    body: &[u8],
-    tail: impl FnOnce(&[u8]) -> Vec<u8> + Send,
-) -> Result<()> {
-    write_with(path, |f| {
-        let (written, tail) = rayon::join(|| f.write_all(body), || tail(body));
-        written?;
-        f.write_all(&tail)
-    })
-}
-
-/// `fill` a temporary sibling of `path`, sync it, rename it into place; on any failure the
-/// temporary file is removed and the error names `path`.
-fn write_with(
-    path: &Path,
-    fill: impl FnOnce(&mut std::fs::File) -> std::io::Result<()>,
-) -> Result<()> {
     let tmp = temp_path(path);
     let res = (|| {
         let mut f = std::fs::File::create(&tmp)?;
-        fill(&mut f)?;
+        f.write_all(bytes)?;
         f.sync_all()?;
         std::fs::rename(&tmp, path)
     })();
