@@ -384,8 +384,12 @@ mod tests {
         assert_eq!(clip_to_square(&half, 7.0, 7.0).0, 0.0);
         let mut r = 12345u64;
         let mut f = || {
-            r = crate::sampling::hash3(r, 3, 5);
-            (r >> 11) as f64 / (1u64 << 53) as f64 * 4.0 - 1.0
+            // SplitMix64 (the layers below `sampling` keep their own).
+            r = r.wrapping_add(0x9e37_79b9_7f4a_7c15);
+            let mut z = r;
+            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+            ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64 * 4.0 - 1.0
         };
         for _ in 0..20_000 {
             let q = [v(f(), f()), v(f(), f()), v(f(), f())];

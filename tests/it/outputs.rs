@@ -927,7 +927,11 @@ fn cache_round_trips_exactly() {
         assert_eq!(back, c);
         assert_eq!(back.shift.map(f64::to_bits), c.shift.map(f64::to_bits));
         let bytes = std::fs::read(&path).unwrap();
-        assert_eq!(bytes, cache::encode(&c).unwrap(), "the file is encode's bytes");
+        assert_eq!(
+            bytes,
+            cache::encode(&c).unwrap(),
+            "the file is encode's bytes"
+        );
         assert_eq!(&bytes[..8], &cache::MAGIC);
         assert_eq!(
             u32::from_le_bytes(bytes[8..12].try_into().unwrap()),
