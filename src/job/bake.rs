@@ -9,8 +9,7 @@ use crate::error::Result;
 use crate::model::Estimate;
 use crate::model::extras::Extra;
 use crate::output::report::{Report, Timings, UpdateReport};
-use crate::patch::Prepared;
-use crate::patch::{PatchKeys, patch_keys};
+use crate::patch::{PatchKeys, Prepared, patch_keys};
 use std::path::Path;
 use std::time::Instant;
 
@@ -33,7 +32,7 @@ pub fn bake_scene(
     } = open_scene(scene, opts, control)?;
 
     // The sample keys once, for the trace and for the writers (the cache records them, the
-    // report counts their collisions): 30–90 ms each on a million texels.
+    // report counts their collisions), not once in each: about 30 ms apiece on a million texels.
     let keys = patch_keys(&mesh, &prepared.patches);
     let traced = trace_patch_ids(
         tracer.as_ref(),

@@ -563,7 +563,7 @@ pub fn write_outputs_keyed(
     // Every (writer, page) to write, in report order; they are independent (each its own file
     // through `write_atomic` into the staging folder), so they run concurrently, and the first
     // error in report order fails the bake (the staging folder is then dropped whole). The
-    // report's key count is the bake's.
+    // report counts the key collisions of the keys given.
     let mut jobs: Vec<(&Writer, Option<usize>, String)> = Vec::new();
     for wr in WRITERS.iter().filter(|wr| wanted(opts, wr.file)) {
         if wr.per_page && !o.pages.is_empty() {
