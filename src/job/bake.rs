@@ -1,8 +1,6 @@
 //! Bake one scene file into a folder: load → prepare → trace → light → write, with timings.
 
-use super::{
-    BakeOptions, Opened, check_output_dir, light, open_scene, write_outputs, write_outputs_keyed,
-};
+use super::{BakeOptions, Opened, check_output_dir, light, open_scene, write_outputs_keyed};
 use crate::bake::{Control, trace_patch_ids};
 use crate::baked::{Baked, Counters};
 use crate::error::Result;
@@ -51,14 +49,15 @@ pub fn bake_scene(
         out_dir,
         control,
         (t0, [t_load, t_build, t_patches]),
-        (None, Some(keys)),
+        None,
+        keys,
     )
 }
 
 /// The end of a bake (and of an update): the [`Baked`] value of `prepared` and its estimates,
 /// light if asked, write every output, then report.json with the timings (`t0` and the load,
-/// build and patch seconds) and `update`. `keys`: the patches' sample keys where the caller
-/// computed them.
+/// build and patch seconds) and `update`. `keys`: the patches' sample keys, which the caller
+/// traced with.
 #[allow(clippy::too_many_arguments)]
 pub(super) fn finish(
     mesh: &crate::scene::Mesh,
@@ -69,7 +68,8 @@ pub(super) fn finish(
     out_dir: &Path,
     control: &Control,
     (t0, [t_load, t_build, t_patches]): (Instant, [f64; 3]),
-    (mut update, keys): (Option<UpdateReport>, Option<PatchKeys>),
+    mut update: Option<UpdateReport>,
+    keys: PatchKeys,
 ) -> Result<Report> {
     // The writers describe the split mesh when the lightmap's UVs were generated (same
     // triangles in the same order, so the tracer and the lighting keep the loaded `mesh`).
@@ -93,12 +93,11 @@ pub(super) fn finish(
     // Previews show the receivers alone (their hits index `mesh`); the report names the
     // whole tracer.
     let preview = tracer.mesh_only().unwrap_or(tracer);
-    // Keys are of file coordinates (`Mesh::to_file`): the split mesh's are the loaded one's
-    // where their shifts agree.
-    let mut report = match keys.filter(|_| out_mesh.shift == mesh.shift) {
-        Some(k) => write_outputs_keyed(out_mesh, preview, baked, lit.as_ref(), opts, out_dir, k),
-        None => write_outputs(out_mesh, preview, baked, lit.as_ref(), opts, out_dir),
-    }?;
+    // Keys are of file coordinates (`Mesh::to_file`), and the split mesh keeps the loaded
+    // one's shift (`split_vertices`): the keys hold for it.
+    debug_assert_eq!(out_mesh.shift, mesh.shift);
+    let mut report =
+        write_outputs_keyed(out_mesh, preview, baked, lit.as_ref(), opts, out_dir, keys)?;
     report.backend.description = tracer.describe();
     report.timings = Timings {
         load: t_load,

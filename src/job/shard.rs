@@ -310,7 +310,7 @@ pub fn bake_shard_update(
         )
     });
     let all_keys = match &plan {
-        Some(p) => p.keys.clone(),
+        Some(p) => p.keys.keys.clone(),
         None => patch_keys(&mesh, &whole.patches).keys,
     };
     let keys: Vec<u64> = ids.iter().map(|&i| all_keys[i as usize]).collect();

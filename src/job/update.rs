@@ -26,7 +26,7 @@ use crate::model::Estimate;
 use crate::model::extras::Extra;
 use crate::output::cache::{self, Cache, triangle_hash};
 use crate::output::report::{Report, UpdateReport};
-use crate::patch::{Layout, Patch, patch_keys, ray_inputs};
+use crate::patch::{Layout, Patch, PatchKeys, patch_keys, ray_inputs};
 use crate::scene::Mesh;
 use glam::DVec3;
 use std::collections::HashMap;
@@ -115,8 +115,8 @@ pub struct Plan {
     /// bake has them (a patch whose estimate is kept but has none is re-traced when they are
     /// wanted: [`trace_missing`]).
     pub reuse_extras: Vec<Option<Extra>>,
-    /// Per patch, its sample key.
-    pub keys: Vec<u64>,
+    /// Per patch, its sample key (and the set's key collisions, for the report).
+    pub keys: PatchKeys,
     pub report: UpdateReport,
 }
 
@@ -130,7 +130,7 @@ pub fn plan(
     lmax: f64,
 ) -> Plan {
     let c = &src.cache;
-    let keys = patch_keys(mesh, patches).keys;
+    let keys = patch_keys(mesh, patches);
     // Triangles as multisets: +1 per edited triangle, −1 per previous one.
     let mut net: HashMap<u64, i64> = HashMap::new();
     let new_hash: Vec<u64> = (0..mesh.triangle_count())
@@ -214,7 +214,7 @@ pub fn plan(
     let mut reuse_extras = Vec::with_capacity(patches.len());
     let reuse: Vec<Option<Estimate>> = patches
         .iter()
-        .zip(&keys)
+        .zip(&keys.keys)
         .map(|(p, &k)| {
             let j = by_rays.get(&ray_inputs(mesh, p, k)).copied().flatten();
             reuse_extras.push(None);
@@ -364,7 +364,7 @@ pub fn update_scene(
         tracer.as_ref(),
         &mesh,
         &prepared.patches,
-        &plan.keys,
+        &plan.keys.keys,
         (&plan.reuse, &plan.reuse_extras),
         &opts.params,
         control,
@@ -379,7 +379,8 @@ pub fn update_scene(
         out_dir,
         control,
         (t0, [t_load, t_build, t_patches]),
-        (Some(plan.report), None),
+        Some(plan.report),
+        plan.keys,
     )
 }
 
