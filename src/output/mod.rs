@@ -8,6 +8,7 @@
 //! (estimates, counters); never `bake` or `job`.
 
 pub mod cache;
+pub mod decimal;
 pub mod exr;
 pub mod glb;
 pub mod lightmap;

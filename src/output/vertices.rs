@@ -6,6 +6,7 @@
 //!
 //! May use: `error`, `scene::Mesh`, `output::png::srgb_encode`, `output::write_atomic`.
 
+use super::decimal;
 use super::png::srgb_encode;
 use crate::error::{Error, Result};
 use crate::scene::Mesh;
@@ -72,22 +73,30 @@ pub fn write_csv_with(
         }
     }
     s.push('\n');
+    // Each number as `{}` prints it ([`super::decimal`], the same text faster).
+    let f32s = |s: &mut String, c: [f32; 3]| {
+        for v in c {
+            s.push(',');
+            decimal::push_f32(s, v);
+        }
+    };
     for (i, p) in mesh.positions().iter().enumerate() {
         let f = mesh.to_file(Vec3::from_array(*p));
         let n = normals[i];
         // Writing to a String cannot fail.
-        let _ = write!(
-            s,
-            "{i},{},{},{},{},{},{},{}",
-            f.x, f.y, f.z, n.x, n.y, n.z, w[i]
-        );
+        let _ = write!(s, "{i}");
+        for v in [f.x, f.y, f.z] {
+            s.push(',');
+            decimal::push_f64(&mut s, v);
+        }
+        f32s(&mut s, n.to_array());
+        s.push(',');
+        decimal::push_f32(&mut s, w[i]);
         if let Some(rgb) = rgb {
-            let c = rgb[i];
-            let _ = write!(s, ",{},{},{}", c[0], c[1], c[2]);
+            f32s(&mut s, rgb[i]);
         }
         for (values, _) in extras.columns() {
-            let c = values[i];
-            let _ = write!(s, ",{},{},{}", c[0], c[1], c[2]);
+            f32s(&mut s, values[i]);
         }
         s.push('\n');
     }
