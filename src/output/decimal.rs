@@ -4,7 +4,8 @@
 //! whose shortest digits are the standard library's but where two shortest texts are equally
 //! near (then Żmij takes the even one, the standard library the one above); the layout and
 //! that tie are ours. Why: the per-vertex CSV prints seven floats a row, and `{}` (Grisu with
-//! a Dragon fallback) took 2.5× longer (benches/README.md, "Issue 20, eighth round"). The
+//! a Dragon fallback) took 2.2–2.7× as long per float, twice as long per row (benches/README.md,
+//! "Issue 20, eighth round"). The
 //! tests compare with `{}` on every power of ten, ties, and random bit patterns; an offline run
 //! matched it on every 13th f32 bit pattern and 10⁸ f64 values.
 //!
@@ -182,15 +183,11 @@ fn push_zeros(s: &mut String, mut k: i32) {
 /// odd it is `m·5^k / 10^k` with `k = -e = frac + 1` and `m·5^k = 10·digits + 5`. (Short
 /// mantissas make this common in f32: `0.306640625`, 157/512, prints `0.30664063`.)
 fn halfway_up(digits: &[u8], frac: i32, m: u64, e: i32) -> bool {
-    if exact_digits(m, e) != Some(frac + 1) {
-        return false;
-    }
-    let tz = m.trailing_zeros() as i32;
-    let (m, k) = (m >> tz, -(e + tz));
     // 10·digits + 5 < 10^25 (at most 24 digits) bounds 5^k: k ≤ 35.
-    if !(1..=35).contains(&k) {
+    let Some(k) = exact_digits(m, e).filter(|&k| k == frac + 1 && (1..=35).contains(&k)) else {
         return false;
-    }
+    };
+    let m = m >> m.trailing_zeros();
     let Some(exact) = u128::from(m).checked_mul(5u128.pow(k as u32)) else {
         return false;
     };
