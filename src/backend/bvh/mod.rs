@@ -32,6 +32,7 @@ use super::{Backend, Hit, Ray};
 use crate::scene::Mesh;
 use glam::Vec3;
 use simd::{Kernel, PacketRay, PacketSoa};
+use std::cell::RefCell;
 use std::mem::MaybeUninit;
 use triangle::{RayPre, TriBlock};
 
@@ -340,6 +341,22 @@ impl PacketState {
             t: [0.0; PACKET],
             prim: [0; PACKET],
         }
+    }
+
+    /// `f` with this thread's packet state. A batch call of one 64-ray packet (the kernel
+    /// bench's calls, any caller's batches of one origin) spent 6–14 % of its time filling
+    /// the 10 KB of a fresh state (benches/README.md, ninth round), so each thread keeps one;
+    /// a call made while the thread's state is in use (an `emit` that queries again) gets a
+    /// fresh one.
+    #[inline(always)]
+    fn with<R>(f: impl FnOnce(&mut PacketState) -> R) -> R {
+        thread_local! {
+            static STATE: RefCell<Option<Box<PacketState>>> = const { RefCell::new(None) };
+        }
+        STATE.with(|c| match c.try_borrow_mut() {
+            Ok(mut slot) => f(slot.get_or_insert_with(|| Box::new(PacketState::new()))),
+            Err(_) => f(&mut PacketState::new()),
+        })
     }
 
     /// `f(lane, hit)` for the first `n` lanes of a traced packet whose hit mask is `hit`.
@@ -688,30 +705,31 @@ impl Bvh {
         mut emit: impl FnMut(usize, Option<Hit>),
     ) {
         let mut order = [0u8; PACKET];
-        let mut st = PacketState::new();
-        let mut start = 0;
-        while start < rays.len() {
-            // Origins compared as bits ([`bits`]): integer compares without the float
-            // compare's NaN branches (this loop was a third of the batch wrapper's time on
-            // cheap rays).
-            let o = bits(rays[start].origin);
-            let mut end = start + 1;
-            while end < rays.len() && end - start < PACKET && bits(rays[end].origin) == o {
-                end += 1;
+        PacketState::with(|st| {
+            let mut start = 0;
+            while start < rays.len() {
+                // Origins compared as bits ([`bits`]): integer compares without the float
+                // compare's NaN branches (this loop was a third of the batch wrapper's time on
+                // cheap rays).
+                let o = bits(rays[start].origin);
+                let mut end = start + 1;
+                while end < rays.len() && end - start < PACKET && bits(rays[end].origin) == o {
+                    end += 1;
+                }
+                let chunk = &rays[start..end];
+                let dir = |i: usize| chunk[i].dir;
+                self.chunk::<ANY>(
+                    chunk[0].origin,
+                    chunk.len(),
+                    dir,
+                    t_max,
+                    st,
+                    &mut order,
+                    |i, h| emit(start + i, h),
+                );
+                start = end;
             }
-            let chunk = &rays[start..end];
-            let dir = |i: usize| chunk[i].dir;
-            self.chunk::<ANY>(
-                chunk[0].origin,
-                chunk.len(),
-                dir,
-                t_max,
-                &mut st,
-                &mut order,
-                |i, h| emit(start + i, h),
-            );
-            start = end;
-        }
+        })
     }
 
     /// Batch queries of rays from one origin ([`Backend::occluded_from`]): packets of
@@ -727,19 +745,14 @@ impl Bvh {
     ) {
         assert_eq!(dirs.len(), order.len(), "one trace position per direction");
         let mut oct = [0u8; PACKET];
-        let mut st = PacketState::new();
-        for chunk in order.chunks(PACKET) {
-            let dir = |i: usize| dirs[chunk[i] as usize];
-            self.chunk::<ANY>(
-                origin,
-                chunk.len(),
-                dir,
-                t_max,
-                &mut st,
-                &mut oct,
-                |i, h| emit(chunk[i] as usize, h),
-            );
-        }
+        PacketState::with(|st| {
+            for chunk in order.chunks(PACKET) {
+                let dir = |i: usize| dirs[chunk[i] as usize];
+                self.chunk::<ANY>(origin, chunk.len(), dir, t_max, st, &mut oct, |i, h| {
+                    emit(chunk[i] as usize, h)
+                });
+            }
+        })
     }
 
     #[inline]
