@@ -324,7 +324,7 @@ pub fn run(opts: &BenchOptions, log: &mut dyn FnMut(&str)) -> Result<Report> {
             report.pipeline.extend(pipeline(
                 s,
                 &patches,
-                pipeline::pipeline_samples(opts.quick),
+                pipeline::pipeline_samples(opts.quick, patches.len()),
                 opts.reps(),
             )?);
             report

@@ -2,9 +2,10 @@
 //! rays it traces, per backend.
 //!
 //! The patches are the kernel set's origins ([`super::surface_patches`]) at
-//! [`pipeline_samples`] samples each: 4.2M rays in a full run (16384 × 256), 1M with `--quick`
-//! (1024 × 1024), so the bake's set-up (patch keys, Morton order, tiles) is measured but does
-//! not dominate. The kernel's rays are generated the way the bake generates them (the bake's patch
+//! [`pipeline_samples`] samples each: at least 4.2M rays in a full run (16384 × 256), 1M with
+//! `--quick` (1024 × 1024), so the bake's set-up (patch keys, Morton order, tiles) is measured
+//! but does not dominate. A scene with fewer origins (the Cornell box's 3144 triangles) gets
+//! more samples per patch to reach that count. The kernel's rays are generated the way the bake generates them (the bake's patch
 //! keys, origins, frames and Sobol sequences), so both sides trace the same rays; the kernel
 //! side is a timed loop of batch calls over a prepared array (`closest_batch` /
 //! `occluded_batch`, the calls of the kernel table), the bake side is the whole
@@ -14,10 +15,20 @@
 use super::kernels::{Query, best_of, trace_once};
 use super::*;
 
-/// Samples per patch in the pipeline run: 256 on the full run's 16384 origins, 1024 on the
-/// quick run's 1024 (1M rays, ≥ 10 ms even on the cheapest scene).
-pub fn pipeline_samples(quick: bool) -> u32 {
-    if quick { 1024 } else { 256 }
+/// Samples per patch in the pipeline run over `patches` origins: 256 on the full run's 16384
+/// origins, 1024 on the quick run's 1024, doubled until the row has as many rays as a full
+/// scene's (4.2M; 1M quick), at most 16384. At 805k rays (3144 × 256) the Cornell box's row
+/// took 20–40 ms and its efficiency moved between 0.70 and 0.92 from run to run.
+pub fn pipeline_samples(quick: bool, patches: usize) -> u32 {
+    let (mut samples, rays) = if quick {
+        (1024u32, 1usize << 20)
+    } else {
+        (256, 1 << 22)
+    };
+    while patches.saturating_mul(samples as usize) < rays && samples < 16384 {
+        samples *= 2;
+    }
+    samples
 }
 
 /// End-to-end `bake::trace_patches` against the raw kernel on the same rays.
