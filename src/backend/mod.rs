@@ -87,7 +87,28 @@ pub trait Backend: Send + Sync {
         t_max: f32,
         out: &mut [Option<Hit>],
     ) {
-        via_batch(origin, dirs, order, out, |rays, o| {
+        via_batch(
+            origin,
+            dirs,
+            order,
+            out,
+            |h| h,
+            |rays, o| self.closest_batch(rays, t_max, o),
+        );
+    }
+
+    /// The closest hits' distances for rays from one `origin`, as [`Backend::closest_from`]:
+    /// `out[i]` is the hit's `t`, or +∞ where `dirs[i]` hits nothing short of `t_max`. What a
+    /// ρ needs of a hit, without an `Option` per ray to branch on.
+    fn distances_from(
+        &self,
+        origin: Vec3,
+        dirs: &[Vec3],
+        order: &[u16],
+        t_max: f32,
+        out: &mut [f32],
+    ) {
+        via_batch(origin, dirs, order, out, distance, |rays, o| {
             self.closest_batch(rays, t_max, o)
         });
     }
@@ -101,9 +122,14 @@ pub trait Backend: Send + Sync {
         t_max: f32,
         out: &mut [bool],
     ) {
-        via_batch(origin, dirs, order, out, |rays, o| {
-            self.occluded_batch(rays, t_max, o)
-        });
+        via_batch(
+            origin,
+            dirs,
+            order,
+            out,
+            |o| o,
+            |rays, o| self.occluded_batch(rays, t_max, o),
+        );
     }
 
     /// The packet width the batch methods use internally (1 where they loop over single rays).
@@ -142,14 +168,16 @@ pub trait Backend: Send + Sync {
 /// width Embree offers, and few enough to build on the stack (6 KB).
 pub const FROM_CHUNK: usize = 256;
 
-/// The default [`Backend::closest_from`] / [`Backend::occluded_from`]: the rays built in
-/// trace order, [`FROM_CHUNK`] at a time on the stack, answered by `batch(rays, answers)` (the
-/// backend's batch call) and each answer stored at its direction's index in `out`.
-fn via_batch<T: Copy + Default>(
+/// The default [`Backend::closest_from`] / [`Backend::occluded_from`] /
+/// [`Backend::distances_from`]: the rays built in trace order, [`FROM_CHUNK`] at a time on the
+/// stack, answered by `batch(rays, answers)` (the backend's batch call) and each answer, as
+/// `map` makes it, stored at its direction's index in `out`.
+fn via_batch<T: Copy + Default, U>(
     origin: Vec3,
     dirs: &[Vec3],
     order: &[u16],
-    out: &mut [T],
+    out: &mut [U],
+    map: impl Fn(T) -> U,
     mut batch: impl FnMut(&[Ray], &mut [T]),
 ) {
     assert!(dirs.len() == order.len() && out.len() == dirs.len());
@@ -165,9 +193,15 @@ fn via_batch<T: Copy + Default>(
         }
         batch(&rays[..n], &mut answers[..n]);
         for (&a, &k) in answers.iter().zip(at) {
-            out[k as usize] = a;
+            out[k as usize] = map(a);
         }
     }
+}
+
+/// A hit's distance for [`Backend::distances_from`]: its `t`, or +∞ for none.
+#[inline(always)]
+pub fn distance(hit: Option<Hit>) -> f32 {
+    hit.map_or(f32::INFINITY, |h| h.t)
 }
 
 /// Which backend to build. `Embree` stays one flag away.

@@ -16,7 +16,7 @@ pub use crate::model::light::ShadowStats;
 pub use extras::light_patches_albedo;
 pub use shadow::light_patches;
 
-use crate::backend::{Backend, Hit, offset_origin};
+use crate::backend::{Backend, offset_origin};
 use crate::error::{Error, Result};
 use crate::model::{Accumulator, Estimate};
 use crate::patch::{Patch, morton};
@@ -539,14 +539,11 @@ impl PatchCtx<'_> {
             // Answers come back in sample order: no rays built, nothing to scatter.
             let values = &mut s.values[..m];
             if p.rho.needs_distance() {
-                let hits = &mut s.hits[..m];
-                self.backend.closest_from(origin, dirs, order, lmax32, hits);
                 let dist = &mut s.dist[..m];
-                for (d, h) in dist.iter_mut().zip(hits.iter()) {
-                    *d = match h {
-                        Some(h) => f64::from(h.t),
-                        None => f64::INFINITY,
-                    };
+                let t = &mut s.t[..m];
+                self.backend.distances_from(origin, dirs, order, lmax32, t);
+                for (d, &t) in dist.iter_mut().zip(t.iter()) {
+                    *d = f64::from(t);
                 }
                 p.rho.eval_batch(dist, self.lmax, values);
             } else {
@@ -572,7 +569,7 @@ struct Scratch {
     dirs: Vec<Vec3>,
     cells: Vec<u8>,
     order: Vec<u16>,
-    hits: Vec<Option<Hit>>,
+    t: Vec<f32>,
     occ: Vec<bool>,
     dist: Vec<f64>,
     values: Vec<f64>,
@@ -587,7 +584,7 @@ impl Scratch {
         self.dirs.resize(m, Vec3::ZERO);
         self.cells.resize(m, 0);
         self.order.resize(m, 0);
-        self.hits.resize(m, None);
+        self.t.resize(m, 0.0);
         self.occ.resize(m, false);
         self.dist.resize(m, 0.0);
         self.values.resize(m, 0.0);

@@ -807,6 +807,22 @@ impl Backend for Bvh {
         self.batch_from::<false>(origin, dirs, order, t_max, |i, h| out[i] = h);
     }
 
+    fn distances_from(
+        &self,
+        origin: Vec3,
+        dirs: &[Vec3],
+        order: &[u16],
+        t_max: f32,
+        out: &mut [f32],
+    ) {
+        assert_eq!(dirs.len(), out.len());
+        // Inlined into the packet's answers, `distance` of the `Option` they build is a
+        // select on the hit bit: no branch per ray.
+        self.batch_from::<false>(origin, dirs, order, t_max, |i, h| {
+            out[i] = super::distance(h)
+        });
+    }
+
     fn occluded_from(
         &self,
         origin: Vec3,

@@ -639,12 +639,23 @@ fn shared_origin_calls_answer_each_direction_as_the_batch_does() {
             ViaBatch(&b).occluded_from(origin, &dirs, &order, t_max, &mut dox);
             assert_eq!(dh, want_h, "{what}: default closest_from");
             assert_eq!(dox, want_o, "{what}: default occluded_from");
+            // Distances: the hit's t bit for bit, +∞ for a miss; ours and the default's.
+            let want_t: Vec<u32> = want_h
+                .iter()
+                .map(|h| h.map_or(f32::INFINITY, |h| h.t).to_bits())
+                .collect();
+            for via in [&b as &dyn Backend, &ViaBatch(&b)] {
+                let mut t = vec![0.0f32; len];
+                via.distances_from(origin, &dirs, &order, t_max, &mut t);
+                let got: Vec<u32> = t.iter().map(|t| t.to_bits()).collect();
+                assert_eq!(got, want_t, "{what}: {} distances_from", via.name());
+            }
         }
     }
 }
 
 /// A backend with only the batch calls of the one it wraps: the trait's default
-/// `closest_from` / `occluded_from`.
+/// `closest_from` / `occluded_from` / `distances_from`.
 struct ViaBatch<'a>(&'a Bvh);
 
 impl Backend for ViaBatch<'_> {
