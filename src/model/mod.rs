@@ -137,6 +137,46 @@ pub struct Estimate {
 /// spread over-estimates the error of their union in expectation (a scrambled net's variance
 /// falls at least as fast as 1/n as it grows, so blocks are negatively correlated): honest,
 /// slightly conservative, and with `R·S − 1` degrees of freedom instead of `R − 1`.
+/// The bake's replicates and sub-nets (`sampling::REPLICATES`, `SUBNETS`, whose tests keep
+/// the two equal: `model` may not use `sampling`), whose block sums have their own unrolled
+/// loop ([`block_sums`]).
+pub(crate) const BAKE_R: usize = 2;
+pub(crate) const BAKE_S: usize = 4;
+
+/// The `R·S` block sums of [`Accumulator::estimate`] for sizes known at compile time, entry
+/// `rep · S + j` the sum of block `j` of replicate `rep` in index order, as the general loop
+/// adds them (the same adds in the same order, so the same bits). With the sizes known the
+/// eight sums stay in registers; the general loop kept them in memory, and each add waited
+/// for the previous one's store (2 % of a 256-sample table-and-chair bake).
+#[inline]
+fn block_sums<const R: usize, const S: usize>(values: &[f64], block: usize) -> [[f64; S]; R] {
+    let mut sums = [[0.0f64; S]; R];
+    for k in 0..block {
+        for j in 0..S {
+            let row = &values[(j * block + k) * R..][..R];
+            for rep in 0..R {
+                sums[rep][j] += row[rep];
+            }
+        }
+    }
+    sums
+}
+
+/// [`block_sums`] for any sizes: all blocks in one pass, each summed in its own index order
+/// (`r·s` independent chains of adds in flight instead of one block after another).
+fn block_sums_any(values: &[f64], r: usize, s: usize, block: usize) -> Vec<f64> {
+    let mut sums = vec![0.0f64; r * s];
+    for k in 0..block {
+        for j in 0..s {
+            let row = &values[(j * block + k) * r..][..r];
+            for (rep, &v) in row.iter().enumerate() {
+                sums[rep * s + j] += v;
+            }
+        }
+    }
+    sums
+}
+
 #[derive(Clone, Debug)]
 pub struct Accumulator {
     values: Vec<f64>,
@@ -234,18 +274,14 @@ impl Accumulator {
             let block = per / s;
             let mut means = Vec::with_capacity(r * s);
             if block > 0 {
-                // All blocks in one pass, each summed in its own index order: r·s independent
-                // chains of adds in flight instead of one block after another.
-                let mut sums = vec![0.0f64; r * s];
-                for k in 0..block {
-                    for j in 0..s {
-                        let row = &self.values[(j * block + k) * r..][..r];
-                        for (rep, &v) in row.iter().enumerate() {
-                            sums[rep * s + j] += v;
-                        }
-                    }
+                let values = &self.values[..block * s * r];
+                if (r, s) == (BAKE_R, BAKE_S) {
+                    let sums = block_sums::<BAKE_R, BAKE_S>(values, block);
+                    means.extend(sums.iter().flatten().map(|sum| sum / block as f64));
+                } else {
+                    let sums = block_sums_any(values, r, s, block);
+                    means.extend(sums.iter().map(|sum| sum / block as f64));
                 }
-                means.extend(sums.iter().map(|sum| sum / block as f64));
             }
             let k = means.len() as f64;
             if k < 2.0 {
@@ -299,6 +335,31 @@ mod tests {
             for (&x, &v) in l.iter().zip(&out) {
                 assert_eq!(v.to_bits(), rho.eval(x, lmax).to_bits(), "{rho:?} at {x}");
             }
+        }
+    }
+
+    #[test]
+    fn unrolled_block_sums_are_the_general_loops_bit_for_bit() {
+        let mut x = 0x9e37_79b9_7f4a_7c15u64;
+        for block in [1, 2, 3, 32, 64, 1000] {
+            let values: Vec<f64> = (0..block * BAKE_R * BAKE_S)
+                .map(|_| {
+                    x ^= x << 13;
+                    x ^= x >> 7;
+                    x ^= x << 17;
+                    (x >> 11) as f64 / (1u64 << 53) as f64
+                })
+                .collect();
+            let fast: Vec<u64> = block_sums::<BAKE_R, BAKE_S>(&values, block)
+                .iter()
+                .flatten()
+                .map(|v| v.to_bits())
+                .collect();
+            let any: Vec<u64> = block_sums_any(&values, BAKE_R, BAKE_S, block)
+                .iter()
+                .map(|v| v.to_bits())
+                .collect();
+            assert_eq!(fast, any, "block {block}");
         }
     }
 

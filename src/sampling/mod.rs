@@ -193,6 +193,15 @@ mod tests {
     }
 
     #[test]
+    fn the_accumulators_unrolled_sizes_are_the_bakes() {
+        // `model::Accumulator::estimate` unrolls its block sums for these sizes only.
+        assert_eq!(
+            (crate::model::BAKE_R, crate::model::BAKE_S),
+            (REPLICATES as usize, SUBNETS as usize)
+        );
+    }
+
+    #[test]
     fn frame_is_orthonormal() {
         for n in [
             Vec3::Z,
