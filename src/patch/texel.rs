@@ -267,18 +267,23 @@ fn clip_to_square(q: &[DVec2; 3], x: f64, y: f64) -> (f64, DVec2) {
 
 /// [`clip_to_square`] in polygons of at most `CAP` vertices (`None` if a cut makes more).
 fn clip_in<const CAP: usize>(q: &[DVec2; 3], x: f64, y: f64) -> Option<(f64, DVec2)> {
-    let mut poly = [DVec2::ZERO; CAP];
-    poly[..3].copy_from_slice(q);
+    // Two buffers, read and written in turn (`bufs[pass & 1]` → `bufs[!pass & 1]`): swapping
+    // them moved 2 × 128 bytes per cut and was a fifth of this function's time; the vertex
+    // after the last wraps to the first by a compare, not a `%` (an integer division per
+    // vertex).
+    let mut bufs = [[DVec2::ZERO; CAP]; 2];
+    bufs[0][..3].copy_from_slice(q);
     let mut len = 3;
-    let mut next = [DVec2::ZERO; CAP];
     // Each edge of the square as (axis, bound, keep-if-greater).
-    for (axis, bound, greater) in [
+    for (pass, (axis, bound, greater)) in [
         (0, x, true),
         (0, x + 1.0, false),
         (1, y, true),
         (1, y + 1.0, false),
-    ] {
-        let mut n = 0;
+    ]
+    .into_iter()
+    .enumerate()
+    {
         let inside = |p: DVec2| {
             if greater {
                 p[axis] >= bound
@@ -286,9 +291,16 @@ fn clip_in<const CAP: usize>(q: &[DVec2; 3], x: f64, y: f64) -> Option<(f64, DVe
                 p[axis] <= bound
             }
         };
+        let [b0, b1] = &mut bufs;
+        let (poly, next) = if pass & 1 == 0 {
+            (&*b0, b1)
+        } else {
+            (&*b1, b0)
+        };
+        let mut n = 0;
         for i in 0..len {
             let a = poly[i];
-            let b = poly[(i + 1) % len];
+            let b = poly[if i + 1 == len { 0 } else { i + 1 }];
             let (ia, ib) = (inside(a), inside(b));
             if ia {
                 *next.get_mut(n)? = a;
@@ -300,19 +312,18 @@ fn clip_in<const CAP: usize>(q: &[DVec2; 3], x: f64, y: f64) -> Option<(f64, DVe
                 n += 1;
             }
         }
-        std::mem::swap(&mut poly, &mut next);
         len = n;
         if len == 0 {
             return Some((0.0, DVec2::ZERO));
         }
     }
-    let poly = &poly[..len];
+    // Four passes: the last one wrote the first buffer.
+    let poly = &bufs[0][..len];
     // Shoelace area and centroid.
     let mut a2 = 0.0;
     let mut c = DVec2::ZERO;
-    for i in 0..poly.len() {
-        let p = poly[i];
-        let q = poly[(i + 1) % poly.len()];
+    for (i, &p) in poly.iter().enumerate() {
+        let q = poly[if i + 1 == len { 0 } else { i + 1 }];
         let cr = cross2(p, q);
         a2 += cr;
         c += (p + q) * cr;
