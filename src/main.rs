@@ -1107,8 +1107,14 @@ fn bench_cmd(a: BenchArgs) -> Result<ExitCode> {
     for n in notes {
         eprintln!("note: {n}");
     }
+    let stolen = report.cpu_steal_fraction.map_or(String::new(), |f| {
+        format!(
+            " ({:.1} % of the CPU time stolen by the hypervisor)",
+            100.0 * f
+        )
+    });
     eprintln!(
-        "obscurance: bench ({}) in {:.1} s -> {} and {}",
+        "obscurance: bench ({}) in {:.1} s{stolen} -> {} and {}",
         report.mode,
         report.seconds,
         a.out.join("bench.json").display(),

@@ -162,6 +162,11 @@ pub fn page(r: &Report) -> Result<String> {
             ],
             vec!["load average at end".into(), load(r.load_average_end)],
             vec![
+                "CPU time stolen by the hypervisor".into(),
+                r.cpu_steal_fraction
+                    .map_or("unknown".into(), |f| format!("{:.1} %", 100.0 * f)),
+            ],
+            vec![
                 "Embree".into(),
                 esc(r.embree_version.as_deref().unwrap_or("absent")),
             ],

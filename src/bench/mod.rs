@@ -199,6 +199,12 @@ pub struct Report {
     /// `/proc/loadavg` (1, 5, 15 min) before and after the run: the machine may be shared.
     pub load_average_start: Option<[f64; 3]>,
     pub load_average_end: Option<[f64; 3]>,
+    /// The share of this machine's busy CPU time during the run that its hypervisor gave to
+    /// others (`/proc/stat`'s `steal` over user + nice + system + irq + softirq + steal):
+    /// about 0 on a machine of its own; at a few percent and more the timings are inflated
+    /// and uneven (a 2-thread row more than a 1-thread one). `null` where the kernel does
+    /// not report it. Extends the schema.
+    pub cpu_steal_fraction: Option<f64>,
     pub seconds: f64,
     /// Which statistic the timings are: `best of N`.
     pub timing: String,
@@ -250,6 +256,7 @@ impl Progress {
 pub fn run(opts: &BenchOptions, log: &mut dyn FnMut(&str)) -> Result<Report> {
     let start = Instant::now();
     let load_average_start = load_average();
+    let cpu_start = CpuTicks::read();
     let threads = rayon::current_num_threads();
     let mut notes = Vec::new();
     let scenes = scenes::collect(opts, &mut notes, log)?;
@@ -261,6 +268,7 @@ pub fn run(opts: &BenchOptions, log: &mut dyn FnMut(&str)) -> Result<Report> {
         embree_version: embree::version(),
         load_average_start,
         load_average_end: None,
+        cpu_steal_fraction: None,
         seconds: 0.0,
         timing: format!(
             "best of {} (kernels: best of {} interleaved rounds)",
@@ -361,6 +369,7 @@ pub fn run(opts: &BenchOptions, log: &mut dyn FnMut(&str)) -> Result<Report> {
     }
     report.notes = notes;
     report.load_average_end = load_average();
+    report.cpu_steal_fraction = cpu_start.and_then(|a| CpuTicks::read()?.steal_since(&a));
     report.seconds = start.elapsed().as_secs_f64();
     Ok(report)
 }
@@ -471,8 +480,67 @@ fn cpu_model() -> String {
         .unwrap_or_else(|| "unknown".into())
 }
 
+/// The first line of `/proc/stat`: CPU time of all CPUs by kind, in clock ticks.
+#[derive(Clone, Copy, Debug)]
+struct CpuTicks {
+    /// user + nice + system + irq + softirq: what this machine ran.
+    busy: u64,
+    /// Time a CPU of this (virtual) machine was ready to run and the hypervisor ran another.
+    steal: u64,
+}
+
+impl CpuTicks {
+    fn read() -> Option<CpuTicks> {
+        CpuTicks::parse(&std::fs::read_to_string("/proc/stat").ok()?)
+    }
+
+    /// `cpu  user nice system idle iowait irq softirq steal …`; `None` if the line is not
+    /// there or has no steal column (kernels before 2.6.11).
+    fn parse(stat: &str) -> Option<CpuTicks> {
+        let line = stat.lines().find(|l| l.starts_with("cpu "))?;
+        let v: Vec<u64> = line
+            .split_whitespace()
+            .skip(1)
+            .map(|x| x.parse().ok())
+            .collect::<Option<_>>()?;
+        let at = |i: usize| v.get(i).copied();
+        Some(CpuTicks {
+            busy: at(0)? + at(1)? + at(2)? + at(5)? + at(6)?,
+            steal: at(7)?,
+        })
+    }
+
+    /// Stolen time over stolen plus busy time since `start` (`None` if nothing ran).
+    fn steal_since(&self, start: &CpuTicks) -> Option<f64> {
+        let steal = self.steal.checked_sub(start.steal)?;
+        let busy = self.busy.checked_sub(start.busy)?;
+        (busy + steal > 0).then(|| steal as f64 / (busy + steal) as f64)
+    }
+}
+
 fn load_average() -> Option<[f64; 3]> {
     let s = std::fs::read_to_string("/proc/loadavg").ok()?;
     let mut it = s.split_whitespace().map(|v| v.parse::<f64>().ok());
     Some([it.next()??, it.next()??, it.next()??])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::CpuTicks;
+
+    #[test]
+    fn steal_is_stolen_over_stolen_plus_busy_time() {
+        let a = CpuTicks::parse("cpu  100 5 20 9000 7 1 2 30 0 0\ncpu0 1 2 3 4 5 6 7 8\n")
+            .expect("a full cpu line");
+        assert_eq!((a.busy, a.steal), (128, 30));
+        // 72 more busy ticks (60 user, 10 system, 2 softirq) and 24 more stolen ones.
+        let b = CpuTicks::parse("cpu  160 5 30 9100 7 1 4 54 0 0\n").expect("a full cpu line");
+        let f = b.steal_since(&a).expect("time passed");
+        assert!((f - 24.0 / 96.0).abs() < 1e-12, "{f}");
+        // Nothing ran, a counter went backwards, no steal column: no figure.
+        assert_eq!(a.steal_since(&a), None);
+        assert_eq!(a.steal_since(&b), None);
+        assert!(CpuTicks::parse("cpu  1 2 3 4 5 6 7\n").is_none());
+        assert!(CpuTicks::parse("intr 5\n").is_none());
+    }
 }

@@ -45,6 +45,16 @@ fn quick_bench_writes_the_contract() {
     let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let j: Value = serde_json::from_slice(&bytes).unwrap_or_else(|e| panic!("bench.json: {e}"));
     assert!(!text(&j, "cpu", "top").is_empty());
+    // The hypervisor's share of the run's CPU time: a fraction, or null where the kernel
+    // does not report it (Linux reports it since 2.6.11).
+    match j.get("cpu_steal_fraction") {
+        Some(Value::Null) => assert!(!cfg!(target_os = "linux"), "no steal figure on Linux"),
+        Some(v) => {
+            let f = v.as_f64().expect("cpu_steal_fraction: a number");
+            assert!((0.0..=1.0).contains(&f), "cpu_steal_fraction {f}");
+        }
+        None => panic!("bench.json: no cpu_steal_fraction"),
+    }
     assert!(
         j.get("embree_version").is_some(),
         "bench.json: no embree_version"
