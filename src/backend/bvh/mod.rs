@@ -173,7 +173,19 @@ pub struct Bvh {
     refs: usize,
     preset: BuildPreset,
     simd: Simd,
+    /// Whether packet traversals prefetch the children they push ([`PREFETCH_MIN_BYTES`]).
+    prefetch: bool,
 }
+
+/// Trees of at least this many bytes (nodes and leaf blocks) have packet traversals prefetch
+/// each child they push, so that its lines arrive while the packet works through the nearer
+/// children. It pays once the tree outgrows the last-level cache (32 MiB on the EPYC servers
+/// we measure). In-process, 1 thread, the kernel bench's rays, on against off, median of
+/// alternated rounds, occlusion / closest hits: the procedural scene at 1M triangles (60 MB)
+/// 0.99× / 0.97×, 4M 0.91× / 0.93×, 10M 0.91× / 0.95×. Below that size the tree stays in
+/// cache and the extra instructions cost: the engine (7 MB) 1.015–1.019×, table-and-chair,
+/// the bunny and the Cornell box 0.99–1.01× (benches/README.md, ninth round).
+pub const PREFETCH_MIN_BYTES: usize = 32 << 20;
 
 impl Bvh {
     /// Build over `mesh` with the default preset.
@@ -184,14 +196,50 @@ impl Bvh {
     /// Build over `mesh` with the given preset.
     pub fn build_with(mesh: &Mesh, preset: BuildPreset) -> Bvh {
         let (nodes, blocks, refs) = builder::build(mesh, preset.settings());
-        Bvh {
+        let mut bvh = Bvh {
             nodes,
             blocks,
             triangles: mesh.triangle_count(),
             refs,
             preset,
             simd: Simd::detect(),
+            prefetch: false,
+        };
+        bvh.prefetch = bvh.bytes() >= PREFETCH_MIN_BYTES;
+        bvh
+    }
+
+    /// Prefetch pushed children or not, whatever the tree's size (for tests and benchmarks:
+    /// the answers are the same either way); returns the previous setting.
+    pub fn set_prefetch(&mut self, on: bool) -> bool {
+        std::mem::replace(&mut self.prefetch, on)
+    }
+
+    /// Ask the caches for child `c`'s node or leaf block (four lines cover either). A hint:
+    /// it never faults, whatever the address, and changes no answer.
+    #[inline(always)]
+    fn prefetch_child(&self, c: u32) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+            // `wrapping_add`: an empty slot's code (reached only by non-finite rays) points
+            // nowhere, and a prefetch of nowhere is ignored.
+            let p: *const i8 = if c & LEAF == 0 {
+                self.nodes.as_ptr().wrapping_add(c as usize).cast()
+            } else {
+                self.blocks
+                    .as_ptr()
+                    .wrapping_add((c & !LEAF) as usize)
+                    .cast()
+            };
+            for line in 0..4 {
+                // SAFETY: a prefetch reads nothing and cannot fault; SSE, which it needs, is
+                // part of every x86_64 CPU.
+                unsafe { _mm_prefetch(p.wrapping_add(64 * line), _MM_HINT_T0) };
+            }
         }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = c;
     }
 
     /// Use other kernels (for tests and benchmarks). Kernels the CPU lacks are never used:
@@ -447,6 +495,13 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
                         stack[sp].write((c, mk));
                         sp += ((rest >> j) & 1) as usize;
                     }
+                    if bvh.prefetch {
+                        let mut r = rest;
+                        while r != 0 {
+                            bvh.prefetch_child(node.child[r.trailing_zeros() as usize]);
+                            r &= r - 1;
+                        }
+                    }
                     (cur, mask) = (node.child[i], cm[i]);
                     continue;
                 }
@@ -454,6 +509,9 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
                 for &k in &keys[..c - 1] {
                     stack[sp].write((node.child[lane(k)], cm[lane(k)]));
                     sp += 1;
+                    if bvh.prefetch {
+                        bvh.prefetch_child(node.child[lane(k)]);
+                    }
                 }
                 let i = lane(keys[c - 1]);
                 (cur, mask) = (node.child[i], cm[i]);
@@ -842,13 +900,14 @@ impl Backend for Bvh {
 
     fn describe(&self) -> String {
         format!(
-            "bvh (8-wide, {:?} build, {:?} kernels, {} nodes, {} leaf blocks, {:.2} references/triangle, {:.1} bytes/triangle)",
+            "bvh (8-wide, {:?} build, {:?} kernels, {} nodes, {} leaf blocks, {:.2} references/triangle, {:.1} bytes/triangle{})",
             self.preset,
             self.simd,
             self.nodes.len(),
             self.blocks.len(),
             self.refs as f64 / self.triangles.max(1) as f64,
-            self.bytes() as f64 / self.triangles.max(1) as f64
+            self.bytes() as f64 / self.triangles.max(1) as f64,
+            if self.prefetch { ", prefetching" } else { "" }
         )
     }
 }

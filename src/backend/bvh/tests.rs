@@ -28,6 +28,17 @@ fn variants(mesh: &Mesh) -> Vec<Bvh> {
             v.push(b);
         }
     }
+    // The packet traversals' prefetching (on by itself only for trees of 32 MiB and more):
+    // the same answers, checked by every test that runs the variants.
+    for k in kernels() {
+        let mut b = Bvh::build(mesh);
+        assert_eq!(b.set_simd(k), k);
+        assert!(
+            !b.set_prefetch(true),
+            "a test mesh is far below the prefetch size"
+        );
+        v.push(b);
+    }
     v
 }
 
