@@ -8,9 +8,10 @@
 //! culling from the root and an early exit for occlusion. Batches of rays that share an origin
 //! (the bake's 64 rays per patch) go as packets: each node is fetched once for all the rays that
 //! reach it, and the per-ray tests overlap (see `trace_packet`); that is 1.4–1.9× faster than
-//! single rays on obscurance rays (benches/README.md). The kernels (`simd`) are chosen at run
-//! time ([`Simd::detect`]): AVX2, or the same kernels compiled with AVX-512, where the CPU has
-//! them, else a portable scalar path that gives the same answers bit for bit.
+//! single rays on obscurance rays (benches/README.md); in trees larger than the last-level
+//! cache they prefetch the children they push ([`PREFETCH_MIN_BYTES`]). The kernels (`simd`)
+//! are chosen at run time ([`Simd::detect`]): AVX2, or the same kernels compiled with AVX-512,
+//! where the CPU has them, else a portable scalar path that gives the same answers bit for bit.
 //!
 //! Build presets ([`BuildPreset`]) trade build time for tree quality; `build` uses Balanced.
 //!
@@ -392,7 +393,7 @@ impl PacketState {
     }
 
     /// `f` with this thread's packet state. A batch call of one 64-ray packet (the kernel
-    /// bench's calls, any caller's batches of one origin) spent 6–14 % of its time filling
+    /// bench's calls, any caller's batches of one origin) spent up to 15 % of its time filling
     /// the 10 KB of a fresh state (benches/README.md, ninth round), so each thread keeps one;
     /// a call made while the thread's state is in use (an `emit` that queries again) gets a
     /// fresh one.
