@@ -195,7 +195,8 @@ pub fn page(r: &Report) -> Result<String> {
 
     let _ = writeln!(
         o,
-        "<h2>Kernels</h2>\n<p>{} rays per scene, t_max = L_max.</p>",
+        "<h2>Kernels</h2>\n<p>Up to {} rays per scene (64 per origin; one origin per \
+         triangle on smaller meshes: each row's ray count is in bench.json), t_max = L_max.</p>",
         r.kernel_rays_per_scene
     );
     table(

@@ -16,7 +16,8 @@ pub fn table(r: &Report) -> String {
     );
     let _ = writeln!(
         s,
-        "\nkernels (Mrays/s, {} rays per scene, t_max = L_max)",
+        "\nkernels (Mrays/s, up to {} rays per scene: 64 per origin, one origin per triangle \
+         on smaller meshes; t_max = L_max)",
         r.kernel_rays_per_scene
     );
     let _ = writeln!(
