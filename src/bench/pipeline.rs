@@ -5,12 +5,12 @@
 //! [`pipeline_samples`] samples each: at least 4.2M rays in a full run (16384 × 256), 1M with
 //! `--quick` (1024 × 1024), so the bake's set-up (patch keys, Morton order, tiles) is measured
 //! but does not dominate. A scene with fewer origins (the Cornell box's 3144 triangles) gets
-//! more samples per patch to reach that count. The kernel's rays are generated the way the bake generates them (the bake's patch
-//! keys, origins, frames and Sobol sequences), so both sides trace the same rays; the kernel
-//! side is a timed loop of batch calls over a prepared array (`closest_batch` /
-//! `occluded_batch`, the calls of the kernel table), the bake side is the whole
-//! `trace_patches` call, which hands each chunk to the backend as one origin and its
-//! directions (`closest_from` / `occluded_from`: no rays built, no origins compared).
+//! more samples per patch to reach that count. The kernel's rays are generated the way the
+//! bake generates them (the bake's patch keys, origins, frames and Sobol sequences), so both
+//! sides trace the same rays; the kernel side is a timed loop of batch calls over a prepared
+//! array (`closest_batch` / `occluded_batch`, the calls of the kernel table), the bake side is
+//! the whole `trace_patches` call, which hands each chunk to the backend as one origin and its
+//! directions (`distances_from` / `occluded_from`: no rays built, no origins compared).
 
 use super::kernels::{Query, best_of, trace_once};
 use super::*;

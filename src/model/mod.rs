@@ -127,16 +127,6 @@ pub struct Estimate {
     pub samples: u32,
 }
 
-/// The ρ values of one patch's samples, and the estimate they give.
-///
-/// For i.i.d. (pseudo-random) samples the error is the usual per-sample formula. For scrambled
-/// QMC that formula does not describe the error, so it comes from replication instead
-/// (randomised QMC): sample `i` belongs to independent scramble `i % R`, and within a scramble
-/// the points split into `S` aligned sub-nets of consecutive indices. The spread of those
-/// `R·S` block means gives the error. Blocks of one scramble are not independent, but their
-/// spread over-estimates the error of their union in expectation (a scrambled net's variance
-/// falls at least as fast as 1/n as it grows, so blocks are negatively correlated): honest,
-/// slightly conservative, and with `R·S − 1` degrees of freedom instead of `R − 1`.
 /// The bake's replicates and sub-nets (`sampling::REPLICATES`, `SUBNETS`, whose tests keep
 /// the two equal: `model` may not use `sampling`), whose block sums have their own unrolled
 /// loop ([`block_sums`]).
@@ -177,6 +167,16 @@ fn block_sums_any(values: &[f64], r: usize, s: usize, block: usize) -> Vec<f64> 
     sums
 }
 
+/// The ρ values of one patch's samples, and the estimate they give.
+///
+/// For i.i.d. (pseudo-random) samples the error is the usual per-sample formula. For scrambled
+/// QMC that formula does not describe the error, so it comes from replication instead
+/// (randomised QMC): sample `i` belongs to independent scramble `i % R`, and within a scramble
+/// the points split into `S` aligned sub-nets of consecutive indices. The spread of those
+/// `R·S` block means gives the error. Blocks of one scramble are not independent, but their
+/// spread over-estimates the error of their union in expectation (a scrambled net's variance
+/// falls at least as fast as 1/n as it grows, so blocks are negatively correlated): honest,
+/// slightly conservative, and with `R·S − 1` degrees of freedom instead of `R − 1`.
 #[derive(Clone, Debug)]
 pub struct Accumulator {
     values: Vec<f64>,

@@ -597,7 +597,7 @@ fn batches_agree_with_single_rays() {
 }
 
 /// Rays from one origin given as directions and a trace order (`closest_from`,
-/// `occluded_from`, the bake's call) get the answers the same rays get as a batch, each at its
+/// `distances_from`, `occluded_from`: the bake's calls) get the answers the same rays get as a batch, each at its
 /// direction's index, whatever the order: chunks of every length around the packet width,
 /// directions in every octant and mixed, orders reversed and interleaved.
 #[test]
