@@ -62,6 +62,7 @@ pub(super) fn trace(
     let run = || -> Vec<Option<Tile>> {
         order
             .par_chunks(params.tile_size.max(1))
+            .with_max_len(1) // one job per tile: see trace_patch_ids
             .map(|ids| {
                 let mut out = Vec::with_capacity(ids.len());
                 let mut rays = 0u64;

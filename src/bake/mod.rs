@@ -204,8 +204,13 @@ pub fn trace_patch_ids(
         scale: mesh.radius(),
     };
     let run = || -> Vec<Option<(Vec<(u32, Estimate)>, u64)>> {
+        // One rayon job per tile (`with_max_len(1)`): rayon's adaptive split stops after a few
+        // halvings, and a thread then runs its last piece alone while the others idle (0.13–0.27
+        // s of a 2-thread 1M-texel lightmap's trace, up to 0.32 s of the engine's). Tiles keep
+        // their order within each thread's piece; estimates do not depend on which thread.
         order
             .par_chunks(tile)
+            .with_max_len(1)
             .map(|ids| {
                 if control.is_cancelled() {
                     return None;
@@ -390,10 +395,11 @@ pub fn with_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> Resul
     Ok(thread_pool(threads)?.install(f))
 }
 
-/// Patch ids in Morton order of their positions (ties by id, so the order is total).
+/// Patch ids in Morton order of their positions (ties by id, so the order is total and any
+/// sort gives it: a parallel one here, a million texels take 50 ms serially).
 pub(crate) fn tile_order(mesh: &Mesh, patches: &[Patch]) -> Vec<u32> {
     let mut keyed: Vec<(u32, u32)> = patches
-        .iter()
+        .par_iter()
         .enumerate()
         .map(|(i, p)| {
             (
@@ -402,8 +408,8 @@ pub(crate) fn tile_order(mesh: &Mesh, patches: &[Patch]) -> Vec<u32> {
             )
         })
         .collect();
-    keyed.sort_unstable();
-    keyed.into_iter().map(|(_, i)| i).collect()
+    keyed.par_sort_unstable();
+    keyed.into_par_iter().map(|(_, i)| i).collect()
 }
 
 /// The samples a patch traces before the open-sky test may skip the rest: one batch, or the

@@ -62,6 +62,7 @@ pub fn light_patches(
         with_pool(params.threads, || {
             order
                 .par_chunks(params.tile_size.max(1))
+                .with_max_len(1) // one job per tile: see trace_patch_ids
                 .map(|ids| {
                     if control.cancel.load(Ordering::Relaxed) {
                         return None;

@@ -630,3 +630,55 @@ fn twins_share_a_key_and_equal_geometry_on_another_triangle_gets_a_distinct_coun
     assert_eq!(alone.keys, k.keys[..2]);
     assert_eq!(alone.collisions, 0);
 }
+
+#[test]
+fn twins_name_the_first_patch_of_each_key_with_the_same_geometry_as_a_map_of_first_ones_does() {
+    use obscurance::patch::{Patch, twins};
+    use std::collections::HashMap;
+    // Keys from a small set (so runs of equal keys are long) over geometry from a small set
+    // (so equal keys sometimes carry different geometry, as a 64-bit collision would), in a
+    // scrambled order; the reference is the definition: the first index with the key, when
+    // that patch's position, normal and triangle are this one's.
+    let mut s = 0x2545_f491_4f6c_dd1du64;
+    let mut next = |m: u64| {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        s % m
+    };
+    let n = 20_000;
+    let (patches, keys): (Vec<Patch>, Vec<u64>) = (0..n)
+        .map(|_| {
+            let g = next(5) as f32;
+            let p = Patch {
+                position: glam::Vec3::new(g, 0.5 * g, 1.0),
+                normal: if next(4) == 0 {
+                    glam::Vec3::X
+                } else {
+                    glam::Vec3::Z
+                },
+                tri: Some(next(3) as u32),
+            };
+            (p, next(700))
+        })
+        .unzip();
+    let mut first: HashMap<u64, usize> = HashMap::new();
+    let want: Vec<u32> = (0..n)
+        .map(|i| {
+            let j = *first.entry(keys[i]).or_insert(i);
+            let (a, b) = (&patches[i], &patches[j]);
+            let same = a.position == b.position && a.normal == b.normal && a.tri == b.tri;
+            if same { j as u32 } else { i as u32 }
+        })
+        .collect();
+    assert!(want.iter().enumerate().any(|(i, &j)| j as usize != i));
+    assert!(
+        want.iter()
+            .enumerate()
+            .any(|(i, &j)| j as usize == i && first[&keys[i]] != i),
+        "some equal keys carry other geometry"
+    );
+    assert_eq!(twins(&patches, &keys), Some(want));
+    let distinct: Vec<u64> = (0..n as u64).collect();
+    assert_eq!(twins(&patches, &distinct), None, "no equal keys, no twins");
+}
