@@ -54,6 +54,7 @@ use crate::scene::{Mesh, Targets, fnv1a};
 use glam::Vec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use std::io::Write;
 use std::path::Path;
 
 /// What the header's `params` holds: the result-defining parameters and what the outputs
@@ -508,10 +509,17 @@ fn check_layout(layout: &CacheLayout, n: usize) -> std::result::Result<(), Strin
     Ok(())
 }
 
-/// Write `cache` to `path` atomically.
+/// Write `cache` to `path` atomically. The checksum is computed while the bytes before it go
+/// to the file: the serial FNV-1a over a 1M-texel lightmap's 58 MB takes about 70 ms, the
+/// cache's share of the time that writer alone keeps the bake waiting.
 pub fn write(path: &Path, cache: &Cache) -> Result<()> {
-    let bytes = encode_for(path, cache)?;
-    super::write_atomic(path, &bytes)
+    let body = encode_body(cache)
+        .map_err(|m| Error::InvalidArgument(format!("{}: {m}", path.display())))?;
+    super::write_atomic_with(path, |f| {
+        let (sum, written) = rayon::join(|| fnv1a(&body), || f.write_all(&body));
+        written?;
+        f.write_all(&sum.to_le_bytes())
+    })
 }
 
 /// [`encode`] for the file `path`: a cache whose arrays do not fit together is refused
@@ -522,6 +530,14 @@ pub fn encode_for(path: &Path, cache: &Cache) -> Result<Vec<u8>> {
 
 /// The bytes [`write()`] writes.
 pub fn encode(cache: &Cache) -> std::result::Result<Vec<u8>, String> {
+    let mut b = encode_body(cache)?;
+    let sum = fnv1a(&b);
+    b.extend_from_slice(&sum.to_le_bytes());
+    Ok(b)
+}
+
+/// Every byte of the file before its checksum.
+fn encode_body(cache: &Cache) -> std::result::Result<Vec<u8>, String> {
     cache.check()?;
     let n = cache.patches();
     let lightmap = matches!(cache.layout, CacheLayout::Lightmap { .. });
@@ -554,52 +570,63 @@ pub fn encode(cache: &Cache) -> std::result::Result<Vec<u8>, String> {
         .map_err(|e| format!("could not serialize the cache header: {e}"))?;
     let json_len =
         u32::try_from(json.len()).map_err(|_| "cache header exceeds 4 GiB".to_string())?;
-    let mut b = Vec::with_capacity(
-        PREFIX
-            + json.len()
-            + 8
-            + n * per_patch(lightmap)
-            + (cache.bent.len() + cache.albedo.len()) * 12
-            + cache.tri_hash.len() * PER_TRIANGLE
-            + CHECKSUM,
-    );
-    b.extend_from_slice(&MAGIC);
-    b.extend_from_slice(&VERSION.to_le_bytes());
-    b.extend_from_slice(&json_len.to_le_bytes());
-    b.extend_from_slice(&json);
-    b.resize(b.len().next_multiple_of(8), 0);
-    for v in cache.positions.iter().chain(&cache.normals).flatten() {
-        b.extend_from_slice(&v.to_le_bytes());
+    let arrays = n * per_patch(lightmap)
+        + (cache.bent.len() + cache.albedo.len()) * 12
+        + cache.tri_hash.len() * PER_TRIANGLE;
+    let start = (PREFIX + json.len()).next_multiple_of(8);
+    // Zeroed by the allocator (fresh pages, no serial memset over the 58 MB of a 1M-texel
+    // lightmap), with room for the checksum [`encode`] appends.
+    let mut b = vec![0u8; start + arrays + CHECKSUM];
+    b.truncate(start + arrays);
+    b[..8].copy_from_slice(&MAGIC);
+    b[8..12].copy_from_slice(&VERSION.to_le_bytes());
+    b[12..16].copy_from_slice(&json_len.to_le_bytes());
+    b[PREFIX..PREFIX + json.len()].copy_from_slice(&json);
+    // The arrays are filled in parallel, each section at its place (`check` has tied every
+    // array's length to N or T, so the sections add up to `arrays`).
+    let mut rest = &mut b[start..];
+    let mut section = |len: usize| {
+        let (head, tail) = std::mem::take(&mut rest).split_at_mut(len);
+        rest = tail;
+        head
+    };
+    let texel: &[u32] = match &cache.layout {
+        CacheLayout::Lightmap { texel, .. } => texel,
+        CacheLayout::Vertex { .. } => &[],
+    };
+    let f32s = [cache.positions.as_flattened(), cache.normals.as_flattened()];
+    for v in f32s {
+        put(section(4 * v.len()), v, f32::to_le_bytes);
     }
-    for v in &cache.tris {
-        b.extend_from_slice(&v.to_le_bytes());
+    put(section(4 * n), &cache.tris, u32::to_le_bytes);
+    put(section(4 * n), &cache.w, f32::to_le_bytes);
+    put(section(4 * n), &cache.stderr, f32::to_le_bytes);
+    put(section(4 * n), &cache.samples, u32::to_le_bytes);
+    put(section(4 * texel.len()), texel, u32::to_le_bytes);
+    for v in [&cache.keys, &cache.rays, &cache.tri_hash] {
+        put(section(8 * v.len()), v, u64::to_le_bytes);
     }
-    for v in cache.w.iter().chain(&cache.stderr) {
-        b.extend_from_slice(&v.to_le_bytes());
+    for v in [
+        cache.tri_corners.as_flattened(),
+        cache.bent.as_flattened(),
+        cache.albedo.as_flattened(),
+    ] {
+        put(section(4 * v.len()), v, f32::to_le_bytes);
     }
-    for v in &cache.samples {
-        b.extend_from_slice(&v.to_le_bytes());
-    }
-    if let CacheLayout::Lightmap { texel, .. } = &cache.layout {
-        for v in texel {
-            b.extend_from_slice(&v.to_le_bytes());
-        }
-    }
-    for v in cache.keys.iter().chain(&cache.rays).chain(&cache.tri_hash) {
-        b.extend_from_slice(&v.to_le_bytes());
-    }
-    for v in cache
-        .tri_corners
-        .iter()
-        .flatten()
-        .chain(cache.bent.iter().flatten())
-        .chain(cache.albedo.iter().flatten())
-    {
-        b.extend_from_slice(&v.to_le_bytes());
-    }
-    let sum = fnv1a(&b);
-    b.extend_from_slice(&sum.to_le_bytes());
+    debug_assert!(rest.is_empty(), "the sections fill the arrays");
     Ok(b)
+}
+
+/// `vals` as little-endian bytes into `out` (exactly `W` bytes each), in parallel chunks.
+fn put<T: Copy + Sync, const W: usize>(out: &mut [u8], vals: &[T], le: fn(T) -> [u8; W]) {
+    const CHUNK: usize = 1 << 14;
+    out.par_chunks_mut(CHUNK * W)
+        .zip(vals.par_chunks(CHUNK))
+        .for_each(|(o, v)| {
+            for (d, &x) in o.chunks_exact_mut(W).zip(v) {
+                d.copy_from_slice(&le(x));
+            }
+        });
 }
 
 /// Bytes per patch in the arrays.
