@@ -8,7 +8,7 @@
 //! May use: `scene`.
 
 use crate::scene::Mesh;
-use std::collections::BTreeMap;
+use rayon::prelude::*;
 
 /// Faces meeting at a seam are stitched when their normals are within about 25° (cos ≥ 0.9).
 pub const SMOOTH: f32 = 0.9;
@@ -21,25 +21,31 @@ pub fn seam_texel_pairs(mesh: &Mesh, set: usize, width: u32, height: u32) -> Vec
     };
     let pos = mesh.positions();
     let key = |i: u32| pos[i as usize].map(f32::to_bits);
-    // 3D edge (ordered by position bits) → the UV edges that lie on it, in that order.
-    let mut edges: BTreeMap<([u32; 3], [u32; 3]), Vec<([f32; 2], [f32; 2], glam::Vec3)>> =
-        BTreeMap::new();
-    for (t, tri) in mesh.indices().iter().enumerate() {
-        let [p0, p1, p2] = mesh.triangle(t);
-        let n = (p1 - p0).cross(p2 - p0).normalize_or_zero();
-        for k in 0..3 {
-            let (i, j) = (tri[k], tri[(k + 1) % 3]);
-            let (ki, kj) = (key(i), key(j));
-            let (a, b, ua, ub) = if ki <= kj {
-                (ki, kj, uvs[i as usize], uvs[j as usize])
-            } else {
-                (kj, ki, uvs[j as usize], uvs[i as usize])
-            };
-            if a != b {
-                edges.entry((a, b)).or_default().push((ua, ub, n));
-            }
-        }
-    }
+    // Every triangle edge as (3D edge ordered by position bits, its place 3t + k, the UV edge
+    // in that order, the face normal), sorted by edge then place: each 3D edge's UV edges lie
+    // together in triangle order. A parallel sort, where a map of per-edge lists took 50–75 ms
+    // (one thread) of a 1M-texel lightmap's writing.
+    type Side = ([u32; 3], [u32; 3], u32, [f32; 2], [f32; 2], glam::Vec3);
+    let mut sides: Vec<Side> = mesh
+        .indices()
+        .par_iter()
+        .enumerate()
+        .flat_map_iter(|(t, tri)| {
+            let [p0, p1, p2] = mesh.triangle(t);
+            let n = (p1 - p0).cross(p2 - p0).normalize_or_zero();
+            (0..3).filter_map(move |k| {
+                let (i, j) = (tri[k], tri[(k + 1) % 3]);
+                let (ki, kj) = (key(i), key(j));
+                let (a, b, ua, ub) = if ki <= kj {
+                    (ki, kj, uvs[i as usize], uvs[j as usize])
+                } else {
+                    (kj, ki, uvs[j as usize], uvs[i as usize])
+                };
+                (a != b).then_some((a, b, (3 * t + k) as u32, ua, ub, n))
+            })
+        })
+        .collect();
+    sides.par_sort_unstable_by_key(|s| (s.0, s.1, s.2));
     let (w, h) = (width as f32, height as f32);
     let texel = |uv: [f32; 2]| -> u32 {
         let x = ((uv[0] * w).floor().max(0.0) as u32).min(width - 1);
@@ -47,8 +53,8 @@ pub fn seam_texel_pairs(mesh: &Mesh, set: usize, width: u32, height: u32) -> Vec
         y * width + x
     };
     let mut pairs = Vec::new();
-    for sides in edges.values() {
-        let [(a0, a1, na), (b0, b1, nb)] = sides[..] else {
+    for edge in sides.chunk_by(|x, y| (x.0, x.1) == (y.0, y.1)) {
+        let [(_, _, _, a0, a1, na), (_, _, _, b0, b1, nb)] = edge[..] else {
             continue;
         };
         // Only smooth seams: across a crease the two faces see different hemispheres and
