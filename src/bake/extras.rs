@@ -9,7 +9,7 @@
 
 use super::{
     BATCH, Control, Phase, REPLICATES, SUBNETS, TraceOutput, TraceStats, ray_origin,
-    resolve_triangles, skip, tile_order, with_pool,
+    resolve_triangles, skip, tile_jobs, tile_order, with_pool,
 };
 use crate::backend::{Backend, Hit, Ray};
 use crate::baked::BakeParams;
@@ -60,9 +60,7 @@ pub(super) fn trace(
     };
     type Tile = Vec<(u32, Estimate, Extra, bool, bool)>;
     let run = || -> Vec<Option<Tile>> {
-        order
-            .par_chunks(params.tile_size.max(1))
-            .with_max_len(1) // one job per tile: see trace_patch_ids
+        tile_jobs(&order, params)
             .map(|ids| {
                 let mut out = Vec::with_capacity(ids.len());
                 let mut rays = 0u64;

@@ -190,7 +190,6 @@ pub fn trace_patch_ids(
         .fetch_max(patches.len() as u64, Ordering::Relaxed);
     control.set_phase(Phase::Tracing);
     let order = tile_order(mesh, patches);
-    let tile = params.tile_size.max(1);
     // The proof of open sky looks at `mesh` alone: off when the backend traces occluders
     // beyond it (a two-level scene's non-targets).
     let prox =
@@ -204,13 +203,7 @@ pub fn trace_patch_ids(
         scale: mesh.radius(),
     };
     let run = || -> Vec<Option<(Vec<(u32, Estimate)>, u64)>> {
-        // One rayon job per tile (`with_max_len(1)`): rayon's adaptive split stops after a few
-        // halvings, and a thread then runs its last piece alone while the others idle (0.13–0.27
-        // s of a 2-thread 1M-texel lightmap's trace, up to 0.32 s of the engine's). Tiles keep
-        // their order within each thread's piece; estimates do not depend on which thread.
-        order
-            .par_chunks(tile)
-            .with_max_len(1)
+        tile_jobs(&order, params)
             .map(|ids| {
                 if control.is_cancelled() {
                     return None;
@@ -393,6 +386,18 @@ pub fn with_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> Resul
         return Ok(f());
     }
     Ok(thread_pool(threads)?.install(f))
+}
+
+/// `order` (from [`tile_order`]) in tiles of `params.tile_size` patches, one rayon job each:
+/// rayon's adaptive split stops after a few halvings, and a thread then runs its last piece
+/// alone while the others idle (0.13–0.27 s of a 2-thread 1M-texel lightmap's trace, up to
+/// 0.32 s of the engine's). Tiles keep their order within each thread's piece; estimates do
+/// not depend on which thread traces them.
+pub(crate) fn tile_jobs<'a>(
+    order: &'a [u32],
+    params: &BakeParams,
+) -> impl IndexedParallelIterator<Item = &'a [u32]> {
+    order.par_chunks(params.tile_size.max(1)).with_max_len(1)
 }
 
 /// Patch ids in Morton order of their positions (ties by id, so the order is total and any

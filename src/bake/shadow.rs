@@ -7,7 +7,7 @@
 //! behind every patch of a tile → that tile is skipped for that light; a light behind one patch
 //! → no ray for it.
 
-use super::{Control, ray_origin, resolve_triangles, tile_order, with_pool};
+use super::{Control, ray_origin, resolve_triangles, tile_jobs, tile_order, with_pool};
 use crate::backend::{Backend, Ray};
 use crate::baked::BakeParams;
 use crate::error::{Error, Result};
@@ -60,9 +60,7 @@ pub fn light_patches(
     };
     let tiles: Vec<Option<(Vec<(u32, [f32; 3])>, ShadowStats)>> =
         with_pool(params.threads, || {
-            order
-                .par_chunks(params.tile_size.max(1))
-                .with_max_len(1) // one job per tile: see trace_patch_ids
+            tile_jobs(&order, params)
                 .map(|ids| {
                     if control.cancel.load(Ordering::Relaxed) {
                         return None;

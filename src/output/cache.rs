@@ -513,8 +513,7 @@ fn check_layout(layout: &CacheLayout, n: usize) -> std::result::Result<(), Strin
 /// to the file: the serial FNV-1a over a 1M-texel lightmap's 58 MB takes about 70 ms, the
 /// cache's share of the time that writer alone keeps the bake waiting.
 pub fn write(path: &Path, cache: &Cache) -> Result<()> {
-    let body = encode_body(cache)
-        .map_err(|m| Error::InvalidArgument(format!("{}: {m}", path.display())))?;
+    let body = encode_body(cache).map_err(|m| refused(path, m))?;
     super::write_atomic_with(path, |f| {
         let (sum, written) = rayon::join(|| fnv1a(&body), || f.write_all(&body));
         written?;
@@ -525,7 +524,12 @@ pub fn write(path: &Path, cache: &Cache) -> Result<()> {
 /// [`encode`] for the file `path`: a cache whose arrays do not fit together is refused
 /// ([`Error::InvalidArgument`]) rather than written unreadable.
 pub fn encode_for(path: &Path, cache: &Cache) -> Result<Vec<u8>> {
-    encode(cache).map_err(|m| Error::InvalidArgument(format!("{}: {m}", path.display())))
+    encode(cache).map_err(|m| refused(path, m))
+}
+
+/// The error of a cache for `path` that could not be encoded (`m` says why).
+fn refused(path: &Path, m: String) -> Error {
+    Error::InvalidArgument(format!("{}: {m}", path.display()))
 }
 
 /// The bytes [`write()`] writes.
@@ -582,44 +586,40 @@ fn encode_body(cache: &Cache) -> std::result::Result<Vec<u8>, String> {
     b[8..12].copy_from_slice(&VERSION.to_le_bytes());
     b[12..16].copy_from_slice(&json_len.to_le_bytes());
     b[PREFIX..PREFIX + json.len()].copy_from_slice(&json);
-    // The arrays are filled in parallel, each section at its place (`check` has tied every
-    // array's length to N or T, so the sections add up to `arrays`).
+    // The arrays are filled in parallel, each in turn at its place (`check` has tied every
+    // array's length to N or T, so together they fill `arrays`).
     let mut rest = &mut b[start..];
-    let mut section = |len: usize| {
-        let (head, tail) = std::mem::take(&mut rest).split_at_mut(len);
-        rest = tail;
-        head
-    };
     let texel: &[u32] = match &cache.layout {
         CacheLayout::Lightmap { texel, .. } => texel,
         CacheLayout::Vertex { .. } => &[],
     };
-    let f32s = [cache.positions.as_flattened(), cache.normals.as_flattened()];
-    for v in f32s {
-        put(section(4 * v.len()), v, f32::to_le_bytes);
-    }
-    put(section(4 * n), &cache.tris, u32::to_le_bytes);
-    put(section(4 * n), &cache.w, f32::to_le_bytes);
-    put(section(4 * n), &cache.stderr, f32::to_le_bytes);
-    put(section(4 * n), &cache.samples, u32::to_le_bytes);
-    put(section(4 * texel.len()), texel, u32::to_le_bytes);
-    for v in [&cache.keys, &cache.rays, &cache.tri_hash] {
-        put(section(8 * v.len()), v, u64::to_le_bytes);
-    }
-    for v in [
+    put(&mut rest, cache.positions.as_flattened(), f32::to_le_bytes);
+    put(&mut rest, cache.normals.as_flattened(), f32::to_le_bytes);
+    put(&mut rest, &cache.tris, u32::to_le_bytes);
+    put(&mut rest, &cache.w, f32::to_le_bytes);
+    put(&mut rest, &cache.stderr, f32::to_le_bytes);
+    put(&mut rest, &cache.samples, u32::to_le_bytes);
+    put(&mut rest, texel, u32::to_le_bytes);
+    put(&mut rest, &cache.keys, u64::to_le_bytes);
+    put(&mut rest, &cache.rays, u64::to_le_bytes);
+    put(&mut rest, &cache.tri_hash, u64::to_le_bytes);
+    put(
+        &mut rest,
         cache.tri_corners.as_flattened(),
-        cache.bent.as_flattened(),
-        cache.albedo.as_flattened(),
-    ] {
-        put(section(4 * v.len()), v, f32::to_le_bytes);
-    }
-    debug_assert!(rest.is_empty(), "the sections fill the arrays");
+        f32::to_le_bytes,
+    );
+    put(&mut rest, cache.bent.as_flattened(), f32::to_le_bytes);
+    put(&mut rest, cache.albedo.as_flattened(), f32::to_le_bytes);
+    debug_assert!(rest.is_empty(), "the arrays fill their bytes");
     Ok(b)
 }
 
-/// `vals` as little-endian bytes into `out` (exactly `W` bytes each), in parallel chunks.
-fn put<T: Copy + Sync, const W: usize>(out: &mut [u8], vals: &[T], le: fn(T) -> [u8; W]) {
+/// `vals` as little-endian bytes (`W` each) into the front of `rest`, in parallel chunks;
+/// `rest` moves past them.
+fn put<T: Copy + Sync, const W: usize>(rest: &mut &mut [u8], vals: &[T], le: fn(T) -> [u8; W]) {
     const CHUNK: usize = 1 << 14;
+    let (out, tail) = std::mem::take(rest).split_at_mut(W * vals.len());
+    *rest = tail;
     out.par_chunks_mut(CHUNK * W)
         .zip(vals.par_chunks(CHUNK))
         .for_each(|(o, v)| {
