@@ -90,7 +90,7 @@ pub(super) fn trace_once(
     let t = Instant::now();
     let hits = match pool {
         // One job per chunk, for every backend alike: rayon's adaptive split would leave one
-        // thread tracing its last piece alone (the bake's tiles do the same, `trace_patch_ids`).
+        // thread tracing its last piece alone (the bake's tiles do the same, `bake::tile_jobs`).
         Some(pool) => pool.install(|| rays.par_chunks(CHUNK).with_max_len(1).map(chunk).sum()),
         None => chunk(rays),
     };
