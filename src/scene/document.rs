@@ -191,25 +191,20 @@ pub fn sniff_mime(bytes: &[u8], name: &str) -> String {
     }
 }
 
-/// tobj's material loader: the `.mtl` through `res` (never outside the scene's folder). A
-/// missing or unparsable library yields no materials rather than an error (materials only
-/// dress the GLB output); a refused one is kept in `refused` for the caller to report, since
-/// tobj's callback cannot carry our error.
-pub fn load_mtl(
-    res: &super::confine::Resources,
-    lib: &Path,
-    refused: &std::cell::RefCell<Option<crate::error::Error>>,
-) -> tobj::MTLLoadResult {
+/// The materials of an `.mtl` library, read through `res` (never outside the scene's folder)
+/// and parsed by `tobj`. A missing or unparsable library yields no materials rather than an
+/// error (materials only dress the GLB output); one the confinement refuses is an error.
+pub fn load_mtl(res: &super::confine::Resources, lib: &Path) -> Result<Vec<tobj::Material>> {
     let bytes = match lib.to_str().map(|l| read_uri(res, l)) {
         Some(Ok(Some(b))) => b,
-        Some(Err(e)) => {
-            refused.borrow_mut().get_or_insert(e);
-            return Ok(Default::default());
-        }
-        _ => return Ok(Default::default()),
+        Some(Err(e)) => return Err(e),
+        _ => return Ok(Vec::new()),
     };
-    tobj::load_mtl_buf(&mut std::io::BufReader::new(bytes.as_slice()))
-        .or_else(|_| Ok(Default::default()))
+    Ok(
+        tobj::load_mtl_buf(&mut std::io::BufReader::new(bytes.as_slice()))
+            .map(|(m, _)| m)
+            .unwrap_or_default(),
+    )
 }
 
 impl ObjDocument {
