@@ -25,12 +25,13 @@ mod tests;
 pub use instance::EmbreeInstanced;
 pub use options::{Api, BuildQuality, DEFAULT_PACKET_WIDTH, EmbreeOptions};
 
-use crate::backend::{Backend, Hit, Ray};
+use crate::backend::{Backend, Hit, Ray, distance};
 use crate::error::Error;
 use crate::scene::Mesh;
 use device::Device;
+use glam::Vec3;
 use packet::{P4, P8, P16};
-use scene::{CommittedScene, Geometry, SceneBuilder};
+use scene::{CommittedScene, Geometry, Rays, SceneBuilder};
 use std::sync::OnceLock;
 
 /// Always true where this module exists (`src/bench` still reads it; others ask the registry).
@@ -116,6 +117,37 @@ impl EmbreeBackend {
 }
 
 /// A committed scene of `mesh` on `device`, sharing the mesh's buffers.
+impl EmbreeBackend {
+    /// Closest hits through the call this backend was built for (streams, packets of its
+    /// width, or single rays); `put(slot, hit)` takes each answer ([`Rays::slot`]).
+    fn closest_into(&self, rays: Rays, t_max: f32, mut put: impl FnMut(usize, Option<Hit>)) {
+        if self.stream_closest {
+            return self.scene.intersect_stream(rays, t_max, put, self.coherent);
+        }
+        match self.width {
+            16 => self.scene.intersect_packets::<P16>(rays, t_max, put),
+            8 => self.scene.intersect_packets::<P8>(rays, t_max, put),
+            4 => self.scene.intersect_packets::<P4>(rays, t_max, put),
+            _ => (0..rays.len())
+                .for_each(|i| put(rays.slot(i), self.scene.intersect1(&rays.ray(i), t_max))),
+        }
+    }
+
+    /// Occlusion, as [`Self::closest_into`].
+    fn occluded_into(&self, rays: Rays, t_max: f32, mut put: impl FnMut(usize, bool)) {
+        if self.stream_occluded {
+            return self.scene.occluded_stream(rays, t_max, put, self.coherent);
+        }
+        match self.width {
+            16 => self.scene.occluded_packets::<P16>(rays, t_max, put),
+            8 => self.scene.occluded_packets::<P8>(rays, t_max, put),
+            4 => self.scene.occluded_packets::<P4>(rays, t_max, put),
+            _ => (0..rays.len())
+                .for_each(|i| put(rays.slot(i), self.scene.occluded1(&rays.ray(i), t_max))),
+        }
+    }
+}
+
 fn committed(device: &Device, mesh: &Mesh, opts: &EmbreeOptions) -> Result<CommittedScene, Error> {
     // Embree treats a triangle with a coordinate outside ±1.844e18 as invalid and skips it
     // without an error; refuse the mesh rather than silently miss hits.
@@ -188,36 +220,66 @@ impl Backend for EmbreeBackend {
 
     fn closest_batch(&self, rays: &[Ray], t_max: f32, out: &mut [Option<Hit>]) {
         debug_assert_eq!(rays.len(), out.len());
-        if self.stream_closest {
-            return self.scene.intersect_stream(rays, t_max, out, self.coherent);
-        }
-        match self.width {
-            16 => self.scene.intersect_packets::<P16>(rays, t_max, out),
-            8 => self.scene.intersect_packets::<P8>(rays, t_max, out),
-            4 => self.scene.intersect_packets::<P4>(rays, t_max, out),
-            _ => {
-                for (ray, o) in rays.iter().zip(out.iter_mut()) {
-                    *o = self.scene.intersect1(ray, t_max);
-                }
-            }
-        }
+        self.closest_into(Rays::Each(rays), t_max, |i, h| out[i] = h);
     }
 
     fn occluded_batch(&self, rays: &[Ray], t_max: f32, out: &mut [bool]) {
         debug_assert_eq!(rays.len(), out.len());
-        if self.stream_occluded {
-            return self.scene.occluded_stream(rays, t_max, out, self.coherent);
-        }
-        match self.width {
-            16 => self.scene.occluded_packets::<P16>(rays, t_max, out),
-            8 => self.scene.occluded_packets::<P8>(rays, t_max, out),
-            4 => self.scene.occluded_packets::<P4>(rays, t_max, out),
-            _ => {
-                for (ray, o) in rays.iter().zip(out.iter_mut()) {
-                    *o = self.scene.occluded1(ray, t_max);
-                }
-            }
-        }
+        self.occluded_into(Rays::Each(rays), t_max, |i, o| out[i] = o);
+    }
+
+    // The `*_from` calls fill each packet's lanes straight from the directions, the origin
+    // once per call, and write answers where they belong: no ray array built first, no
+    // `Option<Hit>` array read back (the trait's defaults do both).
+    fn closest_from(
+        &self,
+        origin: Vec3,
+        dirs: &[Vec3],
+        order: &[u16],
+        t_max: f32,
+        out: &mut [Option<Hit>],
+    ) {
+        assert!(dirs.len() == order.len() && out.len() == dirs.len());
+        let rays = Rays::From {
+            origin,
+            dirs,
+            order,
+        };
+        self.closest_into(rays, t_max, |k, h| out[k] = h);
+    }
+
+    fn distances_from(
+        &self,
+        origin: Vec3,
+        dirs: &[Vec3],
+        order: &[u16],
+        t_max: f32,
+        out: &mut [f32],
+    ) {
+        assert!(dirs.len() == order.len() && out.len() == dirs.len());
+        let rays = Rays::From {
+            origin,
+            dirs,
+            order,
+        };
+        self.closest_into(rays, t_max, |k, h| out[k] = distance(h));
+    }
+
+    fn occluded_from(
+        &self,
+        origin: Vec3,
+        dirs: &[Vec3],
+        order: &[u16],
+        t_max: f32,
+        out: &mut [bool],
+    ) {
+        assert!(dirs.len() == order.len() && out.len() == dirs.len());
+        let rays = Rays::From {
+            origin,
+            dirs,
+            order,
+        };
+        self.occluded_into(rays, t_max, |k, o| out[k] = o);
     }
 
     fn packet_width(&self) -> usize {

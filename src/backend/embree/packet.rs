@@ -10,6 +10,7 @@
 use super::compat::{self, INVALID_ID, RAY_MASK};
 use super::sys::{self, Aligned, ValidMask};
 use crate::backend::{Hit, Ray};
+use glam::Vec3;
 
 /// Embree accepts hits with `tnear ≤ t ≤ tfar` (both ends closed); the [`Backend`] contract
 /// is `0 < t < t_max` (both open). The nearest normal f32 inside each end makes them the same
@@ -46,11 +47,25 @@ pub(super) trait Packet {
     type Ray: Default;
 
     /// Fill lane `lane` of a closest-hit packet: the open interval `(0, t_max)` ([`T_NEAR`], [`t_far`]), no hit yet.
-    fn set_rayhit(p: &mut Self::RayHit, lane: usize, ray: &Ray, t_max: f32);
+    fn set_rayhit(p: &mut Self::RayHit, lane: usize, ray: &Ray, t_max: f32) {
+        Self::set_origin_rayhit(p, lane, ray.origin);
+        Self::set_dir_rayhit(p, lane, ray.dir, t_max);
+    }
+    /// The part of [`Packet::set_rayhit`] that stays when only the direction changes.
+    fn set_origin_rayhit(p: &mut Self::RayHit, lane: usize, origin: Vec3);
+    /// The rest of [`Packet::set_rayhit`]: direction, segment end, no hit yet.
+    fn set_dir_rayhit(p: &mut Self::RayHit, lane: usize, dir: Vec3, t_max: f32);
     /// The hit of lane `lane` after the query. `t` is Embree's, in units of `ray.dir`.
     fn hit(p: &Self::RayHit, lane: usize) -> Option<Hit>;
     /// Fill lane `lane` of an occlusion packet.
-    fn set_ray(p: &mut Self::Ray, lane: usize, ray: &Ray, t_max: f32);
+    fn set_ray(p: &mut Self::Ray, lane: usize, ray: &Ray, t_max: f32) {
+        Self::set_origin_ray(p, lane, ray.origin);
+        Self::set_dir_ray(p, lane, ray.dir, t_max);
+    }
+    /// The part of [`Packet::set_ray`] that stays when only the direction changes.
+    fn set_origin_ray(p: &mut Self::Ray, lane: usize, origin: Vec3);
+    /// The rest of [`Packet::set_ray`].
+    fn set_dir_ray(p: &mut Self::Ray, lane: usize, dir: Vec3, t_max: f32);
     /// Whether lane `lane` was found occluded (Embree sets its `tfar` to −∞).
     fn is_occluded(p: &Self::Ray, lane: usize) -> bool;
 
@@ -67,9 +82,14 @@ pub(super) trait Packet {
 /// ray it would refuse hits nothing, as in the BVH (a non-finite ray finds no hit there).
 #[inline(always)]
 pub(super) fn accepts(ray: &Ray, t_max: f32) -> bool {
+    in_range(ray.origin) && in_range(ray.dir) && t_max >= T_NEAR
+}
+
+/// One vector of [`accepts`]: finite and within ±`FLT_LARGE`.
+#[inline(always)]
+pub(super) fn in_range(v: Vec3) -> bool {
     // `cmple`, not `max_element`: a NaN lane must compare false (`f32::max` skips NaN).
-    let large = glam::Vec3::splat(super::EMBREE_COORD_LIMIT);
-    ray.origin.abs().cmple(large).all() && ray.dir.abs().cmple(large).all() && t_max >= T_NEAR
+    v.abs().cmple(Vec3::splat(super::EMBREE_COORD_LIMIT)).all()
 }
 
 /// What a lane Embree would refuse is filled with instead (and masked off).
@@ -78,22 +98,30 @@ pub(super) const INERT: Ray = Ray {
     dir: glam::Vec3::X,
 };
 
-/// Fill one lane of an SoA `RTCRayN`.
-macro_rules! fill_lane {
-    ($r:expr, $lane:expr, $ray:expr, $t_max:expr) => {{
-        let (r, l, ray) = (&mut $r, $lane, $ray);
-        r.org_x[l] = ray.origin.x;
-        r.org_y[l] = ray.origin.y;
-        r.org_z[l] = ray.origin.z;
+/// Fill the fields of one lane of an SoA `RTCRayN` that no query writes: the origin,
+/// `tnear`, time, mask, id and flags. Rays from one origin set them once per call.
+macro_rules! fill_origin {
+    ($r:expr, $lane:expr, $origin:expr) => {{
+        let (r, l, o) = (&mut $r, $lane, $origin);
+        r.org_x[l] = o.x;
+        r.org_y[l] = o.y;
+        r.org_z[l] = o.z;
         r.tnear[l] = T_NEAR;
-        r.dir_x[l] = ray.dir.x;
-        r.dir_y[l] = ray.dir.y;
-        r.dir_z[l] = ray.dir.z;
         r.time[l] = 0.0;
-        r.tfar[l] = t_far($t_max);
         r.mask[l] = RAY_MASK;
         r.id[l] = l as u32;
         r.flags[l] = 0;
+    }};
+}
+
+/// Fill the rest of one lane: the direction and `tfar` (which a query overwrites).
+macro_rules! fill_dir {
+    ($r:expr, $lane:expr, $dir:expr, $t_max:expr) => {{
+        let (r, l, d) = (&mut $r, $lane, $dir);
+        r.dir_x[l] = d.x;
+        r.dir_y[l] = d.y;
+        r.dir_z[l] = d.z;
+        r.tfar[l] = t_far($t_max);
     }};
 }
 
@@ -107,8 +135,13 @@ macro_rules! packet {
             type Ray = $ray;
 
             #[inline(always)]
-            fn set_rayhit(p: &mut $rayhit, lane: usize, ray: &Ray, t_max: f32) {
-                fill_lane!(p.ray, lane, ray, t_max);
+            fn set_origin_rayhit(p: &mut $rayhit, lane: usize, origin: Vec3) {
+                fill_origin!(p.ray, lane, origin);
+            }
+
+            #[inline(always)]
+            fn set_dir_rayhit(p: &mut $rayhit, lane: usize, dir: Vec3, t_max: f32) {
+                fill_dir!(p.ray, lane, dir, t_max);
                 p.hit.geomID[lane] = INVALID_ID;
                 for level in p.hit.instID.iter_mut() {
                     level[lane] = INVALID_ID;
@@ -124,8 +157,13 @@ macro_rules! packet {
             }
 
             #[inline(always)]
-            fn set_ray(p: &mut $ray, lane: usize, ray: &Ray, t_max: f32) {
-                fill_lane!(*p, lane, ray, t_max);
+            fn set_origin_ray(p: &mut $ray, lane: usize, origin: Vec3) {
+                fill_origin!(*p, lane, origin);
+            }
+
+            #[inline(always)]
+            fn set_dir_ray(p: &mut $ray, lane: usize, dir: Vec3, t_max: f32) {
+                fill_dir!(*p, lane, dir, t_max);
             }
 
             #[inline(always)]

@@ -13,6 +13,7 @@ use super::sys;
 use super::sys::Aligned;
 use crate::backend::{Hit, Ray};
 use crate::error::Error;
+use glam::Vec3;
 use std::sync::Arc;
 
 /// A buffer Embree reads from but does not own.
@@ -295,60 +296,56 @@ impl CommittedScene {
         r.tfar == f32::NEG_INFINITY
     }
 
-    /// Closest hits for `rays` in packets of `P::WIDTH`; the last packet masks its empty lanes.
+    /// Closest hits for `rays` in packets of `P::WIDTH`; the last packet masks its empty
+    /// lanes. `put(slot, hit)` takes each answer ([`Rays::slot`]).
     pub(super) fn intersect_packets<P: Packet>(
         &self,
-        rays: &[Ray],
+        rays: Rays,
         t_max: f32,
-        out: &mut [Option<Hit>],
+        mut put: impl FnMut(usize, Option<Hit>),
     ) {
-        if !(t_max >= packet::T_NEAR) {
-            // No ray can hit (and a NaN bound is one Embree refuses even in masked lanes).
-            out.fill(None);
-            return;
-        }
         let mut p = Aligned(P::RayHit::default());
-        for (rc, oc) in rays.chunks(P::WIDTH).zip(out.chunks_mut(P::WIDTH)) {
-            let mut valid = packet::mask(rc.len());
-            for (lane, ray) in rc.iter().enumerate() {
-                let ray = if packet::accepts(ray, t_max) {
-                    ray
-                } else {
-                    valid.0[lane] = 0;
-                    &packet::INERT
-                };
-                P::set_rayhit(&mut p.0, lane, ray, t_max);
-            }
+        if !rays.prepare(
+            t_max,
+            |lane, o| P::set_origin_rayhit(&mut p.0, lane, o),
+            P::WIDTH,
+        ) {
+            // No ray can hit (and a NaN bound is one Embree refuses even in masked lanes).
+            return (0..rays.len()).for_each(|i| put(rays.slot(i), None));
+        }
+        for start in (0..rays.len()).step_by(P::WIDTH) {
+            let m = P::WIDTH.min(rays.len() - start);
+            let valid = rays.fill(start, m, t_max, &mut p.0, P::set_rayhit, P::set_dir_rayhit);
             // SAFETY: as for `intersect1`; mask and packet are 64-byte aligned.
             unsafe { P::intersect(&valid, self.scene.raw, &mut p) };
-            for (lane, o) in oc.iter_mut().enumerate() {
-                *o = P::hit(&p.0, lane);
+            for lane in 0..m {
+                put(rays.slot(start + lane), P::hit(&p.0, lane));
             }
         }
     }
 
-    /// Occlusion for `rays` in packets of `P::WIDTH`.
-    pub(super) fn occluded_packets<P: Packet>(&self, rays: &[Ray], t_max: f32, out: &mut [bool]) {
-        if !(t_max >= packet::T_NEAR) {
-            out.fill(false);
-            return;
-        }
+    /// Occlusion for `rays` in packets of `P::WIDTH` (see [`Self::intersect_packets`]).
+    pub(super) fn occluded_packets<P: Packet>(
+        &self,
+        rays: Rays,
+        t_max: f32,
+        mut put: impl FnMut(usize, bool),
+    ) {
         let mut p = Aligned(P::Ray::default());
-        for (rc, oc) in rays.chunks(P::WIDTH).zip(out.chunks_mut(P::WIDTH)) {
-            let mut valid = packet::mask(rc.len());
-            for (lane, ray) in rc.iter().enumerate() {
-                let ray = if packet::accepts(ray, t_max) {
-                    ray
-                } else {
-                    valid.0[lane] = 0;
-                    &packet::INERT
-                };
-                P::set_ray(&mut p.0, lane, ray, t_max);
-            }
+        if !rays.prepare(
+            t_max,
+            |lane, o| P::set_origin_ray(&mut p.0, lane, o),
+            P::WIDTH,
+        ) {
+            return (0..rays.len()).for_each(|i| put(rays.slot(i), false));
+        }
+        for start in (0..rays.len()).step_by(P::WIDTH) {
+            let m = P::WIDTH.min(rays.len() - start);
+            let valid = rays.fill(start, m, t_max, &mut p.0, P::set_ray, P::set_dir_ray);
             // SAFETY: as for `intersect1`; mask and packet are 64-byte aligned.
             unsafe { P::occluded(&valid, self.scene.raw, &mut p) };
-            for (lane, o) in oc.iter_mut().enumerate() {
-                *o = P::is_occluded(&p.0, lane);
+            for lane in 0..m {
+                put(rays.slot(start + lane), P::is_occluded(&p.0, lane));
             }
         }
     }
@@ -358,32 +355,34 @@ impl CommittedScene {
     /// no hit.
     pub(super) fn intersect_stream(
         &self,
-        rays: &[Ray],
+        rays: Rays,
         t_max: f32,
-        out: &mut [Option<Hit>],
+        mut put: impl FnMut(usize, Option<Hit>),
         coherent: bool,
     ) {
         if !(t_max >= packet::T_NEAR) {
-            out.fill(None);
-            return;
+            return (0..rays.len()).for_each(|i| put(rays.slot(i), None));
         }
         let mut buf = [sys::RTCRayHit::default(); STREAM];
-        for (rc, oc) in rays.chunks(STREAM).zip(out.chunks_mut(STREAM)) {
-            let b = &mut buf[..rc.len()];
-            for (rh, ray) in b.iter_mut().zip(rc) {
-                *rh = packet::rayhit1(ray, t_max);
-                if !packet::accepts(ray, t_max) {
+        let mut ok = [false; STREAM];
+        for start in (0..rays.len()).step_by(STREAM) {
+            let m = STREAM.min(rays.len() - start);
+            for (i, (rh, ok)) in buf[..m].iter_mut().zip(&mut ok).enumerate() {
+                let ray = rays.ray(start + i);
+                *ok = packet::accepts(&ray, t_max);
+                *rh = packet::rayhit1(&ray, t_max);
+                if !*ok {
                     rh.ray = packet::inert1();
                 }
             }
-            // SAFETY: as for `intersect1`; `b` is an exclusive array of ray/hits.
-            unsafe { compat::intersect1m(self.scene.raw, b, coherent) };
-            for ((o, rh), ray) in oc.iter_mut().zip(b.iter()).zip(rc) {
-                *o = (packet::accepts(ray, t_max) && rh.hit.geomID != compat::INVALID_ID)
-                    .then_some(Hit {
-                        t: rh.ray.tfar,
-                        prim: rh.hit.primID,
-                    });
+            // SAFETY: as for `intersect1`; `buf` is an exclusive array of ray/hits.
+            unsafe { compat::intersect1m(self.scene.raw, &mut buf[..m], coherent) };
+            for (i, (rh, &ok)) in buf[..m].iter().zip(&ok).enumerate() {
+                let hit = (ok && rh.hit.geomID != compat::INVALID_ID).then_some(Hit {
+                    t: rh.ray.tfar,
+                    prim: rh.hit.primID,
+                });
+                put(rays.slot(start + i), hit);
             }
         }
     }
@@ -391,29 +390,135 @@ impl CommittedScene {
     /// Occlusion for `rays` through the stream call (see [`Self::intersect_stream`]).
     pub(super) fn occluded_stream(
         &self,
-        rays: &[Ray],
+        rays: Rays,
         t_max: f32,
-        out: &mut [bool],
+        mut put: impl FnMut(usize, bool),
         coherent: bool,
     ) {
         if !(t_max >= packet::T_NEAR) {
-            out.fill(false);
-            return;
+            return (0..rays.len()).for_each(|i| put(rays.slot(i), false));
         }
         let mut buf = [sys::RTCRay::default(); STREAM];
-        for (rc, oc) in rays.chunks(STREAM).zip(out.chunks_mut(STREAM)) {
-            let b = &mut buf[..rc.len()];
-            for (r, ray) in b.iter_mut().zip(rc) {
-                *r = if packet::accepts(ray, t_max) {
-                    packet::ray1(ray, t_max)
+        let mut ok = [false; STREAM];
+        for start in (0..rays.len()).step_by(STREAM) {
+            let m = STREAM.min(rays.len() - start);
+            for (i, (r, ok)) in buf[..m].iter_mut().zip(&mut ok).enumerate() {
+                let ray = rays.ray(start + i);
+                *ok = packet::accepts(&ray, t_max);
+                *r = if *ok {
+                    packet::ray1(&ray, t_max)
                 } else {
                     packet::inert1()
                 };
             }
-            // SAFETY: as for `intersect1`; `b` is an exclusive array of rays.
-            unsafe { compat::occluded1m(self.scene.raw, b, coherent) };
-            for ((o, r), ray) in oc.iter_mut().zip(b.iter()).zip(rc) {
-                *o = packet::accepts(ray, t_max) && r.tfar == f32::NEG_INFINITY;
+            // SAFETY: as for `intersect1`; `buf` is an exclusive array of rays.
+            unsafe { compat::occluded1m(self.scene.raw, &mut buf[..m], coherent) };
+            for (i, (r, &ok)) in buf[..m].iter().zip(&ok).enumerate() {
+                put(rays.slot(start + i), ok && r.tfar == f32::NEG_INFINITY);
+            }
+        }
+    }
+}
+
+/// The rays of one batch call: each given whole, or one origin along directions taken in a
+/// trace order (the bake's `*_from` calls), whose lanes need only their direction filled.
+#[derive(Clone, Copy)]
+pub(super) enum Rays<'a> {
+    Each(&'a [Ray]),
+    From {
+        origin: Vec3,
+        dirs: &'a [Vec3],
+        order: &'a [u16],
+    },
+}
+
+impl Rays<'_> {
+    pub(super) fn len(&self) -> usize {
+        match self {
+            Rays::Each(r) => r.len(),
+            Rays::From { order, .. } => order.len(),
+        }
+    }
+
+    /// Where the `i`-th traced ray's answer goes: `i`, or the index of its direction.
+    #[inline(always)]
+    pub(super) fn slot(&self, i: usize) -> usize {
+        match self {
+            Rays::Each(_) => i,
+            Rays::From { order, .. } => order[i] as usize,
+        }
+    }
+
+    /// The `i`-th traced ray.
+    #[inline(always)]
+    pub(super) fn ray(&self, i: usize) -> Ray {
+        match *self {
+            Rays::Each(r) => r[i],
+            Rays::From {
+                origin,
+                dirs,
+                order,
+            } => Ray {
+                origin,
+                dir: dirs[order[i] as usize],
+            },
+        }
+    }
+
+    /// The valid mask of packet `p` holding rays `start..start + m`, whose lanes `whole` (a
+    /// ray each) or `dir` (one origin: the direction only) fill; a ray Embree would refuse
+    /// is masked off and replaced by [`packet::INERT`].
+    #[inline(always)]
+    fn fill<T>(
+        &self,
+        start: usize,
+        m: usize,
+        t_max: f32,
+        p: &mut T,
+        whole: impl Fn(&mut T, usize, &Ray, f32),
+        dir: impl Fn(&mut T, usize, Vec3, f32),
+    ) -> sys::ValidMask {
+        let mut valid = packet::mask(m);
+        for lane in 0..m {
+            match *self {
+                Rays::Each(r) => {
+                    let ray = &r[start + lane];
+                    if packet::accepts(ray, t_max) {
+                        whole(p, lane, ray, t_max);
+                    } else {
+                        valid.0[lane] = 0;
+                        whole(p, lane, &packet::INERT, t_max);
+                    }
+                }
+                Rays::From { dirs, order, .. } => {
+                    let d = dirs[order[start + lane] as usize];
+                    if packet::in_range(d) {
+                        dir(p, lane, d, t_max);
+                    } else {
+                        valid.0[lane] = 0;
+                        dir(p, lane, packet::INERT.dir, t_max);
+                    }
+                }
+            }
+        }
+        valid
+    }
+
+    /// Whether any ray can be traced: `t_max` is one Embree takes and, for one origin, the
+    /// origin is too; then the origin goes into every one of the `width` lanes (`set`),
+    /// once for the whole call.
+    fn prepare(&self, t_max: f32, mut set: impl FnMut(usize, Vec3), width: usize) -> bool {
+        if !(t_max >= packet::T_NEAR) {
+            return false;
+        }
+        match *self {
+            Rays::Each(_) => true,
+            Rays::From { origin, .. } => {
+                if !packet::in_range(origin) {
+                    return false;
+                }
+                (0..width).for_each(|lane| set(lane, origin));
+                true
             }
         }
     }

@@ -257,3 +257,66 @@ fn auto_streams_occlusion_only_without_robust() {
     let fast = if HAS_STREAMS { "stream" } else { "packet" };
     assert_eq!(auto(false), ("packet", fast));
 }
+
+/// The shared-origin calls (`closest_from`, `distances_from`, `occluded_from`: the bake's),
+/// which fill lanes straight from the directions, answer each direction as single rays do,
+/// at its index, in every call shape: each packet width, streams, robust or not; lengths
+/// around the widths; a reversed order; refused directions (NaN, huge) and refused origins
+/// (NaN, beyond ±FLT_LARGE), which miss.
+#[test]
+fn shared_origin_calls_answer_each_direction_as_single_rays_do() {
+    let mesh = triangle();
+    let mut shapes: Vec<EmbreeOptions> = WIDTHS
+        .iter()
+        .map(|&w| EmbreeOptions {
+            packet_width: Some(w),
+            ..EmbreeOptions::default()
+        })
+        .collect();
+    for robust in [true, false] {
+        shapes.push(EmbreeOptions {
+            api: Api::Stream,
+            robust,
+            ..EmbreeOptions::default()
+        });
+    }
+    for opts in &shapes {
+        let b = EmbreeBackend::with_options(&mesh, opts).unwrap();
+        for (k, &len) in [1usize, 3, 4, 15, 16, 17, 63, 64, 65, 150].iter().enumerate() {
+            let origin = match k {
+                8 => Vec3::new(f32::NAN, 0.0, 3.0),
+                9 => Vec3::new(0.0, 0.0, 3e19),
+                // Inside the triangle's corner (the mesh is re-centred on its box).
+                _ => Vec3::new(0.02 * k as f32 - 0.5, -0.5, 3.0),
+            };
+            let dirs: Vec<Vec3> = (0..len)
+                .map(|i| match i % 11 {
+                    4 => Vec3::new(f32::NAN, 0.0, -1.0),
+                    7 => Vec3::new(0.0, 2e19, -1.0),
+                    _ => Vec3::new(0.02 * (i % 13) as f32 - 0.1, 0.01 * (i % 5) as f32, -1.0),
+                })
+                .collect();
+            let order: Vec<u16> = (0..len as u16).rev().collect();
+            let (mut h, mut t, mut o) = (vec![None; len], vec![0.0f32; len], vec![false; len]);
+            b.closest_from(origin, &dirs, &order, 10.0, &mut h);
+            b.distances_from(origin, &dirs, &order, 10.0, &mut t);
+            b.occluded_from(origin, &dirs, &order, 10.0, &mut o);
+            let what = format!("{} len {len}", b.describe());
+            let mut hits = 0;
+            for (i, &dir) in dirs.iter().enumerate() {
+                let ray = Ray { origin, dir };
+                assert_eq!(h[i], b.closest(&ray, 10.0), "{what} dir {i}");
+                let want_t = b.closest(&ray, 10.0).map_or(f32::INFINITY, |h| h.t);
+                assert_eq!(t[i].to_bits(), want_t.to_bits(), "{what} dir {i}");
+                assert_eq!(o[i], b.occluded(&ray, 10.0), "{what} dir {i}");
+                hits += usize::from(h[i].is_some());
+                if k >= 8 || i % 11 == 4 || i % 11 == 7 {
+                    assert!(h[i].is_none() && !o[i], "{what}: refused ray {i} hit");
+                }
+            }
+            if k < 8 {
+                assert!(hits * 2 > len, "{what}: {hits} hits");
+            }
+        }
+    }
+}
