@@ -3,6 +3,7 @@
 use super::Patch;
 use crate::scene::Mesh;
 use glam::{DVec3, Vec3};
+use rayon::prelude::*;
 
 /// Vertex normals: the file's where present, else area-weighted face normals welded across
 /// UV seams ([`welded_normals`]).
@@ -60,24 +61,45 @@ pub fn welded_normals(mesh: &Mesh) -> Vec<Vec3> {
             }
         }
     }
-    let mut first: std::collections::HashMap<([u32; 3], u32), u32> =
-        std::collections::HashMap::with_capacity(n_v);
-    let group: Vec<u32> = (0..n_v)
-        .map(|i| {
-            let key = (
-                mesh.vertex(i as u32).to_array().map(f32::to_bits),
-                object[i],
-            );
-            let next = first.len() as u32;
-            *first.entry(key).or_insert(next)
-        })
-        .collect();
+    // Each vertex's group: the first vertex at its position in its object. The sums below run
+    // in triangle order whatever the groups are called, so any naming gives the same bits.
+    let group = first_of_equal(
+        (0..n_v)
+            .into_par_iter()
+            .map(|i| {
+                (
+                    mesh.vertex(i as u32).to_array().map(f32::to_bits),
+                    object[i],
+                )
+            })
+            .collect(),
+    );
     // An unused vertex's group gets no triangle (its object is none), so its sum stays zero.
-    let acc = face_normal_sums(mesh, first.len(), |i| group[i] as usize);
+    let acc = face_normal_sums(mesh, n_v, |i| group[i] as usize);
     group
         .iter()
         .map(|&g| acc[g as usize].normalize_or_zero().as_vec3())
         .collect()
+}
+
+/// For each index, the first index whose key is equal. A parallel sort of (key, index), whose
+/// runs of equal keys are each led by their lowest index; a serial map of first occurrences
+/// took 20–30 ms of the samurai monastery's 160 k vertices, twice.
+fn first_of_equal<K: Ord + Send>(keys: Vec<K>) -> Vec<u32> {
+    let mut sorted: Vec<(K, u32)> = keys
+        .into_par_iter()
+        .enumerate()
+        .map(|(i, k)| (k, i as u32))
+        .collect();
+    sorted.par_sort_unstable();
+    let mut first: Vec<u32> = (0..sorted.len() as u32).collect();
+    for run in sorted.chunk_by(|a, b| a.0 == b.0) {
+        let lead = run[0].1;
+        for &(_, i) in &run[1..] {
+            first[i as usize] = lead;
+        }
+    }
+    first
 }
 
 /// One patch per vertex, id = vertex index. Vertices with a zero normal (unused by any
@@ -92,17 +114,15 @@ pub fn welded_normals(mesh: &Mesh) -> Vec<Vec3> {
 pub fn vertex_patches(mesh: &Mesh, normals: &[Vec3]) -> Vec<Patch> {
     // Twins (the same position and normal, as a UV seam makes them) choose among the triangles
     // around all of them, so they choose alike and are one patch to the bake.
-    let mut first: std::collections::HashMap<([u32; 3], [u32; 3]), u32> =
-        std::collections::HashMap::with_capacity(mesh.vertex_count());
-    let twin: Vec<u32> = (0..mesh.vertex_count())
-        .map(|i| {
-            let key = (
-                mesh.vertex(i as u32).to_array().map(f32::to_bits),
-                normals[i].to_array().map(f32::to_bits),
-            );
-            *first.entry(key).or_insert(i as u32)
-        })
-        .collect();
+    let twin = first_of_equal(
+        (0..mesh.vertex_count())
+            .into_par_iter()
+            .map(|i| {
+                let bits = |v: Vec3| v.to_array().map(f32::to_bits);
+                (bits(mesh.vertex(i as u32)), bits(normals[i]))
+            })
+            .collect(),
+    );
     let mut tri_of = vec![u32::MAX; mesh.vertex_count()];
     let mut best = vec![f32::NEG_INFINITY; mesh.vertex_count()];
     for (t, tri) in mesh.indices().iter().enumerate() {
@@ -119,6 +139,7 @@ pub fn vertex_patches(mesh: &Mesh, normals: &[Vec3]) -> Vec<Patch> {
         }
     }
     (0..mesh.vertex_count())
+        .into_par_iter()
         .map(|i| {
             let t = tri_of[twin[i] as usize];
             Patch {

@@ -282,7 +282,10 @@ fn shared_origin_calls_answer_each_direction_as_single_rays_do() {
     }
     for opts in &shapes {
         let b = EmbreeBackend::with_options(&mesh, opts).unwrap();
-        for (k, &len) in [1usize, 3, 4, 15, 16, 17, 63, 64, 65, 150].iter().enumerate() {
+        for (k, &len) in [1usize, 3, 4, 15, 16, 17, 63, 64, 65, 150]
+            .iter()
+            .enumerate()
+        {
             let origin = match k {
                 8 => Vec3::new(f32::NAN, 0.0, 3.0),
                 9 => Vec3::new(0.0, 0.0, 3e19),
