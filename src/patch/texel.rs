@@ -89,7 +89,12 @@ pub fn texel_patches(mesh: &Mesh, uv_set: usize, width: u32, height: u32) -> Res
         }
     }
     // Per texel: best (coverage, triangle, sample point in texel units) and total coverage.
-    let mut cells = vec![Cell::default(); n_tex];
+    // Filled on the pool: 32 bytes a texel is 32 MB at 1024², whose first touch (page faults)
+    // was a serial spell.
+    let mut cells: Vec<Cell> = (0..n_tex)
+        .into_par_iter()
+        .map(|_| Cell::default())
+        .collect();
     cells
         .par_chunks_mut(BAND_ROWS * w)
         .zip(&bins)
@@ -141,22 +146,29 @@ pub fn texel_patches(mesh: &Mesh, uv_set: usize, width: u32, height: u32) -> Res
             }
         });
 
-    let (patches, texel): (Vec<Patch>, Vec<u32>) = cells
+    // The covered texels first, then their patches through an indexed collect that writes
+    // each in place: a filtered unzip gathered per-thread pieces and joined them on one thread
+    // (26 MB of patches at 1024²).
+    let texel: Vec<u32> = cells
         .par_iter()
         .enumerate()
         .filter(|(_, c)| c.best_tri != u32::MAX)
-        .map(|(k, c)| {
+        .map(|(k, _)| k as u32)
+        .collect();
+    let patches: Vec<Patch> = texel
+        .par_iter()
+        .map(|&k| {
+            let c = &cells[k as usize];
             let t = c.best_tri;
             let (position, normal) = surface_point_normal(mesh, t as usize, uvs, c.best_pt, w, h);
-            let patch = Patch {
+            Patch {
                 position: position.as_vec3(),
                 normal,
                 tri: Some(t),
-            };
-            (patch, k as u32)
+            }
         })
-        .unzip();
-    let overlap = cells.iter().filter(|c| c.overlap).count();
+        .collect();
+    let overlap = cells.par_iter().filter(|c| c.overlap).count();
     Ok(TexelPatches {
         width,
         height,
