@@ -350,13 +350,15 @@ impl Cache {
             // Through a JSON value, so keys are sorted as they always were.
             params: serde_json::to_value(&params).unwrap_or_default(),
             layout,
-            positions: p.iter().map(|q| q.position.to_array()).collect(),
-            normals: p.iter().map(|q| q.normal.to_array()).collect(),
-            tris: p.iter().map(|q| q.tri.unwrap_or(u32::MAX)).collect(),
-            w: est.iter().map(|e| e.w as f32).collect(),
-            stderr: est.iter().map(|e| e.stderr as f32).collect(),
-            samples: est.iter().map(|e| e.samples).collect(),
-            keys: keys.to_vec(),
+            // On the pool: the cache is the write phase's longest writer, and these seven
+            // copies (48 MB at 1024²) were a serial stretch of it.
+            positions: p.par_iter().map(|q| q.position.to_array()).collect(),
+            normals: p.par_iter().map(|q| q.normal.to_array()).collect(),
+            tris: p.par_iter().map(|q| q.tri.unwrap_or(u32::MAX)).collect(),
+            w: est.par_iter().map(|e| e.w as f32).collect(),
+            stderr: est.par_iter().map(|e| e.stderr as f32).collect(),
+            samples: est.par_iter().map(|e| e.samples).collect(),
+            keys: keys.par_iter().copied().collect(),
             rays,
             tri_hash,
             tri_corners,
