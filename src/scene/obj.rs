@@ -135,6 +135,15 @@ fn first_token(line: &str) -> Option<&str> {
 /// A corner without a texture coordinate or normal index.
 const MISSING: u32 = u32::MAX;
 
+/// A corner's texture coordinate or normal: none when the file has none so far or the corner
+/// names none (as `tobj` reads it), `Err` when its index is past what was read.
+fn attribute<T: Copy>(all: &[T], idx: u32) -> std::result::Result<Option<T>, ()> {
+    if all.is_empty() || idx == MISSING {
+        return Ok(None);
+    }
+    all.get(idx as usize).copied().map(Some).ok_or(())
+}
+
 /// A face corner's (v, vt, vn), 0-based, packed for the per-object map.
 type CornerKey = u128;
 
@@ -468,21 +477,14 @@ impl<'p> Reader<'p> {
                 self.raw.positions.push(p);
                 self.vertex_lines
                     .push(self.position_lines[c[0] as usize] as usize);
-                if !self.normals.is_empty() && c[2] != MISSING {
-                    let n = *self
-                        .normals
-                        .get(c[2] as usize)
-                        .ok_or_else(|| forward("normal"))?;
+                if let Some(n) = attribute(&self.normals, c[2]).map_err(|()| forward("normal"))? {
                     with_normal += 1;
                     if let Some(v) = &mut normals {
                         v.push(n);
                     }
                 }
-                if !self.texcoords.is_empty() && c[1] != MISSING {
-                    let t = *self
-                        .texcoords
-                        .get(c[1] as usize)
-                        .ok_or_else(|| forward("texture coordinate"))?;
+                let uv = attribute(&self.texcoords, c[1]);
+                if let Some(t) = uv.map_err(|()| forward("texture coordinate"))? {
                     with_uv += 1;
                     if let Some(v) = &mut uvs {
                         // OBJ's v runs up from the image's bottom; ours (glTF's) runs down

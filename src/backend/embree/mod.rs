@@ -239,12 +239,7 @@ impl Backend for EmbreeBackend {
         t_max: f32,
         out: &mut [Option<Hit>],
     ) {
-        assert!(dirs.len() == order.len() && out.len() == dirs.len());
-        let rays = Rays::From {
-            origin,
-            dirs,
-            order,
-        };
+        let rays = Rays::from_origin(origin, dirs, order, out.len());
         self.closest_into(rays, t_max, |k, h| out[k] = h);
     }
 
@@ -256,12 +251,7 @@ impl Backend for EmbreeBackend {
         t_max: f32,
         out: &mut [f32],
     ) {
-        assert!(dirs.len() == order.len() && out.len() == dirs.len());
-        let rays = Rays::From {
-            origin,
-            dirs,
-            order,
-        };
+        let rays = Rays::from_origin(origin, dirs, order, out.len());
         self.closest_into(rays, t_max, |k, h| out[k] = distance(h));
     }
 
@@ -273,12 +263,7 @@ impl Backend for EmbreeBackend {
         t_max: f32,
         out: &mut [bool],
     ) {
-        assert!(dirs.len() == order.len() && out.len() == dirs.len());
-        let rays = Rays::From {
-            origin,
-            dirs,
-            order,
-        };
+        let rays = Rays::from_origin(origin, dirs, order, out.len());
         self.occluded_into(rays, t_max, |k, o| out[k] = o);
     }
 

@@ -432,7 +432,23 @@ pub(super) enum Rays<'a> {
     },
 }
 
-impl Rays<'_> {
+impl<'a> Rays<'a> {
+    /// One origin's rays for a `*_from` call answering into `answers` slots (the trait's
+    /// contract: as many directions, trace positions and answers).
+    pub(super) fn from_origin(
+        origin: Vec3,
+        dirs: &'a [Vec3],
+        order: &'a [u16],
+        answers: usize,
+    ) -> Rays<'a> {
+        assert!(dirs.len() == order.len() && answers == dirs.len());
+        Rays::From {
+            origin,
+            dirs,
+            order,
+        }
+    }
+
     pub(super) fn len(&self) -> usize {
         match self {
             Rays::Each(r) => r.len(),
