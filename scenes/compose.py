@@ -185,9 +185,49 @@ def read_obj(path):
     return vs, fs
 
 
+def outward(vs, fs):
+    """The faces with every closed, consistently wound part (parts joined by shared positions)
+    turned outward: a part whose signed volume is negative has its faces reversed. The chair's
+    source mirrors two of its four legs without reversing their faces, and the file has no
+    normals: inside out, those legs faced their own interior and baked black."""
+    key = lambda i: tuple(vs[i])
+    parent = {}
+
+    def find(a):
+        while parent.setdefault(a, a) != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for f in fs:
+        r = find(key(f[0]))
+        for i in f[1:]:
+            parent[find(key(i))] = r
+    parts = {}
+    for t, f in enumerate(fs):
+        parts.setdefault(find(key(f[0])), []).append(t)
+    flip = set()
+    for ts in parts.values():
+        edges = {}
+        vol = 0.0
+        for t in ts:
+            a, b, c = (key(i) for i in fs[t])
+            for e in ((a, b), (b, c), (c, a)):
+                edges[e] = edges.get(e, 0) + 1
+            vol += (a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0])
+                    + a[2] * (b[0] * c[1] - b[1] * c[0])) / 6
+        # Closed and consistently wound: every directed edge once, and its reverse once.
+        closed = all(n == 1 and edges.get((b, a)) == 1 for (a, b), n in edges.items())
+        if closed and vol < 0:
+            flip.update(ts)
+    return [(f[0], f[2], f[1]) if t in flip else f for t, f in enumerate(fs)]
+
+
 def place(out, name, path, rot_y_deg, target_xz):
-    """Add a mesh standing on the floor (min y = 0), rotated about Y, centred at target_xz."""
+    """Add a mesh standing on the floor (min y = 0), rotated about Y, centred at target_xz,
+    its closed parts turned outward (`outward`)."""
     vs, fs = read_obj(path)
+    fs = outward(vs, fs)
     a = math.radians(rot_y_deg)
     c, s = math.cos(a), math.sin(a)
     rv = [[c * x + s * z, y, -s * x + c * z] for x, y, z in vs]
