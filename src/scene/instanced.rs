@@ -16,7 +16,7 @@
 use super::document::{Document, PrimRef};
 use super::{Mesh, RawMesh};
 use crate::error::{Error, Result};
-use glam::{DMat4, DVec3};
+use glam::{DMat3, DMat4, DVec3};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
 
@@ -444,6 +444,10 @@ impl Scene {
             let p = &self.protos[inst.proto as usize];
             let identity = inst.transform == DMat4::IDENTITY;
             let normal_m = inst.transform.inverse().transpose();
+            // A mirroring transform (negative determinant) turns the winding around; glTF
+            // says the front face then winds the other way, so its triangles are reversed to
+            // keep their face normals on the outside (the side the file's normals are on).
+            let mirrored = DMat3::from_mat4(inst.transform).determinant() < 0.0;
             // Triangles of each source, in file order.
             let mut tris_of: Vec<Vec<usize>> = vec![Vec::new(); p.sources.len()];
             for (t, &s) in p.tri_source.iter().enumerate() {
@@ -508,8 +512,9 @@ impl Scene {
                     SourceTag::Plain => {}
                 }
                 for &t in &tris_of[si] {
+                    let [a, b, c] = p.triangles[t].map(|i| i - s.first + base);
                     raw.triangles
-                        .push(p.triangles[t].map(|i| i - s.first + base));
+                        .push(if mirrored { [a, c, b] } else { [a, b, c] });
                     raw.tri_source.push(src);
                 }
             }

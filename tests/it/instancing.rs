@@ -932,3 +932,65 @@ fn a_gpu_instanced_textured_gltf_bakes_and_round_trips() {
         assert!(glb["meshes"].as_array().is_some_and(|m| !m.is_empty()));
     }
 }
+
+/// A mirrored instance (a node whose transform has a negative determinant) is wound the
+/// other way round, as glTF says: its faces, and so the normals made from them when the file
+/// has none, stay on the outside, where a cube's own are. Inside out they would face the
+/// cube's interior, every ray would hit, and the instance would bake black.
+#[test]
+fn a_mirrored_instance_keeps_its_faces_outward() {
+    let pos: Vec<[f32; 3]> = (0..8)
+        .map(|i| [(i & 1) as f32, ((i >> 1) & 1) as f32, ((i >> 2) & 1) as f32])
+        .collect();
+    // Outward-wound faces of the unit cube (corner i has x = bit 0, y = bit 1, z = bit 2).
+    let quads = [
+        [0, 2, 3, 1],
+        [4, 5, 7, 6],
+        [0, 1, 5, 4],
+        [2, 6, 7, 3],
+        [0, 4, 6, 2],
+        [1, 3, 7, 5],
+    ];
+    let idx: Vec<u32> = quads
+        .iter()
+        .flat_map(|q| [q[0], q[1], q[2], q[0], q[2], q[3]])
+        .collect();
+    let nodes = serde_json::json!([
+        {"name": "plain", "mesh": 0},
+        {"name": "mirrored", "mesh": 0, "translation": [5.0, 0.0, 0.0], "scale": [-1.0, 1.0, 1.0]},
+        {"name": "turned", "mesh": 0, "translation": [0.0, 5.0, 0.0], "scale": [1.0, -2.0, -1.0]},
+    ]);
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("cubes.gltf");
+    std::fs::write(
+        &path,
+        gltf_doc(&[("cube", pos, idx)], nodes, &[0, 1, 2], &[]),
+    )
+    .unwrap();
+    let mesh = Mesh::load(&path).expect("loads");
+    assert_eq!((mesh.vertex_count(), mesh.triangle_count()), (24, 36));
+    let normals = obscurance::patch::vertex_normals(&mesh);
+    for inst in 0..3 {
+        let vs = inst * 8..inst * 8 + 8;
+        let centre = vs
+            .clone()
+            .map(|v| mesh.vertex(v as u32))
+            .sum::<glam::Vec3>()
+            / 8.0;
+        for t in inst * 12..inst * 12 + 12 {
+            let [a, b, c] = mesh.triangle(t);
+            let out = (b - a).cross(c - a).dot((a + b + c) / 3.0 - centre);
+            assert!(
+                out > 0.0,
+                "instance {inst}, triangle {t} faces inward ({out})"
+            );
+        }
+        for v in vs {
+            let out = normals[v].dot(mesh.vertex(v as u32) - centre);
+            assert!(
+                out > 0.0,
+                "instance {inst}, vertex {v}: normal inward ({out})"
+            );
+        }
+    }
+}
