@@ -142,34 +142,22 @@ pub fn patch_keys(mesh: &Mesh, patches: &[Patch]) -> PatchKeys {
 /// triangle (itself when it is the first): twins trace the same rays, so the bake traces the
 /// first and copies its estimate. `None` when every patch is the only one of its kind.
 pub fn twins(patches: &[Patch], keys: &[u64]) -> Option<Vec<u32>> {
-    // (key, index) sorted: equal keys lie together, each run led by its lowest index, the
-    // first patch with that key. A parallel sort, where a serial map of first occurrences took
-    // 75 ms of a million-texel lightmap (whose keys are all distinct: no run, no twins).
-    let mut sorted: Vec<(u64, u32)> = keys
-        .par_iter()
-        .enumerate()
-        .map(|(i, &k)| (k, i as u32))
-        .collect();
-    sorted.par_sort_unstable();
-    if sorted.par_windows(2).all(|w| w[0].0 != w[1].0) {
-        return None;
-    }
-    let mut rep: Vec<u32> = (0..keys.len() as u32).collect();
+    let mut rep = super::first_of_equal(keys.to_vec());
     let mut any = false;
-    for run in sorted.chunk_by(|a, b| a.0 == b.0) {
-        let (_, j) = run[0];
-        let b = &patches[j as usize];
-        for &(_, i) in &run[1..] {
-            let a = &patches[i as usize];
-            // Equal keys of different geometry (a 64-bit hash collision) are not twins.
-            let same = a.position.to_array().map(f32::to_bits)
-                == b.position.to_array().map(f32::to_bits)
-                && a.normal.to_array().map(f32::to_bits) == b.normal.to_array().map(f32::to_bits)
-                && a.tri == b.tri;
-            if same {
-                rep[i as usize] = j;
-                any = true;
-            }
+    for (i, r) in rep.iter_mut().enumerate() {
+        if *r as usize == i {
+            continue;
+        }
+        let (a, b) = (&patches[i], &patches[*r as usize]);
+        // Equal keys of different geometry (a 64-bit hash collision) are not twins.
+        let same = a.position.to_array().map(f32::to_bits)
+            == b.position.to_array().map(f32::to_bits)
+            && a.normal.to_array().map(f32::to_bits) == b.normal.to_array().map(f32::to_bits)
+            && a.tri == b.tri;
+        if same {
+            any = true;
+        } else {
+            *r = i as u32;
         }
     }
     any.then_some(rep)

@@ -23,6 +23,7 @@ pub use texel::{TexelPatches, default_uv_set, texel_patches};
 pub use vertex::{area_weighted_normals, vertex_normals, vertex_patches, welded_normals};
 
 use glam::Vec3;
+use rayon::prelude::*;
 
 /// One point to evaluate.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -49,4 +50,25 @@ pub fn morton(p: Vec3, lo: Vec3, hi: Vec3) -> u32 {
         x
     }
     spread(q.x as u32) | (spread(q.y as u32) << 1) | (spread(q.z as u32) << 2)
+}
+
+/// For each index, the first index whose key is equal. A parallel sort of (key, index), whose
+/// runs of equal keys are each led by their lowest index; a serial map of first occurrences
+/// took 20–30 ms of the samurai monastery's 160 k vertices, twice, and 75 ms of a million
+/// texels' twins.
+pub(crate) fn first_of_equal<K: Ord + Send>(keys: Vec<K>) -> Vec<u32> {
+    let mut sorted: Vec<(K, u32)> = keys
+        .into_par_iter()
+        .enumerate()
+        .map(|(i, k)| (k, i as u32))
+        .collect();
+    sorted.par_sort_unstable();
+    let mut first: Vec<u32> = (0..sorted.len() as u32).collect();
+    for run in sorted.chunk_by(|a, b| a.0 == b.0) {
+        let lead = run[0].1;
+        for &(_, i) in &run[1..] {
+            first[i as usize] = lead;
+        }
+    }
+    first
 }

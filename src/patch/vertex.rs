@@ -1,6 +1,6 @@
 //! Per-vertex patches: one per mesh vertex, at the vertex, facing its normal.
 
-use super::Patch;
+use super::{Patch, first_of_equal};
 use crate::scene::Mesh;
 use glam::{DVec3, Vec3};
 use rayon::prelude::*;
@@ -80,26 +80,6 @@ pub fn welded_normals(mesh: &Mesh) -> Vec<Vec3> {
         .iter()
         .map(|&g| acc[g as usize].normalize_or_zero().as_vec3())
         .collect()
-}
-
-/// For each index, the first index whose key is equal. A parallel sort of (key, index), whose
-/// runs of equal keys are each led by their lowest index; a serial map of first occurrences
-/// took 20–30 ms of the samurai monastery's 160 k vertices, twice.
-fn first_of_equal<K: Ord + Send>(keys: Vec<K>) -> Vec<u32> {
-    let mut sorted: Vec<(K, u32)> = keys
-        .into_par_iter()
-        .enumerate()
-        .map(|(i, k)| (k, i as u32))
-        .collect();
-    sorted.par_sort_unstable();
-    let mut first: Vec<u32> = (0..sorted.len() as u32).collect();
-    for run in sorted.chunk_by(|a, b| a.0 == b.0) {
-        let lead = run[0].1;
-        for &(_, i) in &run[1..] {
-            first[i as usize] = lead;
-        }
-    }
-    first
 }
 
 /// One patch per vertex, id = vertex index. Vertices with a zero normal (unused by any
