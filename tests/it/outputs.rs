@@ -1210,6 +1210,114 @@ fn render_png_tells_faces_of_equal_w_apart_by_a_soft_key_light() {
         "{codes:?}"
     );
 }
+
+/// Where a world point lands in `render.png` (pixels, x right and y down), from the preview
+/// camera's rules recomputed here: it looks along −(0.55, 0.5, 1) at the bounds' centre, 40°
+/// vertically, from the nearest distance that keeps all eight corners in the frame (with 4 %
+/// to spare).
+fn preview_pixel(lo: DVec3, hi: DVec3, size: (f64, f64), p: DVec3) -> (f64, f64) {
+    let view = DVec3::new(0.55, 0.5, 1.0).normalize();
+    let fwd = -view;
+    let right = fwd.cross(DVec3::Y).normalize();
+    let up = right.cross(fwd);
+    let (aspect, tan) = (size.0 / size.1, 20f64.to_radians().tan());
+    let centre = (lo + hi) * 0.5;
+    let mut dist = 0f64;
+    for k in 0..8 {
+        let c = DVec3::new(
+            if k & 1 == 0 { lo.x } else { hi.x },
+            if k & 2 == 0 { lo.y } else { hi.y },
+            if k & 4 == 0 { lo.z } else { hi.z },
+        ) - centre;
+        let need = (c.dot(right).abs() / (tan * aspect)).max(c.dot(up).abs() / tan);
+        dist = dist.max(c.dot(view) + need * 1.04);
+    }
+    let d = p - (centre + view * dist);
+    let (sx, sy) = (
+        d.dot(right) / d.dot(fwd) / (tan * aspect),
+        d.dot(up) / d.dot(fwd) / tan,
+    );
+    ((sx + 1.0) * 0.5 * size.0, (1.0 - sy) * 0.5 * size.1)
+}
+
+#[test]
+fn render_png_shows_a_slit_thinner_than_a_pixel_as_an_unbroken_line_and_smooths_edges() {
+    // A floor [-1, 1]² in two boards with a slit between them that the preview shows 0.4 px
+    // wide, the backdrop seen through it. One ray per pixel centre catches it only in the
+    // columns where a centre falls inside it (a dotted line, as the bundled table's two boards
+    // showed); with sub-samples at the edges every column along the slit shows it darker.
+    let size = (320.0, 240.0);
+    let (lo, hi) = (DVec3::new(-1.0, 0.0, -1.0), DVec3::new(1.0, 0.0, 1.0));
+    let at = |p: DVec3| preview_pixel(lo, hi, size, p);
+    let per_z = (at(DVec3::new(0.0, 0.0, 1e-3)).1 - at(DVec3::ZERO).1).abs() / 1e-3;
+    let gap = 0.4 / per_z;
+    let mut obj = String::new();
+    for (z0, z1) in [(-1.0, -gap / 2.0), (gap / 2.0, 1.0)] {
+        for (x, z) in [(-1.0, z1), (1.0, z1), (1.0, z0), (-1.0, z0)] {
+            obj += &format!("v {x} 0 {z}\n");
+        }
+    }
+    obj += "f 1 2 3\nf 1 3 4\nf 5 6 7\nf 5 7 8\n";
+    let dir = tmp();
+    let scene = dir.path().join("boards.obj");
+    std::fs::write(&scene, obj).unwrap();
+    let out = dir.path().join("out");
+    let o = crate::common::run_cli([
+        "bake".as_ref(),
+        scene.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+        "-q".as_ref(),
+        "--per-vertex".as_ref(),
+        "--lmax".as_ref(),
+        "0.001".as_ref(),
+        "--samples".as_ref(),
+        "16".as_ref(),
+        "--preview-size".as_ref(),
+        "320x240".as_ref(),
+    ] as [&std::ffi::OsStr; 12]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (info, px, _) = decode_png(&out.join("render.png"));
+    let red = |x: i64, y: i64| i32::from(px[3 * (y as usize * info.width as usize + x as usize)]);
+    // Open everywhere (w = 1) and flat: one grey, from the key light (as the test above).
+    let view = DVec3::new(0.55, 0.5, 1.0).normalize();
+    let right = (-view).cross(DVec3::Y).normalize();
+    let up = right.cross(-view);
+    let key = (right * 0.4 + up + view * 0.6).normalize();
+    let floor = (255.0 * (0.6 + 0.4 * DVec3::Y.dot(key).max(0.0))).round() as i32;
+    let (backdrop, centre) = (20, at(DVec3::new(0.0, 0.0, 0.5)));
+    assert!((red(centre.0 as i64, centre.1 as i64) - floor).abs() <= 1);
+    // Along the middle of the slit, every column shows it within two rows of its line.
+    let (a, b) = (
+        at(DVec3::new(-0.6, 0.0, 0.0)),
+        at(DVec3::new(0.6, 0.0, 0.0)),
+    );
+    let mut columns = 0;
+    for x in a.0.ceil() as i64..=b.0.floor() as i64 {
+        let y = a.1 + (b.1 - a.1) * (x as f64 - a.0) / (b.0 - a.0);
+        let darkest = (y.round() as i64 - 2..=y.round() as i64 + 2)
+            .map(|y| red(x, y))
+            .min()
+            .unwrap();
+        assert!(
+            darkest <= floor - 15,
+            "column {x}: the slit does not show (darkest {darkest}, floor {floor})"
+        );
+        // Partly covered, not a hole: a 0.4 px slit cannot make a pixel backdrop-dark.
+        assert!(darkest > backdrop + 20, "column {x}: {darkest}");
+        columns += 1;
+    }
+    assert!(columns > 100, "{columns} columns");
+    // The floor's outline is anti-aliased: pixels between backdrop and floor.
+    let between = px
+        .chunks(3)
+        .filter(|c| (backdrop + 15..floor - 15).contains(&i32::from(c[0])))
+        .count();
+    assert!(
+        between > 400,
+        "{between} edge pixels between backdrop and floor"
+    );
+}
 // ---------------------------------------------------------------- golden bytes
 
 /// The probe CSV (a contract) byte for byte: header, shortest round-trip floats, rgb columns
