@@ -572,16 +572,25 @@ pub fn write_outputs_keyed(
             jobs.push((wr, None, wr.file.into()));
         }
     }
-    let written: Vec<_> = jobs
-        .par_iter()
-        .map(|(wr, page, name)| {
-            let at = At {
-                outputs: &o,
-                page: *page,
-            };
-            (wr.write)(&at, &o.path(name))
-        })
-        .collect();
+    let (written, inside_out) = rayon::join(
+        || -> Vec<_> {
+            jobs.par_iter()
+                .map(|(wr, page, name)| {
+                    let at = At {
+                        outputs: &o,
+                        page: *page,
+                    };
+                    (wr.write)(&at, &o.path(name))
+                })
+                .collect()
+        },
+        // Beside the writers: only normals made from the winding can point inward.
+        || match mesh.normals {
+            None => crate::patch::inside_out_parts(mesh),
+            Some(_) => Vec::new(),
+        },
+    );
+    warnings.extend(crate::patch::inside_out_warning(mesh, &inside_out));
     let patch_key_collisions = o.keys.collisions;
     let mut outputs: Vec<String> = Vec::new();
     for ((_, _, name), done) in jobs.into_iter().zip(written) {
@@ -651,6 +660,7 @@ pub fn write_outputs_keyed(
         mrays_per_s: stats.mrays_per_s(),
         outputs,
         warnings,
+        inside_out_parts: inside_out.len(),
         relit_from: None,
         patch_key_collisions,
         update: None,

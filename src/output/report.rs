@@ -19,6 +19,9 @@ pub struct Report {
     pub triangles_read: usize,
     pub degenerate_triangles_dropped: usize,
     pub vertices: usize,
+    /// Closed parts wound inside out in a file without normals
+    /// ([`crate::patch::inside_out_parts`]; a warning names them).
+    pub inside_out_parts: usize,
     /// `lightmap` or `vertex`.
     pub mode: String,
     pub lightmap: Option<LightmapReport>,

@@ -8,6 +8,7 @@
 pub mod atlas;
 mod key;
 mod layout;
+mod orient;
 mod points;
 pub mod seams;
 mod texel;
@@ -18,6 +19,7 @@ pub use layout::{
     DEFAULT_DILATE, DEFAULT_LIGHTMAP_RESOLUTION, Layout, Prepared, Target, UvInfo, UvRequest,
     prepare, prepare_with, regenerate_atlas,
 };
+pub use orient::{InsideOut, inside_out_parts, inside_out_warning};
 pub use points::{parse_points_csv, read_points_csv};
 pub use texel::{TexelPatches, default_uv_set, texel_patches};
 pub use vertex::{area_weighted_normals, vertex_normals, vertex_patches, welded_normals};

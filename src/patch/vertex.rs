@@ -50,8 +50,20 @@ fn face_normal_sums(mesh: &Mesh, groups: usize, group: impl Fn(usize) -> usize) 
 /// objects touching the position (a box's corner on a floor) are not welded in. A vertex no
 /// triangle uses gets a zero normal.
 pub fn welded_normals(mesh: &Mesh) -> Vec<Vec3> {
+    let group = position_groups(mesh);
+    // An unused vertex's group gets no triangle (its object is none), so its sum stays zero.
+    let acc = face_normal_sums(mesh, mesh.vertex_count(), |i| group[i] as usize);
+    group
+        .iter()
+        .map(|&g| acc[g as usize].normalize_or_zero().as_vec3())
+        .collect()
+}
+
+/// Each vertex's weld group: the index of the first vertex at its position (bit for bit) in
+/// its object, the object being that of the first triangle using the vertex. Vertices no
+/// triangle uses form groups that no triangle reaches.
+pub(crate) fn position_groups(mesh: &Mesh) -> Vec<u32> {
     let n_v = mesh.vertex_count();
-    // Each vertex's object: that of the first triangle using it.
     let mut object = vec![u32::MAX; n_v];
     for (t, tri) in mesh.indices().iter().enumerate() {
         let s = mesh.tri_source.get(t).copied().unwrap_or(0);
@@ -61,9 +73,9 @@ pub fn welded_normals(mesh: &Mesh) -> Vec<Vec3> {
             }
         }
     }
-    // Each vertex's group: the first vertex at its position in its object. The sums below run
-    // in triangle order whatever the groups are called, so any naming gives the same bits.
-    let group = first_of_equal(
+    // The sums of `welded_normals` run in triangle order whatever the groups are called, so
+    // any naming gives the same bits.
+    first_of_equal(
         (0..n_v)
             .into_par_iter()
             .map(|i| {
@@ -73,13 +85,7 @@ pub fn welded_normals(mesh: &Mesh) -> Vec<Vec3> {
                 )
             })
             .collect(),
-    );
-    // An unused vertex's group gets no triangle (its object is none), so its sum stays zero.
-    let acc = face_normal_sums(mesh, n_v, |i| group[i] as usize);
-    group
-        .iter()
-        .map(|&g| acc[g as usize].normalize_or_zero().as_vec3())
-        .collect()
+    )
 }
 
 /// One patch per vertex, id = vertex index. Vertices with a zero normal (unused by any

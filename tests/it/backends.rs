@@ -8,9 +8,10 @@
 #![cfg_attr(not(embree), allow(dead_code, unused_imports))]
 
 use crate::common;
+#[cfg(embree)]
+use crate::common::scene_path;
 use glam::Vec3;
 use obscurance::Error;
-#[cfg(embree)]
 use obscurance::backend::embree::{self, EmbreeBackend, EmbreeOptions};
 use obscurance::backend::{self, Backend, Hit, Ray, bvh::Bvh, offset_origin};
 use obscurance::bake::{BakeParams, Control, DEFAULT_LMAX_FRACTION, trace_patches};
@@ -19,22 +20,6 @@ use obscurance::patch::Patch;
 use obscurance::sampling::{Frame, Sampler, hash3};
 use obscurance::scene::Mesh;
 use std::path::PathBuf;
-
-/// A file under the shared scenes folder. CI checks `shared/` out beside the repository; on the
-/// development machine it is `/work/shared`.
-fn scene_path(rel: &str) -> PathBuf {
-    let beside = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/scenes")).join(rel);
-    if beside.exists() {
-        return beside;
-    }
-    let fixed = PathBuf::from("/work/shared/scenes").join(rel);
-    assert!(
-        fixed.exists(),
-        "scene {rel} not found in {} nor in /work/shared/scenes",
-        beside.display()
-    );
-    fixed
-}
 
 fn load(rel: &str) -> Mesh {
     let p = scene_path(rel);

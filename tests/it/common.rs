@@ -1109,3 +1109,20 @@ pub fn crc32(bytes: &[u8]) -> u32 {
     }
     !c
 }
+
+/// A file under the shared scenes folder. CI checks `shared/` out beside the repository; on the
+/// development machine it is `/work/shared`.
+pub fn scene_path(rel: &str) -> std::path::PathBuf {
+    let beside = std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/scenes"))
+        .join(rel);
+    if beside.exists() {
+        return beside;
+    }
+    let fixed = std::path::PathBuf::from("/work/shared/scenes").join(rel);
+    assert!(
+        fixed.exists(),
+        "scene {rel} not found in {} nor in /work/shared/scenes",
+        beside.display()
+    );
+    fixed
+}

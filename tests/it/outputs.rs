@@ -1211,6 +1211,111 @@ fn render_png_tells_faces_of_equal_w_apart_by_a_soft_key_light() {
     );
 }
 
+/// `cube_obj` moved by `dx` along x, as object `name`, its faces reversed when `inward`;
+/// `skip` leaves out that many of its last triangles (an open box).
+fn cube_part(name: &str, dx: f64, inward: bool, skip: usize, base: usize) -> (String, String) {
+    let cube = cube_obj();
+    let mut v = String::new();
+    let mut f = format!("o {name}\n");
+    for line in cube.lines().filter(|l| l.starts_with("v ")) {
+        let t: Vec<&str> = line.split_whitespace().collect();
+        let x: f64 = t[1].parse().unwrap();
+        v += &format!("v {} {} {}\n", x + dx, t[2], t[3]);
+    }
+    let faces: Vec<&str> = cube.lines().filter(|l| l.starts_with("f ")).collect();
+    for line in &faces[..faces.len() - skip] {
+        let mut idx: Vec<usize> = line[2..]
+            .split_whitespace()
+            .map(|i| i.parse::<usize>().unwrap() + base)
+            .collect();
+        if inward {
+            idx.reverse();
+        }
+        f += &format!("f {} {} {}\n", idx[0], idx[1], idx[2]);
+    }
+    (v, f)
+}
+
+#[test]
+fn closed_parts_wound_inside_out_are_named_when_the_file_gives_no_normals() {
+    // An outward cube, an inward one, an inward box with one face missing (open: its inside
+    // is not known), and a two-sided square (closed, no volume): only the inward cube is
+    // inside out.
+    let mut verts = String::new();
+    let mut faces = String::new();
+    for (k, (name, inward, skip)) in [
+        ("outward", false, 0),
+        ("inward", true, 0),
+        ("open_box", true, 2),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let (v, f) = cube_part(name, 3.0 * k as f64, inward, skip, 24 * k);
+        verts += &v;
+        faces += &f;
+    }
+    verts += "v 10 0 0\nv 11 0 0\nv 11 1 0\nv 10 1 0\n";
+    faces += "o sheet\nf 73 74 75\nf 73 75 76\nf 73 75 74\nf 73 76 75\n";
+    let dir = tmp();
+    let bake = |scene: &Path| -> serde_json::Value {
+        let out = dir.path().join("out");
+        let _ = std::fs::remove_dir_all(&out);
+        let o = crate::common::run_cli([
+            "bake".as_ref(),
+            scene.as_os_str(),
+            "-o".as_ref(),
+            out.as_os_str(),
+            "-q".as_ref(),
+            "--per-vertex".as_ref(),
+            "--samples".as_ref(),
+            "4".as_ref(),
+            "--outputs".as_ref(),
+            "csv".as_ref(),
+        ] as [&std::ffi::OsStr; 10]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let report: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+        let said = String::from_utf8_lossy(&o.stderr).contains("inside out");
+        assert_eq!(said, report["inside_out_parts"] != 0, "{report}");
+        report
+    };
+    let scene = dir.path().join("parts.obj");
+    std::fs::write(&scene, format!("{verts}{faces}")).unwrap();
+    let r = bake(&scene);
+    assert_eq!(r["inside_out_parts"], 1, "{r}");
+    let warning = r["warnings"][0].as_str().unwrap();
+    assert!(
+        warning.contains("1 closed part (12 triangles, the first in `inward`)"),
+        "{warning}"
+    );
+    // With normals in the file the winding says nothing: no warning.
+    let with_normals = dir.path().join("normals.obj");
+    let vn = "vn 0 0 1\n";
+    let faces_n: String = faces
+        .lines()
+        .map(|l| match l.strip_prefix("f ") {
+            Some(idx) => {
+                let c: Vec<String> = idx.split_whitespace().map(|i| format!("{i}//1")).collect();
+                format!("f {}\n", c.join(" "))
+            }
+            None => format!("{l}\n"),
+        })
+        .collect();
+    std::fs::write(&with_normals, format!("{verts}{vn}{faces_n}")).unwrap();
+    let r = bake(&with_normals);
+    assert_eq!(r["inside_out_parts"], 0, "{r}");
+    // A real scene nobody here made: the shared chair's two mirrored legs.
+    let r = bake(&crate::common::scene_path(
+        "table-and-chair/chair/chair.obj",
+    ));
+    assert_eq!(r["inside_out_parts"], 2, "{r}");
+    assert!(
+        r["warnings"][0].as_str().unwrap().contains("168 triangles"),
+        "{r}"
+    );
+}
+
 /// Where a world point lands in `render.png` (pixels, x right and y down), from the preview
 /// camera's rules recomputed here: it looks along −(0.55, 0.5, 1) at the bounds' centre, 40°
 /// vertically, from the nearest distance that keeps all eight corners in the frame (with 4 %

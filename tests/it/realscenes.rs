@@ -827,16 +827,7 @@ fn check_generated_atlas(scene: &Path, page: u32, min_util: f64) -> f64 {
 
 #[test]
 fn generated_uvs_on_the_teapot_and_the_room_cover_every_triangle_without_overlap() {
-    let teapot =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/scenes/teapot/teapot.obj");
-    let teapot = if teapot.exists() {
-        teapot
-    } else {
-        PathBuf::from("/work/shared/scenes/teapot/teapot.obj")
-    };
-    if let Some(t) = packaged(&teapot, "the shared scenes folder") {
-        check_generated_atlas(&t, 512, 0.6);
-    }
+    check_generated_atlas(&crate::common::scene_path("teapot/teapot.obj"), 512, 0.6);
     check_generated_atlas(&repo("scenes/table-and-chair.obj"), 512, 0.7);
 }
 
