@@ -77,8 +77,8 @@ pub fn inside_out_parts(mesh: &Mesh) -> Vec<InsideOut> {
     let mut volume = vec![(0f64, 0f64); group.len()];
     let mut first = vec![u32::MAX; group.len()];
     let mut count = vec![0usize; group.len()];
-    for t in 0..tris.len() {
-        let p = part[t] as usize;
+    for (t, &p) in part.iter().enumerate() {
+        let p = p as usize;
         if open[p] {
             continue;
         }
