@@ -92,49 +92,47 @@ pub fn patch_keys(mesh: &Mesh, patches: &[Patch]) -> PatchKeys {
             collisions: 0,
         };
     }
-    drop(sorted);
-    let mut seen: KeyMap<u64> = KeyMap::with_capacity_and_hasher(raw.len(), Default::default());
-    for &r in &raw {
-        *seen.entry(r).or_insert(0) += 1;
-    }
-    if seen.len() == raw.len() {
-        return PatchKeys {
-            keys: raw,
-            collisions: 0,
-        };
-    }
-    let mut used: KeySet = seen.keys().copied().collect();
+    // Only patches whose raw key recurs need a second look, in patch order (ranks go by first
+    // occurrence); the sorted keys answer "does it recur" and "is it taken" by bisection.
+    let recurs = |r: u64| {
+        let lo = sorted.partition_point(|&x| x < r);
+        sorted.get(lo + 1) == Some(&r)
+    };
+    let repeated: Vec<usize> = (0..raw.len())
+        .into_par_iter()
+        .filter(|&i| recurs(raw[i]))
+        .collect();
+    let mut keys = raw;
+    // Keys made here, beyond the raw ones in `sorted`.
+    let mut made: KeySet = KeySet::default();
     let mut rank: KeyMap<u64> = KeyMap::default();
     // Twins (equal geometry and the same triangle) trace the same rays: they share a key, so
     // the bake traces them once (`twins`). Only patches on different triangles are re-keyed.
-    let mut twin: HashMap<(u64, Option<u32>), u64> = HashMap::new();
+    let mut twin: HashMap<(u64, Option<u32>), u64, BuildHasherDefault<PreMixed>> =
+        HashMap::default();
     let mut collisions = 0;
-    let keys = raw
-        .iter()
-        .zip(patches)
-        .map(|(&r, p)| {
-            if seen[&r] == 1 {
-                return r;
+    for i in repeated {
+        let r = keys[i];
+        let tri = patches[i].tri;
+        if let Some(&key) = twin.get(&(r, tri)) {
+            keys[i] = key;
+            continue;
+        }
+        let k = rank.entry(r).or_insert(0);
+        *k += 1;
+        let key = if *k == 1 {
+            r
+        } else {
+            collisions += 1;
+            let mut key = mix([r, *k]);
+            while sorted.binary_search(&key).is_ok() || !made.insert(key) {
+                key = mix([key, *k]);
             }
-            if let Some(&key) = twin.get(&(r, p.tri)) {
-                return key;
-            }
-            let k = rank.entry(r).or_insert(0);
-            *k += 1;
-            let key = if *k == 1 {
-                r
-            } else {
-                collisions += 1;
-                let mut key = mix([r, *k]);
-                while !used.insert(key) {
-                    key = mix([key, *k]);
-                }
-                key
-            };
-            twin.insert((r, p.tri), key);
             key
-        })
-        .collect();
+        };
+        twin.insert((r, tri), key);
+        keys[i] = key;
+    }
     PatchKeys { keys, collisions }
 }
 
