@@ -22,7 +22,7 @@ pub struct InsideOut {
 /// sheet of zero volume (a two-sided quad) is not inside out.
 pub fn inside_out_parts(mesh: &Mesh) -> Vec<InsideOut> {
     let tris = mesh.indices();
-    if tris.is_empty() {
+    if tris.is_empty() || mesh.vertex_count() >= 1 << 31 {
         return Vec::new();
     }
     let group = position_groups(mesh);
@@ -50,24 +50,29 @@ pub fn inside_out_parts(mesh: &Mesh) -> Vec<InsideOut> {
         .collect();
     // Closed and consistently wound: each edge (as an unordered pair) used exactly twice, once
     // in each direction. Sorted, an edge's uses are adjacent.
-    let mut edges: Vec<(u32, u32, bool)> = (0..tris.len())
+    // As u64s (low end, high end, direction bit): weld groups are vertex indices, below 2³¹
+    // for any mesh that fits in memory.
+    let mut edges: Vec<u64> = (0..tris.len())
         .into_par_iter()
         .flat_map_iter(|t| {
             let [a, b, c] = corner(t);
-            [(a, b), (b, c), (c, a)].map(|(u, v)| (u.min(v), u.max(v), u < v))
+            [(a, b), (b, c), (c, a)].map(|(u, v)| {
+                (u64::from(u.min(v)) << 33) | (u64::from(u.max(v)) << 1) | u64::from(u < v)
+            })
         })
         .collect();
     edges.par_sort_unstable();
     let mut open = vec![false; group.len()];
     let mut k = 0;
     while k < edges.len() {
-        let (u, v, _) = edges[k];
+        let pair = edges[k] >> 1;
         let mut end = k + 1;
-        while end < edges.len() && (edges[end].0, edges[end].1) == (u, v) {
+        while end < edges.len() && edges[end] >> 1 == pair {
             end += 1;
         }
-        // Sorted, a forward use follows a backward one.
-        if u == v || end - k != 2 || edges[k].2 || !edges[k + 1].2 {
+        // Sorted, a pair's forward use (bit 1) follows its backward one.
+        let (u, v) = ((pair >> 32) as u32, (pair & 0xffff_ffff) as u32);
+        if u == v || end - k != 2 || edges[k] & 1 == 1 || edges[k + 1] & 1 == 0 {
             open[find(&mut parent, u) as usize] = true;
         }
         k = end;
