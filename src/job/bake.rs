@@ -1,13 +1,13 @@
 //! Bake one scene file into a folder: load → prepare → trace → light → write, with timings.
 
-use super::{BakeOptions, Opened, check_output_dir, light, open_scene, write_outputs_keyed};
+use super::{BakeOptions, Known, Opened, check_output_dir, light, open_scene, write_outputs_keyed};
 use crate::bake::{Control, trace_patch_ids};
 use crate::baked::{Baked, Counters};
 use crate::error::Result;
 use crate::model::Estimate;
 use crate::model::extras::Extra;
 use crate::output::report::{Report, Timings, UpdateReport};
-use crate::patch::{PatchKeys, Prepared, patch_keys};
+use crate::patch::{Prepared, patch_keys};
 use std::path::Path;
 use std::time::Instant;
 
@@ -32,14 +32,26 @@ pub fn bake_scene(
     // The sample keys once, for the trace and for the writers (the cache records them, the
     // report counts their collisions), not once in each: about 30 ms apiece on a million texels.
     let keys = patch_keys(&mesh, &prepared.patches);
-    let traced = trace_patch_ids(
-        tracer.as_ref(),
-        &mesh,
-        &prepared.patches,
-        Some(&keys.keys),
-        &opts.params,
-        control,
-    )?;
+    // The inside-out check (geometry only) beside the trace: a bake on fewer threads than
+    // cores leaves it a core; on all of them it is a job among the trace's.
+    let (traced, inside_out) = rayon::join(
+        || {
+            trace_patch_ids(
+                tracer.as_ref(),
+                &mesh,
+                &prepared.patches,
+                Some(&keys.keys),
+                &opts.params,
+                control,
+            )
+        },
+        || {
+            mesh.normals
+                .is_none()
+                .then(|| crate::patch::inside_out_parts(&mesh))
+        },
+    );
+    let traced = traced?;
     finish(
         &mesh,
         tracer.as_ref(),
@@ -50,7 +62,10 @@ pub fn bake_scene(
         control,
         (t0, [t_load, t_build, t_patches]),
         None,
-        keys,
+        Known {
+            keys,
+            inside_out: inside_out.or(Some(Vec::new())),
+        },
     )
 }
 
@@ -69,7 +84,7 @@ pub(super) fn finish(
     control: &Control,
     (t0, [t_load, t_build, t_patches]): (Instant, [f64; 3]),
     mut update: Option<UpdateReport>,
-    keys: PatchKeys,
+    known: Known,
 ) -> Result<Report> {
     // The writers describe the split mesh when the lightmap's UVs were generated (same
     // triangles in the same order, so the tracer and the lighting keep the loaded `mesh`).
@@ -97,7 +112,7 @@ pub(super) fn finish(
     // one's shift (`split_vertices`): the keys hold for it.
     debug_assert_eq!(out_mesh.shift, mesh.shift);
     let mut report =
-        write_outputs_keyed(out_mesh, preview, baked, lit.as_ref(), opts, out_dir, keys)?;
+        write_outputs_keyed(out_mesh, preview, baked, lit.as_ref(), opts, out_dir, known)?;
     report.backend.description = tracer.describe();
     report.timings = Timings {
         load: t_load,

@@ -26,7 +26,7 @@ pub use preview::RENDER_SIZE;
 pub use relight::{relight, relight_scene, scene_of};
 pub use update::{UpdateMeasure, UpdateSource, measure_update, update_scene};
 pub use write::{
-    OUTPUT_KINDS, WRITERS, Writer, lightmap_image, write_outputs, write_outputs_keyed,
+    Known, OUTPUT_KINDS, WRITERS, Writer, lightmap_image, write_outputs, write_outputs_keyed,
 };
 
 use crate::backend::{Backend, BackendKind};

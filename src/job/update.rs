@@ -380,7 +380,10 @@ pub fn update_scene(
         control,
         (t0, [t_load, t_build, t_patches]),
         Some(plan.report),
-        plan.keys,
+        super::Known {
+            keys: plan.keys,
+            inside_out: None,
+        },
     )
 }
 

@@ -440,11 +440,23 @@ pub fn write_outputs(
     out_dir: &Path,
 ) -> Result<Report> {
     let keys = crate::patch::patch_keys(mesh, &baked.patches);
-    write_outputs_keyed(mesh, tracer, baked, lit, opts, out_dir, keys)
+    let known = Known {
+        keys,
+        inside_out: None,
+    };
+    write_outputs_keyed(mesh, tracer, baked, lit, opts, out_dir, known)
 }
 
-/// [`write_outputs`] given the patches' sample keys in `mesh` ([`crate::patch::patch_keys`]),
-/// where the caller has them already (the bake traced with them).
+/// What the caller of [`write_outputs_keyed`] has already: the patches' sample keys in `mesh`
+/// ([`crate::patch::patch_keys`]), and the inside-out parts of a mesh without normals
+/// ([`crate::patch::inside_out_parts`]) when it found them while doing something else.
+pub struct Known {
+    pub keys: PatchKeys,
+    pub inside_out: Option<Vec<crate::patch::InsideOut>>,
+}
+
+/// [`write_outputs`] given what the caller has already ([`Known`]: the bake traced with the
+/// keys, and looked for inside-out parts while it traced).
 pub fn write_outputs_keyed(
     mesh: &Mesh,
     tracer: &dyn Backend,
@@ -452,8 +464,9 @@ pub fn write_outputs_keyed(
     lit: Option<&Lit>,
     opts: &BakeOptions,
     out_dir: &Path,
-    keys: PatchKeys,
+    known: Known,
 ) -> Result<Report> {
+    let Known { keys, inside_out } = known;
     assert_eq!(
         keys.keys.len(),
         baked.patches.len(),
@@ -585,9 +598,10 @@ pub fn write_outputs_keyed(
                 .collect()
         },
         // Beside the writers: only normals made from the winding can point inward.
-        || match mesh.normals {
-            None => crate::patch::inside_out_parts(mesh),
-            Some(_) => Vec::new(),
+        || match (inside_out, &mesh.normals) {
+            (Some(known), _) => known,
+            (None, None) => crate::patch::inside_out_parts(mesh),
+            (None, Some(_)) => Vec::new(),
         },
     );
     warnings.extend(crate::patch::inside_out_warning(mesh, &inside_out));
