@@ -15,7 +15,7 @@
 //! receivers' mesh) have no result to show and are looked through like back faces, so the
 //! preview shows the targets (framed on them) with the shadows the occluders cast.
 //!
-//! One ray per pixel centre, then adaptive anti-aliasing ([`antialias`]): where neighbouring
+//! One ray per pixel centre, then adaptive anti-aliasing (`antialias`): where neighbouring
 //! pixels differ by more than smooth shading does (edges, silhouettes, a crack thinner than a
 //! pixel), four sub-samples replace the centre's, averaged as light (before the transfer
 //! curve), and refinement follows a feature from pixel to pixel while it keeps differing. A

@@ -1156,15 +1156,12 @@ fn cube_obj() -> String {
     s + &f
 }
 
-#[test]
-fn render_png_tells_faces_of_equal_w_apart_by_a_soft_key_light() {
-    // Every face of a lone cube is open (w = 1 within a tiny L_max), so shaded by w alone the
-    // three visible faces were one flat white. With the key light each shows as its own grey,
-    // 255·(0.6 + 0.4·max(0, n·key)) with key = normalize(0.4 right + up + 0.6 toward camera)
-    // of the preview camera (which looks along −(0.55, 0.5, 1)): recomputed here.
+/// `render.png` (320 × 240) of a per-vertex bake of `text` saved as `name`, with an L_max so
+/// small that every vertex is open (w = 1): its pixels show the key light alone.
+fn preview_of_open_scene(name: &str, text: &str) -> (::png::OutputInfo, Vec<u8>) {
     let dir = tmp();
-    let scene = dir.path().join("cube.obj");
-    std::fs::write(&scene, cube_obj()).unwrap();
+    let scene = dir.path().join(name);
+    std::fs::write(&scene, text).unwrap();
     let out = dir.path().join("out");
     let o = crate::common::run_cli([
         "bake".as_ref(),
@@ -1176,18 +1173,33 @@ fn render_png_tells_faces_of_equal_w_apart_by_a_soft_key_light() {
         "--lmax".as_ref(),
         "0.001".as_ref(),
         "--samples".as_ref(),
-        "64".as_ref(),
+        "16".as_ref(),
         "--preview-size".as_ref(),
         "320x240".as_ref(),
     ] as [&std::ffi::OsStr; 12]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let (info, px, _) = decode_png(&out.join("render.png"));
+    (info, px)
+}
+
+/// The preview's key light direction, recomputed: normalize(0.4 right + up + 0.6 toward the
+/// camera) of the camera that looks along −(0.55, 0.5, 1).
+fn preview_key() -> DVec3 {
+    let view = DVec3::new(0.55, 0.5, 1.0).normalize();
+    let right = (-view).cross(DVec3::Y).normalize();
+    let up = right.cross(-view);
+    (right * 0.4 + up + view * 0.6).normalize()
+}
+
+#[test]
+fn render_png_tells_faces_of_equal_w_apart_by_a_soft_key_light() {
+    // Every face of a lone cube is open (w = 1 within a tiny L_max), so shaded by w alone the
+    // three visible faces were one flat white. With the key light each shows as its own grey,
+    // 255·(0.6 + 0.4·max(0, n·key)) with key = normalize(0.4 right + up + 0.6 toward camera)
+    // of the preview camera (which looks along −(0.55, 0.5, 1)): recomputed here.
+    let (info, px) = preview_of_open_scene("cube.obj", &cube_obj());
     assert_eq!((info.width, info.height), (320, 240));
-    let view = glam::DVec3::new(0.55, 0.5, 1.0).normalize();
-    let fwd = -view;
-    let right = fwd.cross(glam::DVec3::Y).normalize();
-    let up = right.cross(fwd);
-    let key = (right * 0.4 + up + view * 0.6).normalize();
+    let key = preview_key();
     let n = (info.width * info.height) as f64;
     for face in [glam::DVec3::X, glam::DVec3::Y, glam::DVec3::Z] {
         let code = (255.0 * (0.6 + 0.4 * face.dot(key).max(0.0))).round() as i32;
@@ -1363,32 +1375,10 @@ fn render_png_shows_a_slit_thinner_than_a_pixel_as_an_unbroken_line_and_smooths_
         }
     }
     obj += "f 1 2 3\nf 1 3 4\nf 5 6 7\nf 5 7 8\n";
-    let dir = tmp();
-    let scene = dir.path().join("boards.obj");
-    std::fs::write(&scene, obj).unwrap();
-    let out = dir.path().join("out");
-    let o = crate::common::run_cli([
-        "bake".as_ref(),
-        scene.as_os_str(),
-        "-o".as_ref(),
-        out.as_os_str(),
-        "-q".as_ref(),
-        "--per-vertex".as_ref(),
-        "--lmax".as_ref(),
-        "0.001".as_ref(),
-        "--samples".as_ref(),
-        "16".as_ref(),
-        "--preview-size".as_ref(),
-        "320x240".as_ref(),
-    ] as [&std::ffi::OsStr; 12]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let (info, px, _) = decode_png(&out.join("render.png"));
+    let (info, px) = preview_of_open_scene("boards.obj", &obj);
     let red = |x: i64, y: i64| i32::from(px[3 * (y as usize * info.width as usize + x as usize)]);
     // Open everywhere (w = 1) and flat: one grey, from the key light (as the test above).
-    let view = DVec3::new(0.55, 0.5, 1.0).normalize();
-    let right = (-view).cross(DVec3::Y).normalize();
-    let up = right.cross(-view);
-    let key = (right * 0.4 + up + view * 0.6).normalize();
+    let key = preview_key();
     let floor = (255.0 * (0.6 + 0.4 * DVec3::Y.dot(key).max(0.0))).round() as i32;
     let (backdrop, centre) = (20, at(DVec3::new(0.0, 0.0, 0.5)));
     assert!((red(centre.0 as i64, centre.1 as i64) - floor).abs() <= 1);
