@@ -45,11 +45,7 @@ pub fn bake_scene(
                 control,
             )
         },
-        || {
-            mesh.normals
-                .is_none()
-                .then(|| crate::patch::inside_out_parts(&mesh))
-        },
+        || crate::patch::inside_out_parts(&mesh),
     );
     let traced = traced?;
     finish(
@@ -64,7 +60,7 @@ pub fn bake_scene(
         None,
         Known {
             keys,
-            inside_out: inside_out.or(Some(Vec::new())),
+            inside_out: Some(inside_out),
         },
     )
 }

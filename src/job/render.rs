@@ -251,18 +251,9 @@ fn antialias(
     let mut refined = vec![false; w * h];
     let mut pick: Vec<usize> = {
         let codes = &codes;
-        (0..h)
+        (0..w * h)
             .into_par_iter()
-            .flat_map_iter(|y| {
-                (y * w..(y + 1) * w).filter(move |&i| {
-                    let c = codes[i];
-                    let x = i - y * w;
-                    (x > 0 && differ(c, codes[i - 1]))
-                        || (x + 1 < w && differ(c, codes[i + 1]))
-                        || (y > 0 && differ(c, codes[i - w]))
-                        || (y + 1 < h && differ(c, codes[i + w]))
-                })
-            })
+            .filter(|&i| neighbours(i).any(|j| differ(codes[i], codes[j])))
             .collect()
     };
     for _ in 0..=AA_ROUNDS {
@@ -312,6 +303,8 @@ fn trace_front(
     out: &mut [Option<([f32; 3], Vec3)>],
 ) {
     const MAX: usize = 64;
+    // Surfaces met along a ray (back faces, occluders, then the front) before it gives up.
+    const LAYERS: usize = 16;
     let n = dirs.len();
     assert!(n <= MAX && out.len() == n);
     let mut hits = [None; MAX];
@@ -320,7 +313,7 @@ fn trace_front(
     // The rays still going: their index, origin and the length left of their segment.
     let mut going: Vec<(usize, Vec3, f32)> = (0..n).map(|i| (i, eye, t_max)).collect();
     let mut rays = Vec::with_capacity(n);
-    for round in 0..16 {
+    for round in 0..LAYERS {
         let mut k = 0;
         for g in 0..going.len() {
             let (i, origin, left) = going[g];
@@ -350,7 +343,7 @@ fn trace_front(
             }
             // Back face: continue just past it.
             let step = hit.t + 1e-4 * mesh.radius();
-            if left - step > 0.0 && round < 15 {
+            if left - step > 0.0 && round + 1 < LAYERS {
                 going[k] = (i, origin + dir * step, left - step);
                 k += 1;
             }

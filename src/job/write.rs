@@ -448,8 +448,8 @@ pub fn write_outputs(
 }
 
 /// What the caller of [`write_outputs_keyed`] has already: the patches' sample keys in `mesh`
-/// ([`crate::patch::patch_keys`]), and the inside-out parts of a mesh without normals
-/// ([`crate::patch::inside_out_parts`]) when it found them while doing something else.
+/// ([`crate::patch::patch_keys`]), and the inside-out parts ([`crate::patch::inside_out_parts`])
+/// when it found them while doing something else.
 pub struct Known {
     pub keys: PatchKeys,
     pub inside_out: Option<Vec<crate::patch::InsideOut>>,
@@ -597,12 +597,8 @@ pub fn write_outputs_keyed(
                 })
                 .collect()
         },
-        // Beside the writers: only normals made from the winding can point inward.
-        || match (inside_out, &mesh.normals) {
-            (Some(known), _) => known,
-            (None, None) => crate::patch::inside_out_parts(mesh),
-            (None, Some(_)) => Vec::new(),
-        },
+        // Beside the writers, unless the caller found them already.
+        || inside_out.unwrap_or_else(|| crate::patch::inside_out_parts(mesh)),
     );
     warnings.extend(crate::patch::inside_out_warning(mesh, &inside_out));
     let patch_key_collisions = o.keys.collisions;

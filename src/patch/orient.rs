@@ -19,10 +19,11 @@ pub struct InsideOut {
 /// Parts (triangles connected through shared positions within an object, as the welded
 /// normals weld them) that are closed and consistently wound (each directed edge once, its
 /// reverse once) and enclose a negative volume, in order of their first triangle. A closed
-/// sheet of zero volume (a two-sided quad) is not inside out.
+/// sheet of zero volume (a two-sided quad) is not inside out. None in a mesh with normals:
+/// they, not the winding, say which way is out.
 pub fn inside_out_parts(mesh: &Mesh) -> Vec<InsideOut> {
     let tris = mesh.indices();
-    if tris.is_empty() || mesh.vertex_count() >= 1 << 31 {
+    if mesh.normals.is_some() || tris.is_empty() || mesh.vertex_count() >= 1 << 31 {
         return Vec::new();
     }
     let group = position_groups(mesh);

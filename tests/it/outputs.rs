@@ -1163,20 +1163,19 @@ fn preview_of_open_scene(name: &str, text: &str) -> (::png::OutputInfo, Vec<u8>)
     let scene = dir.path().join(name);
     std::fs::write(&scene, text).unwrap();
     let out = dir.path().join("out");
-    let o = crate::common::run_cli([
-        "bake".as_ref(),
-        scene.as_os_str(),
-        "-o".as_ref(),
-        out.as_os_str(),
-        "-q".as_ref(),
-        "--per-vertex".as_ref(),
-        "--lmax".as_ref(),
-        "0.001".as_ref(),
-        "--samples".as_ref(),
-        "16".as_ref(),
-        "--preview-size".as_ref(),
-        "320x240".as_ref(),
-    ] as [&std::ffi::OsStr; 12]);
+    let o = crate::bake::bake(
+        &[&scene],
+        &out,
+        &[
+            "--per-vertex",
+            "--lmax",
+            "0.001",
+            "--samples",
+            "16",
+            "--preview-size",
+            "320x240",
+        ],
+    );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let (info, px, _) = decode_png(&out.join("render.png"));
     (info, px)
@@ -1273,21 +1272,13 @@ fn closed_parts_wound_inside_out_are_named_when_the_file_gives_no_normals() {
     let bake = |scene: &Path| -> serde_json::Value {
         let out = dir.path().join("out");
         let _ = std::fs::remove_dir_all(&out);
-        let o = crate::common::run_cli([
-            "bake".as_ref(),
-            scene.as_os_str(),
-            "-o".as_ref(),
-            out.as_os_str(),
-            "-q".as_ref(),
-            "--per-vertex".as_ref(),
-            "--samples".as_ref(),
-            "4".as_ref(),
-            "--outputs".as_ref(),
-            "csv".as_ref(),
-        ] as [&std::ffi::OsStr; 10]);
+        let o = crate::bake::bake(
+            &[scene],
+            &out,
+            &["--per-vertex", "--samples", "4", "--outputs", "csv"],
+        );
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        let report: serde_json::Value =
-            serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+        let report = crate::bake::report(&out);
         let said = String::from_utf8_lossy(&o.stderr).contains("inside out");
         assert_eq!(said, report["inside_out_parts"] != 0, "{report}");
         report
