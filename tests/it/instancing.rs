@@ -942,16 +942,7 @@ fn a_mirrored_instance_keeps_its_faces_outward() {
     let pos: Vec<[f32; 3]> = (0..8)
         .map(|i| [(i & 1) as f32, ((i >> 1) & 1) as f32, ((i >> 2) & 1) as f32])
         .collect();
-    // Outward-wound faces of the unit cube (corner i has x = bit 0, y = bit 1, z = bit 2).
-    let quads = [
-        [0, 2, 3, 1],
-        [4, 5, 7, 6],
-        [0, 1, 5, 4],
-        [2, 6, 7, 3],
-        [0, 4, 6, 2],
-        [1, 3, 7, 5],
-    ];
-    let idx: Vec<u32> = quads
+    let idx: Vec<u32> = crate::common::BOX_QUADS
         .iter()
         .flat_map(|q| [q[0], q[1], q[2], q[0], q[2], q[3]])
         .collect();

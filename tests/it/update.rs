@@ -65,16 +65,8 @@ fn cube(name: &str, x: f64, z: f64, h: f64) -> Obj {
             z + if k & 4 == 0 { -0.5 } else { 0.5 },
         ]);
     }
-    let quads = [
-        [0, 1, 3, 2],
-        [4, 6, 7, 5],
-        [0, 4, 5, 1],
-        [2, 3, 7, 6],
-        [0, 2, 6, 4],
-        [1, 5, 7, 3],
-    ];
     let mut faces = Vec::new();
-    for q in quads {
+    for q in crate::common::BOX_QUADS.map(|q| q.map(|i| i as usize)) {
         faces.push([q[0], q[1], q[2]]);
         faces.push([q[0], q[2], q[3]]);
     }
@@ -183,6 +175,9 @@ fn check_update(
     let files = same_files(&full, &upd);
     assert!(files >= 2, "{tag}: compared only {files} files");
     let (rf, ru) = (report(&full), report(&upd));
+    // The scenes' boxes have no normals in the file: wound inward, they would bake black
+    // from the inside, and an edit could not reach them.
+    assert_eq!(rf["inside_out_parts"], 0, "{tag}: {}", rf["warnings"]);
     let u = ru["update"].clone();
     assert!(u.is_object(), "{tag}: report.json has no update: {ru}");
     let full_rays = rf["rays_traced"].as_u64().unwrap();
