@@ -97,18 +97,6 @@ pub(super) fn trace_once(
     (t.elapsed().as_secs_f64(), hits)
 }
 
-/// Best time of `reps` runs, and the hit count (checked equal across repetitions).
-pub(super) fn best_of(reps: usize, mut f: impl FnMut() -> (f64, usize)) -> (f64, usize) {
-    let mut best = f64::INFINITY;
-    let mut hits = 0;
-    for _ in 0..reps.max(1) {
-        let (s, h) = f();
-        best = best.min(s);
-        hits = h;
-    }
-    (best, hits)
-}
-
 /// The BVH: the default preset at width 1 (the one-ray queries) and 64 (the batch calls with
 /// one origin's rays); the other presets in batches only, for their trace gain.
 fn bvh_cases(mesh: &Mesh, set: &mut Vec<KernelCase>) {

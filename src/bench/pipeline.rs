@@ -12,7 +12,7 @@
 //! the whole `trace_patches` call, which hands each chunk to the backend as one origin and its
 //! directions (`distances_from` / `occluded_from`: no rays built, no origins compared).
 
-use super::kernels::{Query, best_of, trace_once};
+use super::kernels::{Query, trace_once};
 use super::*;
 
 /// Samples per patch in the pipeline run over `patches` origins: 256 on the full run's 16384
@@ -55,7 +55,7 @@ pub struct PipelineRow {
 
 /// `trace_patches` (`samples` Sobol samples per patch, no skipping, all threads,
 /// timed as a whole call) against each available backend's batch kernel on exactly the rays
-/// it traces, all threads; best of `reps` each.
+/// it traces, all threads; best of `reps` each, the two sides alternated.
 pub(super) fn pipeline(
     s: &BenchScene,
     patches: &[Patch],
@@ -86,17 +86,30 @@ pub(super) fn pipeline(
     let mut rows = Vec::new();
     for kind in be::available() {
         let tracer = be::build(kind, mesh)?;
-        let (kernel_best, _) = best_of(reps, || {
-            trace_once(tracer.as_ref(), &rays, s.t_max(), query, false, p.as_ref())
-        });
-        let mut bake_best = f64::INFINITY;
+        // The two sides alternate, rep by rep (kernel first, then bake first, ...), so a
+        // machine whose speed drifts during the row (a shared host's) slows both alike and
+        // the ratio stays a ratio of neighbours.
+        let (mut kernel_best, mut bake_best) = (f64::INFINITY, f64::INFINITY);
         let mut traced = 0;
-        for _ in 0..reps.max(1) {
-            let start = Instant::now();
-            let out =
-                bake::trace_patches(tracer.as_ref(), mesh, patches, &params, &Control::default())?;
-            bake_best = bake_best.min(start.elapsed().as_secs_f64());
-            traced = out.stats.rays_traced;
+        for rep in 0..reps.max(1) {
+            for side in [rep % 2, 1 - rep % 2] {
+                if side == 0 {
+                    let (k, _) =
+                        trace_once(tracer.as_ref(), &rays, s.t_max(), query, false, p.as_ref());
+                    kernel_best = kernel_best.min(k);
+                } else {
+                    let start = Instant::now();
+                    let out = bake::trace_patches(
+                        tracer.as_ref(),
+                        mesh,
+                        patches,
+                        &params,
+                        &Control::default(),
+                    )?;
+                    bake_best = bake_best.min(start.elapsed().as_secs_f64());
+                    traced = out.stats.rays_traced;
+                }
+            }
         }
         if traced != rays.len() as u64 {
             return Err(Error::InvalidArgument(format!(
