@@ -25,6 +25,10 @@
 //! # Ok(()) }
 //! ```
 
+// Validation is written `!(x >= lo)` on purpose, so that NaN (every comparison with it is false)
+// is rejected too; the flipped `x < lo` the lint steers towards would let NaN through.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod backend;
 pub mod bake;
 pub mod baked;

@@ -1,6 +1,10 @@
 //! The integration tests: one binary, a module per concern. Each runs on every backend this
 //! build has (`common::backends()`), through the library and through the real CLI.
 
+// Checks are written `!(x >= lo)` on purpose, so that NaN (every comparison with it is false)
+// is rejected too; the flipped `x < lo` the lint steers towards would let NaN through.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 mod analytic;
 mod backends;
 mod bake;
