@@ -164,10 +164,10 @@ impl Instanced {
             if n.count > 0 {
                 for k in n.first..n.first + n.count {
                     let i = &self.insts[k as usize];
-                    if let Some(t) = enter(i.lo, i.hi) {
-                        if !f(k as usize, t.max(tn)) {
-                            return;
-                        }
+                    if let Some(t) = enter(i.lo, i.hi)
+                        && !f(k as usize, t.max(tn))
+                    {
+                        return;
                     }
                 }
             } else if sp + 2 <= stack.len() {
@@ -355,14 +355,14 @@ impl Backend for Instanced {
                 break;
             }
             let i = &self.insts[k];
-            if let Some(h) = self.blas[i.blas as usize].closest(&self.local(k, ray), bt) {
-                if h.t < bt {
-                    bt = h.t;
-                    best = Some(Hit {
-                        prim: i.prim_base + h.prim,
-                        ..h
-                    });
-                }
+            if let Some(h) = self.blas[i.blas as usize].closest(&self.local(k, ray), bt)
+                && h.t < bt
+            {
+                bt = h.t;
+                best = Some(Hit {
+                    prim: i.prim_base + h.prim,
+                    ..h
+                });
             }
         }
         best
@@ -411,14 +411,14 @@ impl Backend for Instanced {
             sub_out.resize(sub_rays.len(), None);
             self.blas[i.blas as usize].closest_batch(&sub_rays, tm, &mut sub_out);
             for (h, &r) in sub_out.iter().zip(&sub_ids) {
-                if let Some(h) = h {
-                    if h.t < best[r] {
-                        best[r] = h.t;
-                        out[r] = Some(Hit {
-                            prim: i.prim_base + h.prim,
-                            ..*h
-                        });
-                    }
+                if let Some(h) = h
+                    && h.t < best[r]
+                {
+                    best[r] = h.t;
+                    out[r] = Some(Hit {
+                        prim: i.prim_base + h.prim,
+                        ..*h
+                    });
                 }
             }
         }

@@ -90,13 +90,13 @@ impl BakeParams {
 
     /// Check ranges; every failure names the parameter ([`Error::Invalid`]).
     pub fn validate(&self) -> Result<()> {
-        if let Some(l) = self.lmax {
-            if !(l.is_finite() && l > 0.0) {
-                return Err(Error::invalid(
-                    "lmax",
-                    format!("must be a finite distance > 0, got {l}"),
-                ));
-            }
+        if let Some(l) = self.lmax
+            && !(l.is_finite() && l > 0.0)
+        {
+            return Err(Error::invalid(
+                "lmax",
+                format!("must be a finite distance > 0, got {l}"),
+            ));
         }
         if self.samples == 0 || self.samples > MAX_SAMPLES {
             return Err(Error::invalid(
@@ -104,13 +104,13 @@ impl BakeParams {
                 format!("must be between 1 and {MAX_SAMPLES}, got {}", self.samples),
             ));
         }
-        if let Some(e) = self.error {
-            if !(e.is_finite() && e > 0.0) {
-                return Err(Error::invalid(
-                    "error",
-                    format!("must be a finite standard error > 0, got {e}"),
-                ));
-            }
+        if let Some(e) = self.error
+            && !(e.is_finite() && e > 0.0)
+        {
+            return Err(Error::invalid(
+                "error",
+                format!("must be a finite standard error > 0, got {e}"),
+            ));
         }
         if self.min_samples == 0 {
             return Err(Error::invalid("min_samples", "must be at least 1"));

@@ -76,10 +76,10 @@ fn smallest_object(text: &str) -> Option<String> {
     for line in text.lines() {
         if let Some(n) = line.strip_prefix("o ") {
             counts.push((n.trim().to_string(), 0));
-        } else if line.starts_with("v ") {
-            if let Some(last) = counts.last_mut() {
-                last.1 += 1;
-            }
+        } else if line.starts_with("v ")
+            && let Some(last) = counts.last_mut()
+        {
+            last.1 += 1;
         }
     }
     counts.retain(|(_, n)| *n > 0);

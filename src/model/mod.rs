@@ -54,13 +54,13 @@ impl Rho {
 
     /// Check the mapping's own parameter (τ of `exp`): the one place it is validated.
     pub fn validate(&self) -> Result<()> {
-        if let Rho::Exp { tau } = *self {
-            if !(tau.is_finite() && tau > 0.0) {
-                return Err(Error::invalid(
-                    "tau",
-                    format!("must be a finite distance > 0, got {tau}"),
-                ));
-            }
+        if let Rho::Exp { tau } = *self
+            && !(tau.is_finite() && tau > 0.0)
+        {
+            return Err(Error::invalid(
+                "tau",
+                format!("must be a finite distance > 0, got {tau}"),
+            ));
         }
         Ok(())
     }

@@ -423,12 +423,12 @@ fn encode_fresh(
                 t
             }));
         }
-        if base_tex > 0 {
-            if let Some(Value::Array(mats)) = root.get_mut("materials") {
-                for m in mats {
-                    if let Some(t) = m.pointer_mut("/pbrMetallicRoughness/baseColorTexture/index") {
-                        *t = json!(t.as_u64().unwrap_or(0) as usize + base_tex);
-                    }
+        if base_tex > 0
+            && let Some(Value::Array(mats)) = root.get_mut("materials")
+        {
+            for m in mats {
+                if let Some(t) = m.pointer_mut("/pbrMetallicRoughness/baseColorTexture/index") {
+                    *t = json!(t.as_u64().unwrap_or(0) as usize + base_tex);
                 }
             }
         }

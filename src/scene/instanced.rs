@@ -490,10 +490,8 @@ impl Scene {
                         all_uv[k] = false;
                     }
                 }
-                if keep_lines {
-                    if let Some(l) = &p.vertex_lines {
-                        lines.extend(r.clone().map(|v| l.get(v).copied().unwrap_or(0)));
-                    }
+                if keep_lines && let Some(l) = &p.vertex_lines {
+                    lines.extend(r.clone().map(|v| l.get(v).copied().unwrap_or(0)));
                 }
                 let src = raw.sources.len() as u32;
                 raw.sources.push(s.name.clone());

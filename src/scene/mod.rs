@@ -426,18 +426,18 @@ impl Scene {
                 "is not a regular file (a device, FIFO or socket), expected a scene file",
             ));
         }
-        if let Some(budget) = opts.budget() {
-            if meta.len() > budget {
-                return Err(Error::parse(
-                    path,
-                    None,
-                    format!(
-                        "the file is {} but the memory budget is {} (--max-memory)",
-                        human_bytes(meta.len()),
-                        human_bytes(budget)
-                    ),
-                ));
-            }
+        if let Some(budget) = opts.budget()
+            && meta.len() > budget
+        {
+            return Err(Error::parse(
+                path,
+                None,
+                format!(
+                    "the file is {} but the memory budget is {} (--max-memory)",
+                    human_bytes(meta.len()),
+                    human_bytes(budget)
+                ),
+            ));
         }
         let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
         let res = confine::Resources::new(path, &opts.allow_paths);

@@ -1128,11 +1128,11 @@ mod x86 {
             let mut mask = _mm_movemask_ps(ok) as u32;
             if uncertain != 0 {
                 for lane in 0..4 {
-                    if uncertain & (1 << lane) != 0 {
-                        if let Some(th) = b.tri(lane).intersect(r, t_max) {
-                            t[lane] = th;
-                            mask |= 1 << lane;
-                        }
+                    if uncertain & (1 << lane) != 0
+                        && let Some(th) = b.tri(lane).intersect(r, t_max)
+                    {
+                        t[lane] = th;
+                        mask |= 1 << lane;
                     }
                 }
             }

@@ -77,12 +77,12 @@ impl EmbreeBackend {
     /// Build with explicit options. Fails with `Error::InvalidArgument` for a packet width other
     /// than 1, 4, 8 or 16, and with `Error::Embree` (Embree's own message) when Embree does.
     pub fn with_options(mesh: &Mesh, opts: &EmbreeOptions) -> Result<Self, Error> {
-        if let Some(w) = opts.packet_width {
-            if !WIDTHS.contains(&w) {
-                return Err(Error::InvalidArgument(format!(
-                    "embree packet width must be 1, 4, 8 or 16, got {w}"
-                )));
-            }
+        if let Some(w) = opts.packet_width
+            && !WIDTHS.contains(&w)
+        {
+            return Err(Error::InvalidArgument(format!(
+                "embree packet width must be 1, 4, 8 or 16, got {w}"
+            )));
         }
         let device = Device::new(None)?;
         let version = device.version()?;

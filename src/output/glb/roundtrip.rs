@@ -219,10 +219,10 @@ fn unique_meshes(json: &mut Value, prims: &[PrimRef]) -> Vec<(usize, usize)> {
     // node gets a copy.
     let baked: std::collections::BTreeSet<usize> = prims.iter().map(|p| p.node).collect();
     for (n, node) in json["nodes"].as_array().into_iter().flatten().enumerate() {
-        if let Some(m) = node.get("mesh").and_then(Value::as_u64) {
-            if !baked.contains(&n) {
-                owner.entry(m as usize).or_insert(usize::MAX);
-            }
+        if let Some(m) = node.get("mesh").and_then(Value::as_u64)
+            && !baked.contains(&n)
+        {
+            owner.entry(m as usize).or_insert(usize::MAX);
         }
     }
     let mut node_mesh: BTreeMap<usize, usize> = BTreeMap::new();
