@@ -316,7 +316,7 @@ pub fn procedural_scene(triangles: usize) -> Result<Mesh> {
         let cx = 0.05 + 0.9 * unit(hash3(b, 10, 5));
         let cy = 0.05 + 0.9 * unit(hash3(b, 11, 5));
         let s = 0.004 + 0.03 * unit(hash3(b, 12, 5));
-        let lift = if hash3(b, 13, 5) % 4 == 0 {
+        let lift = if hash3(b, 13, 5).is_multiple_of(4) {
             2.0 * s
         } else {
             0.0

@@ -223,7 +223,7 @@ fn sobol_block<const CELLS: bool>(
     let mut b = [0f32; LANES];
     for l in 0..LANES {
         let i = from.wrapping_add(l as u32);
-        let odd = i % REPLICATES != 0;
+        let odd = !i.is_multiple_of(REPLICATES);
         let k = i / REPLICATES;
         let index_hash = if odd { s1.index } else { s0.index };
         let h0 = if odd { s1.dim[0] } else { s0.dim[0] };

@@ -140,7 +140,7 @@ pub fn parse_size(s: &str) -> std::result::Result<u64, String> {
         }
     };
     let bytes = v * mul as f64;
-    if !(bytes.is_finite() && bytes >= 1.0 && bytes < 1.8e19) {
+    if !(bytes.is_finite() && (1.0..1.8e19).contains(&bytes)) {
         return Err(format!("'{s}' is not a usable size"));
     }
     Ok(bytes as u64)

@@ -751,7 +751,7 @@ fn embree_default_is_watertight_on_shared_edges() {
             });
         }
     }
-    let is_vertex = |i: usize| i % 4 == 0;
+    let is_vertex = |i: usize| i.is_multiple_of(4);
     let n_vertex = rays.len() / 4;
     let n_edge = rays.len() - n_vertex;
     // (vertex rays missed, edge rays missed), by closest and by occluded alike.

@@ -29,7 +29,7 @@ fn gltf_doc(
     let mut view = |bytes: &mut Vec<u8>, data: &[u8]| -> usize {
         let off = bytes.len();
         bytes.extend_from_slice(data);
-        while bytes.len() % 4 != 0 {
+        while !bytes.len().is_multiple_of(4) {
             bytes.push(0);
         }
         views.push(serde_json::json!({"buffer": 0, "byteOffset": off, "byteLength": data.len()}));

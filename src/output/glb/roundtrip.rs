@@ -435,7 +435,7 @@ impl Dense {
         if self.normalized {
             acc["normalized"] = json!(true);
         }
-        if bounds && idx.len() > 0 {
+        if bounds && !idx.is_empty() {
             let nc = self.ncomp();
             let (mut lo, mut hi) = (vec![f64::INFINITY; nc], vec![f64::NEG_INFINITY; nc]);
             for i in 0..idx.len() {
