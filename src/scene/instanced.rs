@@ -283,10 +283,10 @@ impl Scene {
             .filter(|_| has_n)
             .unwrap_or_else(|| vec![DVec3::ZERO; nv]);
         let mut sets = uv_sets.into_iter();
-        for k in 0..2 {
-            p.uv[k] = sets
+        for (uv, has) in p.uv.iter_mut().zip(has_uv) {
+            *uv = sets
                 .next()
-                .filter(|_| has_uv[k])
+                .filter(|_| has)
                 .unwrap_or_else(|| vec![[0.0; 2]; nv]);
         }
         let within = |ranges: &[(u32, u32, Option<usize>)]| {

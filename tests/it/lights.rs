@@ -69,8 +69,8 @@ fn expected(l: &Lights, delta: &[f64]) -> [f64; 3] {
         if cos <= 0.0 {
             continue;
         }
-        for c in 0..3 {
-            i_s[c] += d * light.intensity[c] * cos / v.length_squared();
+        for (i, &ic) in i_s.iter_mut().zip(&light.intensity) {
+            *i += d * ic * cos / v.length_squared();
         }
     }
     [0, 1, 2].map(|c| (l.ambient[c] + i_s[c]) + i_s[c])
@@ -168,9 +168,9 @@ fn overhead_light_on_an_open_floor() {
     };
     // I = (I_A + I/H²) + I/H².
     let want = expected(&lights, &[1.0]);
-    for c in 0..3 {
+    for (c, &want_c) in want.iter().enumerate() {
         let i = lights.lights[0].intensity[c] / (h * h);
-        assert!((want[c] - ((lights.ambient[c] + i) + i)).abs() < 1e-12);
+        assert!((want_c - ((lights.ambient[c] + i) + i)).abs() < 1e-12);
     }
     check("overhead", &floor(None), &lights, &[1.0]);
 }

@@ -249,8 +249,7 @@ impl Bins {
     fn add(&mut self, binner: &Binner, r: &PrimRef) {
         let b = binner.bins(r);
         let lo = r.lo();
-        for a in 0..3 {
-            let i = b[a];
+        for (a, &i) in b.iter().enumerate() {
             self.lo[a][i] = self.lo[a][i].min(lo);
             self.hi[a][i] = self.hi[a][i].max(r.hi);
             self.n[a][i] += 1;

@@ -268,7 +268,7 @@ impl Kernel for Scalar {
     #[inline(always)]
     unsafe fn node(n: &Node8, rb: &ScalarRayBox, t_max: f32, tn: &mut [f32; 8]) -> u32 {
         let mut mask = 0;
-        for lane in 0..8 {
+        for (lane, tn_lane) in tn.iter_mut().enumerate() {
             let mut near = 0.0f32;
             let mut far = t_max;
             for a in 0..3 {
@@ -278,7 +278,7 @@ impl Kernel for Scalar {
                 near = near.max(tn_a);
                 far = far.min(tf_a);
             }
-            tn[lane] = near;
+            *tn_lane = near;
             if near <= far * WIDEN {
                 mask |= 1 << lane;
             }
@@ -1127,11 +1127,11 @@ mod x86 {
             _mm_storeu_ps(t.as_mut_ptr(), tt);
             let mut mask = _mm_movemask_ps(ok) as u32;
             if uncertain != 0 {
-                for lane in 0..4 {
+                for (lane, t_lane) in t.iter_mut().enumerate() {
                     if uncertain & (1 << lane) != 0
                         && let Some(th) = b.tri(lane).intersect(r, t_max)
                     {
-                        t[lane] = th;
+                        *t_lane = th;
                         mask |= 1 << lane;
                     }
                 }

@@ -471,8 +471,8 @@ fn add_colours(
             let d = reader.dense(a as usize)?;
             let nc = d.ncomp();
             for (i, c) in cols.iter().enumerate() {
-                for k in 0..3 {
-                    out.push((d.get(i, k) as f32 * c[k]).clamp(0.0, 1.0));
+                for (k, &ck) in c.iter().enumerate() {
+                    out.push((d.get(i, k) as f32 * ck).clamp(0.0, 1.0));
                 }
                 if nc == 4 {
                     out.push(d.get(i, 3) as f32);
