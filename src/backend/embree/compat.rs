@@ -24,14 +24,15 @@ pub(super) const RAY_MASK: u32 = u32::MAX;
 pub(super) const HAS_STREAMS: bool = cfg!(not(embree4));
 
 /// What `rtcInitIntersectContext` does: no flags (incoherent), no filter, empty instance
-/// stack. Zeroing first also covers the fields that only exist in some configurations
-/// (`instStackSize`, `minWidthDistanceFactor`).
+/// stack. Taking every other field from the zeroed default also covers the fields that only
+/// exist in some configurations (`instStackSize`, `minWidthDistanceFactor`).
 #[cfg(not(embree4))]
 #[inline(always)]
 fn context() -> sys::RTCIntersectContext {
-    let mut ctx = sys::RTCIntersectContext::default();
-    ctx.instID = [INVALID_ID; sys::RTC_MAX_INSTANCE_LEVEL_COUNT as usize];
-    ctx
+    sys::RTCIntersectContext {
+        instID: [INVALID_ID; sys::RTC_MAX_INSTANCE_LEVEL_COUNT as usize],
+        ..Default::default()
+    }
 }
 
 /// [`context`] with `RTC_INTERSECT_CONTEXT_FLAG_COHERENT` if `coherent` (else the incoherent

@@ -216,11 +216,14 @@ packet!(
 /// A single ray/hit for `rtcIntersect1`.
 #[inline(always)]
 pub(super) fn rayhit1(ray: &Ray, t_max: f32) -> sys::RTCRayHit {
-    let mut rh = sys::RTCRayHit::default();
-    rh.ray = ray1(ray, t_max);
-    rh.hit.geomID = INVALID_ID;
-    rh.hit.instID = [INVALID_ID; sys::RTC_MAX_INSTANCE_LEVEL_COUNT as usize];
-    rh
+    sys::RTCRayHit {
+        ray: ray1(ray, t_max),
+        hit: sys::RTCHit {
+            geomID: INVALID_ID,
+            instID: [INVALID_ID; sys::RTC_MAX_INSTANCE_LEVEL_COUNT as usize],
+            ..Default::default()
+        },
+    }
 }
 
 /// A single ray for `rtcOccluded1`.
