@@ -147,6 +147,9 @@ pub fn trace_patches(
     trace_patch_ids(backend, mesh, patches, None, params, control)
 }
 
+/// One traced tile: each patch id with its estimate, and how many of its patches were proven open.
+type TracedTile = (Vec<(u32, Estimate)>, u64);
+
 /// [`trace_patches`] for a subset of a larger patch set (a cluster shard, the patches an
 /// incremental update re-traces): patch `i` here has sample key `keys[i]`, the key
 /// [`crate::patch::patch_keys`] gave it in the whole set, so each estimate equals the one a
@@ -202,7 +205,7 @@ pub fn trace_patch_ids(
         lmax,
         scale: mesh.radius(),
     };
-    let run = || -> Vec<Option<(Vec<(u32, Estimate)>, u64)>> {
+    let run = || -> Vec<Option<TracedTile>> {
         tile_jobs(&order, params)
             .map(|ids| {
                 if control.is_cancelled() {

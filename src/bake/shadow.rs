@@ -58,19 +58,18 @@ pub fn light_patches(
     } else {
         resolve_triangles(mesh, patches, None)
     };
-    let tiles: Vec<Option<(Vec<(u32, [f32; 3])>, ShadowStats)>> =
-        with_pool(params.threads, || {
-            tile_jobs(&order, params)
-                .map(|ids| {
-                    if control.cancel.load(Ordering::Relaxed) {
-                        return None;
-                    }
-                    Some(light_tile(
-                        backend, mesh, patches, &tris, w, lights, &local, ids, scale,
-                    ))
-                })
-                .collect()
-        })?;
+    let tiles: Vec<Option<LitTile>> = with_pool(params.threads, || {
+        tile_jobs(&order, params)
+            .map(|ids| {
+                if control.cancel.load(Ordering::Relaxed) {
+                    return None;
+                }
+                Some(light_tile(
+                    backend, mesh, patches, &tris, w, lights, &local, ids, scale,
+                ))
+            })
+            .collect()
+    })?;
     let mut rgb = vec![[0f32; 3]; patches.len()];
     let mut stats = ShadowStats {
         lights: lights.lights.len() as u64,
@@ -88,6 +87,9 @@ pub fn light_patches(
     Ok((rgb, stats))
 }
 
+/// One lit tile: each patch id with its I(P) (RGB), and what lighting the tile traced and skipped.
+type LitTile = (Vec<(u32, [f32; 3])>, ShadowStats);
+
 #[allow(clippy::too_many_arguments)]
 fn light_tile(
     backend: &dyn Backend,
@@ -99,7 +101,7 @@ fn light_tile(
     local: &[Light],
     ids: &[u32],
     scale: f32,
-) -> (Vec<(u32, [f32; 3])>, ShadowStats) {
+) -> LitTile {
     let mut stats = ShadowStats::default();
     let mut i_s = vec![[0f64; 3]; ids.len()];
     let mut rays = Vec::with_capacity(ids.len());

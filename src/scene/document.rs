@@ -12,6 +12,9 @@ use crate::error::{Error, Result};
 use serde_json::Value;
 use std::path::Path;
 
+/// An image file's bytes and its MIME type.
+pub type ImageBytes = (Vec<u8>, String);
+
 /// What a loader kept of the file besides the geometry.
 #[derive(Clone, Debug)]
 pub enum Document {
@@ -29,7 +32,7 @@ pub struct GltfDocument {
     pub buffers: Vec<Vec<u8>>,
     /// Per image: bytes and MIME type when it lives outside the buffers (a URI), so the GLB
     /// output can embed it; `None` for images already in a buffer view or unreadable ones.
-    pub images: Vec<Option<(Vec<u8>, String)>>,
+    pub images: Vec<Option<ImageBytes>>,
     /// Per source of the flattened mesh (`Mesh::sources` order): where its vertices came from.
     pub prims: Vec<PrimRef>,
 }
@@ -61,7 +64,7 @@ pub struct ObjMaterial {
     pub name: String,
     pub kd: [f32; 3],
     /// `map_Kd`: bytes and MIME type, when the image could be read inside the scene's folder.
-    pub map_kd: Option<(Vec<u8>, String)>,
+    pub map_kd: Option<ImageBytes>,
 }
 
 /// The JSON chunk and the BIN chunk (if any) of a GLB, or the whole text of a `.gltf`.
@@ -139,7 +142,7 @@ pub fn check_required_extensions(path: &Path, json: &Value) -> Result<()> {
 pub fn read_images(
     res: &super::confine::Resources,
     json: &Value,
-) -> Result<Vec<Option<(Vec<u8>, String)>>> {
+) -> Result<Vec<Option<ImageBytes>>> {
     let images = json.get("images").and_then(Value::as_array);
     let mut out = Vec::new();
     for img in images.into_iter().flatten() {

@@ -111,12 +111,15 @@ fn precheck(path: &Path, doc: &gltf::Gltf) -> Result<()> {
     Ok(())
 }
 
+/// The (component type, dimensions) pairs an accessor may have to be read as one thing.
+type AccessorTypes = [(DataType, Dimensions)];
+
 /// Bytes one element of `a` occupies, and whether it is what we read it as: `want` lists
 /// the acceptable (component type, dimensions) pairs.
 fn check_accessor(
     path: &Path,
     a: &gltf::Accessor,
-    want: &[(DataType, Dimensions)],
+    want: &AccessorTypes,
     what: &str,
     buffers: &[Vec<u8>],
 ) -> Result<()> {
@@ -499,7 +502,7 @@ fn read_mesh(path: &Path, mesh: &gltf::Mesh, buffers: &[Vec<u8>]) -> Result<Prot
             (DataType::U16, Dimensions::Scalar),
             (DataType::U32, Dimensions::Scalar),
         ];
-        let attrs: [(S, &[(DataType, Dimensions)], &str); 4] = [
+        let attrs: [(S, &AccessorTypes, &str); 4] = [
             (S::Positions, &[f32x(Dimensions::Vec3)], "POSITION"),
             (S::Normals, &[f32x(Dimensions::Vec3)], "NORMAL"),
             (S::TexCoords(0), &uv_types, "TEXCOORD_0"),

@@ -155,6 +155,9 @@ pub struct LoadStats {
     pub degenerate_dropped: usize,
 }
 
+/// Shared handles to a mesh's padded positions and its triangles ([`Mesh::shared_buffers`]).
+pub type SharedBuffers = (Arc<[[f32; 3]]>, Arc<[[u32; 3]]>);
+
 /// One immutable, validated, re-centred triangle mesh.
 #[derive(Clone, Debug)]
 pub struct Mesh {
@@ -364,7 +367,7 @@ impl Mesh {
 
     /// Shared handles to the padded position buffer and the index buffer, for backends that
     /// reference them instead of copying (Embree's shared buffers).
-    pub fn shared_buffers(&self) -> (Arc<[[f32; 3]]>, Arc<[[u32; 3]]>) {
+    pub fn shared_buffers(&self) -> SharedBuffers {
         (self.pos_storage.clone(), self.indices.clone())
     }
 

@@ -13,10 +13,13 @@ use obscurance::backend::{Backend, BackendKind, Ray};
 use obscurance::scene::{LoadOptions, Mesh, Placed, Scene, Targets};
 use std::path::Path;
 
+/// A test mesh: its name, positions and triangle indices.
+type NamedMesh<'a> = (&'a str, Vec<[f32; 3]>, Vec<u32>);
+
 /// A glTF document of `meshes` (name, positions, triangle indices), `nodes` and `extra`
 /// float accessors (type, values) appended after the meshes' (accessor `2·meshes + k`).
 fn gltf_doc(
-    meshes: &[(&str, Vec<[f32; 3]>, Vec<u32>)],
+    meshes: &[NamedMesh],
     nodes: serde_json::Value,
     roots: &[usize],
     extra: &[(&str, Vec<f32>)],

@@ -722,11 +722,15 @@ fn add_occlusion_textures(
     Ok(out)
 }
 
+/// Per original material (`None`: the primitive had none), the (page, texcoord) variants made
+/// of it, each with its material index.
+type MaterialVariants = BTreeMap<Option<u64>, Vec<((u32, usize), usize)>>;
+
 /// Give every baked primitive a material whose occlusionTexture is its page in its UV set,
 /// splitting materials shared by primitives that need different ones.
 fn assign_materials(json: &mut Value, needs: &[(usize, usize, u32, usize)], textures: &[usize]) {
     // (original material or None) → list of (page, texcoord) variants and their material index.
-    let mut variants: BTreeMap<Option<u64>, Vec<((u32, usize), usize)>> = BTreeMap::new();
+    let mut variants: MaterialVariants = BTreeMap::new();
     for &(m, p, page, tc) in needs {
         let orig = json["meshes"][m]["primitives"][p]["material"].as_u64();
         let list = variants.entry(orig).or_default();
