@@ -64,6 +64,9 @@ pub(super) trait Kernel {
     ///
     /// # Safety
     /// See the trait.
+    // Eight arguments on purpose: the signature mirrors the packet traversal's state (node,
+    // origin, per-ray constants in both layouts, limits, active rays, the two outputs).
+    #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     unsafe fn node_packet_soa<const ANY: bool>(
         n: &Node8,

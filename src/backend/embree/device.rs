@@ -105,6 +105,11 @@ impl Device {
         // SAFETY: `raw` is live; `on_error` matches `RTCErrorFunction`, and `user` points to the
         // boxed sink, which outlives the device (see `Drop`).
         unsafe { sys::rtcSetDeviceErrorFunction(raw, Some(on_error), user) };
+        // `Arc` although `DeviceInner` (a raw handle) is neither Send nor Sync, on purpose:
+        // every scene and geometry holds a clone, and `CommittedScene` and `Top` are made
+        // Send + Sync by hand (see their SAFETY comments), so the last clone may be dropped on
+        // any thread and the count must be atomic.
+        #[allow(clippy::arc_with_non_send_sync)]
         let device = Device {
             inner: Arc::new(inner),
         };
