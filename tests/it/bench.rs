@@ -48,7 +48,8 @@ fn quick_bench_writes_the_contract() {
     // The hypervisor's share of the run's CPU time: a fraction, or null where the kernel
     // does not report it (Linux reports it since 2.6.11).
     match j.get("cpu_steal_fraction") {
-        Some(Value::Null) => assert!(!cfg!(target_os = "linux"), "no steal figure on Linux"),
+        Some(Value::Null) if cfg!(target_os = "linux") => panic!("no steal figure on Linux"),
+        Some(Value::Null) => {}
         Some(v) => {
             let f = v.as_f64().expect("cpu_steal_fraction: a number");
             assert!((0.0..=1.0).contains(&f), "cpu_steal_fraction {f}");

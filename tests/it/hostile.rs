@@ -1129,7 +1129,7 @@ fn a_texture_header_claiming_more_texels_than_its_bytes_can_hold_is_refused_befo
     // 4096×4096 is within MAX_TEXELS, but 70 bytes cannot encode it: refused from the header,
     // before the 64 MiB output buffer (and 200 MiB of texels) would be allocated.
     let png = png_claiming(4096, 4096);
-    assert!(4096 * 4096 <= MAX_TEXELS);
+    const { assert!(4096 * 4096 <= MAX_TEXELS) }
     let e = decode_texture(Path::new("scene.gltf"), &png)
         .expect_err("accepted")
         .to_string();
