@@ -525,7 +525,7 @@ impl PatchCtx<'_> {
     }
 
     /// Trace samples `from..to` of one patch into `acc`: in chunks of [`TRACE_CHUNK`] whose
-    /// directions are generated 16 at a time and traced from the patch's origin in
+    /// directions are generated 32 at a time and traced from the patch's origin in
     /// [`trace_order`] (one backend call per chunk, so its packets are narrow cones), whose
     /// answers come back in sample order and are summed in batches of [`BATCH`]: the estimate
     /// is the one sample order gives, bit for bit.

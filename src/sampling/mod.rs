@@ -110,7 +110,7 @@ pub fn hash3(a: u64, b: u64, c: u64) -> u64 {
 /// The angle is φ = π/4 · q in the wedge around ±x (q = b/a) and π/2 − π/4 · q around ±y
 /// (q = a/b), so its sine and cosine are those of π/4 · q, swapped around ±y: one
 /// [`sin_cos_quarter_pi`], our own arithmetic rather than the C library's `sincosf`, so the
-/// directions are the same on every platform (and 16 lanes compute it at once,
+/// directions are the same on every platform (and a block of lanes computes it at once,
 /// [`PatchSequence`]).
 #[inline]
 pub fn cosine_hemisphere(u: [f32; 2]) -> Vec3 {

@@ -1,19 +1,22 @@
-//! One patch's sample directions, 16 at a time: the same values as
+//! One patch's sample directions, 32 at a time: the same values as
 //! [`Sampler::local_direction`] followed by [`Frame::to_world`], bit for bit, computed in
-//! 16-lane blocks that the compiler turns into AVX-512 (with a portable build of the same code
+//! 32-lane blocks that the compiler turns into AVX-512 (with a portable build of the same code
 //! for other CPUs: identical arithmetic, so identical answers).
 //!
 //! Why it is fast: the scramble hashes depend only on the patch, the seed and the replicate, so
 //! they are computed once per patch instead of once per sample; the Sobol points of dimensions 0
 //! and 1 come from a bit reversal and four shift-and-mask steps (no loop over the bits); the concentric map
 //! selects instead of branching, and its sine and cosine are a polynomial
-//! ([`super::sin_cos_quarter_pi`]) the vector units evaluate 16 lanes at a time.
+//! ([`super::sin_cos_quarter_pi`]) the vector units evaluate a block at a time.
 
 use super::{Frame, REPLICATES, Sampler, disk_cell, hash3, sin_cos_quarter_pi};
 use glam::Vec3;
 
-/// Lanes per block.
-const LANES: usize = 16;
+/// Lanes per block: two AVX-512 registers per operation, so the sine and cosine polynomials'
+/// dependent steps (a multiply, then an add: no FMA, for the portable build's bits) overlap
+/// in pairs. Measured per direction, one thread, 3144 patches × 2048 samples (the bench's
+/// Cornell box row): 16 lanes 3.60–3.67 ns, 32 lanes 2.82–3.20 ns, 64 lanes 2.82–3.15 ns.
+const LANES: usize = 32;
 
 /// Reversed-bit Sobol direction numbers of dimension 1 (dimension 0's are `1 << p`), the
 /// first 16 (indices are below 2^16): row `p` of Pascal's triangle mod 2, `v[p] = v[p-1] ^
@@ -188,7 +191,7 @@ fn sobol_portable<const CELLS: bool>(seq: &PatchSequence, frame: &Frame, from: u
     sobol_blocks::<CELLS>(seq, frame, from, out);
 }
 
-/// The blocks of 16 (the last one partial), each through [`sobol_block`]; with `CELLS`, each
+/// The blocks of [`LANES`] (the last one partial), each through [`sobol_block`]; with `CELLS`, each
 /// direction's disk cell into `out.cells`.
 #[inline(always)]
 fn sobol_blocks<const CELLS: bool>(seq: &PatchSequence, frame: &Frame, from: u32, out: Out) {
@@ -206,7 +209,7 @@ fn sobol_blocks<const CELLS: bool>(seq: &PatchSequence, frame: &Frame, from: u32
     }
 }
 
-/// 16 directions, samples `from .. from + 16`: Burley's Owen-scrambled Sobol (as
+/// [`LANES`] directions, samples `from .. from + LANES`: Burley's Owen-scrambled Sobol (as
 /// `sobol_burley::sample_4d`, dimensions 0 and 1), the concentric map and the frame, in the
 /// arithmetic of `Sampler::unit_square`, `cosine_hemisphere` and `Frame::to_world`; with
 /// `CELLS`, each one's [`disk_cell`].
