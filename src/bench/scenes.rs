@@ -11,6 +11,18 @@ use crate::scene::Mesh;
 use glam::DVec3;
 use std::path::{Path, PathBuf};
 
+/// The six faces of a box as quads wound counter-clockwise seen from outside, for the box
+/// whose corner `i` has x from bit 0 of `i`, y from bit 1 and z from bit 2 (0: low, 1: high):
+/// the procedural scene's boxes (and the tests' closed boxes).
+pub const BOX_QUADS: [[u32; 4]; 6] = [
+    [0, 2, 3, 1],
+    [4, 5, 7, 6],
+    [0, 1, 5, 4],
+    [2, 6, 7, 3],
+    [0, 4, 6, 2],
+    [1, 3, 7, 5],
+];
+
 /// Where Debian's glmark2-data puts the Stanford bunny.
 pub const BUNNY: &str = "/usr/share/glmark2/models/bunny.obj";
 
@@ -329,15 +341,7 @@ pub fn procedural_scene(triangles: usize) -> Result<Mesh> {
             let dz = if k & 4 == 0 { 0.0 } else { 2.0 * s };
             pos.push(DVec3::new(cx + dx, cy + dy, z0 + dz));
         }
-        // Outward-wound quads of the cube (corner bits: x = 1, y = 2, z = 4).
-        for [a, b2, c, d] in [
-            [0, 2, 3, 1],
-            [4, 5, 7, 6],
-            [0, 1, 5, 4],
-            [2, 6, 7, 3],
-            [0, 4, 6, 2],
-            [1, 3, 7, 5],
-        ] {
+        for [a, b2, c, d] in BOX_QUADS {
             tris.push([base + a, base + b2, base + c]);
             tris.push([base + a, base + c, base + d]);
         }

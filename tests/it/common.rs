@@ -250,17 +250,6 @@ impl Xf {
     }
 }
 
-/// The six faces of a box as quads wound counter-clockwise seen from outside, for the box
-/// whose corner `i` has x from bit 0 of `i`, y from bit 1 and z from bit 2 (0: low, 1: high).
-pub const BOX_QUADS: [[u32; 4]; 6] = [
-    [0, 2, 3, 1],
-    [4, 5, 7, 6],
-    [0, 1, 5, 4],
-    [2, 6, 7, 3],
-    [0, 4, 6, 2],
-    [1, 3, 7, 5],
-];
-
 /// An arbitrary rotation (no axis-aligned plane stays axis-aligned).
 pub fn arbitrary_rotation() -> DMat3 {
     DMat3::from_axis_angle(DVec3::new(0.3, -0.7, 0.5).normalize(), 1.234)

@@ -945,7 +945,7 @@ fn a_mirrored_instance_keeps_its_faces_outward() {
     let pos: Vec<[f32; 3]> = (0..8)
         .map(|i| [(i & 1) as f32, ((i >> 1) & 1) as f32, ((i >> 2) & 1) as f32])
         .collect();
-    let idx: Vec<u32> = crate::common::BOX_QUADS
+    let idx: Vec<u32> = obscurance::bench::scenes::BOX_QUADS
         .iter()
         .flat_map(|q| [q[0], q[1], q[2], q[0], q[2], q[3]])
         .collect();

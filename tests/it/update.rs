@@ -66,7 +66,7 @@ fn cube(name: &str, x: f64, z: f64, h: f64) -> Obj {
         ]);
     }
     let mut faces = Vec::new();
-    for q in crate::common::BOX_QUADS.map(|q| q.map(|i| i as usize)) {
+    for q in obscurance::bench::scenes::BOX_QUADS.map(|q| q.map(|i| i as usize)) {
         faces.push([q[0], q[1], q[2]]);
         faces.push([q[0], q[2], q[3]]);
     }
