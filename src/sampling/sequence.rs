@@ -1,7 +1,7 @@
-//! One patch's sample directions, 32 at a time: the same values as
+//! One patch's sample directions, a block of lanes at a time: the same values as
 //! [`Sampler::local_direction`] followed by [`Frame::to_world`], bit for bit, computed in
-//! 32-lane blocks that the compiler turns into AVX-512 (with a portable build of the same code
-//! for other CPUs: identical arithmetic, so identical answers).
+//! blocks that the compiler turns into AVX-512 or AVX2 code, chosen at run time (with a
+//! portable build of the same code for other CPUs: identical arithmetic, so identical answers).
 //!
 //! Why it is fast: the scramble hashes depend only on the patch, the seed and the replicate, so
 //! they are computed once per patch instead of once per sample; the Sobol points of dimensions 0
@@ -12,11 +12,18 @@
 use super::{Frame, REPLICATES, Sampler, disk_cell, hash3, sin_cos_quarter_pi};
 use glam::Vec3;
 
-/// Lanes per block: two AVX-512 registers per operation, so the sine and cosine polynomials'
-/// dependent steps (a multiply, then an add: no FMA, for the portable build's bits) overlap
-/// in pairs. Measured per direction, one thread, 3144 patches × 2048 samples (the bench's
-/// Cornell box row): 16 lanes 3.60–3.67 ns, 32 lanes 2.82–3.20 ns, 64 lanes 2.82–3.15 ns.
-const LANES: usize = 32;
+/// Lanes per block of the AVX-512 build: two registers per operation, so the sine and cosine
+/// polynomials' dependent steps (a multiply, then an add: no FMA, for the portable build's
+/// bits) overlap in pairs. Measured per direction, one thread, 3144 patches × 2048 samples (the
+/// bench's Cornell box row): 16 lanes 3.60–3.67 ns, 32 lanes 2.82–3.20 ns, 64 lanes 2.82–3.15 ns.
+const LANES_AVX512: usize = 32;
+/// Lanes per block of the AVX2 build (four 8-lane registers per operation). The same harness,
+/// the AVX2 build forced on our Zen 4: 32 lanes 5.25–5.57 ns per direction, 16 lanes
+/// 5.72–6.65 ns; the portable build 14.9–15.8 ns.
+const LANES_AVX2: usize = 32;
+/// Lanes per block of the portable build (SSE2 on x86-64): 32 lanes measured slower there
+/// (16.3 → 17.9–18.4 ns per direction): sixteen 128-bit registers run out.
+const LANES_PORTABLE: usize = 16;
 
 /// Reversed-bit Sobol direction numbers of dimension 1 (dimension 0's are `1 << p`), the
 /// first 16 (indices are below 2^16): row `p` of Pascal's triangle mod 2, `v[p] = v[p-1] ^
@@ -137,11 +144,21 @@ impl PatchSequence {
         match self.sampler {
             Sampler::Sobol => {
                 #[cfg(target_arch = "x86_64")]
-                if avx512() {
-                    // SAFETY: the CPU has the features `sobol_avx512` is compiled for
-                    // (checked at run time just above).
-                    unsafe { sobol_avx512::<CELLS>(self, frame, from, Out { dirs: out, cells }) };
-                    return;
+                match simd() {
+                    Simd::Avx512 => {
+                        // SAFETY: the CPU has the features `sobol_avx512` is compiled for
+                        // (`simd` checked them at run time).
+                        unsafe {
+                            sobol_avx512::<CELLS>(self, frame, from, Out { dirs: out, cells })
+                        };
+                        return;
+                    }
+                    Simd::Avx2 => {
+                        // SAFETY: as above, for `sobol_avx2`'s features.
+                        unsafe { sobol_avx2::<CELLS>(self, frame, from, Out { dirs: out, cells }) };
+                        return;
+                    }
+                    Simd::Portable => {}
                 }
                 sobol_portable::<CELLS>(self, frame, from, Out { dirs: out, cells });
             }
@@ -160,15 +177,28 @@ impl PatchSequence {
     }
 }
 
+/// The widest build of the generator the CPU can run.
 #[cfg(target_arch = "x86_64")]
-fn avx512() -> bool {
+#[derive(Clone, Copy)]
+enum Simd {
+    Avx512,
+    Avx2,
+    Portable,
+}
+
+#[cfg(target_arch = "x86_64")]
+fn simd() -> Simd {
+    use std::arch::is_x86_feature_detected as has;
     use std::sync::OnceLock;
-    static HAS: OnceLock<bool> = OnceLock::new();
+    static HAS: OnceLock<Simd> = OnceLock::new();
     *HAS.get_or_init(|| {
-        std::arch::is_x86_feature_detected!("avx512f")
-            && std::arch::is_x86_feature_detected!("avx512bw")
-            && std::arch::is_x86_feature_detected!("avx512vl")
-            && std::arch::is_x86_feature_detected!("avx512dq")
+        if has!("avx512f") && has!("avx512bw") && has!("avx512vl") && has!("avx512dq") {
+            Simd::Avx512
+        } else if has!("avx2") && has!("fma") {
+            Simd::Avx2
+        } else {
+            Simd::Portable
+        }
     })
 }
 
@@ -184,22 +214,35 @@ struct Out<'a> {
 fn sobol_avx512<const CELLS: bool>(seq: &PatchSequence, frame: &Frame, from: u32, out: Out) {
     // `fma` is enabled for the vector units only: Rust never contracts a * b + c into an FMA,
     // so the arithmetic (and every bit of the result) is the portable build's.
-    sobol_blocks::<CELLS>(seq, frame, from, out);
+    sobol_blocks::<CELLS, LANES_AVX512>(seq, frame, from, out);
+}
+
+/// [`sobol_avx512`] for CPUs with AVX2 but not AVX-512 (most AMD servers before Zen 4): the
+/// same code, the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn sobol_avx2<const CELLS: bool>(seq: &PatchSequence, frame: &Frame, from: u32, out: Out) {
+    sobol_blocks::<CELLS, LANES_AVX2>(seq, frame, from, out);
 }
 
 fn sobol_portable<const CELLS: bool>(seq: &PatchSequence, frame: &Frame, from: u32, out: Out) {
-    sobol_blocks::<CELLS>(seq, frame, from, out);
+    sobol_blocks::<CELLS, LANES_PORTABLE>(seq, frame, from, out);
 }
 
-/// The blocks of [`LANES`] (the last one partial), each through [`sobol_block`]; with `CELLS`, each
-/// direction's disk cell into `out.cells`.
+/// The blocks of `LANES` (the last one partial), each through [`sobol_block`]; with `CELLS`,
+/// each direction's disk cell into `out.cells`.
 #[inline(always)]
-fn sobol_blocks<const CELLS: bool>(seq: &PatchSequence, frame: &Frame, from: u32, out: Out) {
+fn sobol_blocks<const CELLS: bool, const LANES: usize>(
+    seq: &PatchSequence,
+    frame: &Frame,
+    from: u32,
+    out: Out,
+) {
     let mut start = from;
     for (b, chunk) in out.dirs.chunks_mut(LANES).enumerate() {
         let mut block = [Vec3::ZERO; LANES];
         let mut cell = [0u8; LANES];
-        sobol_block::<CELLS>(seq, frame, start, &mut block, &mut cell);
+        sobol_block::<CELLS, LANES>(seq, frame, start, &mut block, &mut cell);
         chunk.copy_from_slice(&block[..chunk.len()]);
         if CELLS {
             let at = b * LANES;
@@ -209,12 +252,12 @@ fn sobol_blocks<const CELLS: bool>(seq: &PatchSequence, frame: &Frame, from: u32
     }
 }
 
-/// [`LANES`] directions, samples `from .. from + LANES`: Burley's Owen-scrambled Sobol (as
+/// `LANES` directions, samples `from .. from + LANES`: Burley's Owen-scrambled Sobol (as
 /// `sobol_burley::sample_4d`, dimensions 0 and 1), the concentric map and the frame, in the
 /// arithmetic of `Sampler::unit_square`, `cosine_hemisphere` and `Frame::to_world`; with
 /// `CELLS`, each one's [`disk_cell`].
 #[inline(always)]
-fn sobol_block<const CELLS: bool>(
+fn sobol_block<const CELLS: bool, const LANES: usize>(
     seq: &PatchSequence,
     frame: &Frame,
     from: u32,
@@ -293,7 +336,8 @@ mod tests {
         v.to_array().map(f32::to_bits)
     }
 
-    /// Both builds give `local_direction` through the frame bit for bit, for unaligned starts,
+    /// Every build (AVX-512, AVX2 and portable, as far as the CPU runs them) gives
+    /// `local_direction` through the frame bit for bit, for unaligned starts,
     /// partial blocks and the last indices a patch may use, with and without cells; the cells
     /// are the disk cells of the local directions' x and y.
     #[test]
@@ -329,6 +373,30 @@ mod tests {
                         } else {
                             port.copy_from_slice(&out);
                             port_cells.copy_from_slice(&cells);
+                        }
+                        #[cfg(target_arch = "x86_64")]
+                        if s == Sampler::Sobol
+                            && std::arch::is_x86_feature_detected!("avx2")
+                            && std::arch::is_x86_feature_detected!("fma")
+                        {
+                            let mut v = vec![Vec3::ZERO; len];
+                            let mut c = vec![0u8; len];
+                            // SAFETY: the CPU has AVX2 and FMA (checked just above).
+                            unsafe {
+                                sobol_avx2::<true>(
+                                    &seq,
+                                    frame,
+                                    from,
+                                    Out {
+                                        dirs: &mut v,
+                                        cells: &mut c,
+                                    },
+                                )
+                            };
+                            for k in 0..len {
+                                assert_eq!(bits(v[k]), bits(out[k]), "avx2, sample {k}");
+                                assert_eq!(c[k], cells[k], "avx2 cell, sample {k}");
+                            }
                         }
                         for k in 0..len {
                             let i = from + k as u32;
