@@ -550,25 +550,20 @@ impl PatchCtx<'_> {
             let order = &mut s.order[..m];
             let width = self.backend.packet_width();
             trace_order(seq, frame, i, width, dirs, &mut s.cells[..m], order);
-            // Answers come back in sample order: no rays built, nothing to scatter.
-            let values = &mut s.values[..m];
+            // Answers come back in sample order: no rays built, nothing to scatter. Their ρ
+            // goes straight into the accumulator, summed in batches of `BATCH`.
             if p.rho.needs_distance() {
-                let dist = &mut s.dist[..m];
                 let t = &mut s.t[..m];
                 self.backend.distances_from(origin, dirs, order, lmax32, t);
-                for (d, &t) in dist.iter_mut().zip(t.iter()) {
-                    *d = f64::from(t);
-                }
-                p.rho.eval_batch(dist, self.lmax, values);
+                acc.extend_with(m, BATCH, |values| p.rho.eval_batch(t, self.lmax, values));
             } else {
                 let occ = &mut s.occ[..m];
                 self.backend.occluded_from(origin, dirs, order, lmax32, occ);
-                for (v, &o) in values.iter_mut().zip(occ.iter()) {
-                    *v = if o { 0.0 } else { 1.0 };
-                }
-            }
-            for c in values.chunks(BATCH) {
-                acc.extend_batch(c);
+                acc.extend_with(m, BATCH, |values| {
+                    for (v, &o) in values.iter_mut().zip(occ.iter()) {
+                        *v = if o { 0.0 } else { 1.0 };
+                    }
+                });
             }
             i += m as u32;
         }
@@ -585,8 +580,6 @@ struct Scratch {
     order: Vec<u16>,
     t: Vec<f32>,
     occ: Vec<bool>,
-    dist: Vec<f64>,
-    values: Vec<f64>,
 }
 
 impl Scratch {
@@ -600,7 +593,5 @@ impl Scratch {
         self.order.resize(m, 0);
         self.t.resize(m, 0.0);
         self.occ.resize(m, false);
-        self.dist.resize(m, 0.0);
-        self.values.resize(m, 0.0);
     }
 }

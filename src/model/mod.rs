@@ -97,15 +97,16 @@ impl Rho {
     /// [`eval`](Rho::eval) of every distance in `l` into `out` (same values, bit for bit),
     /// with the kind chosen once and no branch per sample: hit or miss is unpredictable,
     /// so the value is computed for every sample and selected.
+    /// The distances may be `f32` (a backend's hit distances, widened here exactly) or `f64`.
     #[inline]
-    pub fn eval_batch(&self, l: &[f64], lmax: f64, out: &mut [f64]) {
+    pub fn eval_batch<T: Copy + Into<f64>>(&self, l: &[T], lmax: f64, out: &mut [f64]) {
         let pick = |l: f64, v: f64| if l < lmax { v } else { 1.0 };
-        let pairs = out.iter_mut().zip(l);
+        let pairs = out.iter_mut().zip(l.iter().map(|&l| l.into()));
         match *self {
-            Rho::Step => pairs.for_each(|(o, &l)| *o = pick(l, 0.0)),
-            Rho::Linear => pairs.for_each(|(o, &l)| *o = pick(l, l.max(0.0) / lmax)),
-            Rho::Sqrt => pairs.for_each(|(o, &l)| *o = pick(l, (l.max(0.0) / lmax).sqrt())),
-            Rho::Exp { .. } => pairs.for_each(|(o, &l)| *o = self.eval(l, lmax)),
+            Rho::Step => pairs.for_each(|(o, l)| *o = pick(l, 0.0)),
+            Rho::Linear => pairs.for_each(|(o, l)| *o = pick(l, l.max(0.0) / lmax)),
+            Rho::Sqrt => pairs.for_each(|(o, l)| *o = pick(l, (l.max(0.0) / lmax).sqrt())),
+            Rho::Exp { .. } => pairs.for_each(|(o, l)| *o = self.eval(l, lmax)),
         }
     }
 
@@ -221,18 +222,31 @@ impl Accumulator {
     /// vector units do at once, and added to the total.
     #[inline]
     pub fn extend_batch(&mut self, rho: &[f64]) {
-        let mut lanes = [0.0f64; 8];
-        let mut chunks = rho.chunks_exact(8);
-        for c in &mut chunks {
-            for (l, v) in lanes.iter_mut().zip(c) {
+        self.extend_with(rho.len(), rho.len(), |out| out.copy_from_slice(rho));
+    }
+
+    /// Record the next `n` samples' ρ, in index order, written in place by `fill` (no buffer
+    /// to copy them from): summed as [`extend_batch`](Accumulator::extend_batch) would sum
+    /// them given in batches of `batch`, so the total is the same bit for bit.
+    #[inline]
+    pub fn extend_with(&mut self, n: usize, batch: usize, fill: impl FnOnce(&mut [f64])) {
+        let at = self.values.len();
+        self.values.resize(at + n, 0.0);
+        let new = &mut self.values[at..];
+        fill(new);
+        for rho in new.chunks(batch.max(1)) {
+            let mut lanes = [0.0f64; 8];
+            let mut chunks = rho.chunks_exact(8);
+            for c in &mut chunks {
+                for (l, v) in lanes.iter_mut().zip(c) {
+                    *l += v;
+                }
+            }
+            for (l, v) in lanes.iter_mut().zip(chunks.remainder()) {
                 *l += v;
             }
+            self.total += lanes.iter().sum::<f64>();
         }
-        for (l, v) in lanes.iter_mut().zip(chunks.remainder()) {
-            *l += v;
-        }
-        self.total += lanes.iter().sum::<f64>();
-        self.values.extend_from_slice(rho);
     }
 
     /// Make room for `n` more samples (one allocation per patch instead of a doubling series).

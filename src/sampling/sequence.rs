@@ -1,7 +1,8 @@
 //! One patch's sample directions, a block of lanes at a time: the same values as
 //! [`Sampler::local_direction`] followed by [`Frame::to_world`], bit for bit, computed in
-//! blocks that the compiler turns into AVX-512 or AVX2 code, chosen at run time (with a
-//! portable build of the same code for other CPUs: identical arithmetic, so identical answers).
+//! blocks that the compiler turns into AVX-512 (with GFNI's bit reversal where the CPU has it)
+//! or AVX2 code, chosen at run time (with a portable build of the same code for other CPUs:
+//! identical arithmetic, so identical answers).
 //!
 //! Why it is fast: the scramble hashes depend only on the patch, the seed and the replicate, so
 //! they are computed once per patch instead of once per sample; the Sobol points of dimensions 0
@@ -145,6 +146,14 @@ impl PatchSequence {
             Sampler::Sobol => {
                 #[cfg(target_arch = "x86_64")]
                 match simd() {
+                    Simd::Avx512Gfni => {
+                        // SAFETY: the CPU has the features `sobol_avx512_gfni` is compiled
+                        // for (`simd` checked them at run time).
+                        unsafe {
+                            sobol_avx512_gfni::<CELLS>(self, frame, from, Out { dirs: out, cells })
+                        };
+                        return;
+                    }
                     Simd::Avx512 => {
                         // SAFETY: the CPU has the features `sobol_avx512` is compiled for
                         // (`simd` checked them at run time).
@@ -181,6 +190,7 @@ impl PatchSequence {
 #[cfg(target_arch = "x86_64")]
 #[derive(Clone, Copy)]
 enum Simd {
+    Avx512Gfni,
     Avx512,
     Avx2,
     Portable,
@@ -192,7 +202,10 @@ fn simd() -> Simd {
     use std::sync::OnceLock;
     static HAS: OnceLock<Simd> = OnceLock::new();
     *HAS.get_or_init(|| {
-        if has!("avx512f") && has!("avx512bw") && has!("avx512vl") && has!("avx512dq") {
+        let avx512 = has!("avx512f") && has!("avx512bw") && has!("avx512vl") && has!("avx512dq");
+        if avx512 && has!("gfni") {
+            Simd::Avx512Gfni
+        } else if avx512 {
             Simd::Avx512
         } else if has!("avx2") && has!("fma") {
             Simd::Avx2
@@ -214,6 +227,15 @@ struct Out<'a> {
 fn sobol_avx512<const CELLS: bool>(seq: &PatchSequence, frame: &Frame, from: u32, out: Out) {
     // `fma` is enabled for the vector units only: Rust never contracts a * b + c into an FMA,
     // so the arithmetic (and every bit of the result) is the portable build's.
+    sobol_blocks::<CELLS, LANES_AVX512>(seq, frame, from, out);
+}
+
+/// [`sobol_avx512`] with GFNI (Ice Lake and Zen 4 on): the compiler reverses each 32-bit
+/// lane's bits (four per direction) with one affine byte transform and one byte shuffle instead
+/// of nibble table look-ups. The same arithmetic, the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512dq,avx2,fma,gfni")]
+fn sobol_avx512_gfni<const CELLS: bool>(seq: &PatchSequence, frame: &Frame, from: u32, out: Out) {
     sobol_blocks::<CELLS, LANES_AVX512>(seq, frame, from, out);
 }
 
@@ -239,16 +261,30 @@ fn sobol_blocks<const CELLS: bool, const LANES: usize>(
     out: Out,
 ) {
     let mut start = from;
-    for (b, chunk) in out.dirs.chunks_mut(LANES).enumerate() {
+    // Whole blocks are written in place; only the last, partial one goes through a copy
+    // (a block built on the stack and copied out cost 7 % of the generator's time).
+    let whole = out.dirs.len() / LANES * LANES;
+    let (dirs, dirs_tail) = out.dirs.split_at_mut(whole);
+    let mut unused = [0u8; LANES];
+    let mut cell_blocks = out.cells.chunks_exact_mut(LANES);
+    for chunk in dirs.chunks_exact_mut(LANES) {
+        let block: &mut [Vec3; LANES] = chunk.try_into().expect("a whole block");
+        let cell: &mut [u8; LANES] = match cell_blocks.next() {
+            Some(c) => c.try_into().expect("a whole block"),
+            None => &mut unused,
+        };
+        sobol_block::<CELLS, LANES>(seq, frame, start, block, cell);
+        start = start.wrapping_add(LANES as u32);
+    }
+    if !dirs_tail.is_empty() {
+        let n = dirs_tail.len();
         let mut block = [Vec3::ZERO; LANES];
         let mut cell = [0u8; LANES];
         sobol_block::<CELLS, LANES>(seq, frame, start, &mut block, &mut cell);
-        chunk.copy_from_slice(&block[..chunk.len()]);
+        dirs_tail.copy_from_slice(&block[..n]);
         if CELLS {
-            let at = b * LANES;
-            out.cells[at..at + chunk.len()].copy_from_slice(&cell[..chunk.len()]);
+            out.cells[whole..whole + n].copy_from_slice(&cell[..n]);
         }
-        start = start.wrapping_add(LANES as u32);
     }
 }
 
@@ -340,6 +376,28 @@ mod tests {
     /// `local_direction` through the frame bit for bit, for unaligned starts,
     /// partial blocks and the last indices a patch may use, with and without cells; the cells
     /// are the disk cells of the local directions' x and y.
+    /// A vector build of the generator, as a function pointer.
+    #[cfg(target_arch = "x86_64")]
+    type Build = unsafe fn(&PatchSequence, &Frame, u32, Out);
+
+    /// Every x86 vector build this CPU can run (the dispatcher picks only the widest).
+    #[cfg(target_arch = "x86_64")]
+    fn x86_builds() -> Vec<(&'static str, Build)> {
+        use std::arch::is_x86_feature_detected as has;
+        let avx512 = has!("avx512f") && has!("avx512bw") && has!("avx512vl") && has!("avx512dq");
+        let mut builds: Vec<(&'static str, Build)> = Vec::new();
+        if has!("avx2") && has!("fma") {
+            builds.push(("avx2", sobol_avx2::<true>));
+        }
+        if avx512 && has!("fma") {
+            builds.push(("avx512", sobol_avx512::<true>));
+        }
+        if avx512 && has!("fma") && has!("gfni") {
+            builds.push(("avx512+gfni", sobol_avx512_gfni::<true>));
+        }
+        builds
+    }
+
     #[test]
     fn blocks_equal_one_sample_at_a_time() {
         let frames = [
@@ -375,27 +433,21 @@ mod tests {
                             port_cells.copy_from_slice(&cells);
                         }
                         #[cfg(target_arch = "x86_64")]
-                        if s == Sampler::Sobol
-                            && std::arch::is_x86_feature_detected!("avx2")
-                            && std::arch::is_x86_feature_detected!("fma")
-                        {
-                            let mut v = vec![Vec3::ZERO; len];
-                            let mut c = vec![0u8; len];
-                            // SAFETY: the CPU has AVX2 and FMA (checked just above).
-                            unsafe {
-                                sobol_avx2::<true>(
-                                    &seq,
-                                    frame,
-                                    from,
-                                    Out {
-                                        dirs: &mut v,
-                                        cells: &mut c,
-                                    },
-                                )
-                            };
-                            for k in 0..len {
-                                assert_eq!(bits(v[k]), bits(out[k]), "avx2, sample {k}");
-                                assert_eq!(c[k], cells[k], "avx2 cell, sample {k}");
+                        if s == Sampler::Sobol {
+                            for (name, build) in x86_builds() {
+                                let mut v = vec![Vec3::ZERO; len];
+                                let mut c = vec![0u8; len];
+                                let to = Out {
+                                    dirs: &mut v,
+                                    cells: &mut c,
+                                };
+                                // SAFETY: `x86_builds` lists only the builds whose features
+                                // the CPU reported.
+                                unsafe { build(&seq, frame, from, to) };
+                                for k in 0..len {
+                                    assert_eq!(bits(v[k]), bits(out[k]), "{name}, sample {k}");
+                                    assert_eq!(c[k], cells[k], "{name} cell, sample {k}");
+                                }
                             }
                         }
                         for k in 0..len {
