@@ -49,9 +49,26 @@ pub fn disk_cell(x: f32, y: f32) -> u8 {
 /// `order[k]`: the index of the `k`-th ray to trace: the samples sorted by their
 /// [`disk_cell`] (`cells[i]`, below `GRID²`), stably, so ties keep sample order.
 /// `cells.len()` ≤ [`TRACE_CHUNK`].
+///
+/// On CPUs with AVX-512 VBMI2, chunks of at least [`VECTOR_SORT_MIN`] rays are sorted by a
+/// vector radix sort ([`coherent_order_vbmi2`]), whose answer is the same permutation: the
+/// scalar counting sort costs about 4 cycles a ray (two passes of dependent loads and stores),
+/// a twentieth of a cheap ray's whole cost.
 pub fn coherent_order(cells: &[u8], order: &mut [u16]) {
+    #[cfg(target_arch = "x86_64")]
+    if cells.len() >= VECTOR_SORT_MIN && vbmi2() {
+        // SAFETY: the CPU has the features `coherent_order_vbmi2` is compiled for (`vbmi2`
+        // checked them at run time).
+        unsafe { coherent_order_vbmi2(cells, order) };
+        return;
+    }
+    coherent_order_scalar(cells, order);
+}
+
+/// [`coherent_order`] as a counting sort: the reference the vector sort must equal.
+fn coherent_order_scalar(cells: &[u8], order: &mut [u16]) {
     let n = cells.len();
-    debug_assert!(n <= TRACE_CHUNK && order.len() >= n);
+    assert!(n <= TRACE_CHUNK && order.len() >= n, "at most one chunk");
     let mut start = [0u16; CELLS + 1];
     for &c in cells {
         start[c as usize % CELLS + 1] += 1;
@@ -63,6 +80,111 @@ pub fn coherent_order(cells: &[u8], order: &mut [u16]) {
         let at = &mut start[c as usize % CELLS];
         order[*at as usize] = i as u16;
         *at += 1;
+    }
+}
+
+/// The smallest chunk the vector sort takes. Measured per ray, one thread, cache-hot cells
+/// of Sobol chunks (Zen 4): 64 rays 1.40 (scalar) / 1.60–1.70 ns (vector), 96 rays 1.28 /
+/// 0.91, 128 rays 1.26 / 0.82, 448 rays 1.27–1.42 / 0.55–0.59, 1024 rays 1.18–1.29 / 0.67–0.68:
+/// below about 96 the vector sort's fixed cost (three passes over four runs) dominates.
+const VECTOR_SORT_MIN: usize = 96;
+
+/// Whether the CPU has what [`coherent_order_vbmi2`] is compiled for.
+#[cfg(target_arch = "x86_64")]
+fn vbmi2() -> bool {
+    use std::arch::is_x86_feature_detected as has;
+    use std::sync::OnceLock;
+    static HAS: OnceLock<bool> = OnceLock::new();
+    *HAS.get_or_init(|| {
+        has!("avx512f") && has!("avx512bw") && has!("avx512vl") && has!("avx512vbmi2") && has!("popcnt")
+    })
+}
+
+/// [`coherent_order_scalar`]'s permutation by a least-significant-digit radix sort, 32 rays a
+/// vector. Each ray is one 16-bit key, its cell above its index (`cell << 10 | i`: an index
+/// of a chunk fits 10 bits, a cell 6), so sorting the keys sorts by cell with ties in index
+/// order, the counting sort's stable order. Three passes of two bits each split the keys
+/// into four buckets, stably: per bucket a compare, a compress (VBMI2's `vpcompressw`) and a
+/// store to that bucket's run, and the runs concatenated are the next pass's input.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vbmi2,popcnt")]
+fn coherent_order_vbmi2(cells: &[u8], order: &mut [u16]) {
+    use std::arch::x86_64::*;
+    use std::mem::MaybeUninit;
+    const V: usize = 32;
+    // A bucket run's buffer: a whole chunk, and a vector's slack for the 32-lane stores.
+    const CAP: usize = TRACE_CHUNK + V;
+    let n = cells.len();
+    assert!(n <= TRACE_CHUNK && order.len() >= n, "at most one chunk");
+    // Two sets of four bucket runs, ping-ponged: a pass reads one set's runs in bucket order
+    // (the concatenation, never copied) and splits them into the other set. Uninitialised:
+    // only what a run's length covers is ever read (loads are masked to it), and zeroing
+    // 17 KB per chunk would cost as much as a 64-ray chunk's sort.
+    let mut runs = [[[MaybeUninit::<u16>::uninit(); CAP]; 4]; 2];
+    let mut lens = [[0usize; 4]; 2];
+    let mask = |left: usize| -> __mmask32 {
+        if left >= V { u32::MAX } else { (1u32 << left) - 1 }
+    };
+    let lane = _mm512_set_epi16(
+        31, 30, 29, 28, 27, 26, 25, 24, 23, 22, 21, 20, 19, 18, 17, 16, 15, 14, 13, 12, 11, 10,
+        9, 8, 7, 6, 5, 4, 3, 2, 1, 0,
+    );
+    for j in 0..n.div_ceil(V) {
+        let m = mask(n - j * V);
+        // SAFETY: the masked load reads only lanes below `n`, inside `cells`.
+        let c = unsafe { _mm256_maskz_loadu_epi8(m, cells.as_ptr().add(j * V).cast()) };
+        let c = _mm512_and_si512(_mm512_cvtepu8_epi16(c), _mm512_set1_epi16(CELLS as i16 - 1));
+        let k = _mm512_or_si512(
+            _mm512_slli_epi16::<10>(c),
+            _mm512_add_epi16(lane, _mm512_set1_epi16((j * V) as i16)),
+        );
+        // SAFETY: the masked store writes lanes below `n` ≤ `CAP` of run 0.
+        unsafe { _mm512_mask_storeu_epi16(runs[0][0].as_mut_ptr().add(j * V).cast(), m, k) };
+    }
+    lens[0][0] = n;
+    for (pass, shift) in [10i16, 12, 14].into_iter().enumerate() {
+        let (lo, hi) = runs.split_at_mut(1);
+        let (src, dst) = if pass % 2 == 0 {
+            (&lo[0], &mut hi[0])
+        } else {
+            (&hi[0], &mut lo[0])
+        };
+        let (src_len, mut dst_len) = (lens[pass % 2], [0usize; 4]);
+        for (run, &len) in src.iter().zip(&src_len) {
+            for j in 0..len.div_ceil(V) {
+                let m = mask(len - j * V);
+                // SAFETY: masked to the run's first `len` entries, all written by the pass
+                // before.
+                let k = unsafe { _mm512_maskz_loadu_epi16(m, run.as_ptr().add(j * V).cast()) };
+                let digit = _mm512_and_si512(
+                    _mm512_srlv_epi16(k, _mm512_set1_epi16(shift)),
+                    _mm512_set1_epi16(3),
+                );
+                for (b, (out, at)) in dst.iter_mut().zip(&mut dst_len).enumerate() {
+                    let sel = _mm512_mask_cmpeq_epi16_mask(m, digit, _mm512_set1_epi16(b as i16));
+                    let packed = _mm512_maskz_compress_epi16(sel, k);
+                    // SAFETY: `*at` counts keys already split off, at most `n − 1` before
+                    // this block's last, so the 32-lane store ends within `CAP`.
+                    unsafe { _mm512_storeu_si512(out.as_mut_ptr().add(*at).cast(), packed) };
+                    *at += sel.count_ones() as usize;
+                }
+            }
+        }
+        lens[(pass + 1) % 2] = dst_len;
+    }
+    // Three passes end in set 1: its runs, concatenated and stripped of the cells, are the order.
+    let mut at = 0;
+    for (run, &len) in runs[1].iter().zip(&lens[1]) {
+        for j in 0..len.div_ceil(V) {
+            let m = mask(len - j * V);
+            // SAFETY: masked to the run's written entries.
+            let k = unsafe { _mm512_maskz_loadu_epi16(m, run.as_ptr().add(j * V).cast()) };
+            let i = _mm512_and_si512(k, _mm512_set1_epi16(TRACE_CHUNK as i16 - 1));
+            // SAFETY: the runs hold `n` keys in all, so lanes below `m` end within
+            // `order[..n]`.
+            unsafe { _mm512_mask_storeu_epi16(order.as_mut_ptr().add(at + j * V).cast(), m, i) };
+        }
+        at += len;
     }
 }
 
@@ -115,6 +237,43 @@ mod tests {
         assert_eq!(disk_cell(1.0, 1.0), 63);
         assert_eq!(disk_cell(f32::NAN, -2.0), 0);
         assert_eq!(disk_cell(f32::INFINITY, f32::NEG_INFINITY), 0b010101);
+    }
+
+    /// The vector radix sort gives the counting sort's permutation: every chunk length up to
+    /// [`TRACE_CHUNK`] (whole vectors and tails), cells that repeat in runs or not at all,
+    /// and bytes above the cell range (reduced as the counting sort reduces them).
+    #[test]
+    fn the_vector_sort_equals_the_counting_sort() {
+        #[cfg(target_arch = "x86_64")]
+        if vbmi2() {
+            let mut state = 0x9e37_79b9_7f4a_7c15u64;
+            let mut next = || {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                state
+            };
+            let lens = (0..=70).chain([95, 96, 97, 448, 511, 512, 1000, 1023, 1024]);
+            for n in lens {
+                for kind in 0..4 {
+                    let cells: Vec<u8> = (0..n)
+                        .map(|i| match kind {
+                            0 => (next() % 64) as u8,
+                            1 => next() as u8,
+                            2 => (i / 37 % 64) as u8,
+                            _ => 63 - (i % 3) as u8,
+                        })
+                        .collect();
+                    let mut want = vec![0u16; n];
+                    coherent_order_scalar(&cells, &mut want);
+                    let mut got = vec![7u16; n + 3];
+                    // SAFETY: `vbmi2` checked the CPU's features.
+                    unsafe { coherent_order_vbmi2(&cells, &mut got) };
+                    assert_eq!(&got[..n], &want[..], "{n} cells, kind {kind}");
+                    assert_eq!(&got[n..], &[7, 7, 7], "nothing written past n");
+                }
+            }
+        }
     }
 
     /// The order is a permutation, and its 64-ray packets are narrow cones: their directions'
