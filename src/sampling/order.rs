@@ -50,7 +50,7 @@ pub fn disk_cell(x: f32, y: f32) -> u8 {
 /// [`disk_cell`] (`cells[i]`, below `GRID²`), stably, so ties keep sample order.
 /// `cells.len()` ≤ [`TRACE_CHUNK`].
 ///
-/// On CPUs with AVX-512 VBMI2, chunks of at least [`VECTOR_SORT_MIN`] rays are sorted by a
+/// On CPUs with AVX-512 VBMI2, chunks of at least 96 rays (`VECTOR_SORT_MIN`) are sorted by a
 /// vector radix sort ([`coherent_order_vbmi2`]), whose answer is the same permutation: the
 /// scalar counting sort costs about 4 cycles a ray (two passes of dependent loads and stores),
 /// a twentieth of a cheap ray's whole cost.
@@ -87,6 +87,7 @@ fn coherent_order_scalar(cells: &[u8], order: &mut [u16]) {
 /// of Sobol chunks (Zen 4): 64 rays 1.40 (scalar) / 1.60–1.70 ns (vector), 96 rays 1.28 /
 /// 0.91, 128 rays 1.26 / 0.82, 448 rays 1.27–1.42 / 0.55–0.59, 1024 rays 1.18–1.29 / 0.67–0.68:
 /// below about 96 the vector sort's fixed cost (three passes over four runs) dominates.
+#[cfg(target_arch = "x86_64")]
 const VECTOR_SORT_MIN: usize = 96;
 
 /// Whether the CPU has what [`coherent_order_vbmi2`] is compiled for.
