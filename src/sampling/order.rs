@@ -97,7 +97,11 @@ fn vbmi2() -> bool {
     use std::sync::OnceLock;
     static HAS: OnceLock<bool> = OnceLock::new();
     *HAS.get_or_init(|| {
-        has!("avx512f") && has!("avx512bw") && has!("avx512vl") && has!("avx512vbmi2") && has!("popcnt")
+        has!("avx512f")
+            && has!("avx512bw")
+            && has!("avx512vl")
+            && has!("avx512vbmi2")
+            && has!("popcnt")
     })
 }
 
@@ -124,11 +128,15 @@ fn coherent_order_vbmi2(cells: &[u8], order: &mut [u16]) {
     let mut runs = [[[MaybeUninit::<u16>::uninit(); CAP]; 4]; 2];
     let mut lens = [[0usize; 4]; 2];
     let mask = |left: usize| -> __mmask32 {
-        if left >= V { u32::MAX } else { (1u32 << left) - 1 }
+        if left >= V {
+            u32::MAX
+        } else {
+            (1u32 << left) - 1
+        }
     };
     let lane = _mm512_set_epi16(
-        31, 30, 29, 28, 27, 26, 25, 24, 23, 22, 21, 20, 19, 18, 17, 16, 15, 14, 13, 12, 11, 10,
-        9, 8, 7, 6, 5, 4, 3, 2, 1, 0,
+        31, 30, 29, 28, 27, 26, 25, 24, 23, 22, 21, 20, 19, 18, 17, 16, 15, 14, 13, 12, 11, 10, 9,
+        8, 7, 6, 5, 4, 3, 2, 1, 0,
     );
     for j in 0..n.div_ceil(V) {
         let m = mask(n - j * V);
