@@ -51,7 +51,7 @@ pub fn disk_cell(x: f32, y: f32) -> u8 {
 /// `cells.len()` ≤ [`TRACE_CHUNK`].
 ///
 /// On CPUs with AVX-512 VBMI2, chunks of at least 96 rays (`VECTOR_SORT_MIN`) are sorted by a
-/// vector radix sort ([`coherent_order_vbmi2`]), whose answer is the same permutation: the
+/// vector radix sort (`coherent_order_vbmi2`), whose answer is the same permutation: the
 /// scalar counting sort costs about 4 cycles a ray (two passes of dependent loads and stores),
 /// a twentieth of a cheap ray's whole cost.
 pub fn coherent_order(cells: &[u8], order: &mut [u16]) {
