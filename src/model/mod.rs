@@ -182,7 +182,7 @@ fn block_sums_any(values: &[f64], r: usize, s: usize, block: usize) -> Vec<f64> 
 pub struct Accumulator {
     values: Vec<f64>,
     /// The sum of `values`, kept as they arrive: one add per [`push`](Accumulator::push), one
-    /// per [`extend_batch`](Accumulator::extend_batch) (its values summed in 8 lanes first), so
+    /// per batch of [`extend_with`](Accumulator::extend_with) (its values summed in 8 lanes first), so
     /// no long serial chain of adds is left for the end. The order depends only on the calls,
     /// which depend only on the sample indices: deterministic.
     total: f64,
@@ -217,17 +217,10 @@ impl Accumulator {
         }
     }
 
-    /// Record ρ of the next samples, in index order, as one batch: their sum is taken in 8
-    /// interleaved lanes (lane `l` sums values `l, l + 8, …`; lanes added in order), which the
-    /// vector units do at once, and added to the total.
-    #[inline]
-    pub fn extend_batch(&mut self, rho: &[f64]) {
-        self.extend_with(rho.len(), rho.len(), |out| out.copy_from_slice(rho));
-    }
-
     /// Record the next `n` samples' ρ, in index order, written in place by `fill` (no buffer
-    /// to copy them from): summed as [`extend_batch`](Accumulator::extend_batch) would sum
-    /// them given in batches of `batch`, so the total is the same bit for bit.
+    /// to copy them from), in batches of `batch`: each batch's sum is taken in 8 interleaved
+    /// lanes (lane `l` sums values `l, l + 8, …`; lanes added in order), which the vector units
+    /// do at once, and added to the total.
     #[inline]
     pub fn extend_with(&mut self, n: usize, batch: usize, fill: impl FnOnce(&mut [f64])) {
         let at = self.values.len();

@@ -186,9 +186,9 @@ impl PatchSequence {
     }
 }
 
-/// The widest build of the generator the CPU can run.
+/// A build of the generator.
 #[cfg(target_arch = "x86_64")]
-#[derive(Clone, Copy)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 enum Simd {
     Avx512Gfni,
     Avx512,
@@ -197,21 +197,36 @@ enum Simd {
 }
 
 #[cfg(target_arch = "x86_64")]
+impl Simd {
+    /// The vector builds, widest first.
+    const VECTOR: [Simd; 3] = [Simd::Avx512Gfni, Simd::Avx512, Simd::Avx2];
+
+    /// Whether the CPU has every feature this build is compiled for (its `target_feature`
+    /// list): the one place each build's requirements are written.
+    fn runs_here(self) -> bool {
+        use std::arch::is_x86_feature_detected as has;
+        let avx2 = has!("avx2") && has!("fma");
+        let avx512 =
+            avx2 && has!("avx512f") && has!("avx512bw") && has!("avx512vl") && has!("avx512dq");
+        match self {
+            Simd::Avx512Gfni => avx512 && has!("gfni"),
+            Simd::Avx512 => avx512,
+            Simd::Avx2 => avx2,
+            Simd::Portable => true,
+        }
+    }
+}
+
+/// The widest build of the generator the CPU can run.
+#[cfg(target_arch = "x86_64")]
 fn simd() -> Simd {
-    use std::arch::is_x86_feature_detected as has;
     use std::sync::OnceLock;
     static HAS: OnceLock<Simd> = OnceLock::new();
     *HAS.get_or_init(|| {
-        let avx512 = has!("avx512f") && has!("avx512bw") && has!("avx512vl") && has!("avx512dq");
-        if avx512 && has!("gfni") {
-            Simd::Avx512Gfni
-        } else if avx512 {
-            Simd::Avx512
-        } else if has!("avx2") && has!("fma") {
-            Simd::Avx2
-        } else {
-            Simd::Portable
-        }
+        Simd::VECTOR
+            .into_iter()
+            .find(|s| s.runs_here())
+            .unwrap_or(Simd::Portable)
     })
 }
 
@@ -372,32 +387,32 @@ mod tests {
         v.to_array().map(f32::to_bits)
     }
 
-    /// Every build (AVX-512, AVX2 and portable, as far as the CPU runs them) gives
-    /// `local_direction` through the frame bit for bit, for unaligned starts,
-    /// partial blocks and the last indices a patch may use, with and without cells; the cells
-    /// are the disk cells of the local directions' x and y.
     /// A vector build of the generator, as a function pointer.
     #[cfg(target_arch = "x86_64")]
     type Build = unsafe fn(&PatchSequence, &Frame, u32, Out);
 
     /// Every x86 vector build this CPU can run (the dispatcher picks only the widest).
     #[cfg(target_arch = "x86_64")]
-    fn x86_builds() -> Vec<(&'static str, Build)> {
-        use std::arch::is_x86_feature_detected as has;
-        let avx512 = has!("avx512f") && has!("avx512bw") && has!("avx512vl") && has!("avx512dq");
-        let mut builds: Vec<(&'static str, Build)> = Vec::new();
-        if has!("avx2") && has!("fma") {
-            builds.push(("avx2", sobol_avx2::<true>));
-        }
-        if avx512 && has!("fma") {
-            builds.push(("avx512", sobol_avx512::<true>));
-        }
-        if avx512 && has!("fma") && has!("gfni") {
-            builds.push(("avx512+gfni", sobol_avx512_gfni::<true>));
-        }
-        builds
+    fn x86_builds() -> Vec<(Simd, Build)> {
+        Simd::VECTOR
+            .into_iter()
+            .filter(|s| s.runs_here())
+            .map(|s| {
+                let build: Build = match s {
+                    Simd::Avx512Gfni => sobol_avx512_gfni::<true>,
+                    Simd::Avx512 => sobol_avx512::<true>,
+                    Simd::Avx2 => sobol_avx2::<true>,
+                    Simd::Portable => unreachable!("not a vector build"),
+                };
+                (s, build)
+            })
+            .collect()
     }
 
+    /// Every build (AVX-512 with and without GFNI, AVX2 and portable, as far as the CPU runs
+    /// them) gives `local_direction` through the frame bit for bit, for unaligned starts,
+    /// partial blocks and the last indices a patch may use, with and without cells; the cells
+    /// are the disk cells of the local directions' x and y.
     #[test]
     fn blocks_equal_one_sample_at_a_time() {
         let frames = [
@@ -445,8 +460,8 @@ mod tests {
                                 // the CPU reported.
                                 unsafe { build(&seq, frame, from, to) };
                                 for k in 0..len {
-                                    assert_eq!(bits(v[k]), bits(out[k]), "{name}, sample {k}");
-                                    assert_eq!(c[k], cells[k], "{name} cell, sample {k}");
+                                    assert_eq!(bits(v[k]), bits(out[k]), "{name:?}, sample {k}");
+                                    assert_eq!(c[k], cells[k], "{name:?} cell, sample {k}");
                                 }
                             }
                         }
