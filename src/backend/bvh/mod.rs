@@ -119,7 +119,9 @@ impl BuildPreset {
 pub enum Simd {
     /// Portable code, no SIMD intrinsics.
     Scalar,
-    /// AVX2 (x86-64), with POPCNT and BMI1.
+    /// AVX2 (x86-64), with POPCNT and BMI1: 8-wide box tests, and for packets the per-ray
+    /// constants computed 8 rays at a time and one triangle against 8 rays per instruction
+    /// where ≥ 8 rays reach a leaf; bit-identical per ray.
     Avx2,
     /// AVX-512 (F, VL, BW, DQ): the AVX2 kernels compiled with it, plus transposed packet
     /// tests — one triangle against 16 rays per instruction where ≥ 8 rays reach a leaf, one

@@ -3,10 +3,12 @@
 //! kernel is always there and is the reference; the x86-64 kernels are chosen at run time only
 //! when the CPU reports their features.
 //!
-//! The AVX-512 kernel adds transposed packet tests, for the batches of rays sharing an
-//! origin: one triangle (or one child box) against sixteen rays per instruction, with the
-//! rays' constants in structure-of-arrays form ([`PacketSoa`]). Lane for lane they perform the
-//! per-ray tests' operations, so every ray gets the same answer either way.
+//! The vector kernels add transposed packet tests, for the batches of rays sharing an origin:
+//! one triangle against eight (AVX2) or sixteen (AVX-512) rays per instruction, and on
+//! AVX-512 one child box against sixteen rays, with the rays' constants in
+//! structure-of-arrays form ([`PacketSoa`]) computed eight or sixteen rays at a time. Lane for
+//! lane they perform the per-ray tests' operations, so every ray gets the same answer either
+//! way; the triangle test's arithmetic is written once for both widths (`shear_test`).
 //!
 //! Both tests are conservative in the same way as the scalar code: box exits are widened by
 //! 2γ₃ (the slab distances are computed as `(plane − o) · inv`, three roundings, no FMA), and
@@ -179,6 +181,9 @@ pub(super) struct PacketSoa {
     pub(super) inv: [[f32; PACKET]; 3],
     /// `sx`, `sy`, `sz`.
     pub(super) shear: [[f32; PACKET]; 3],
+    /// The permutation (kx, ky, kz) of each ray as lane indices (the AVX2 transposed test
+    /// picks each ray's vertex components with one variable permute).
+    pub(super) axis: [[i32; PACKET]; 3],
     /// Per group of 16 rays: bit r of `[2a]` is set where axis `a` of the permutation
     /// (kx, ky, kz) of ray r is 1, of `[2a + 1]` where it is 2.
     pub(super) perm: [[u16; 6]; PACKET / 16],
@@ -190,6 +195,7 @@ impl PacketSoa {
             inv: [[1.0; PACKET]; 3],
             shear: [[1.0; PACKET]; 3],
             perm: [[0; 6]; PACKET / 16],
+            axis: [[0; PACKET]; 3],
         }
     }
 
@@ -208,6 +214,7 @@ impl PacketSoa {
             *m &= !bit;
         }
         for (a, k) in [pre.kx, pre.ky, pre.kz].into_iter().enumerate() {
+            self.axis[a][r] = k as i32;
             if k == 1 {
                 self.perm[g][2 * a] |= bit;
             } else if k == 2 {
@@ -338,7 +345,89 @@ mod x86 {
     use crate::backend::bvh::triangle::gamma;
     use std::arch::x86_64::*;
 
-    /// AVX2: eight boxes in one 256-bit register per plane, four triangles in 128-bit ones.
+    /// A packet's directions, structure of arrays (64-byte aligned rows for the vector
+    /// set-ups); lanes past the packet hold 1.0, which divides without exceptions.
+    #[repr(C, align(64))]
+    struct Dirs([[f32; PACKET]; 3]);
+
+    impl Dirs {
+        #[inline(always)]
+        fn gather(n: usize, dir: impl Fn(usize) -> Vec3) -> Dirs {
+            let mut d = Dirs([[1.0; PACKET]; 3]);
+            for r in 0..n {
+                let v = dir(r);
+                d.0[0][r] = v.x;
+                d.0[1][r] = v.y;
+                d.0[2][r] = v.z;
+            }
+            d
+        }
+    }
+
+    /// The rest of a vector set-up for its `count` rays from `at` on: the permutation in
+    /// `soa.perm` and `soa.axis`, and `pre`/`pr` per ray from the shear and inverse
+    /// directions already in `soa`. `kz0`/`kz1`: bit `i` set where ray `at + i` has `kz` = 0 / 1.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn fill_rays(
+        org: Vec3,
+        d: &Dirs,
+        at: usize,
+        count: usize,
+        kz0: u16,
+        kz1: u16,
+        pre: &mut [RayPre; PACKET],
+        pr: &mut [PacketRay; PACKET],
+        soa: &mut PacketSoa,
+    ) {
+        let lanes = if count >= 16 {
+            u16::MAX
+        } else {
+            (1u16 << count) - 1
+        };
+        let (kz0, kz1) = (kz0 & lanes, kz1 & lanes);
+        let kz2 = !(kz0 | kz1) & lanes;
+        // Bit r of [2a] / [2a + 1]: axis a of the permutation is 1 / 2.
+        let shift = at % 16;
+        let keep = !(lanes << shift);
+        for (m, v) in soa.perm[at / 16]
+            .iter_mut()
+            .zip([kz0, kz1, kz2, kz0, kz1, kz2])
+        {
+            *m = (*m & keep) | (v << shift);
+        }
+        for i in 0..count {
+            let r = at + i;
+            let bit = 1u16 << i;
+            let kz = if kz0 & bit != 0 {
+                0
+            } else if kz1 & bit != 0 {
+                1
+            } else {
+                2
+            };
+            let kx = (kz + 1) % 3;
+            let ky = (kx + 1) % 3;
+            for (a, k) in [kx, ky, kz].into_iter().enumerate() {
+                soa.axis[a][r] = k as i32;
+            }
+            let inv = [soa.inv[0][r], soa.inv[1][r], soa.inv[2][r]];
+            pr[r] = PacketRay::new(Vec3::from_array(inv));
+            pre[r] = RayPre {
+                org,
+                dir: Vec3::new(d.0[0][r], d.0[1][r], d.0[2][r]),
+                kx,
+                ky,
+                kz,
+                sx: soa.shear[0][r],
+                sy: soa.shear[1][r],
+                sz: soa.shear[2][r],
+            };
+        }
+    }
+
+    /// AVX2: eight boxes in one 256-bit register per plane, four triangles in 128-bit ones;
+    /// for packets, the set-up 8 rays at a time and one triangle against 8 rays at a time.
     pub(in crate::backend::bvh) struct Avx2;
 
     #[derive(Clone, Copy)]
@@ -350,6 +439,157 @@ mod x86 {
 
     impl Kernel for Avx2 {
         type RayBox = Avx2RayBox;
+        const LEAF_SOA_MIN_RAYS: usize = AVX2_LEAF_SOA_MIN;
+
+        /// Each triangle of the block against 8 rays per instruction ([`tri_rays8`]).
+        #[inline(always)]
+        unsafe fn block_packet_soa<const ANY: bool>(
+            b: &TriBlock,
+            org: Vec3,
+            pre: &[RayPre; PACKET],
+            soa: &PacketSoa,
+            t: &mut [f32; PACKET],
+            prim: &mut [u32; PACKET],
+            active: u64,
+        ) -> u64 {
+            let mut hit = 0u64;
+            for lane in 0..4 {
+                // Padding lanes repeat the previous triangle: nothing nearer to find.
+                if lane > 0 && b.prim[lane] == b.prim[lane - 1] {
+                    continue;
+                }
+                // Occlusion: a ray one triangle hit is done.
+                let live = if ANY { active & !hit } else { active };
+                // SAFETY: the caller guarantees AVX2 (trait contract); SSE only builds the
+                // vertex vectors.
+                let rel = unsafe {
+                    let o = _mm_set_ps(0.0, org.z, org.y, org.x);
+                    macro_rules! rel {
+                        ($j:expr) => {
+                            _mm_sub_ps(
+                                _mm_set_ps(
+                                    0.0,
+                                    b.v[$j][2][lane],
+                                    b.v[$j][1][lane],
+                                    b.v[$j][0][lane],
+                                ),
+                                o,
+                            )
+                        };
+                    }
+                    [rel!(0), rel!(1), rel!(2)]
+                };
+                for g in 0..PACKET / 8 {
+                    let gm = (live >> (8 * g)) as u8;
+                    if gm == 0 {
+                        continue;
+                    }
+                    let at = 8 * g;
+                    // SAFETY: as above; `at + 8 ≤ PACKET`, so the 8-lane loads and stores
+                    // of `t` and `prim` are in bounds.
+                    let (ok, slow) = unsafe {
+                        let (ok, slow, tt) = tri_rays8(&rel, soa, t, at, gm);
+                        let okb = _mm256_movemask_ps(ok) as u8;
+                        if okb != 0 {
+                            // Blends, not masked stores (slow on AMD): the other lanes are
+                            // written back as they were.
+                            let tp = t.as_mut_ptr().add(at);
+                            _mm256_storeu_ps(tp, _mm256_blendv_ps(_mm256_loadu_ps(tp), tt, ok));
+                            let pp = prim.as_mut_ptr().add(at).cast::<__m256i>();
+                            let id = _mm256_castsi256_ps(_mm256_set1_epi32(b.prim[lane] as i32));
+                            let old = _mm256_castsi256_ps(_mm256_loadu_si256(pp));
+                            _mm256_storeu_si256(
+                                pp,
+                                _mm256_castps_si256(_mm256_blendv_ps(old, id, ok)),
+                            );
+                        }
+                        (okb, slow)
+                    };
+                    hit |= u64::from(ok) << at;
+                    // Edge cases take the scalar test, with its f64 fallbacks.
+                    let mut m = slow;
+                    while m != 0 {
+                        let i = m.trailing_zeros() as usize;
+                        m &= m - 1;
+                        let r = at + i;
+                        if let Some(th) = b.tri(lane).intersect(&pre[r], t[r]) {
+                            t[r] = th;
+                            prim[r] = b.prim[lane];
+                            hit |= 1 << r;
+                        }
+                    }
+                }
+            }
+            hit
+        }
+
+        /// [`RayPre::new`] and [`super::inv_dir`] on 8 rays at a time, as the AVX-512 set-up
+        /// does on 16: the dominant axis by comparisons and blends instead of two
+        /// unpredictable branches, the six divisions per ray in vector form (the same IEEE
+        /// operations, so the same bits).
+        #[inline(always)]
+        unsafe fn setup(
+            org: Vec3,
+            n: usize,
+            dir: impl Fn(usize) -> Vec3,
+            pre: &mut [RayPre; PACKET],
+            pr: &mut [PacketRay; PACKET],
+            soa: &mut PacketSoa,
+        ) {
+            let n = n.min(PACKET);
+            let d = Dirs::gather(n, dir);
+            for g in 0..n.div_ceil(8) {
+                let at = 8 * g;
+                // SAFETY: the caller guarantees AVX2 (trait contract); the rows of `d` and
+                // `soa` are 64-byte aligned and `at + 8 ≤ PACKET` with `at` a multiple of 8,
+                // so the aligned loads and stores are in bounds.
+                let (kz0, kz1) = unsafe {
+                    let dx = _mm256_load_ps(d.0[0].as_ptr().add(at));
+                    let dy = _mm256_load_ps(d.0[1].as_ptr().add(at));
+                    let dz = _mm256_load_ps(d.0[2].as_ptr().add(at));
+                    let sign = _mm256_set1_ps(-0.0);
+                    let (ax, ay, az) = (
+                        _mm256_andnot_ps(sign, dx),
+                        _mm256_andnot_ps(sign, dy),
+                        _mm256_andnot_ps(sign, dz),
+                    );
+                    // kz = 0 if ax > ay && ax > az; 1 if !(ax > ay) && ay > az; else 2.
+                    let xy = _mm256_cmp_ps::<_CMP_GT_OQ>(ax, ay);
+                    let xz = _mm256_cmp_ps::<_CMP_GT_OQ>(ax, az);
+                    let yz = _mm256_cmp_ps::<_CMP_GT_OQ>(ay, az);
+                    let kz0 = _mm256_and_ps(xy, xz);
+                    let kz1 = _mm256_andnot_ps(xy, yz);
+                    // kz = 0: (kx, ky) = (1, 2); kz = 1: (2, 0); kz = 2: (0, 1).
+                    macro_rules! pick {
+                        ($a:expr, $b:expr, $c:expr) => {
+                            _mm256_blendv_ps(_mm256_blendv_ps($c, $a, kz0), $b, kz1)
+                        };
+                    }
+                    let dkz = pick!(dx, dy, dz);
+                    let dkx = pick!(dy, dz, dx);
+                    let dky = pick!(dz, dx, dy);
+                    let one = _mm256_set1_ps(1.0);
+                    let sx = _mm256_div_ps(_mm256_xor_ps(dkx, sign), dkz);
+                    let sy = _mm256_div_ps(_mm256_xor_ps(dky, sign), dkz);
+                    _mm256_store_ps(soa.shear[0].as_mut_ptr().add(at), sx);
+                    _mm256_store_ps(soa.shear[1].as_mut_ptr().add(at), sy);
+                    _mm256_store_ps(soa.shear[2].as_mut_ptr().add(at), _mm256_div_ps(one, dkz));
+                    let tiny = _mm256_set1_ps(1e-30);
+                    let big = _mm256_set1_ps(1e30);
+                    for (a, (dv, av)) in [(dx, ax), (dy, ay), (dz, az)].into_iter().enumerate() {
+                        let small = _mm256_cmp_ps::<_CMP_LT_OQ>(av, tiny);
+                        let signed_big = _mm256_or_ps(_mm256_and_ps(dv, sign), big);
+                        let inv = _mm256_blendv_ps(_mm256_div_ps(one, dv), signed_big, small);
+                        _mm256_store_ps(soa.inv[a].as_mut_ptr().add(at), inv);
+                    }
+                    (
+                        _mm256_movemask_ps(kz0) as u16,
+                        _mm256_movemask_ps(kz1) as u16,
+                    )
+                };
+                fill_rays(org, &d, at, 8.min(n - at), kz0, kz1, pre, pr, soa);
+            }
+        }
 
         #[inline(always)]
         unsafe fn ray_box(org: Vec3, inv: Vec3) -> Avx2RayBox {
@@ -574,6 +814,244 @@ mod x86 {
         }
     }
 
+    impl Lanes for __m256 {
+        #[inline(always)]
+        unsafe fn splat(x: f32) -> Self {
+            // SAFETY: AVX (trait contract).
+            unsafe { _mm256_set1_ps(x) }
+        }
+        #[inline(always)]
+        unsafe fn add(self, o: Self) -> Self {
+            // SAFETY: as above.
+            unsafe { _mm256_add_ps(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn sub(self, o: Self) -> Self {
+            // SAFETY: as above.
+            unsafe { _mm256_sub_ps(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn mul(self, o: Self) -> Self {
+            // SAFETY: as above.
+            unsafe { _mm256_mul_ps(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn max(self, o: Self) -> Self {
+            // SAFETY: as above.
+            unsafe { _mm256_max_ps(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn abs(self) -> Self {
+            // SAFETY: as above.
+            unsafe { _mm256_andnot_ps(_mm256_set1_ps(-0.0), self) }
+        }
+    }
+
+    /// The lanes of a transposed triangle test (one ray per lane): [`Lanes`] plus the
+    /// comparisons and their masks, so [`shear_test`] is written once for the 8-lane (AVX2:
+    /// vector masks) and the 16-lane (AVX-512: mask registers) kernels.
+    ///
+    /// # Safety
+    /// As [`Lanes`] (AVX for `__m256`, AVX-512 F for `__m512`).
+    trait RayLanes: Lanes {
+        /// One bit or one lane per ray.
+        type M: Copy;
+        unsafe fn div(self, o: Self) -> Self;
+        /// The ordered comparisons (false where either is NaN) and `!(self <= o)` (true
+        /// there).
+        unsafe fn eq(self, o: Self) -> Self::M;
+        unsafe fn lt(self, o: Self) -> Self::M;
+        unsafe fn gt(self, o: Self) -> Self::M;
+        unsafe fn le(self, o: Self) -> Self::M;
+        unsafe fn ge(self, o: Self) -> Self::M;
+        unsafe fn nle(self, o: Self) -> Self::M;
+        unsafe fn or(a: Self::M, b: Self::M) -> Self::M;
+        unsafe fn and(a: Self::M, b: Self::M) -> Self::M;
+        /// `!a & b`.
+        unsafe fn andnot(a: Self::M, b: Self::M) -> Self::M;
+        unsafe fn none(m: Self::M) -> bool;
+        /// Every lane set (the lanes of rays not tested included).
+        unsafe fn all(m: Self::M) -> bool;
+    }
+
+    impl RayLanes for __m256 {
+        type M = __m256;
+        #[inline(always)]
+        unsafe fn div(self, o: Self) -> Self {
+            // SAFETY: AVX (trait contract).
+            unsafe { _mm256_div_ps(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn eq(self, o: Self) -> __m256 {
+            // SAFETY: as above.
+            unsafe { _mm256_cmp_ps::<_CMP_EQ_OQ>(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn lt(self, o: Self) -> __m256 {
+            // SAFETY: as above.
+            unsafe { _mm256_cmp_ps::<_CMP_LT_OQ>(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn gt(self, o: Self) -> __m256 {
+            // SAFETY: as above.
+            unsafe { _mm256_cmp_ps::<_CMP_GT_OQ>(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn le(self, o: Self) -> __m256 {
+            // SAFETY: as above.
+            unsafe { _mm256_cmp_ps::<_CMP_LE_OQ>(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn ge(self, o: Self) -> __m256 {
+            // SAFETY: as above.
+            unsafe { _mm256_cmp_ps::<_CMP_GE_OQ>(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn nle(self, o: Self) -> __m256 {
+            // SAFETY: as above.
+            unsafe { _mm256_cmp_ps::<_CMP_NLE_UQ>(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn or(a: __m256, b: __m256) -> __m256 {
+            // SAFETY: as above.
+            unsafe { _mm256_or_ps(a, b) }
+        }
+        #[inline(always)]
+        unsafe fn and(a: __m256, b: __m256) -> __m256 {
+            // SAFETY: as above.
+            unsafe { _mm256_and_ps(a, b) }
+        }
+        #[inline(always)]
+        unsafe fn andnot(a: __m256, b: __m256) -> __m256 {
+            // SAFETY: as above.
+            unsafe { _mm256_andnot_ps(a, b) }
+        }
+        #[inline(always)]
+        unsafe fn none(m: __m256) -> bool {
+            // SAFETY: as above.
+            unsafe { _mm256_movemask_ps(m) == 0 }
+        }
+        #[inline(always)]
+        unsafe fn all(m: __m256) -> bool {
+            // SAFETY: as above.
+            unsafe { _mm256_movemask_ps(m) == 0xff }
+        }
+    }
+
+    impl RayLanes for __m512 {
+        type M = u16;
+        #[inline(always)]
+        unsafe fn div(self, o: Self) -> Self {
+            // SAFETY: AVX-512 F (trait contract).
+            unsafe { _mm512_div_ps(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn eq(self, o: Self) -> u16 {
+            // SAFETY: as above.
+            unsafe { _mm512_cmp_ps_mask::<_CMP_EQ_OQ>(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn lt(self, o: Self) -> u16 {
+            // SAFETY: as above.
+            unsafe { _mm512_cmp_ps_mask::<_CMP_LT_OQ>(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn gt(self, o: Self) -> u16 {
+            // SAFETY: as above.
+            unsafe { _mm512_cmp_ps_mask::<_CMP_GT_OQ>(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn le(self, o: Self) -> u16 {
+            // SAFETY: as above.
+            unsafe { _mm512_cmp_ps_mask::<_CMP_LE_OQ>(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn ge(self, o: Self) -> u16 {
+            // SAFETY: as above.
+            unsafe { _mm512_cmp_ps_mask::<_CMP_GE_OQ>(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn nle(self, o: Self) -> u16 {
+            // SAFETY: as above.
+            unsafe { _mm512_cmp_ps_mask::<_CMP_NLE_UQ>(self, o) }
+        }
+        #[inline(always)]
+        unsafe fn or(a: u16, b: u16) -> u16 {
+            a | b
+        }
+        #[inline(always)]
+        unsafe fn and(a: u16, b: u16) -> u16 {
+            a & b
+        }
+        #[inline(always)]
+        unsafe fn andnot(a: u16, b: u16) -> u16 {
+            !a & b
+        }
+        #[inline(always)]
+        unsafe fn none(m: u16) -> bool {
+            m == 0
+        }
+        #[inline(always)]
+        unsafe fn all(m: u16) -> bool {
+            m == u16::MAX
+        }
+    }
+
+    /// The watertight test of one triangle against one ray per lane, from the triangle's
+    /// vertices relative to the shared origin and already permuted per lane by the ray's
+    /// axes (`c[j][a]`: vertex `j`, axis `k_a` of the lane's ray) and the rays' shear `s`:
+    /// lane for lane the operations of [`block_sse`]. `live`: the lanes tested. Returns (lanes
+    /// hit, lanes needing the scalar test, distances).
+    ///
+    /// # Safety
+    /// As [`RayLanes`].
+    #[inline(always)]
+    unsafe fn shear_test<V: RayLanes>(
+        c: [[V; 3]; 3],
+        s: [V; 3],
+        tmax: V,
+        live: V::M,
+    ) -> (Option<V::M>, V::M, V) {
+        // SAFETY: the caller upholds `RayLanes`' contract.
+        unsafe {
+            let shear = |p: [V; 3]| [p[0].add(s[0].mul(p[2])), p[1].add(s[1].mul(p[2])), p[2]];
+            let (q0, q1, q2) = (shear(c[0]), shear(c[1]), shear(c[2]));
+            let [e0, e1, e2] = edges(&[q0, q1, q2]);
+            let zero = V::splat(0.0);
+            let or3 = |a, b, c| V::or(V::or(a, b), c);
+            let any_zero = V::and(or3(e0.eq(zero), e1.eq(zero), e2.eq(zero)), live);
+            let neg = or3(e0.lt(zero), e1.lt(zero), e2.lt(zero));
+            let pos = or3(e0.gt(zero), e1.gt(zero), e2.gt(zero));
+            let det = e0.add(e1).add(e2);
+            let reject = V::or(V::or(V::and(neg, pos), det.eq(zero)), any_zero);
+            let mut reject = V::or(reject, V::andnot(live, V::eq(zero, zero)));
+            if V::all(reject) {
+                return (None, any_zero, zero);
+            }
+            let (p0z, p1z, p2z) = (q0[2].mul(s[2]), q1[2].mul(s[2]), q2[2].mul(s[2]));
+            let ts = e0.mul(p0z).add(e1.mul(p1z)).add(e2.mul(p2z));
+            let tmax_det = tmax.mul(det);
+            let bad_neg = V::and(det.lt(zero), V::or(ts.ge(zero), ts.lt(tmax_det)));
+            let bad_pos = V::and(det.gt(zero), V::or(ts.le(zero), ts.gt(tmax_det)));
+            reject = V::or(reject, V::or(bad_neg, bad_pos));
+            let inv_det = V::splat(1.0).div(det);
+            let tt = ts.mul(inv_det);
+            let ok = V::andnot(reject, tt.lt(tmax));
+            if V::none(ok) {
+                return (None, any_zero, tt);
+            }
+            let p = [
+                [q0[0], q0[1], p0z],
+                [q1[0], q1[1], p1z],
+                [q2[0], q2[1], p2z],
+            ];
+            let delta_t = distance_bound(&p, &[e0, e1, e2], inv_det);
+            let uncertain = V::and(ok, tt.le(delta_t));
+            let ok = V::and(ok, tt.nle(delta_t));
+            (Some(ok), V::or(uncertain, any_zero), tt)
+        }
+    }
+
     /// The edge functions of the shear test from the sheared vertices `p[j] = (x, y, z)`
     /// (no FMA: a fused `a·b − c·d` would break the antisymmetry of shared edges).
     ///
@@ -646,15 +1124,7 @@ mod x86 {
             soa: &mut PacketSoa,
         ) {
             let n = n.min(PACKET);
-            #[repr(C, align(64))]
-            struct Dirs([[f32; PACKET]; 3]);
-            let mut d = Dirs([[1.0; PACKET]; 3]);
-            for r in 0..n {
-                let v = dir(r);
-                d.0[0][r] = v.x;
-                d.0[1][r] = v.y;
-                d.0[2][r] = v.z;
-            }
+            let d = Dirs::gather(n, dir);
             for g in 0..n.div_ceil(16) {
                 let at = 16 * g;
                 // SAFETY: the caller guarantees AVX-512 F (trait contract); the rows of `d`
@@ -700,33 +1170,7 @@ mod x86 {
                     }
                     (kz0, kz1)
                 };
-                let kz2 = !(kz0 | kz1);
-                // Bit r of [2a] / [2a + 1]: axis a of the permutation is 1 / 2.
-                soa.perm[g] = [kz0, kz1, kz2, kz0, kz1, kz2];
-                for i in 0..16.min(n - at) {
-                    let r = at + i;
-                    let bit = 1u16 << i;
-                    let kz = if kz0 & bit != 0 {
-                        0
-                    } else if kz1 & bit != 0 {
-                        1
-                    } else {
-                        2
-                    };
-                    let kx = (kz + 1) % 3;
-                    let inv = [soa.inv[0][r], soa.inv[1][r], soa.inv[2][r]];
-                    pr[r] = PacketRay::new(Vec3::from_array(inv));
-                    pre[r] = RayPre {
-                        org,
-                        dir: Vec3::new(d.0[0][r], d.0[1][r], d.0[2][r]),
-                        kx,
-                        ky: (kx + 1) % 3,
-                        kz,
-                        sx: soa.shear[0][r],
-                        sy: soa.shear[1][r],
-                        sz: soa.shear[2][r],
-                    };
-                }
+                fill_rays(org, &d, at, 16.min(n - at), kz0, kz1, pre, pr, soa);
             }
         }
 
@@ -913,6 +1357,66 @@ mod x86 {
         }
     }
 
+    /// From this many rays at a leaf on, the AVX2 triangle test is transposed.
+    const AVX2_LEAF_SOA_MIN: usize = 8;
+
+    /// One triangle against the 8 rays `at .. at + 8` of which `gm` are tested: the
+    /// watertight test of [`block_sse`], lane for lane the same operations, with rays in the
+    /// lanes. `rel[j]`: vertex `j` − origin, (x, y, z, 0); each ray's components are picked
+    /// from it by its permutation (`soa.axis`). Returns (lanes hit, lanes needing the scalar
+    /// test, distances).
+    ///
+    /// # Safety
+    /// The CPU must support AVX2; `at` is a multiple of 8 below [`PACKET`].
+    #[inline(always)]
+    unsafe fn tri_rays8(
+        rel: &[__m128; 3],
+        soa: &PacketSoa,
+        t: &[f32; PACKET],
+        at: usize,
+        gm: u8,
+    ) -> (__m256, u8, __m256) {
+        // SAFETY: the caller guarantees AVX2 and `at`. `soa` rows are 64-byte aligned, so the
+        // aligned 8-lane loads from `at` are in bounds; `t` is read unaligned.
+        unsafe {
+            // (Macros, not closures: a closure would not inherit the target features.)
+            macro_rules! shear {
+                ($a:expr) => {
+                    _mm256_load_ps(soa.shear[$a].as_ptr().add(at))
+                };
+            }
+            let s = [shear!(0), shear!(1), shear!(2)];
+            macro_rules! index {
+                ($a:expr) => {
+                    _mm256_load_si256(soa.axis[$a].as_ptr().add(at).cast())
+                };
+            }
+            let k = [index!(0), index!(1), index!(2)];
+            macro_rules! vert {
+                ($j:expr) => {{
+                    let v = _mm256_set_m128(rel[$j], rel[$j]);
+                    [
+                        _mm256_permutevar_ps(v, k[0]),
+                        _mm256_permutevar_ps(v, k[1]),
+                        _mm256_permutevar_ps(v, k[2]),
+                    ]
+                }};
+            }
+            let c = [vert!(0), vert!(1), vert!(2)];
+            let tmax = _mm256_loadu_ps(t.as_ptr().add(at));
+            let lanes = _mm256_set_epi32(128, 64, 32, 16, 8, 4, 2, 1);
+            let bits = _mm256_set1_epi32(i32::from(gm));
+            let live =
+                _mm256_castsi256_ps(_mm256_cmpeq_epi32(_mm256_and_si256(bits, lanes), lanes));
+            let (ok, slow, tt) = shear_test(c, s, tmax, live);
+            (
+                ok.unwrap_or(_mm256_setzero_ps()),
+                _mm256_movemask_ps(slow) as u8,
+                tt,
+            )
+        }
+    }
+
     /// From this many active rays on, the AVX-512 packet box test is transposed.
     const SOA_MIN: usize = 32;
     /// From this many rays at a leaf on, the AVX-512 triangle test is transposed.
@@ -957,66 +1461,14 @@ mod x86 {
                     )
                 }};
             }
-            macro_rules! shear {
-                ($j:expr) => {{
-                    let pz = comp!($j, 2);
-                    let px = _mm512_add_ps(comp!($j, 0), _mm512_mul_ps(sx, pz));
-                    let py = _mm512_add_ps(comp!($j, 1), _mm512_mul_ps(sy, pz));
-                    (px, py, pz)
-                }};
-            }
-            let (p0x, p0y, p0z) = shear!(0);
-            let (p1x, p1y, p1z) = shear!(1);
-            let (p2x, p2y, p2z) = shear!(2);
-            let [e0, e1, e2] = edges(&[[p0x, p0y, p0z], [p1x, p1y, p1z], [p2x, p2y, p2z]]);
-            let zero = _mm512_setzero_ps();
-            macro_rules! cmp {
-                ($p:ident, $a:expr, $b:expr) => {
-                    _mm512_cmp_ps_mask::<$p>($a, $b)
-                };
-            }
-            let any_zero = (cmp!(_CMP_EQ_OQ, e0, zero)
-                | cmp!(_CMP_EQ_OQ, e1, zero)
-                | cmp!(_CMP_EQ_OQ, e2, zero))
-                & gm;
-            let neg = cmp!(_CMP_LT_OQ, e0, zero)
-                | cmp!(_CMP_LT_OQ, e1, zero)
-                | cmp!(_CMP_LT_OQ, e2, zero);
-            let pos = cmp!(_CMP_GT_OQ, e0, zero)
-                | cmp!(_CMP_GT_OQ, e1, zero)
-                | cmp!(_CMP_GT_OQ, e2, zero);
-            let det = _mm512_add_ps(_mm512_add_ps(e0, e1), e2);
-            let mut reject = (neg & pos) | cmp!(_CMP_EQ_OQ, det, zero) | any_zero | !gm;
-            if reject == u16::MAX {
-                return (0, any_zero, zero);
-            }
-            let (p0z, p1z, p2z) = (
-                _mm512_mul_ps(p0z, sz),
-                _mm512_mul_ps(p1z, sz),
-                _mm512_mul_ps(p2z, sz),
-            );
-            let ts = _mm512_add_ps(
-                _mm512_add_ps(_mm512_mul_ps(e0, p0z), _mm512_mul_ps(e1, p1z)),
-                _mm512_mul_ps(e2, p2z),
-            );
+            let c = [
+                [comp!(0, 0), comp!(0, 1), comp!(0, 2)],
+                [comp!(1, 0), comp!(1, 1), comp!(1, 2)],
+                [comp!(2, 0), comp!(2, 1), comp!(2, 2)],
+            ];
             let tmax = _mm512_loadu_ps(t.as_ptr().add(at));
-            let tmax_det = _mm512_mul_ps(tmax, det);
-            let bad_neg = cmp!(_CMP_LT_OQ, det, zero)
-                & (cmp!(_CMP_GE_OQ, ts, zero) | cmp!(_CMP_LT_OQ, ts, tmax_det));
-            let bad_pos = cmp!(_CMP_GT_OQ, det, zero)
-                & (cmp!(_CMP_LE_OQ, ts, zero) | cmp!(_CMP_GT_OQ, ts, tmax_det));
-            reject |= bad_neg | bad_pos;
-            let inv_det = _mm512_div_ps(_mm512_set1_ps(1.0), det);
-            let tt = _mm512_mul_ps(ts, inv_det);
-            let ok = !reject & cmp!(_CMP_LT_OQ, tt, tmax);
-            if ok == 0 {
-                return (0, any_zero, tt);
-            }
-            let p = [[p0x, p0y, p0z], [p1x, p1y, p1z], [p2x, p2y, p2z]];
-            let delta_t = distance_bound(&p, &[e0, e1, e2], inv_det);
-            let uncertain = ok & cmp!(_CMP_LE_OQ, tt, delta_t);
-            let ok = ok & cmp!(_CMP_NLE_UQ, tt, delta_t);
-            (ok, uncertain | any_zero, tt)
+            let (ok, slow, tt) = shear_test(c, [sx, sy, sz], tmax, gm);
+            (ok.unwrap_or(0), slow, tt)
         }
     }
 

@@ -221,17 +221,27 @@ fn simd_block_test_is_bit_identical_to_scalar() {
     assert!(hits > 5000, "too few hits to compare: {hits}");
 }
 
-/// The transposed AVX-512 leaf test (one triangle against 16 rays per instruction) against the
-/// per-ray loop over the scalar test: same rays hit, same distances to the bit, same triangle,
-/// on packets aimed at shared vertices, edge midpoints and axis-parallel directions.
+/// The transposed leaf tests (one triangle against 8 rays per instruction on AVX2, 16 on
+/// AVX-512) against the per-ray loop over the scalar test: same rays hit, same distances to the
+/// bit, same triangle, on packets aimed at shared vertices, edge midpoints and axis-parallel
+/// directions.
 #[test]
 fn transposed_leaf_test_matches_the_per_ray_loop() {
-    if !Simd::Avx512.supported() {
-        return; // the transposed test exists only in the AVX-512 kernel
-    }
     #[cfg(target_arch = "x86_64")]
-    {
-        use simd::{Avx512, PacketSoa, Scalar};
+    for simd in [Simd::Avx2, Simd::Avx512] {
+        if !simd.supported() {
+            continue;
+        }
+        use simd::{Avx2, Avx512, Kernel, PacketSoa, Scalar};
+        // The kernel's transposed leaf test (unsafe: the CPU must support `simd`).
+        macro_rules! transposed {
+            ($any:expr, $b:expr, $o:expr, $pre:expr, $soa:expr, $t:expr, $p:expr, $act:expr) => {
+                match simd {
+                    Simd::Avx2 => Avx2::block_packet_soa::<$any>($b, $o, $pre, $soa, $t, $p, $act),
+                    _ => Avx512::block_packet_soa::<$any>($b, $o, $pre, $soa, $t, $p, $act),
+                }
+            };
+        }
         let mut r = Rng(23);
         let mut hits = 0;
         for k in 0..3000 {
@@ -270,27 +280,28 @@ fn transposed_leaf_test_matches_the_per_ray_loop() {
             } else {
                 (1u64 << len) - 1
             };
-            // SAFETY: AVX-512 was reported by the CPU (checked above); the scalar kernel has
-            // no requirement.
+            // SAFETY: the CPU reported `simd`'s features (checked above); the scalar kernel
+            // has no requirement.
             let (h_soa, h_ref, h_any) = unsafe {
                 (
-                    Avx512::block_packet_soa::<false>(
-                        &block, origin, &pre, &soa, &mut t_soa, &mut p_soa, active,
+                    transposed!(
+                        false, &block, origin, &pre, &soa, &mut t_soa, &mut p_soa, active
                     ),
                     Scalar::block_packet_soa::<false>(
                         &block, origin, &pre, &soa, &mut t_ref, &mut p_ref, active,
                     ),
-                    Avx512::block_packet_soa::<true>(
-                        &block, origin, &pre, &soa, &mut t_any, &mut p_any, active,
+                    transposed!(
+                        true, &block, origin, &pre, &soa, &mut t_any, &mut p_any, active
                     ),
                 )
             };
-            assert_eq!(h_soa, h_ref, "packet {k}");
+            assert_eq!(h_soa, h_ref, "{simd:?} packet {k}");
             // Occlusion stops at a ray's first hit: the same rays are hit.
-            assert_eq!(h_any, h_ref, "packet {k} (any hit)");
+            assert_eq!(h_any, h_ref, "{simd:?} packet {k} (any hit)");
             for i in 0..len {
-                assert_eq!(t_soa[i].to_bits(), t_ref[i].to_bits(), "packet {k} ray {i}");
-                assert_eq!(p_soa[i], p_ref[i], "packet {k} ray {i}");
+                let what = format!("{simd:?} packet {k} ray {i}");
+                assert_eq!(t_soa[i].to_bits(), t_ref[i].to_bits(), "{what}");
+                assert_eq!(p_soa[i], p_ref[i], "{what}");
             }
             hits += h_ref.count_ones();
         }
@@ -298,16 +309,17 @@ fn transposed_leaf_test_matches_the_per_ray_loop() {
     }
 }
 
-/// The AVX-512 packet setup against the scalar one: the same per-ray constants, bit for bit,
-/// on directions with ties between components, zero and tiny components, and both signs.
+/// The AVX2 and AVX-512 packet set-ups against the scalar one: the same per-ray constants,
+/// bit for bit, on directions with ties between components, zero and tiny components, and
+/// both signs.
 #[test]
 fn simd_packet_setup_matches_scalar() {
-    if !Simd::Avx512.supported() {
-        return;
-    }
     #[cfg(target_arch = "x86_64")]
-    {
-        use simd::{Avx512, PacketRay, PacketSoa, Scalar};
+    for simd in [Simd::Avx2, Simd::Avx512] {
+        if !simd.supported() {
+            continue;
+        }
+        use simd::{Avx2, Avx512, PacketRay, PacketSoa, Scalar};
         let mut r = Rng(29);
         for k in 0..500 {
             let len = [64, 1, 17, 33, 48][k % 5];
@@ -333,16 +345,19 @@ fn simd_packet_setup_matches_scalar() {
                 [PacketRay::default(); PACKET],
             );
             let (mut sa, mut sb) = (PacketSoa::new(), PacketSoa::new());
-            // SAFETY: AVX-512 was reported by the CPU (checked above); the scalar kernel has
-            // no requirement.
+            // SAFETY: the CPU reported `simd`'s features (checked above); the scalar kernel
+            // has no requirement.
             unsafe {
                 let dir = |r: usize| rays[r].dir;
-                Avx512::setup(origin, len, dir, &mut pa, &mut ra, &mut sa);
+                match simd {
+                    Simd::Avx2 => Avx2::setup(origin, len, dir, &mut pa, &mut ra, &mut sa),
+                    _ => Avx512::setup(origin, len, dir, &mut pa, &mut ra, &mut sa),
+                }
                 // The scalar kernel's default setup fills no SoA; fill it as Avx512's would.
                 Scalar::setup(origin, len, dir, &mut pb, &mut rb, &mut sb);
             }
             for i in 0..len {
-                let what = format!("packet {k} ray {i} dir {:?}", rays[i].dir);
+                let what = format!("{simd:?} packet {k} ray {i} dir {:?}", rays[i].dir);
                 let (a, b) = (&pa[i], &pb[i]);
                 assert_eq!((a.kx, a.ky, a.kz), (b.kx, b.ky, b.kz), "{what}");
                 for (x, y) in [(a.sx, b.sx), (a.sy, b.sy), (a.sz, b.sz)] {
@@ -352,6 +367,9 @@ fn simd_packet_setup_matches_scalar() {
                 assert_eq!(ra[i].near, rb[i].near, "{what}");
                 for c in 0..3 {
                     assert_eq!(ra[i].inv[c].to_bits(), rb[i].inv[c].to_bits(), "{what}");
+                }
+                for (a, k) in [b.kx, b.ky, b.kz].into_iter().enumerate() {
+                    assert_eq!(sa.axis[a][i], k as i32, "{what} axis {a}");
                 }
                 let mut s = PacketSoa::new();
                 s.set(i % 16, &rb[i], &pb[i]);
