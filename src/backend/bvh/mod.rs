@@ -474,7 +474,7 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
                 if mask.count_ones() as usize >= K::SOA_MIN_RAYS {
                     K::node_packet_soa::<ANY>(node, org, pr, soa, t, mask, &mut cm, &mut near)
                 } else {
-                    K::node_packet(node, org, pr, t, mask, &mut cm, &mut near)
+                    K::node_packet::<ANY>(node, org, pr, t, mask, &mut cm, &mut near)
                 }
             };
             if m != 0 {

@@ -45,10 +45,11 @@ pub(super) trait Kernel {
     /// with its own `t[r]`: sets bit `r` of `rays[c]` for every child `c` ray `r` enters, and
     /// `near[c]` to the smallest entry distance into child `c` over those rays. Returns the
     /// mask of children entered by any ray. Per ray, the same arithmetic as [`Kernel::node`].
+    /// With `ANY` (occlusion: the traversal orders no children) `near` may be left as it was.
     ///
     /// # Safety
     /// See the trait.
-    unsafe fn node_packet(
+    unsafe fn node_packet<const ANY: bool>(
         n: &Node8,
         org: Vec3,
         pr: &[PacketRay; PACKET],
@@ -81,7 +82,7 @@ pub(super) trait Kernel {
         near: &mut [f32; 8],
     ) -> u32 {
         // SAFETY: the caller upholds the trait contract.
-        unsafe { Self::node_packet(n, org, pr, t, active, rays, near) }
+        unsafe { Self::node_packet::<ANY>(n, org, pr, t, active, rays, near) }
     }
     /// The per-ray constants of a packet of `n` rays (at most [`PACKET`]) from `org`, lane
     /// `r` along `dir(r)`: `pre[r]`, `pr[r]` and, where the kernel uses it, `soa`. The
@@ -302,7 +303,7 @@ impl Kernel for Scalar {
     }
 
     #[inline(always)]
-    unsafe fn node_packet(
+    unsafe fn node_packet<const ANY: bool>(
         n: &Node8,
         org: Vec3,
         pr: &[PacketRay; PACKET],
@@ -440,6 +441,109 @@ mod x86 {
     impl Kernel for Avx2 {
         type RayBox = Avx2RayBox;
         const LEAF_SOA_MIN_RAYS: usize = AVX2_LEAF_SOA_MIN;
+        const SOA_MIN_RAYS: usize = AVX2_SOA_MIN;
+
+        /// One child box against 8 rays per instruction, groups of rays outside and children
+        /// inside, as the AVX-512 kernel's (its comments hold here).
+        #[inline(always)]
+        unsafe fn node_packet_soa<const ANY: bool>(
+            n: &Node8,
+            org: Vec3,
+            _pr: &[PacketRay; PACKET],
+            soa: &PacketSoa,
+            t: &[f32; PACKET],
+            active: u64,
+            rays: &mut [u64; 8],
+            near: &mut [f32; 8],
+        ) -> u32 {
+            // SAFETY: the caller guarantees AVX2 (trait contract). The node's planes are
+            // 32-byte aligned; `soa` rows are 64-byte aligned and each group `8 g .. 8 g + 8`
+            // is in bounds, so the aligned loads are valid; `t` is read unaligned in bounds.
+            unsafe {
+                #[repr(C, align(32))]
+                struct Rel([[f32; 8]; 6]);
+                let mut rel = Rel([[0.0; 8]; 6]);
+                let o = [org.x, org.y, org.z];
+                for (i, row) in rel.0.iter_mut().enumerate() {
+                    let d =
+                        _mm256_sub_ps(_mm256_load_ps(n.b[i].as_ptr()), _mm256_set1_ps(o[i / 2]));
+                    _mm256_store_ps(row.as_mut_ptr(), d);
+                }
+                let mut used = 0u32;
+                for c in 0..8 {
+                    used |= u32::from(n.child[c] != EMPTY) << c;
+                }
+                let zero = _mm256_setzero_ps();
+                let widen = _mm256_set1_ps(WIDEN);
+                let lanes = _mm256_set_epi32(128, 64, 32, 16, 8, 4, 2, 1);
+                let mut cm = [0u64; 8];
+                let mut nv = [_mm256_set1_ps(f32::INFINITY); 8];
+                for g in 0..PACKET / 8 {
+                    let gm = (active >> (8 * g)) as u8;
+                    if gm == 0 {
+                        continue;
+                    }
+                    let at = 8 * g;
+                    let live = _mm256_castsi256_ps(_mm256_cmpeq_epi32(
+                        _mm256_and_si256(_mm256_set1_epi32(i32::from(gm)), lanes),
+                        lanes,
+                    ));
+                    let ix = _mm256_load_ps(soa.inv[0].as_ptr().add(at));
+                    let iy = _mm256_load_ps(soa.inv[1].as_ptr().add(at));
+                    let iz = _mm256_load_ps(soa.inv[2].as_ptr().add(at));
+                    let tg = _mm256_loadu_ps(t.as_ptr().add(at));
+                    let mut left = used;
+                    while left != 0 {
+                        let c = left.trailing_zeros() as usize;
+                        left &= left - 1;
+                        let r = &rel.0;
+                        let (lx, hx) = (_mm256_set1_ps(r[0][c]), _mm256_set1_ps(r[1][c]));
+                        let (ly, hy) = (_mm256_set1_ps(r[2][c]), _mm256_set1_ps(r[3][c]));
+                        let (lz, hz) = (_mm256_set1_ps(r[4][c]), _mm256_set1_ps(r[5][c]));
+                        let (ax, bx) = (_mm256_mul_ps(lx, ix), _mm256_mul_ps(hx, ix));
+                        let (ay, by) = (_mm256_mul_ps(ly, iy), _mm256_mul_ps(hy, iy));
+                        let (az, bz) = (_mm256_mul_ps(lz, iz), _mm256_mul_ps(hz, iz));
+                        let tn = _mm256_max_ps(
+                            _mm256_max_ps(_mm256_min_ps(ax, bx), _mm256_min_ps(ay, by)),
+                            _mm256_max_ps(_mm256_min_ps(az, bz), zero),
+                        );
+                        let tf = _mm256_min_ps(
+                            _mm256_min_ps(_mm256_max_ps(ax, bx), _mm256_max_ps(ay, by)),
+                            _mm256_min_ps(_mm256_max_ps(az, bz), tg),
+                        );
+                        let hit = _mm256_and_ps(
+                            live,
+                            _mm256_cmp_ps::<_CMP_LE_OQ>(tn, _mm256_mul_ps(tf, widen)),
+                        );
+                        cm[c] |= u64::from(_mm256_movemask_ps(hit) as u8) << at;
+                        if !ANY {
+                            nv[c] = _mm256_min_ps(
+                                nv[c],
+                                _mm256_blendv_ps(_mm256_set1_ps(f32::INFINITY), tn, hit),
+                            );
+                        }
+                    }
+                }
+                let mut any = 0u32;
+                for c in 0..8 {
+                    if cm[c] != 0 {
+                        rays[c] |= cm[c];
+                        if !ANY {
+                            let v = nv[c];
+                            let m = _mm_min_ps(
+                                _mm256_castps256_ps128(v),
+                                _mm256_extractf128_ps::<1>(v),
+                            );
+                            let m = _mm_min_ps(m, _mm_movehl_ps(m, m));
+                            let m = _mm_min_ss(m, _mm_shuffle_ps::<1>(m, m));
+                            near[c] = near[c].min(_mm_cvtss_f32(m));
+                        }
+                        any |= 1 << c;
+                    }
+                }
+                any
+            }
+        }
 
         /// Each triangle of the block against 8 rays per instruction ([`tri_rays8`]).
         #[inline(always)]
@@ -653,7 +757,7 @@ mod x86 {
         }
 
         #[inline(always)]
-        unsafe fn node_packet(
+        unsafe fn node_packet<const ANY: bool>(
             n: &Node8,
             org: Vec3,
             pr: &[PacketRay; PACKET],
@@ -706,7 +810,9 @@ mod x86 {
                     );
                     let hit = _mm256_cmp_ps::<_CMP_LE_OQ>(tn, _mm256_mul_ps(tf, widen));
                     any |= _mm256_movemask_ps(hit) as u32;
-                    nmin = _mm256_min_ps(nmin, _mm256_blendv_ps(inf, tn, hit));
+                    if !ANY {
+                        nmin = _mm256_min_ps(nmin, _mm256_blendv_ps(inf, tn, hit));
+                    }
                     // Transpose: bit r into the 64-bit ray mask of every child hit.
                     let bit = _mm256_set1_epi64x(1i64 << r);
                     let h = _mm256_castps_si256(hit);
@@ -1249,7 +1355,7 @@ mod x86 {
         }
 
         #[inline(always)]
-        unsafe fn node_packet(
+        unsafe fn node_packet<const ANY: bool>(
             n: &Node8,
             org: Vec3,
             pr: &[PacketRay; PACKET],
@@ -1259,7 +1365,7 @@ mod x86 {
             near: &mut [f32; 8],
         ) -> u32 {
             // SAFETY: as above.
-            unsafe { Avx2::node_packet(n, org, pr, t, active, rays, near) }
+            unsafe { Avx2::node_packet::<ANY>(n, org, pr, t, active, rays, near) }
         }
 
         #[inline(always)]
@@ -1357,6 +1463,8 @@ mod x86 {
         }
     }
 
+    /// From this many active rays on, the AVX2 packet box test is transposed.
+    const AVX2_SOA_MIN: usize = 32;
     /// From this many rays at a leaf on, the AVX2 triangle test is transposed.
     const AVX2_LEAF_SOA_MIN: usize = 8;
 
