@@ -1,7 +1,8 @@
 //! The backend contract, held by every backend of this build at every packet width
 //! (`backend::REGISTRY`, each entry's `variants`): the interval `0 < t < t_max` is open at both
 //! ends, `t` is in units of the ray's direction (which need not be unit length), and a batch
-//! answers exactly what single rays answer.
+//! answers exactly what single rays answer. `t` is checked exactly for our BVH and to within
+//! Embree's rounding for Embree ([`t_ulps`]).
 //!
 //! Each backend also answers as a two-level scene (`backend::instanced::build`): the squares as
 //! receivers, and as occluder instances on top of them (identity) and far to the side.
@@ -71,21 +72,47 @@ fn next_up(x: f32) -> f32 {
     f32::from_bits(x.to_bits() + 1)
 }
 
+/// `x` moved by `ulps` units in the last place (both signs; `x` > 0).
+fn ulps_from(x: f32, ulps: i32) -> f32 {
+    f32::from_bits((x.to_bits() as i32 + ulps) as u32)
+}
+
+/// How far a backend's `t` may lie from the exact distance, in ulps. Our BVH's watertight test
+/// is exact on these axis-aligned squares. Embree computes `t` with an approximate reciprocal
+/// (on CPUs without AVX-512, `rcp` and one Newton step): a hit exactly 2 units away came back
+/// as 1.9999999 on a Zen 3 EPYC, so there the ends of the interval hold only beyond its
+/// rounding.
+fn t_ulps(name: &str) -> i32 {
+    if name.starts_with("embree") { 4 } else { 0 }
+}
+
+/// `t` within `ulps` of `want`.
+fn near(t: Option<f32>, want: f32, ulps: i32) -> bool {
+    t.is_some_and(|t| (t.to_bits() as i32 - want.to_bits() as i32).abs() <= ulps)
+}
+
 #[test]
 fn interval_is_open_at_both_ends_on_every_backend() {
     let mesh = two_squares();
     for (name, b) in variants(&mesh) {
-        // The square at z = 2 is 2 units away: t = 2 exactly.
+        let u = t_ulps(&name);
+        // The square at z = 2 is 2 units away: t = 2 exactly. A t_max at the hit (or, for a
+        // backend whose t is rounded, below the hit by its rounding) reports nothing.
         let r = up(0.0, 1.0);
+        let below = ulps_from(2.0, -u);
         assert_eq!(
-            b.closest(&r, 2.0),
+            b.closest(&r, below),
             None,
             "{name}: hit at t = t_max reported"
         );
-        assert!(!b.occluded(&r, 2.0), "{name}: occluded at t = t_max");
-        let h = b.closest(&r, next_up(2.0));
-        assert_eq!(h.map(|h| h.t), Some(2.0), "{name}: hit just inside t_max");
-        assert!(b.occluded(&r, next_up(2.0)), "{name}");
+        assert!(!b.occluded(&r, below), "{name}: occluded at t = t_max");
+        let above = ulps_from(next_up(2.0), u);
+        let h = b.closest(&r, above);
+        assert!(
+            near(h.map(|h| h.t), 2.0, u),
+            "{name}: hit just inside t_max: {h:?}"
+        );
+        assert!(b.occluded(&r, above), "{name}");
         // A ray starting on the square at z = 2 (t = 0) does not hit it; it sees nothing
         // above.
         let on = up(2.0, 1.0);
@@ -93,7 +120,8 @@ fn interval_is_open_at_both_ends_on_every_backend() {
         assert!(!b.occluded(&on, 100.0), "{name}: occluded at t = 0");
         // Behind the origin (t < 0): the square at z = -2 is not hit by a ray going up.
         let r = up(-1.0, 1.0);
-        assert_eq!(b.closest(&r, 100.0).map(|h| h.t), Some(3.0), "{name}");
+        let h = b.closest(&r, 100.0).map(|h| h.t);
+        assert!(near(h, 3.0, u), "{name}: {h:?}");
     }
 }
 
@@ -101,18 +129,23 @@ fn interval_is_open_at_both_ends_on_every_backend() {
 fn t_is_in_units_of_the_direction_on_every_backend() {
     let mesh = two_squares();
     for (name, b) in variants(&mesh) {
+        let u = t_ulps(&name);
         for (len, want) in [(0.5f32, 4.0f32), (2.0, 1.0), (0.25, 8.0), (4.0, 0.5)] {
             let r = up(0.0, len);
-            let h = b.closest(&r, 100.0);
-            assert_eq!(h.map(|h| h.t), Some(want), "{name}: |dir| = {len}");
+            let h = b.closest(&r, 100.0).map(|h| h.t);
+            assert!(near(h, want, u), "{name}: |dir| = {len}: {h:?}");
             // The interval is in the same units: t_max = want is just too short.
+            let below = ulps_from(want, -u);
             assert_eq!(
-                b.closest(&r, want),
+                b.closest(&r, below),
                 None,
                 "{name}: |dir| = {len}, t_max = t"
             );
-            assert!(!b.occluded(&r, want), "{name}: |dir| = {len}");
-            assert!(b.occluded(&r, next_up(want)), "{name}: |dir| = {len}");
+            assert!(!b.occluded(&r, below), "{name}: |dir| = {len}");
+            assert!(
+                b.occluded(&r, ulps_from(next_up(want), u)),
+                "{name}: |dir| = {len}"
+            );
         }
     }
 }
