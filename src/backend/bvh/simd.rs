@@ -460,21 +460,7 @@ mod x86 {
             // 32-byte aligned; `soa` rows are 64-byte aligned and each group `8 g .. 8 g + 8`
             // is in bounds, so the aligned loads are valid; `t` is read unaligned in bounds.
             unsafe {
-                #[repr(C, align(32))]
-                struct Rel([[f32; 8]; 6]);
-                let mut rel = Rel([[0.0; 8]; 6]);
-                let o = [org.x, org.y, org.z];
-                for (i, row) in rel.0.iter_mut().enumerate() {
-                    let d =
-                        _mm256_sub_ps(_mm256_load_ps(n.b[i].as_ptr()), _mm256_set1_ps(o[i / 2]));
-                    _mm256_store_ps(row.as_mut_ptr(), d);
-                }
-                let mut used = 0u32;
-                for c in 0..8 {
-                    used |= u32::from(n.child[c] != EMPTY) << c;
-                }
-                let zero = _mm256_setzero_ps();
-                let widen = _mm256_set1_ps(WIDEN);
+                let (rel, used) = child_planes(n, org);
                 let lanes = _mm256_set_epi32(128, 64, 32, 16, 8, 4, 2, 1);
                 let mut cm = [0u64; 8];
                 let mut nv = [_mm256_set1_ps(f32::INFINITY); 8];
@@ -496,25 +482,8 @@ mod x86 {
                     while left != 0 {
                         let c = left.trailing_zeros() as usize;
                         left &= left - 1;
-                        let r = &rel.0;
-                        let (lx, hx) = (_mm256_set1_ps(r[0][c]), _mm256_set1_ps(r[1][c]));
-                        let (ly, hy) = (_mm256_set1_ps(r[2][c]), _mm256_set1_ps(r[3][c]));
-                        let (lz, hz) = (_mm256_set1_ps(r[4][c]), _mm256_set1_ps(r[5][c]));
-                        let (ax, bx) = (_mm256_mul_ps(lx, ix), _mm256_mul_ps(hx, ix));
-                        let (ay, by) = (_mm256_mul_ps(ly, iy), _mm256_mul_ps(hy, iy));
-                        let (az, bz) = (_mm256_mul_ps(lz, iz), _mm256_mul_ps(hz, iz));
-                        let tn = _mm256_max_ps(
-                            _mm256_max_ps(_mm256_min_ps(ax, bx), _mm256_min_ps(ay, by)),
-                            _mm256_max_ps(_mm256_min_ps(az, bz), zero),
-                        );
-                        let tf = _mm256_min_ps(
-                            _mm256_min_ps(_mm256_max_ps(ax, bx), _mm256_max_ps(ay, by)),
-                            _mm256_min_ps(_mm256_max_ps(az, bz), tg),
-                        );
-                        let hit = _mm256_and_ps(
-                            live,
-                            _mm256_cmp_ps::<_CMP_LE_OQ>(tn, _mm256_mul_ps(tf, widen)),
-                        );
+                        let (tn, far) = child_slab(&rel, c, [ix, iy, iz], tg);
+                        let hit = _mm256_and_ps(live, _mm256_cmp_ps::<_CMP_LE_OQ>(tn, far));
                         cm[c] |= u64::from(_mm256_movemask_ps(hit) as u8) << at;
                         if !ANY {
                             nv[c] = _mm256_min_ps(
@@ -610,18 +579,7 @@ mod x86 {
                         (okb, slow)
                     };
                     hit |= u64::from(ok) << at;
-                    // Edge cases take the scalar test, with its f64 fallbacks.
-                    let mut m = slow;
-                    while m != 0 {
-                        let i = m.trailing_zeros() as usize;
-                        m &= m - 1;
-                        let r = at + i;
-                        if let Some(th) = b.tri(lane).intersect(&pre[r], t[r]) {
-                            t[r] = th;
-                            prim[r] = b.prim[lane];
-                            hit |= 1 << r;
-                        }
-                    }
+                    hit |= scalar_lanes(b, lane, pre, t, prim, at, u64::from(slow));
                 }
             }
             hit
@@ -836,14 +794,14 @@ mod x86 {
         }
     }
 
-    /// Float lanes of one vector width: the arithmetic the 4-lane ([`block_sse`]) and the
-    /// 16-lane ([`tri_rays16`]) watertight tests share, written once in [`edges`] and
-    /// [`distance_bound`]. Each method is one IEEE instruction, so every width computes the
-    /// same bits per lane as the scalar test.
+    /// Float lanes of one vector width: the arithmetic the 4-lane ([`block_sse`]), 8-lane
+    /// ([`tri_rays8`]) and 16-lane ([`tri_rays16`]) watertight tests share, written once in
+    /// [`edges`] and [`distance_bound`]. Each method is one IEEE instruction, so every width
+    /// computes the same bits per lane as the scalar test.
     ///
     /// # Safety
-    /// The methods execute the width's instructions (SSE4.1 for `__m128`, AVX-512 F for
-    /// `__m512`): the caller must make sure the CPU supports them.
+    /// The methods execute the width's instructions (SSE4.1 for `__m128`, AVX for `__m256`,
+    /// AVX-512 F for `__m512`): the caller must make sure the CPU supports them.
     trait Lanes: Copy {
         unsafe fn splat(x: f32) -> Self;
         unsafe fn add(self, o: Self) -> Self;
@@ -851,107 +809,88 @@ mod x86 {
         unsafe fn mul(self, o: Self) -> Self;
         /// `max_ps(self, o)`: `o` where either is NaN.
         unsafe fn max(self, o: Self) -> Self;
+        /// `min_ps(self, o)`: `o` where either is NaN.
+        unsafe fn min(self, o: Self) -> Self;
         unsafe fn abs(self) -> Self;
     }
 
-    impl Lanes for __m128 {
-        #[inline(always)]
-        unsafe fn splat(x: f32) -> Self {
-            // SAFETY: SSE (trait contract).
-            unsafe { _mm_set1_ps(x) }
-        }
-        #[inline(always)]
-        unsafe fn add(self, o: Self) -> Self {
-            // SAFETY: as above.
-            unsafe { _mm_add_ps(self, o) }
-        }
-        #[inline(always)]
-        unsafe fn sub(self, o: Self) -> Self {
-            // SAFETY: as above.
-            unsafe { _mm_sub_ps(self, o) }
-        }
-        #[inline(always)]
-        unsafe fn mul(self, o: Self) -> Self {
-            // SAFETY: as above.
-            unsafe { _mm_mul_ps(self, o) }
-        }
-        #[inline(always)]
-        unsafe fn max(self, o: Self) -> Self {
-            // SAFETY: as above.
-            unsafe { _mm_max_ps(self, o) }
-        }
-        #[inline(always)]
-        unsafe fn abs(self) -> Self {
-            // SAFETY: as above.
-            unsafe { _mm_and_ps(self, _mm_castsi128_ps(_mm_set1_epi32(0x7fff_ffff))) }
-        }
+    /// [`Lanes`] for one width from its intrinsics: `$abs` clears the sign bit of `$x`.
+    macro_rules! lanes {
+        (
+            $v:ty, $set1:ident, $add:ident, $sub:ident, $mul:ident, $max:ident, $min:ident,
+            |$x:ident| $abs:expr
+        ) => {
+            impl Lanes for $v {
+                #[inline(always)]
+                unsafe fn splat(x: f32) -> Self {
+                    // SAFETY: the width's instruction set (trait contract).
+                    unsafe { $set1(x) }
+                }
+                #[inline(always)]
+                unsafe fn add(self, o: Self) -> Self {
+                    // SAFETY: as above.
+                    unsafe { $add(self, o) }
+                }
+                #[inline(always)]
+                unsafe fn sub(self, o: Self) -> Self {
+                    // SAFETY: as above.
+                    unsafe { $sub(self, o) }
+                }
+                #[inline(always)]
+                unsafe fn mul(self, o: Self) -> Self {
+                    // SAFETY: as above.
+                    unsafe { $mul(self, o) }
+                }
+                #[inline(always)]
+                unsafe fn max(self, o: Self) -> Self {
+                    // SAFETY: as above.
+                    unsafe { $max(self, o) }
+                }
+                #[inline(always)]
+                unsafe fn min(self, o: Self) -> Self {
+                    // SAFETY: as above.
+                    unsafe { $min(self, o) }
+                }
+                #[inline(always)]
+                unsafe fn abs(self) -> Self {
+                    let $x = self;
+                    // SAFETY: as above.
+                    unsafe { $abs }
+                }
+            }
+        };
     }
 
-    impl Lanes for __m512 {
-        #[inline(always)]
-        unsafe fn splat(x: f32) -> Self {
-            // SAFETY: AVX-512 F (trait contract).
-            unsafe { _mm512_set1_ps(x) }
-        }
-        #[inline(always)]
-        unsafe fn add(self, o: Self) -> Self {
-            // SAFETY: as above.
-            unsafe { _mm512_add_ps(self, o) }
-        }
-        #[inline(always)]
-        unsafe fn sub(self, o: Self) -> Self {
-            // SAFETY: as above.
-            unsafe { _mm512_sub_ps(self, o) }
-        }
-        #[inline(always)]
-        unsafe fn mul(self, o: Self) -> Self {
-            // SAFETY: as above.
-            unsafe { _mm512_mul_ps(self, o) }
-        }
-        #[inline(always)]
-        unsafe fn max(self, o: Self) -> Self {
-            // SAFETY: as above.
-            unsafe { _mm512_max_ps(self, o) }
-        }
-        #[inline(always)]
-        unsafe fn abs(self) -> Self {
-            // SAFETY: as above.
-            unsafe { _mm512_abs_ps(self) }
-        }
-    }
-
-    impl Lanes for __m256 {
-        #[inline(always)]
-        unsafe fn splat(x: f32) -> Self {
-            // SAFETY: AVX (trait contract).
-            unsafe { _mm256_set1_ps(x) }
-        }
-        #[inline(always)]
-        unsafe fn add(self, o: Self) -> Self {
-            // SAFETY: as above.
-            unsafe { _mm256_add_ps(self, o) }
-        }
-        #[inline(always)]
-        unsafe fn sub(self, o: Self) -> Self {
-            // SAFETY: as above.
-            unsafe { _mm256_sub_ps(self, o) }
-        }
-        #[inline(always)]
-        unsafe fn mul(self, o: Self) -> Self {
-            // SAFETY: as above.
-            unsafe { _mm256_mul_ps(self, o) }
-        }
-        #[inline(always)]
-        unsafe fn max(self, o: Self) -> Self {
-            // SAFETY: as above.
-            unsafe { _mm256_max_ps(self, o) }
-        }
-        #[inline(always)]
-        unsafe fn abs(self) -> Self {
-            // SAFETY: as above.
-            unsafe { _mm256_andnot_ps(_mm256_set1_ps(-0.0), self) }
-        }
-    }
+    lanes!(
+        __m128,
+        _mm_set1_ps,
+        _mm_add_ps,
+        _mm_sub_ps,
+        _mm_mul_ps,
+        _mm_max_ps,
+        _mm_min_ps,
+        |x| _mm_and_ps(x, _mm_castsi128_ps(_mm_set1_epi32(0x7fff_ffff)))
+    );
+    lanes!(
+        __m256,
+        _mm256_set1_ps,
+        _mm256_add_ps,
+        _mm256_sub_ps,
+        _mm256_mul_ps,
+        _mm256_max_ps,
+        _mm256_min_ps,
+        |x| _mm256_andnot_ps(_mm256_set1_ps(-0.0), x)
+    );
+    lanes!(
+        __m512,
+        _mm512_set1_ps,
+        _mm512_add_ps,
+        _mm512_sub_ps,
+        _mm512_mul_ps,
+        _mm512_max_ps,
+        _mm512_min_ps,
+        |x| _mm512_abs_ps(x)
+    );
 
     /// The lanes of a transposed triangle test (one ray per lane): [`Lanes`] plus the
     /// comparisons and their masks, so [`shear_test`] is written once for the 8-lane (AVX2:
@@ -980,42 +919,49 @@ mod x86 {
         unsafe fn all(m: Self::M) -> bool;
     }
 
+    /// The six comparisons of [`RayLanes`] through one compare intrinsic of the width.
+    macro_rules! compares {
+        ($cmp:ident, $m:ty) => {
+            #[inline(always)]
+            unsafe fn eq(self, o: Self) -> $m {
+                // SAFETY: the width's instruction set (trait contract).
+                unsafe { $cmp::<_CMP_EQ_OQ>(self, o) }
+            }
+            #[inline(always)]
+            unsafe fn lt(self, o: Self) -> $m {
+                // SAFETY: as above.
+                unsafe { $cmp::<_CMP_LT_OQ>(self, o) }
+            }
+            #[inline(always)]
+            unsafe fn gt(self, o: Self) -> $m {
+                // SAFETY: as above.
+                unsafe { $cmp::<_CMP_GT_OQ>(self, o) }
+            }
+            #[inline(always)]
+            unsafe fn le(self, o: Self) -> $m {
+                // SAFETY: as above.
+                unsafe { $cmp::<_CMP_LE_OQ>(self, o) }
+            }
+            #[inline(always)]
+            unsafe fn ge(self, o: Self) -> $m {
+                // SAFETY: as above.
+                unsafe { $cmp::<_CMP_GE_OQ>(self, o) }
+            }
+            #[inline(always)]
+            unsafe fn nle(self, o: Self) -> $m {
+                // SAFETY: as above.
+                unsafe { $cmp::<_CMP_NLE_UQ>(self, o) }
+            }
+        };
+    }
+
     impl RayLanes for __m256 {
         type M = __m256;
+        compares!(_mm256_cmp_ps, __m256);
         #[inline(always)]
         unsafe fn div(self, o: Self) -> Self {
             // SAFETY: AVX (trait contract).
             unsafe { _mm256_div_ps(self, o) }
-        }
-        #[inline(always)]
-        unsafe fn eq(self, o: Self) -> __m256 {
-            // SAFETY: as above.
-            unsafe { _mm256_cmp_ps::<_CMP_EQ_OQ>(self, o) }
-        }
-        #[inline(always)]
-        unsafe fn lt(self, o: Self) -> __m256 {
-            // SAFETY: as above.
-            unsafe { _mm256_cmp_ps::<_CMP_LT_OQ>(self, o) }
-        }
-        #[inline(always)]
-        unsafe fn gt(self, o: Self) -> __m256 {
-            // SAFETY: as above.
-            unsafe { _mm256_cmp_ps::<_CMP_GT_OQ>(self, o) }
-        }
-        #[inline(always)]
-        unsafe fn le(self, o: Self) -> __m256 {
-            // SAFETY: as above.
-            unsafe { _mm256_cmp_ps::<_CMP_LE_OQ>(self, o) }
-        }
-        #[inline(always)]
-        unsafe fn ge(self, o: Self) -> __m256 {
-            // SAFETY: as above.
-            unsafe { _mm256_cmp_ps::<_CMP_GE_OQ>(self, o) }
-        }
-        #[inline(always)]
-        unsafe fn nle(self, o: Self) -> __m256 {
-            // SAFETY: as above.
-            unsafe { _mm256_cmp_ps::<_CMP_NLE_UQ>(self, o) }
         }
         #[inline(always)]
         unsafe fn or(a: __m256, b: __m256) -> __m256 {
@@ -1046,40 +992,11 @@ mod x86 {
 
     impl RayLanes for __m512 {
         type M = u16;
+        compares!(_mm512_cmp_ps_mask, u16);
         #[inline(always)]
         unsafe fn div(self, o: Self) -> Self {
             // SAFETY: AVX-512 F (trait contract).
             unsafe { _mm512_div_ps(self, o) }
-        }
-        #[inline(always)]
-        unsafe fn eq(self, o: Self) -> u16 {
-            // SAFETY: as above.
-            unsafe { _mm512_cmp_ps_mask::<_CMP_EQ_OQ>(self, o) }
-        }
-        #[inline(always)]
-        unsafe fn lt(self, o: Self) -> u16 {
-            // SAFETY: as above.
-            unsafe { _mm512_cmp_ps_mask::<_CMP_LT_OQ>(self, o) }
-        }
-        #[inline(always)]
-        unsafe fn gt(self, o: Self) -> u16 {
-            // SAFETY: as above.
-            unsafe { _mm512_cmp_ps_mask::<_CMP_GT_OQ>(self, o) }
-        }
-        #[inline(always)]
-        unsafe fn le(self, o: Self) -> u16 {
-            // SAFETY: as above.
-            unsafe { _mm512_cmp_ps_mask::<_CMP_LE_OQ>(self, o) }
-        }
-        #[inline(always)]
-        unsafe fn ge(self, o: Self) -> u16 {
-            // SAFETY: as above.
-            unsafe { _mm512_cmp_ps_mask::<_CMP_GE_OQ>(self, o) }
-        }
-        #[inline(always)]
-        unsafe fn nle(self, o: Self) -> u16 {
-            // SAFETY: as above.
-            unsafe { _mm512_cmp_ps_mask::<_CMP_NLE_UQ>(self, o) }
         }
         #[inline(always)]
         unsafe fn or(a: u16, b: u16) -> u16 {
@@ -1100,6 +1017,86 @@ mod x86 {
         #[inline(always)]
         unsafe fn all(m: u16) -> bool {
             m == u16::MAX
+        }
+    }
+
+    /// The edge cases a transposed leaf test leaves to the scalar test, with its f64
+    /// fallbacks: triangle `lane` of `b` against rays `at + i` for the bits `i` of `slow`,
+    /// each taking a hit nearer than its `t`. Returns the mask of rays hit.
+    #[inline(always)]
+    fn scalar_lanes(
+        b: &TriBlock,
+        lane: usize,
+        pre: &[RayPre; PACKET],
+        t: &mut [f32; PACKET],
+        prim: &mut [u32; PACKET],
+        at: usize,
+        slow: u64,
+    ) -> u64 {
+        let mut hit = 0;
+        let mut m = slow;
+        while m != 0 {
+            let r = at + m.trailing_zeros() as usize;
+            m &= m - 1;
+            if let Some(th) = b.tri(lane).intersect(&pre[r], t[r]) {
+                t[r] = th;
+                prim[r] = b.prim[lane];
+                hit |= 1 << r;
+            }
+        }
+        hit
+    }
+
+    /// A node's planes relative to the shared origin (`plane − o`, computed 8 at a time as
+    /// the 8-lane kernels do, so every width's products are the same).
+    #[repr(C, align(32))]
+    struct ChildPlanes([[f32; 8]; 6]);
+
+    /// The planes of `n` relative to `org`, and the mask of its used child slots: empty
+    /// slots (inverted boxes) would pass the min/max slab test of [`child_slab`].
+    ///
+    /// # Safety
+    /// The CPU must support AVX.
+    #[inline(always)]
+    unsafe fn child_planes(n: &Node8, org: Vec3) -> (ChildPlanes, u32) {
+        let mut rel = ChildPlanes([[0.0; 8]; 6]);
+        let o = [org.x, org.y, org.z];
+        for (i, row) in rel.0.iter_mut().enumerate() {
+            // SAFETY: AVX (the caller); the node's planes and `rel`'s rows are 32-byte
+            // aligned 8-lane rows.
+            unsafe {
+                let d = _mm256_sub_ps(_mm256_load_ps(n.b[i].as_ptr()), _mm256_set1_ps(o[i / 2]));
+                _mm256_store_ps(row.as_mut_ptr(), d);
+            }
+        }
+        let mut used = 0u32;
+        for c in 0..8 {
+            used |= u32::from(n.child[c] != EMPTY) << c;
+        }
+        (rel, used)
+    }
+
+    /// Child `c`'s box against one ray per lane (inverse directions `inv`, limits `tg`): the
+    /// entry distance and the widened exit; a ray enters where `entry <= exit`. min/max pick
+    /// the near/far plane the octant picks (products of a valid box's planes are ordered by
+    /// the sign of inv; no NaN here), so this equals the per-ray octant test.
+    ///
+    /// # Safety
+    /// As [`Lanes`].
+    #[inline(always)]
+    unsafe fn child_slab<V: Lanes>(rel: &ChildPlanes, c: usize, inv: [V; 3], tg: V) -> (V, V) {
+        // SAFETY: the caller upholds `Lanes`' contract.
+        unsafe {
+            let r = &rel.0;
+            let (ax, bx) = (V::splat(r[0][c]).mul(inv[0]), V::splat(r[1][c]).mul(inv[0]));
+            let (ay, by) = (V::splat(r[2][c]).mul(inv[1]), V::splat(r[3][c]).mul(inv[1]));
+            let (az, bz) = (V::splat(r[4][c]).mul(inv[2]), V::splat(r[5][c]).mul(inv[2]));
+            let tn = ax
+                .min(bx)
+                .max(ay.min(by))
+                .max(az.min(bz).max(V::splat(0.0)));
+            let tf = ax.max(bx).min(ay.max(by)).min(az.max(bz).min(tg));
+            (tn, tf.mul(V::splat(WIDEN)))
         }
     }
 
@@ -1319,18 +1316,7 @@ mod x86 {
                         (ok, slow)
                     };
                     hit |= u64::from(ok) << at;
-                    // Edge cases take the scalar test, with its f64 fallbacks.
-                    let mut m = slow;
-                    while m != 0 {
-                        let i = m.trailing_zeros() as usize;
-                        m &= m - 1;
-                        let r = at + i;
-                        if let Some(th) = b.tri(lane).intersect(&pre[r], t[r]) {
-                            t[r] = th;
-                            prim[r] = b.prim[lane];
-                            hit |= 1 << r;
-                        }
-                    }
+                    hit |= scalar_lanes(b, lane, pre, t, prim, at, u64::from(slow));
                 }
             }
             hit
@@ -1389,22 +1375,7 @@ mod x86 {
             // (PACKET = 64), so the aligned loads are valid; `t` is read with unaligned loads
             // in bounds.
             unsafe {
-                #[repr(C, align(32))]
-                struct Rel([[f32; 8]; 6]);
-                let mut rel = Rel([[0.0; 8]; 6]);
-                let o = [org.x, org.y, org.z];
-                for (i, row) in rel.0.iter_mut().enumerate() {
-                    let d =
-                        _mm256_sub_ps(_mm256_load_ps(n.b[i].as_ptr()), _mm256_set1_ps(o[i / 2]));
-                    _mm256_store_ps(row.as_mut_ptr(), d);
-                }
-                // Empty lanes (inverted boxes) would pass the min/max slab test below.
-                let mut used = 0u32;
-                for c in 0..8 {
-                    used |= u32::from(n.child[c] != EMPTY) << c;
-                }
-                let zero = _mm512_setzero_ps();
-                let widen = _mm512_set1_ps(WIDEN);
+                let (rel, used) = child_planes(n, org);
                 let mut cm = [0u64; 8];
                 let mut nv = [_mm512_set1_ps(f32::INFINITY); 8];
                 for g in 0..PACKET / 16 {
@@ -1421,25 +1392,8 @@ mod x86 {
                     while left != 0 {
                         let c = left.trailing_zeros() as usize;
                         left &= left - 1;
-                        let r = &rel.0;
-                        let (lx, hx) = (_mm512_set1_ps(r[0][c]), _mm512_set1_ps(r[1][c]));
-                        let (ly, hy) = (_mm512_set1_ps(r[2][c]), _mm512_set1_ps(r[3][c]));
-                        let (lz, hz) = (_mm512_set1_ps(r[4][c]), _mm512_set1_ps(r[5][c]));
-                        let (ax, bx) = (_mm512_mul_ps(lx, ix), _mm512_mul_ps(hx, ix));
-                        let (ay, by) = (_mm512_mul_ps(ly, iy), _mm512_mul_ps(hy, iy));
-                        let (az, bz) = (_mm512_mul_ps(lz, iz), _mm512_mul_ps(hz, iz));
-                        // min/max pick the near/far plane the octant picks (products of a
-                        // valid box's planes are ordered by the sign of inv; no NaN here).
-                        let tn = _mm512_max_ps(
-                            _mm512_max_ps(_mm512_min_ps(ax, bx), _mm512_min_ps(ay, by)),
-                            _mm512_max_ps(_mm512_min_ps(az, bz), zero),
-                        );
-                        let tf = _mm512_min_ps(
-                            _mm512_min_ps(_mm512_max_ps(ax, bx), _mm512_max_ps(ay, by)),
-                            _mm512_min_ps(_mm512_max_ps(az, bz), tg),
-                        );
-                        let hit =
-                            _mm512_mask_cmp_ps_mask::<_CMP_LE_OQ>(gm, tn, _mm512_mul_ps(tf, widen));
+                        let (tn, far) = child_slab(&rel, c, [ix, iy, iz], tg);
+                        let hit = _mm512_mask_cmp_ps_mask::<_CMP_LE_OQ>(gm, tn, far);
                         cm[c] |= u64::from(hit) << at;
                         if !ANY {
                             nv[c] = _mm512_mask_min_ps(nv[c], hit, nv[c], tn);
