@@ -461,7 +461,6 @@ mod x86 {
             // is in bounds, so the aligned loads are valid; `t` is read unaligned in bounds.
             unsafe {
                 let (rel, used) = child_planes(n, org);
-                let lanes = _mm256_set_epi32(128, 64, 32, 16, 8, 4, 2, 1);
                 let mut cm = [0u64; 8];
                 let mut nv = [_mm256_set1_ps(f32::INFINITY); 8];
                 for g in 0..PACKET / 8 {
@@ -470,10 +469,7 @@ mod x86 {
                         continue;
                     }
                     let at = 8 * g;
-                    let live = _mm256_castsi256_ps(_mm256_cmpeq_epi32(
-                        _mm256_and_si256(_mm256_set1_epi32(i32::from(gm)), lanes),
-                        lanes,
-                    ));
+                    let live = lane_mask(gm);
                     let ix = _mm256_load_ps(soa.inv[0].as_ptr().add(at));
                     let iy = _mm256_load_ps(soa.inv[1].as_ptr().add(at));
                     let iz = _mm256_load_ps(soa.inv[2].as_ptr().add(at));
@@ -1417,10 +1413,26 @@ mod x86 {
         }
     }
 
-    /// From this many active rays on, the AVX2 packet box test is transposed.
+    /// From this many active rays on, the AVX2 packet box test is transposed (16, 24 and 48
+    /// measured within noise of 32 on Zen 3: benches/README.md, fifteenth round).
     const AVX2_SOA_MIN: usize = 32;
-    /// From this many rays at a leaf on, the AVX2 triangle test is transposed.
+    /// From this many rays at a leaf on, the AVX2 triangle test is transposed (4, 12 and 16
+    /// measured within noise of 8, same place).
     const AVX2_LEAF_SOA_MIN: usize = 8;
+
+    /// Bit `i` of `bits` as lane `i` of an AVX2 mask (all ones or zero).
+    ///
+    /// # Safety
+    /// The CPU must support AVX2.
+    #[inline(always)]
+    unsafe fn lane_mask(bits: u8) -> __m256 {
+        // SAFETY: AVX2 (the caller).
+        unsafe {
+            let lanes = _mm256_set_epi32(128, 64, 32, 16, 8, 4, 2, 1);
+            let b = _mm256_set1_epi32(i32::from(bits));
+            _mm256_castsi256_ps(_mm256_cmpeq_epi32(_mm256_and_si256(b, lanes), lanes))
+        }
+    }
 
     /// One triangle against the 8 rays `at .. at + 8` of which `gm` are tested: the
     /// watertight test of [`block_sse`], lane for lane the same operations, with rays in the
@@ -1466,11 +1478,7 @@ mod x86 {
             }
             let c = [vert!(0), vert!(1), vert!(2)];
             let tmax = _mm256_loadu_ps(t.as_ptr().add(at));
-            let lanes = _mm256_set_epi32(128, 64, 32, 16, 8, 4, 2, 1);
-            let bits = _mm256_set1_epi32(i32::from(gm));
-            let live =
-                _mm256_castsi256_ps(_mm256_cmpeq_epi32(_mm256_and_si256(bits, lanes), lanes));
-            let (ok, slow, tt) = shear_test(c, s, tmax, live);
+            let (ok, slow, tt) = shear_test(c, s, tmax, lane_mask(gm));
             (
                 ok.unwrap_or(_mm256_setzero_ps()),
                 _mm256_movemask_ps(slow) as u8,
