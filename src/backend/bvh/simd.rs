@@ -527,8 +527,12 @@ mod x86 {
                 if lane > 0 && b.prim[lane] == b.prim[lane - 1] {
                     continue;
                 }
-                // Occlusion: a ray one triangle hit is done.
+                // Occlusion: a ray one triangle hit is done, and so is the block once every
+                // ray is.
                 let live = if ANY { active & !hit } else { active };
+                if live == 0 {
+                    break;
+                }
                 // SAFETY: the caller guarantees AVX2 (trait contract); SSE only builds the
                 // vertex vectors.
                 let rel = unsafe {
@@ -1289,8 +1293,12 @@ mod x86 {
                 if lane > 0 && b.prim[lane] == b.prim[lane - 1] {
                     continue;
                 }
-                // Occlusion: a ray one triangle hit is done.
+                // Occlusion: a ray one triangle hit is done, and so is the block once every
+                // ray is.
                 let live = if ANY { active & !hit } else { active };
+                if live == 0 {
+                    break;
+                }
                 for g in 0..PACKET / 16 {
                     let gm = (live >> (16 * g)) as u16;
                     if gm == 0 {

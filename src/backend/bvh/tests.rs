@@ -309,6 +309,90 @@ fn transposed_leaf_test_matches_the_per_ray_loop() {
     }
 }
 
+/// The transposed box tests (one child box against 8 rays per instruction on AVX2, 16 on
+/// AVX-512) against the per-ray test of the same kernel: the same rays enter each child, the
+/// same smallest entry distances to the bit (closest hits; occlusion needs only the rays), on
+/// the nodes of a real tree with origins inside and outside it and per-ray limits.
+#[test]
+fn transposed_box_test_matches_the_per_ray_one() {
+    #[cfg(target_arch = "x86_64")]
+    for simd in [Simd::Avx2, Simd::Avx512] {
+        if !simd.supported() {
+            continue;
+        }
+        use simd::{Avx2, Avx512, Kernel, PacketRay, PacketSoa};
+        let mesh = soup(2000, 1.0, DVec3::ZERO, 53);
+        let bvh = Bvh::build(&mesh);
+        let mut r = Rng(59);
+        let mut entered = 0u32;
+        for k in 0..3000 {
+            let node = &bvh.nodes[k * 7 % bvh.nodes.len()];
+            let origin = r.v() * 3.0 - 1.0;
+            let len = [64, 40, 33, 32][k % 4];
+            let dirs: Vec<Vec3> = (0..len).map(|_| r.dir()).collect();
+            let blank = RayPre::new(&Ray {
+                origin,
+                dir: Vec3::X,
+            });
+            let mut pre = [blank; PACKET];
+            let mut pr = [PacketRay::default(); PACKET];
+            let mut soa = PacketSoa::new();
+            let mut t = [0.0f32; PACKET];
+            for (i, ti) in t.iter_mut().enumerate() {
+                *ti = [0.3, 1.0, f32::INFINITY][(i + k) % 3];
+            }
+            let active = if len == 64 {
+                u64::MAX
+            } else {
+                (1u64 << len) - 1
+            } & !(1u64 << (k % len));
+            // SAFETY: the CPU reported `simd`'s features (checked above).
+            unsafe {
+                let dir = |i: usize| dirs[i];
+                match simd {
+                    Simd::Avx2 => Avx2::setup(origin, len, dir, &mut pre, &mut pr, &mut soa),
+                    _ => Avx512::setup(origin, len, dir, &mut pre, &mut pr, &mut soa),
+                }
+            }
+            macro_rules! test {
+                ($k:ident, $any:expr) => {{
+                    let (mut ra, mut na) = ([0u64; 8], [f32::INFINITY; 8]);
+                    let (mut rb, mut nb) = ([0u64; 8], [f32::INFINITY; 8]);
+                    let ma = $k::node_packet_soa::<$any>(
+                        node, origin, &pr, &soa, &t, active, &mut ra, &mut na,
+                    );
+                    let mb =
+                        $k::node_packet::<$any>(node, origin, &pr, &t, active, &mut rb, &mut nb);
+                    (ma, ra, na, mb, rb, nb)
+                }};
+            }
+            for any in [false, true] {
+                // SAFETY: as above.
+                let (ma, ra, na, mb, rb, nb) = unsafe {
+                    match (simd, any) {
+                        (Simd::Avx2, false) => test!(Avx2, false),
+                        (Simd::Avx2, true) => test!(Avx2, true),
+                        (_, false) => test!(Avx512, false),
+                        (_, true) => test!(Avx512, true),
+                    }
+                };
+                let what = format!("{simd:?} node {k} any {any}");
+                assert_eq!(ma, mb, "{what}: children");
+                assert_eq!(ra, rb, "{what}: rays per child");
+                if !any {
+                    let bits = |n: [f32; 8]| n.map(f32::to_bits);
+                    assert_eq!(bits(na), bits(nb), "{what}: entry distances");
+                }
+                entered += ma.count_ones();
+            }
+        }
+        assert!(
+            entered > 3000,
+            "{simd:?}: too few children entered to compare: {entered}"
+        );
+    }
+}
+
 /// The AVX2 and AVX-512 packet set-ups against the scalar one: the same per-ray constants,
 /// bit for bit, on directions with ties between components, zero and tiny components, and
 /// both signs.
