@@ -32,7 +32,7 @@ pub use binary::BinaryBvh;
 use super::{Backend, Hit, Ray};
 use crate::scene::Mesh;
 use glam::Vec3;
-use simd::{Kernel, PacketRay, PacketSoa};
+use simd::{Dirs, Kernel, PacketRay, PacketSoa};
 use std::cell::RefCell;
 use std::mem::MaybeUninit;
 use triangle::{RayPre, TriBlock};
@@ -410,21 +410,45 @@ impl PacketState {
         })
     }
 
-    /// `f(lane, hit)` for the first `n` lanes of a traced packet whose hit mask is `hit`.
+    /// `f(lane, hit, answer)` for the first `n` lanes of a traced packet whose hit mask is
+    /// `hit`: `answer` is the lane's hit, or where it has none (`hit` false) a [`MISS`] when
+    /// the packet found closest hits, anything when it answered occlusion.
     #[inline(always)]
-    fn answers(&self, hit: u64, n: usize, mut f: impl FnMut(usize, Option<Hit>)) {
-        for i in 0..n {
-            let h = (hit >> i & 1 != 0).then(|| Hit {
+    fn answers(&self, hit: u64, n: usize, mut f: impl FnMut(usize, bool, Hit)) {
+        for i in 0..n.min(PACKET) {
+            let h = Hit {
                 t: self.t[i],
                 prim: self.prim[i],
-            });
-            f(i, h);
+            };
+            f(i, hit >> i & 1 != 0, h);
         }
     }
 }
 
+/// What a closest-hit packet leaves in a lane that hit nothing: +∞ is the distance
+/// [`Backend::distances_from`] reports for a miss, so its answers are plain copies, with no
+/// select on the hit bit (which the compiler turned into a branch, mispredicted on mixed
+/// packets).
+const MISS: Hit = Hit {
+    t: f32::INFINITY,
+    prim: EMPTY,
+};
+
+/// [`MISS`] into the lanes of `0..n` not in `hit`: a bit scan over the misses (a select per
+/// lane became a branch per lane).
+#[inline(always)]
+fn miss_lanes(hit: u64, n: usize, t: &mut [f32; PACKET], prim: &mut [u32; PACKET]) {
+    let mut m = !hit & (u64::MAX >> (64 - n.clamp(1, PACKET)));
+    while m != 0 {
+        let i = m.trailing_zeros() as usize;
+        t[i] = MISS.t;
+        prim[i] = MISS.prim;
+        m &= m - 1;
+    }
+}
+
 /// Packet traversal of `n` rays (1 to [`PACKET`]) from one origin `org`, lane `r` along
-/// `dir(r)`: each node is fetched once for all the rays that reach it, and the per-ray box and
+/// `d.get(r)`: each node is fetched once for all the rays that reach it, and the per-ray box and
 /// triangle tests (the same arithmetic as single rays) are independent of each other, so
 /// their latencies overlap. Children are visited nearest first by the smallest entry distance
 /// over the packet. Writes `st.t[r]`, `st.prim[r]` and returns the mask of lanes hit (`ANY`:
@@ -437,12 +461,13 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
     bvh: &Bvh,
     org: Vec3,
     n: usize,
-    dir: impl Fn(usize) -> Vec3,
+    d: &Dirs,
     t_max: f32,
     st: &mut PacketState,
 ) -> u64 {
     debug_assert!((1..=PACKET).contains(&n));
     if bvh.nodes.is_empty() {
+        miss_lanes(0, n, &mut st.t, &mut st.prim);
         return 0;
     }
     let all = if n == PACKET {
@@ -458,7 +483,7 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
         prim,
     } = st;
     // SAFETY: the caller guarantees K's instruction set (this function's contract).
-    unsafe { K::setup(org, n, dir, pre, pr, soa) };
+    unsafe { K::setup(org, n, d, pre, pr, soa) };
     t[..n].fill(t_max);
     let mut hit = 0u64;
     let mut stack = [const { MaybeUninit::<(u32, u64)>::uninit() }; STACK];
@@ -536,6 +561,9 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
         // Pop; occluded rays need no more work.
         loop {
             if sp == 0 {
+                if !ANY {
+                    miss_lanes(hit, n, t, prim);
+                }
                 return hit;
             }
             sp -= 1;
@@ -564,13 +592,13 @@ fn trace_packet_avx512<const ANY: bool>(
     bvh: &Bvh,
     org: Vec3,
     n: usize,
-    dir: impl Fn(usize) -> Vec3,
+    d: &Dirs,
     t_max: f32,
     st: &mut PacketState,
 ) -> u64 {
     // SAFETY: this function is compiled for AVX-512 (which includes AVX2) and only called
     // after `Simd::supported`.
-    unsafe { trace_packet::<simd::Avx512, ANY>(bvh, org, n, dir, t_max, st) }
+    unsafe { trace_packet::<simd::Avx512, ANY>(bvh, org, n, d, t_max, st) }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -579,12 +607,12 @@ fn trace_packet_avx2<const ANY: bool>(
     bvh: &Bvh,
     org: Vec3,
     n: usize,
-    dir: impl Fn(usize) -> Vec3,
+    d: &Dirs,
     t_max: f32,
     st: &mut PacketState,
 ) -> u64 {
     // SAFETY: this function is compiled for AVX2 and only called after `Simd::supported`.
-    unsafe { trace_packet::<simd::Avx2, ANY>(bvh, org, n, dir, t_max, st) }
+    unsafe { trace_packet::<simd::Avx2, ANY>(bvh, org, n, d, t_max, st) }
 }
 
 /// Keys of the lanes of `m` (at least one) ordered by `near`, farthest first (see [`lane`]),
@@ -658,33 +686,51 @@ const IDENTITY: [u8; PACKET] = {
     o
 };
 
-/// The `n` directions `dir(i)` (at most [`PACKET`]) grouped by their octant, stably (each
-/// octant's directions in ascending `i`): `order[l]` is the `i` of the packet's lane `l`.
-/// Same-octant rays enter the same children, so the packet's masks become runs of lanes and the 16-ray groups of the transposed tests are skipped more often. The
-/// packet holds the same rays either way: its traversal order and each ray's arithmetic are
-/// unchanged (a pure permutation of lanes), so results are the same bit for bit. Measured:
-/// 3–6 % faster (benches/README.md). The rays stay where they are (the packet's set-up reads
-/// them through `order`): copying them was most of the batch wrapper's time.
-/// `false` (and nothing written) when every ray is in one octant already: the bake's coherent
-/// order hands over packets that mostly are.
+/// The sign bits of lanes `0..n` of `d`, one lane mask per axis, read four lanes at a time
+/// (`movmskps`, in every x86-64). A loop over the rays, three loads behind the caller's
+/// index per ray, took about 4 % of a Cornell box bake (`perf`, AVX2).
 #[inline(always)]
-fn by_octant(n: usize, dir: impl Fn(usize) -> Vec3, order: &mut [u8; PACKET]) -> bool {
-    debug_assert!((1..=PACKET).contains(&n));
-    // The sign bits as three lane masks, then each octant's lanes in ascending order: bit
-    // scans in registers. (A counting sort over a byte histogram chained every increment
-    // through a store and a reload: a third of the batch wrapper's time on cheap rays.)
-    let (mut sx, mut sy, mut sz) = (0u64, 0u64, 0u64);
-    for i in 0..n {
-        let d = dir(i);
-        sx |= u64::from(d.x.to_bits() >> 31) << i;
-        sy |= u64::from(d.y.to_bits() >> 31) << i;
-        sz |= u64::from(d.z.to_bits() >> 31) << i;
+fn sign_masks(d: &Dirs, n: usize) -> [u64; 3] {
+    let all = u64::MAX >> (64 - n);
+    let mut s = [0u64; 3];
+    for (row, m) in d.0.iter().zip(&mut s) {
+        #[cfg(target_arch = "x86_64")]
+        for (q, four) in row.chunks_exact(4).enumerate() {
+            use std::arch::x86_64::{_mm_loadu_ps, _mm_movemask_ps};
+            // SAFETY: `four` is 4 floats, what the unaligned load reads; SSE is part of every
+            // x86-64 CPU.
+            let bits = unsafe { _mm_movemask_ps(_mm_loadu_ps(four.as_ptr())) };
+            *m |= (bits as u64) << (4 * q);
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        for (r, v) in row.iter().enumerate() {
+            *m |= u64::from(v.to_bits() >> 31) << r;
+        }
+        *m &= all;
     }
+    s
+}
+
+/// The `n` lanes of `d` (at most [`PACKET`]) grouped by their octant, stably (each octant's
+/// lanes in ascending order): `order[l]` is the lane of `d` that goes to lane `l`. Same-octant
+/// rays enter the same children, so the packet's masks become runs of
+/// lanes and the transposed tests' groups are skipped more often. The packet holds the same
+/// rays either way: its traversal order and each ray's arithmetic are unchanged (a pure
+/// permutation of lanes), so results are the same bit for bit. Measured: 3–6 % faster
+/// (benches/README.md). `false` (and nothing changed) when every ray is in one octant
+/// already: the bake's coherent order hands over packets that mostly are.
+#[inline(always)]
+fn by_octant(n: usize, d: &Dirs, order: &mut [u8; PACKET]) -> bool {
+    debug_assert!((1..=PACKET).contains(&n));
+    let [sx, sy, sz] = sign_masks(d, n);
     let all = u64::MAX >> (64 - n);
     let uniform = |s: u64| s == 0 || s == all;
     if uniform(sx) && uniform(sy) && uniform(sz) {
         return false;
     }
+    // Each octant's lanes in ascending order: bit scans in registers. (A counting sort over a
+    // byte histogram chained every increment through a store and a reload: a third of the
+    // batch wrapper's time on cheap rays.)
     let mut k = 0;
     for o in 0..8 {
         let pick = |s: u64, bit: usize| if o & bit != 0 { s } else { !s };
@@ -699,14 +745,14 @@ fn by_octant(n: usize, dir: impl Fn(usize) -> Vec3, order: &mut [u8; PACKET]) ->
 }
 
 impl Bvh {
-    /// One packet of `n` rays from `org`, lane `r` along `dir(r)`, through the detected
+    /// One packet of `n` rays from `org`, lane `r` along `d.get(r)`, through the detected
     /// kernel ([`trace_packet`]).
     #[inline(always)]
     fn packet<const ANY: bool>(
         &self,
         org: Vec3,
         n: usize,
-        dir: impl Fn(usize) -> Vec3,
+        d: &Dirs,
         t_max: f32,
         st: &mut PacketState,
     ) -> u64 {
@@ -714,19 +760,19 @@ impl Bvh {
             #[cfg(target_arch = "x86_64")]
             // SAFETY: `self.simd` is Avx2 only if the CPU reported AVX2, which is
             // `trace_packet_avx2`'s target-feature precondition.
-            Simd::Avx2 => unsafe { trace_packet_avx2::<ANY>(self, org, n, dir, t_max, st) },
+            Simd::Avx2 => unsafe { trace_packet_avx2::<ANY>(self, org, n, d, t_max, st) },
             #[cfg(target_arch = "x86_64")]
             // SAFETY: `self.simd` is Avx512 only if the CPU reported the AVX-512 subsets
             // `trace_packet_avx512` is compiled for.
-            Simd::Avx512 => unsafe { trace_packet_avx512::<ANY>(self, org, n, dir, t_max, st) },
+            Simd::Avx512 => unsafe { trace_packet_avx512::<ANY>(self, org, n, d, t_max, st) },
             // SAFETY: the scalar kernel has no precondition.
-            _ => unsafe { trace_packet::<simd::Scalar, ANY>(self, org, n, dir, t_max, st) },
+            _ => unsafe { trace_packet::<simd::Scalar, ANY>(self, org, n, d, t_max, st) },
         }
     }
 
     /// `n` rays (1 to [`PACKET`]) from `org`, ray `i` along `dir(i)`: one packet in octant
     /// order ([`by_octant`], `oct` its scratch), or single rays where there are fewer than 4;
-    /// `emit(i, hit)` for each.
+    /// `emit(i, hit, answer)` for each, as [`PacketState::answers`] gives them.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn chunk<const ANY: bool>(
@@ -737,7 +783,7 @@ impl Bvh {
         t_max: f32,
         st: &mut PacketState,
         oct: &mut [u8; PACKET],
-        mut emit: impl FnMut(usize, Option<Hit>),
+        mut emit: impl FnMut(usize, bool, Hit),
     ) {
         if n < 4 {
             for i in 0..n {
@@ -745,17 +791,24 @@ impl Bvh {
                     origin: org,
                     dir: dir(i),
                 };
-                emit(i, self.query::<ANY>(&ray, t_max));
+                match self.query::<ANY>(&ray, t_max) {
+                    Some(h) => emit(i, true, h),
+                    None => emit(i, false, MISS),
+                }
             }
             return;
         }
-        let lanes = if by_octant(n, dir, oct) {
+        // The set-up reads the directions from this array; read again in octant order
+        // where they are not in one octant already.
+        let mut d = Dirs::gather(n, dir);
+        let lanes = if by_octant(n, &d, oct) {
+            d = Dirs::gather(n, |l| dir(oct[l] as usize));
             &*oct
         } else {
             &IDENTITY
         };
-        let hit = self.packet::<ANY>(org, n, |l| dir(lanes[l] as usize), t_max, st);
-        st.answers(hit, n, |l, h| emit(lanes[l] as usize, h));
+        let hit = self.packet::<ANY>(org, n, &d, t_max, st);
+        st.answers(hit, n, |l, is_hit, h| emit(lanes[l] as usize, is_hit, h));
     }
 
     /// Batch queries: packets of rays that share an origin, single rays otherwise.
@@ -786,7 +839,7 @@ impl Bvh {
                     t_max,
                     st,
                     &mut order,
-                    |i, h| emit(start + i, h),
+                    |i, is_hit, h| emit(start + i, is_hit.then_some(h)),
                 );
                 start = end;
             }
@@ -795,23 +848,35 @@ impl Bvh {
 
     /// Batch queries of rays from one origin ([`Backend::occluded_from`]): packets of
     /// [`PACKET`] consecutive entries of `order`, with no origins to compare and no rays to
-    /// build; `emit(i, hit)` for direction `i`.
-    fn batch_from<const ANY: bool>(
+    /// build; `out[i] = answer(is_hit, hit)` for direction `i` (`hit` as
+    /// [`PacketState::answers`] gives it).
+    fn batch_from<const ANY: bool, T>(
         &self,
         origin: Vec3,
         dirs: &[Vec3],
         order: &[u16],
         t_max: f32,
-        mut emit: impl FnMut(usize, Option<Hit>),
+        out: &mut [T],
+        answer: impl Fn(bool, Hit) -> T + Copy,
     ) {
         assert_eq!(dirs.len(), order.len(), "one trace position per direction");
+        assert_eq!(dirs.len(), out.len(), "one answer per direction");
         let mut oct = [0u8; PACKET];
         PacketState::with(|st| {
+            // A local copy of the slice, so the stores through it cannot alias its own
+            // pointer and length: they were reloaded after every answer.
+            let out = &mut *out;
             for chunk in order.chunks(PACKET) {
                 let dir = |i: usize| dirs[chunk[i] as usize];
-                self.chunk::<ANY>(origin, chunk.len(), dir, t_max, st, &mut oct, |i, h| {
-                    emit(chunk[i] as usize, h)
-                });
+                self.chunk::<ANY>(
+                    origin,
+                    chunk.len(),
+                    dir,
+                    t_max,
+                    st,
+                    &mut oct,
+                    |i, is_hit, h| out[chunk[i] as usize] = answer(is_hit, h),
+                );
             }
         })
     }
@@ -864,8 +929,9 @@ impl Backend for Bvh {
         t_max: f32,
         out: &mut [Option<Hit>],
     ) {
-        assert_eq!(dirs.len(), out.len());
-        self.batch_from::<false>(origin, dirs, order, t_max, |i, h| out[i] = h);
+        self.batch_from::<false, _>(origin, dirs, order, t_max, out, |is_hit, h| {
+            is_hit.then_some(h)
+        });
     }
 
     fn distances_from(
@@ -876,12 +942,9 @@ impl Backend for Bvh {
         t_max: f32,
         out: &mut [f32],
     ) {
-        assert_eq!(dirs.len(), out.len());
-        // Inlined into the packet's answers, `distance` of the `Option` they build is a
-        // select on the hit bit: no branch per ray.
-        self.batch_from::<false>(origin, dirs, order, t_max, |i, h| {
-            out[i] = super::distance(h)
-        });
+        // A miss's `t` is +∞ already (`MISS`): the answer is the lane's `t`, whatever its
+        // hit bit.
+        self.batch_from::<false, _>(origin, dirs, order, t_max, out, |_, h| h.t);
     }
 
     fn occluded_from(
@@ -892,8 +955,7 @@ impl Backend for Bvh {
         t_max: f32,
         out: &mut [bool],
     ) {
-        assert_eq!(dirs.len(), out.len());
-        self.batch_from::<true>(origin, dirs, order, t_max, |i, h| out[i] = h.is_some());
+        self.batch_from::<true, _>(origin, dirs, order, t_max, out, |is_hit, _| is_hit);
     }
 
     /// Batches of rays sharing an origin are traced as packets of up to this many.

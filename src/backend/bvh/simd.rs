@@ -19,6 +19,32 @@ use super::triangle::{RayPre, TriBlock};
 use super::{EMPTY, Node8, PACKET, WIDEN};
 use glam::Vec3;
 
+/// A packet's directions, structure of arrays (64-byte aligned rows for the vector
+/// set-ups); lanes past the packet hold 1.0, which divides without exceptions.
+#[repr(C, align(64))]
+pub(super) struct Dirs(pub(super) [[f32; PACKET]; 3]);
+
+impl Dirs {
+    /// Lane `r` along `dir(r)` for `r < n` (at most [`PACKET`]).
+    #[inline(always)]
+    pub(super) fn gather(n: usize, dir: impl Fn(usize) -> Vec3) -> Dirs {
+        let mut d = Dirs([[1.0; PACKET]; 3]);
+        for r in 0..n.min(PACKET) {
+            let v = dir(r);
+            d.0[0][r] = v.x;
+            d.0[1][r] = v.y;
+            d.0[2][r] = v.z;
+        }
+        d
+    }
+
+    /// Lane `r`'s direction.
+    #[inline(always)]
+    pub(super) fn get(&self, r: usize) -> Vec3 {
+        Vec3::new(self.0[0][r], self.0[1][r], self.0[2][r])
+    }
+}
+
 /// One instruction set's node and leaf tests.
 ///
 /// # Safety
@@ -85,7 +111,7 @@ pub(super) trait Kernel {
         unsafe { Self::node_packet::<ANY>(n, org, pr, t, active, rays, near) }
     }
     /// The per-ray constants of a packet of `n` rays (at most [`PACKET`]) from `org`, lane
-    /// `r` along `dir(r)`: `pre[r]`, `pr[r]` and, where the kernel uses it, `soa`. The
+    /// `r` along `d.get(r)`: `pre[r]`, `pr[r]` and, where the kernel uses it, `soa`. The
     /// default is the scalar code ([`RayPre::new`], [`PacketRay::new`]); a kernel may compute
     /// the same values in SIMD.
     ///
@@ -95,7 +121,7 @@ pub(super) trait Kernel {
     unsafe fn setup(
         org: Vec3,
         n: usize,
-        dir: impl Fn(usize) -> Vec3,
+        d: &Dirs,
         pre: &mut [RayPre; PACKET],
         pr: &mut [PacketRay; PACKET],
         soa: &mut PacketSoa,
@@ -104,7 +130,7 @@ pub(super) trait Kernel {
         for r in 0..n.min(PACKET) {
             let ray = &super::Ray {
                 origin: org,
-                dir: dir(r),
+                dir: d.get(r),
             };
             pre[r] = RayPre::new(ray);
             pr[r] = PacketRay::new(super::inv_dir(ray.dir));
@@ -346,25 +372,6 @@ mod x86 {
     use crate::backend::bvh::triangle::gamma;
     use std::arch::x86_64::*;
 
-    /// A packet's directions, structure of arrays (64-byte aligned rows for the vector
-    /// set-ups); lanes past the packet hold 1.0, which divides without exceptions.
-    #[repr(C, align(64))]
-    struct Dirs([[f32; PACKET]; 3]);
-
-    impl Dirs {
-        #[inline(always)]
-        fn gather(n: usize, dir: impl Fn(usize) -> Vec3) -> Dirs {
-            let mut d = Dirs([[1.0; PACKET]; 3]);
-            for r in 0..n {
-                let v = dir(r);
-                d.0[0][r] = v.x;
-                d.0[1][r] = v.y;
-                d.0[2][r] = v.z;
-            }
-            d
-        }
-    }
-
     /// The rest of a vector set-up for its `count` rays from `at` on: the permutation in
     /// `soa.perm` and `soa.axis`, and `pre`/`pr` per ray from the shear and inverse
     /// directions already in `soa`. `kz0`/`kz1`: bit `i` set where ray `at + i` has `kz` = 0 / 1.
@@ -593,13 +600,12 @@ mod x86 {
         unsafe fn setup(
             org: Vec3,
             n: usize,
-            dir: impl Fn(usize) -> Vec3,
+            d: &Dirs,
             pre: &mut [RayPre; PACKET],
             pr: &mut [PacketRay; PACKET],
             soa: &mut PacketSoa,
         ) {
             let n = n.min(PACKET);
-            let d = Dirs::gather(n, dir);
             for g in 0..n.div_ceil(8) {
                 let at = 8 * g;
                 // SAFETY: the caller guarantees AVX2 (trait contract); the rows of `d` and
@@ -649,7 +655,7 @@ mod x86 {
                         _mm256_movemask_ps(kz1) as u16,
                     )
                 };
-                fill_rays(org, &d, at, 8.min(n - at), kz0, kz1, pre, pr, soa);
+                fill_rays(org, d, at, 8.min(n - at), kz0, kz1, pre, pr, soa);
             }
         }
 
@@ -1221,13 +1227,12 @@ mod x86 {
         unsafe fn setup(
             org: Vec3,
             n: usize,
-            dir: impl Fn(usize) -> Vec3,
+            d: &Dirs,
             pre: &mut [RayPre; PACKET],
             pr: &mut [PacketRay; PACKET],
             soa: &mut PacketSoa,
         ) {
             let n = n.min(PACKET);
-            let d = Dirs::gather(n, dir);
             for g in 0..n.div_ceil(16) {
                 let at = 16 * g;
                 // SAFETY: the caller guarantees AVX-512 F (trait contract); the rows of `d`
@@ -1273,7 +1278,7 @@ mod x86 {
                     }
                     (kz0, kz1)
                 };
-                fill_rays(org, &d, at, 16.min(n - at), kz0, kz1, pre, pr, soa);
+                fill_rays(org, d, at, 16.min(n - at), kz0, kz1, pre, pr, soa);
             }
         }
 

@@ -348,10 +348,10 @@ fn transposed_box_test_matches_the_per_ray_one() {
             } & !(1u64 << (k % len));
             // SAFETY: the CPU reported `simd`'s features (checked above).
             unsafe {
-                let dir = |i: usize| dirs[i];
+                let d = simd::Dirs::gather(len, |i: usize| dirs[i]);
                 match simd {
-                    Simd::Avx2 => Avx2::setup(origin, len, dir, &mut pre, &mut pr, &mut soa),
-                    _ => Avx512::setup(origin, len, dir, &mut pre, &mut pr, &mut soa),
+                    Simd::Avx2 => Avx2::setup(origin, len, &d, &mut pre, &mut pr, &mut soa),
+                    _ => Avx512::setup(origin, len, &d, &mut pre, &mut pr, &mut soa),
                 }
             }
             macro_rules! test {
@@ -432,13 +432,13 @@ fn simd_packet_setup_matches_scalar() {
             // SAFETY: the CPU reported `simd`'s features (checked above); the scalar kernel
             // has no requirement.
             unsafe {
-                let dir = |r: usize| rays[r].dir;
+                let d = simd::Dirs::gather(len, |r: usize| rays[r].dir);
                 match simd {
-                    Simd::Avx2 => Avx2::setup(origin, len, dir, &mut pa, &mut ra, &mut sa),
-                    _ => Avx512::setup(origin, len, dir, &mut pa, &mut ra, &mut sa),
+                    Simd::Avx2 => Avx2::setup(origin, len, &d, &mut pa, &mut ra, &mut sa),
+                    _ => Avx512::setup(origin, len, &d, &mut pa, &mut ra, &mut sa),
                 }
                 // The scalar kernel's default setup fills no SoA; fill it as Avx512's would.
-                Scalar::setup(origin, len, dir, &mut pb, &mut rb, &mut sb);
+                Scalar::setup(origin, len, &d, &mut pb, &mut rb, &mut sb);
             }
             for i in 0..len {
                 let what = format!("{simd:?} packet {k} ray {i} dir {:?}", rays[i].dir);
