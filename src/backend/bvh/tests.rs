@@ -18,6 +18,15 @@ fn kernels() -> Vec<Simd> {
         .collect()
 }
 
+/// The vector kernels this CPU runs ([`kernels`] but the scalar reference).
+#[cfg(target_arch = "x86_64")]
+fn vector_kernels() -> Vec<Simd> {
+    kernels()
+        .into_iter()
+        .filter(|&s| s != Simd::Scalar)
+        .collect()
+}
+
 /// Every preset × every kernel.
 fn variants(mesh: &Mesh) -> Vec<Bvh> {
     let mut v = Vec::new();
@@ -228,10 +237,7 @@ fn simd_block_test_is_bit_identical_to_scalar() {
 #[test]
 fn transposed_leaf_test_matches_the_per_ray_loop() {
     #[cfg(target_arch = "x86_64")]
-    for simd in [Simd::Avx2, Simd::Avx512] {
-        if !simd.supported() {
-            continue;
-        }
+    for simd in vector_kernels() {
         use simd::{Avx2, Avx512, Kernel, PacketSoa, Scalar};
         // The kernel's transposed leaf test (unsafe: the CPU must support `simd`).
         macro_rules! transposed {
@@ -316,10 +322,7 @@ fn transposed_leaf_test_matches_the_per_ray_loop() {
 #[test]
 fn transposed_box_test_matches_the_per_ray_one() {
     #[cfg(target_arch = "x86_64")]
-    for simd in [Simd::Avx2, Simd::Avx512] {
-        if !simd.supported() {
-            continue;
-        }
+    for simd in vector_kernels() {
         use simd::{Avx2, Avx512, Kernel, PacketRay, PacketSoa};
         let mesh = soup(2000, 1.0, DVec3::ZERO, 53);
         let bvh = Bvh::build(&mesh);
@@ -399,10 +402,7 @@ fn transposed_box_test_matches_the_per_ray_one() {
 #[test]
 fn simd_packet_setup_matches_scalar() {
     #[cfg(target_arch = "x86_64")]
-    for simd in [Simd::Avx2, Simd::Avx512] {
-        if !simd.supported() {
-            continue;
-        }
+    for simd in vector_kernels() {
         use simd::{Avx2, Avx512, PacketRay, PacketSoa, Scalar};
         let mut r = Rng(29);
         for k in 0..500 {
