@@ -9,7 +9,9 @@
 //! (the bake's 64 rays per patch) go as packets: each node is fetched once for all the rays that
 //! reach it, and the per-ray tests overlap (see `trace_packet`); that is 1.4–1.9× faster than
 //! single rays on obscurance rays (benches/README.md); in trees larger than the last-level
-//! cache they prefetch the children they push ([`PREFETCH_MIN_BYTES`]). The kernels (`simd`)
+//! cache they prefetch the children they push ([`PREFETCH_MIN_BYTES`]). Which child an
+//! occlusion packet visits first is measured per thread ([`OcclusionOrder`]): the nearest
+//! pays on terrain, the lowest lane elsewhere, and the answers are the same. The kernels (`simd`)
 //! are chosen at run time ([`Simd::detect`]): AVX2, or the same kernels compiled with AVX-512,
 //! where the CPU has them, else a portable scalar path that gives the same answers bit for bit.
 //!
@@ -178,6 +180,83 @@ pub struct Bvh {
     simd: Simd,
     /// Whether packet traversals prefetch the children they push ([`PREFETCH_MIN_BYTES`]).
     prefetch: bool,
+    /// Which entered child an occlusion packet visits first.
+    occlusion_order: OcclusionOrder,
+}
+
+/// Which of a node's entered children an occlusion packet visits first (the others are
+/// pushed). The answers are the same in every order: a ray is occluded when some triangle
+/// within its reach is hit, whichever it meets first, and the order changes no ray's reach.
+/// Only the time differs, and by scene: on the kernel bench's rays (one thread, alternated
+/// runs) the nearest child first is 1.145× faster on the procedural terrain, whose grazing
+/// rays cross many boxes before the ground they hit, and 0.96–0.99× on table-and-chair,
+/// the bunny, the Cornell box, the engine and the samurai, where it only costs the entry
+/// distances (benches/README.md, seventeenth round).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum OcclusionOrder {
+    /// The lowest lane: no entry distances computed.
+    Lanes,
+    /// At nodes tested transposed (many rays: [`simd::Kernel::SOA_MIN_RAYS`]), the child
+    /// with the smallest entry distance over the packet's rays; the lowest lane elsewhere
+    /// (there, ordering measured no gain on any scene).
+    Nearest,
+    /// Each thread times both orders on [`ORDER_TRIALS`] pairs of consecutive packets at
+    /// the start of every [`ORDER_PERIOD`] packets and uses the order that was faster on
+    /// most pairs (a pair's two packets are neighbours, so the comparison is paired; a
+    /// majority, not a sum, so one preempted packet cannot decide it).
+    #[default]
+    Measured,
+}
+
+/// Trial pairs per measurement of [`OcclusionOrder::Measured`].
+pub const ORDER_TRIALS: u32 = 32;
+/// Packets between measurements of [`OcclusionOrder::Measured`] (the trials included): the
+/// losing order runs on 32 of every 4096 packets, so it costs at most 0.8 % of its own
+/// loss, and a scene whose rays change character is re-measured.
+pub const ORDER_PERIOD: u32 = 4096;
+
+/// One thread's measurement behind [`OcclusionOrder::Measured`].
+#[derive(Clone, Copy, Debug, Default)]
+struct OrderTrial {
+    /// Occlusion packets traced by this thread (wrapping; [`ORDER_PERIOD`] divides 2³²).
+    packets: u32,
+    /// The pending pair's first packet (lowest lane first): nanoseconds and rays.
+    lanes: (u64, usize),
+    /// Pairs of this measurement the nearest-first packet won.
+    wins: u32,
+    /// The order in use.
+    nearest: bool,
+}
+
+impl OrderTrial {
+    /// The order of the next occlusion packet, and whether it is a trial to time.
+    #[inline(always)]
+    fn next(&mut self) -> (bool, bool) {
+        let phase = self.packets % ORDER_PERIOD;
+        self.packets = self.packets.wrapping_add(1);
+        if phase < 2 * ORDER_TRIALS {
+            (phase % 2 == 1, true)
+        } else {
+            (self.nearest, false)
+        }
+    }
+
+    /// A trial packet of `rays` rays took `nanos` in the order `nearest`.
+    fn record(&mut self, nearest: bool, nanos: u64, rays: usize) {
+        if !nearest {
+            self.lanes = (nanos, rays);
+            return;
+        }
+        // Per ray, cross-multiplied: nearest / rays < lanes / lanes' rays.
+        let (lanes_nanos, lanes_rays) = self.lanes;
+        if u128::from(nanos) * (lanes_rays as u128) < u128::from(lanes_nanos) * (rays as u128) {
+            self.wins += 1;
+        }
+        if self.packets % ORDER_PERIOD == 2 * ORDER_TRIALS {
+            self.nearest = 2 * self.wins > ORDER_TRIALS;
+            self.wins = 0;
+        }
+    }
 }
 
 /// Trees of at least this many bytes (nodes and leaf blocks) have packet traversals prefetch
@@ -207,6 +286,7 @@ impl Bvh {
             preset,
             simd: Simd::detect(),
             prefetch: false,
+            occlusion_order: OcclusionOrder::default(),
         };
         bvh.prefetch = bvh.bytes() >= PREFETCH_MIN_BYTES;
         bvh
@@ -216,6 +296,12 @@ impl Bvh {
     /// the answers are the same either way); returns the previous setting.
     pub fn set_prefetch(&mut self, on: bool) -> bool {
         std::mem::replace(&mut self.prefetch, on)
+    }
+
+    /// Use this child order for occlusion packets (for tests and benchmarks: the answers are
+    /// the same in every order); returns the previous one.
+    pub fn set_occlusion_order(&mut self, order: OcclusionOrder) -> OcclusionOrder {
+        std::mem::replace(&mut self.occlusion_order, order)
     }
 
     /// Ask the caches for child `c`'s node or leaf block (four lines cover either). A hint:
@@ -377,6 +463,7 @@ struct PacketState {
     soa: PacketSoa,
     t: [f32; PACKET],
     prim: [u32; PACKET],
+    order: OrderTrial,
 }
 
 impl PacketState {
@@ -391,6 +478,7 @@ impl PacketState {
             soa: PacketSoa::new(),
             t: [0.0; PACKET],
             prim: [0; PACKET],
+            order: OrderTrial::default(),
         }
     }
 
@@ -451,13 +539,14 @@ fn miss_lanes(hit: u64, n: usize, t: &mut [f32; PACKET], prim: &mut [u32; PACKET
 /// `d.get(r)`: each node is fetched once for all the rays that reach it, and the per-ray box and
 /// triangle tests (the same arithmetic as single rays) are independent of each other, so
 /// their latencies overlap. Children are visited nearest first by the smallest entry distance
-/// over the packet. Writes `st.t[r]`, `st.prim[r]` and returns the mask of lanes hit (`ANY`:
-/// occluded).
+/// over the packet (`ANY`, occlusion: the lowest lane, or with `NEAREST` the nearest at the
+/// transposed nodes, [`OcclusionOrder`]). Writes `st.t[r]`, `st.prim[r]` and returns the mask
+/// of lanes hit (`ANY`: occluded).
 ///
 /// # Safety
 /// The CPU must support `K`'s instruction set.
 #[inline(always)]
-unsafe fn trace_packet<K: Kernel, const ANY: bool>(
+unsafe fn trace_packet<K: Kernel, const ANY: bool, const NEAREST: bool>(
     bvh: &Bvh,
     org: Vec3,
     n: usize,
@@ -481,6 +570,7 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
         soa,
         t,
         prim,
+        order: _,
     } = st;
     // SAFETY: the caller guarantees K's instruction set (this function's contract).
     unsafe { K::setup(org, n, d, pre, pr, soa) };
@@ -495,9 +585,13 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
             let mut cm = [0u64; WIDTH];
             let mut near = [f32::INFINITY; WIDTH];
             // SAFETY: the caller guarantees K's instruction set (this function's contract).
+            let transposed = mask.count_ones() as usize >= K::SOA_MIN_RAYS;
             let m = unsafe {
-                if mask.count_ones() as usize >= K::SOA_MIN_RAYS {
-                    K::node_packet_soa::<ANY>(node, org, pr, soa, t, mask, &mut cm, &mut near)
+                if transposed && ANY && !NEAREST {
+                    K::node_packet_soa::<true>(node, org, pr, soa, t, mask, &mut cm, &mut near)
+                } else if transposed {
+                    // Closest hits and nearest-first occlusion need the entry distances.
+                    K::node_packet_soa::<false>(node, org, pr, soa, t, mask, &mut cm, &mut near)
                 } else {
                     K::node_packet::<ANY>(node, org, pr, t, mask, &mut cm, &mut near)
                 }
@@ -509,16 +603,20 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool>(
                     continue;
                 }
                 if ANY {
-                    // Any hit: a nearest-first order buys little (measured: skipping the sort
-                    // is 3–10 % faster on occlusion, benches/README.md); visit the lowest
-                    // lane, push the rest. Pushed without branches: every lane is written
-                    // and the stack pointer moves past the lanes of `rest` only (a loop over
-                    // the set bits mispredicted its exit at most nodes; 5 % of the engine's
-                    // occlusion bake). A lane not pushed is written at the final stack
-                    // pointer at most (at most 7 per level, so within `STACK`) and overwritten
-                    // before anything reads it.
-                    let i = m.trailing_zeros() as usize;
-                    let rest = m & (m - 1);
+                    // Any hit: no sort (measured: skipping it is 3–10 % faster on
+                    // occlusion, benches/README.md); visit the lowest lane or, with
+                    // `NEAREST` at a transposed node, the nearest, and push the rest. Pushed
+                    // without branches: every lane is written and the stack pointer moves
+                    // past the lanes of `rest` only (a loop over the set bits mispredicted
+                    // its exit at most nodes; 5 % of the engine's occlusion bake). A lane not
+                    // pushed is written at the final stack pointer at most (at most 7 per
+                    // level, so within `STACK`) and overwritten before anything reads it.
+                    let i = if NEAREST && transposed {
+                        nearest_lane_of(m, &near)
+                    } else {
+                        m.trailing_zeros() as usize
+                    };
+                    let rest = m & !(1 << i);
                     for (j, (&c, &mk)) in node.child.iter().zip(&cm).enumerate() {
                         stack[sp].write((c, mk));
                         sp += ((rest >> j) & 1) as usize;
@@ -588,7 +686,7 @@ fn trace_avx512<const ANY: bool>(bvh: &Bvh, ray: &Ray, t_max: f32) -> Option<Hit
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,popcnt,bmi1,avx512f,avx512vl,avx512bw,avx512dq")]
-fn trace_packet_avx512<const ANY: bool>(
+fn trace_packet_avx512<const ANY: bool, const NEAREST: bool>(
     bvh: &Bvh,
     org: Vec3,
     n: usize,
@@ -598,12 +696,12 @@ fn trace_packet_avx512<const ANY: bool>(
 ) -> u64 {
     // SAFETY: this function is compiled for AVX-512 (which includes AVX2) and only called
     // after `Simd::supported`.
-    unsafe { trace_packet::<simd::Avx512, ANY>(bvh, org, n, d, t_max, st) }
+    unsafe { trace_packet::<simd::Avx512, ANY, NEAREST>(bvh, org, n, d, t_max, st) }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,popcnt,bmi1")]
-fn trace_packet_avx2<const ANY: bool>(
+fn trace_packet_avx2<const ANY: bool, const NEAREST: bool>(
     bvh: &Bvh,
     org: Vec3,
     n: usize,
@@ -612,7 +710,23 @@ fn trace_packet_avx2<const ANY: bool>(
     st: &mut PacketState,
 ) -> u64 {
     // SAFETY: this function is compiled for AVX2 and only called after `Simd::supported`.
-    unsafe { trace_packet::<simd::Avx2, ANY>(bvh, org, n, d, t_max, st) }
+    unsafe { trace_packet::<simd::Avx2, ANY, NEAREST>(bvh, org, n, d, t_max, st) }
+}
+
+/// The lane of `m` (at least one) with the smallest entry distance in `near`, the lowest
+/// on ties: the smallest key of [`far_to_near`], without branches.
+#[inline(always)]
+fn nearest_lane_of(m: u32, near: &[f32; WIDTH]) -> usize {
+    let mut best = u32::MAX;
+    for (j, d) in near.iter().enumerate() {
+        let key = if m >> j & 1 != 0 {
+            (d.to_bits() & !7) | j as u32
+        } else {
+            u32::MAX
+        };
+        best = best.min(key);
+    }
+    lane(best)
 }
 
 /// Keys of the lanes of `m` (at least one) ordered by `near`, farthest first (see [`lane`]),
@@ -746,9 +860,43 @@ fn by_octant(n: usize, d: &Dirs, order: &mut [u8; PACKET]) -> bool {
 
 impl Bvh {
     /// One packet of `n` rays from `org`, lane `r` along `d.get(r)`, through the detected
-    /// kernel ([`trace_packet`]).
+    /// kernel ([`trace_packet`]); occlusion in the [`OcclusionOrder`] of this tree (timing
+    /// the trial packets of `Measured`).
     #[inline(always)]
     fn packet<const ANY: bool>(
+        &self,
+        org: Vec3,
+        n: usize,
+        d: &Dirs,
+        t_max: f32,
+        st: &mut PacketState,
+    ) -> u64 {
+        if !ANY {
+            return self.packet_in::<false, false>(org, n, d, t_max, st);
+        }
+        match self.occlusion_order {
+            OcclusionOrder::Lanes => self.packet_in::<true, false>(org, n, d, t_max, st),
+            OcclusionOrder::Nearest => self.packet_in::<true, true>(org, n, d, t_max, st),
+            OcclusionOrder::Measured => {
+                let (nearest, trial) = st.order.next();
+                let start = trial.then(std::time::Instant::now);
+                let hit = if nearest {
+                    self.packet_in::<true, true>(org, n, d, t_max, st)
+                } else {
+                    self.packet_in::<true, false>(org, n, d, t_max, st)
+                };
+                if let Some(start) = start {
+                    let nanos = start.elapsed().as_nanos().try_into().unwrap_or(u64::MAX);
+                    st.order.record(nearest, nanos, n);
+                }
+                hit
+            }
+        }
+    }
+
+    /// [`Self::packet`] in one order.
+    #[inline(always)]
+    fn packet_in<const ANY: bool, const NEAREST: bool>(
         &self,
         org: Vec3,
         n: usize,
@@ -760,13 +908,15 @@ impl Bvh {
             #[cfg(target_arch = "x86_64")]
             // SAFETY: `self.simd` is Avx2 only if the CPU reported AVX2, which is
             // `trace_packet_avx2`'s target-feature precondition.
-            Simd::Avx2 => unsafe { trace_packet_avx2::<ANY>(self, org, n, d, t_max, st) },
+            Simd::Avx2 => unsafe { trace_packet_avx2::<ANY, NEAREST>(self, org, n, d, t_max, st) },
             #[cfg(target_arch = "x86_64")]
             // SAFETY: `self.simd` is Avx512 only if the CPU reported the AVX-512 subsets
             // `trace_packet_avx512` is compiled for.
-            Simd::Avx512 => unsafe { trace_packet_avx512::<ANY>(self, org, n, d, t_max, st) },
+            Simd::Avx512 => unsafe {
+                trace_packet_avx512::<ANY, NEAREST>(self, org, n, d, t_max, st)
+            },
             // SAFETY: the scalar kernel has no precondition.
-            _ => unsafe { trace_packet::<simd::Scalar, ANY>(self, org, n, d, t_max, st) },
+            _ => unsafe { trace_packet::<simd::Scalar, ANY, NEAREST>(self, org, n, d, t_max, st) },
         }
     }
 
@@ -965,14 +1115,15 @@ impl Backend for Bvh {
 
     fn describe(&self) -> String {
         format!(
-            "bvh (8-wide, {:?} build, {:?} kernels, {} nodes, {} leaf blocks, {:.2} references/triangle, {:.1} bytes/triangle{})",
+            "bvh (8-wide, {:?} build, {:?} kernels, {} nodes, {} leaf blocks, {:.2} references/triangle, {:.1} bytes/triangle{}, {:?} occlusion order)",
             self.preset,
             self.simd,
             self.nodes.len(),
             self.blocks.len(),
             self.refs as f64 / self.triangles.max(1) as f64,
             self.bytes() as f64 / self.triangles.max(1) as f64,
-            if self.prefetch { ", prefetching" } else { "" }
+            if self.prefetch { ", prefetching" } else { "" },
+            self.occlusion_order
         )
     }
 }

@@ -48,6 +48,16 @@ fn variants(mesh: &Mesh) -> Vec<Bvh> {
         );
         v.push(b);
     }
+    // Occlusion packets in each fixed child order (the others measure and switch between
+    // them): the same answers.
+    for order in [OcclusionOrder::Lanes, OcclusionOrder::Nearest] {
+        for k in kernels() {
+            let mut b = Bvh::build(mesh);
+            assert_eq!(b.set_simd(k), k);
+            assert_eq!(b.set_occlusion_order(order), OcclusionOrder::Measured);
+            v.push(b);
+        }
+    }
     v
 }
 
@@ -877,4 +887,71 @@ fn every_triangle_is_in_exactly_one_leaf_and_boxes_nest() {
             assert!(b.bytes() > 0 && b.node_count() > 0);
         }
     }
+}
+
+#[test]
+fn nearest_lane_is_the_entered_child_with_the_smallest_entry() {
+    let near = [0.5, 0.25, f32::INFINITY, 0.25, 0.0, 3.0, 1e-30, 0.25];
+    assert_eq!(nearest_lane_of(0b1111_1111, &near), 4);
+    assert_eq!(nearest_lane_of(0b1110_1111, &near), 6);
+    // Ties go to the lowest lane.
+    assert_eq!(nearest_lane_of(0b1000_1010, &near), 1);
+    assert_eq!(nearest_lane_of(0b1000_1000, &near), 3);
+    assert_eq!(nearest_lane_of(0b0010_0001, &near), 0);
+    assert_eq!(nearest_lane_of(0b0010_0000, &near), 5);
+}
+
+/// Run one measurement of `OcclusionOrder::Measured`: `nanos(pair, nearest)` is the time of
+/// each trial packet of 64 rays; returns the order chosen and checks the packets after the
+/// trials use it.
+fn measured_choice(t: &mut OrderTrial, nanos: impl Fn(u32, bool) -> u64) -> bool {
+    for pair in 0..ORDER_TRIALS {
+        for expect in [false, true] {
+            let (nearest, trial) = t.next();
+            assert!(trial);
+            assert_eq!(nearest, expect, "trials alternate, lowest lane first");
+            t.record(nearest, nanos(pair, nearest), 64);
+        }
+    }
+    let (chosen, trial) = t.next();
+    assert!(!trial);
+    for _ in 2 * ORDER_TRIALS + 1..ORDER_PERIOD {
+        assert_eq!(t.next(), (chosen, false));
+    }
+    chosen
+}
+
+#[test]
+fn measured_order_takes_the_order_faster_on_most_trial_pairs() {
+    let mut t = OrderTrial::default();
+    assert!(measured_choice(&mut t, |_, nearest| if nearest {
+        900
+    } else {
+        1000
+    }));
+    // The next period measures again.
+    assert!(!measured_choice(&mut t, |_, nearest| if nearest {
+        1100
+    } else {
+        1000
+    }));
+    // One preempted trial does not decide it: a majority of pairs, not a sum.
+    let slow_once = |pair, nearest| match (pair, nearest) {
+        (7, true) => 5_000_000,
+        (_, true) => 950,
+        _ => 1000,
+    };
+    assert!(measured_choice(&mut t, slow_once));
+    // Per ray: a trial packet of fewer rays is compared per ray.
+    let mut t = OrderTrial::default();
+    for _ in 0..ORDER_TRIALS {
+        let (n, _) = t.next();
+        t.record(n, 1000, 64);
+        let (n, _) = t.next();
+        t.record(n, 600, 32);
+    }
+    assert!(
+        !t.next().0,
+        "600 ns for 32 rays is slower than 1000 ns for 64"
+    );
 }
