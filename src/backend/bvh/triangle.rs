@@ -162,9 +162,11 @@ impl Tri {
 
 /// Four triangles of one leaf, structure of arrays (`v[vertex][axis][lane]`), so the SIMD test
 /// reads each sheared coordinate of four triangles with one load. Lanes past the leaf's count
-/// repeat its last triangle: a duplicate can only report the same hit again.
+/// repeat its last triangle: a duplicate can only report the same hit again. Aligned to 32
+/// bytes so that each 160-byte block spans three cache lines, never four (occlusion on
+/// table-and-chair's and the terrain's kernel rays 1–2 % faster than at 16).
 #[derive(Clone, Copy, Debug)]
-#[repr(C, align(16))]
+#[repr(C, align(32))]
 pub(super) struct TriBlock {
     pub(super) v: [[[f32; 4]; 3]; 3],
     /// Original triangle index per lane.
