@@ -212,8 +212,9 @@ pub fn distance(hit: Option<Hit>) -> f32 {
 /// Embree's best call of any API and mode) and for occlusion (1.11–1.39× robust Embree's best
 /// call, its packets; robust streams are 2–4× slower than robust packets), except the Cornell
 /// box on 2 threads, where robust packets were 1.05× faster on the cheapest rays we have: too
-/// small a gap on too small a scene to switch backends for. The one faster occlusion kernel
-/// on larger scenes, non-robust Embree streams (1.02–1.03× the BVH on table-and-chair), lets
+/// small a gap on too small a scene to switch backends for. The one occlusion kernel that can
+/// be faster, non-robust Embree streams (on table-and-chair 0.93–1.09× the BVH from run to
+/// run, 1.05× in paired in-process rounds; slower on the other bench scenes), lets
 /// rays aimed at shared edges through (tests/it/backends.rs; the bench's agreement rows count
 /// leaks on the bake's own rays), which biases w upward, so `Auto` never picks it, nor mixes
 /// backends; `--backend embree` is robust too (it then runs packets for both queries,
