@@ -196,9 +196,9 @@ pub struct Bvh {
 pub enum OcclusionOrder {
     /// The lowest lane: no entry distances computed.
     Lanes,
-    /// At nodes tested transposed (many rays: [`simd::Kernel::SOA_MIN_RAYS`]), the child
-    /// with the smallest entry distance over the packet's rays; the lowest lane elsewhere
-    /// (there, ordering measured no gain on any scene).
+    /// At the nodes the vector kernels test transposed (those 32 rays or more reach), the
+    /// child with the smallest entry distance over the packet's rays; the lowest lane
+    /// elsewhere (there, ordering measured no gain on any scene).
     Nearest,
     /// Each thread times both orders on [`ORDER_TRIALS`] pairs of consecutive packets at
     /// the start of every [`ORDER_PERIOD`] packets and uses the order that was faster on
