@@ -871,53 +871,44 @@ impl Bvh {
         t_max: f32,
         st: &mut PacketState,
     ) -> u64 {
-        if !ANY {
-            return self.packet_in::<false, false>(org, n, d, t_max, st);
-        }
-        match self.occlusion_order {
-            OcclusionOrder::Lanes => self.packet_in::<true, false>(org, n, d, t_max, st),
-            OcclusionOrder::Nearest => self.packet_in::<true, true>(org, n, d, t_max, st),
-            OcclusionOrder::Measured => {
-                let (nearest, trial) = st.order.next();
-                let start = trial.then(std::time::Instant::now);
-                let hit = if nearest {
-                    self.packet_in::<true, true>(org, n, d, t_max, st)
-                } else {
-                    self.packet_in::<true, false>(org, n, d, t_max, st)
-                };
-                if let Some(start) = start {
-                    let nanos = start.elapsed().as_nanos().try_into().unwrap_or(u64::MAX);
-                    st.order.record(nearest, nanos, n);
-                }
-                hit
-            }
-        }
-    }
-
-    /// [`Self::packet`] in one order.
-    #[inline(always)]
-    fn packet_in<const ANY: bool, const NEAREST: bool>(
-        &self,
-        org: Vec3,
-        n: usize,
-        d: &Dirs,
-        t_max: f32,
-        st: &mut PacketState,
-    ) -> u64 {
-        match self.simd {
+        let (nearest, trial) = match self.occlusion_order {
+            _ if !ANY => (false, false),
+            OcclusionOrder::Lanes => (false, false),
+            OcclusionOrder::Nearest => (true, false),
+            OcclusionOrder::Measured => st.order.next(),
+        };
+        let start = trial.then(std::time::Instant::now);
+        // (`nearest` picks one of two instances: the order is a constant inside each.)
+        let hit = match self.simd {
             #[cfg(target_arch = "x86_64")]
             // SAFETY: `self.simd` is Avx2 only if the CPU reported AVX2, which is
             // `trace_packet_avx2`'s target-feature precondition.
-            Simd::Avx2 => unsafe { trace_packet_avx2::<ANY, NEAREST>(self, org, n, d, t_max, st) },
+            Simd::Avx2 => unsafe {
+                if nearest {
+                    trace_packet_avx2::<ANY, true>(self, org, n, d, t_max, st)
+                } else {
+                    trace_packet_avx2::<ANY, false>(self, org, n, d, t_max, st)
+                }
+            },
             #[cfg(target_arch = "x86_64")]
             // SAFETY: `self.simd` is Avx512 only if the CPU reported the AVX-512 subsets
             // `trace_packet_avx512` is compiled for.
             Simd::Avx512 => unsafe {
-                trace_packet_avx512::<ANY, NEAREST>(self, org, n, d, t_max, st)
+                if nearest {
+                    trace_packet_avx512::<ANY, true>(self, org, n, d, t_max, st)
+                } else {
+                    trace_packet_avx512::<ANY, false>(self, org, n, d, t_max, st)
+                }
             },
-            // SAFETY: the scalar kernel has no precondition.
-            _ => unsafe { trace_packet::<simd::Scalar, ANY, NEAREST>(self, org, n, d, t_max, st) },
+            // SAFETY: the scalar kernel has no precondition (and no transposed nodes, so
+            // both orders are the lowest lane).
+            _ => unsafe { trace_packet::<simd::Scalar, ANY, false>(self, org, n, d, t_max, st) },
+        };
+        if let Some(start) = start {
+            let nanos = start.elapsed().as_nanos().try_into().unwrap_or(u64::MAX);
+            st.order.record(nearest, nanos, n);
         }
+        hit
     }
 
     /// `n` rays (1 to [`PACKET`]) from `org`, ray `i` along `dir(i)`: one packet in octant
