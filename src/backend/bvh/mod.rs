@@ -584,8 +584,8 @@ unsafe fn trace_packet<K: Kernel, const ANY: bool, const NEAREST: bool>(
             let node = &bvh.nodes[cur as usize];
             let mut cm = [0u64; WIDTH];
             let mut near = [f32::INFINITY; WIDTH];
-            // SAFETY: the caller guarantees K's instruction set (this function's contract).
             let transposed = mask.count_ones() as usize >= K::SOA_MIN_RAYS;
+            // SAFETY: the caller guarantees K's instruction set (this function's contract).
             let m = unsafe {
                 if transposed && ANY && !NEAREST {
                     K::node_packet_soa::<true>(node, org, pr, soa, t, mask, &mut cm, &mut near)
