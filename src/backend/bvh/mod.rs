@@ -714,17 +714,12 @@ fn trace_packet_avx2<const ANY: bool, const NEAREST: bool>(
 }
 
 /// The lane of `m` (at least one) with the smallest entry distance in `near`, the lowest
-/// on ties: the smallest key of [`far_to_near`], without branches.
+/// on ties: the smallest [`key`] over them, without branches.
 #[inline(always)]
 fn nearest_lane_of(m: u32, near: &[f32; WIDTH]) -> usize {
     let mut best = u32::MAX;
-    for (j, d) in near.iter().enumerate() {
-        let key = if m >> j & 1 != 0 {
-            (d.to_bits() & !7) | j as u32
-        } else {
-            u32::MAX
-        };
-        best = best.min(key);
+    for (j, &d) in near.iter().enumerate() {
+        best = best.min(if m >> j & 1 != 0 { key(d, j) } else { u32::MAX });
     }
     lane(best)
 }
@@ -733,13 +728,11 @@ fn nearest_lane_of(m: u32, near: &[f32; WIDTH]) -> usize {
 /// and their count: the traversal pushes all but the last and visits the last.
 #[inline(always)]
 fn far_to_near(mut m: u32, near: &[f32; WIDTH]) -> ([u32; WIDTH], usize) {
-    // Entry distances are ≥ +0, so their bits order like the floats; the low three bits carry
-    // the lane.
     let mut keys = [0u32; WIDTH];
     let mut c = 0;
     while m != 0 {
-        let i = m.trailing_zeros();
-        keys[c] = (near[i as usize].to_bits() & !7) | i;
+        let i = m.trailing_zeros() as usize;
+        keys[c] = key(near[i], i);
         c += 1;
         m &= m - 1;
     }
@@ -747,7 +740,14 @@ fn far_to_near(mut m: u32, near: &[f32; WIDTH]) -> ([u32; WIDTH], usize) {
     (keys, c)
 }
 
-/// The lane a [`far_to_near`] key stands for.
+/// The sort key of `lane` entered at distance `near`: entry distances are ≥ +0, so their
+/// bits order like the floats; the low three bits carry the lane (ties: the lowest).
+#[inline(always)]
+fn key(near: f32, lane: usize) -> u32 {
+    (near.to_bits() & !7) | lane as u32
+}
+
+/// The lane a [`key`] stands for.
 #[inline(always)]
 fn lane(key: u32) -> usize {
     (key & 7) as usize
