@@ -430,6 +430,17 @@ fn first_batch(p: &BakeParams) -> u32 {
     round.min(BATCH as u32)
 }
 
+/// Rays a bake with `params` has traced for a patch it reports skipped as open (`samples: 0`,
+/// with a normal): its first batch, traced before the open-sky test (`PatchCtx::evaluate`);
+/// none where the test comes first (bakes with extras). What a reused open patch saved.
+pub fn rays_before_open_skip(params: &BakeParams) -> u32 {
+    if params.wants_extras() {
+        0
+    } else {
+        first_batch(params)
+    }
+}
+
 /// Where an adaptive patch's next round of samples ends, `done` taken so far and `cap` at
 /// most: grown by √2, in whole blocks of the error estimator (doubling would overshoot the
 /// samples a patch needs by 1.4× on average).

@@ -236,7 +236,22 @@ pub fn plan(
     // The bounds' centre moved: every re-centred coordinate, and so every ray, changed.
     let frame_changed = old_shift != mesh.shift;
     let reused: u64 = reuse.iter().filter(|r| r.is_some()).count() as u64;
-    let rays_saved = reuse.iter().flatten().map(|e| u64::from(e.samples)).sum();
+    // A reused patch saves the rays a bake traces for it: its samples, or for one skipped as
+    // open (no samples) the batch traced before the skip; a twin (`patch::twins`) none, as its
+    // first, which shares its rays and so its reuse, was traced for both.
+    let before_skip = u64::from(crate::bake::rays_before_open_skip(&src.prev.params));
+    let rep = crate::patch::twins(patches, &keys.keys);
+    let rays_saved = reuse
+        .iter()
+        .zip(patches)
+        .enumerate()
+        .filter(|(i, _)| rep.as_ref().is_none_or(|r| r[*i] as usize == *i))
+        .filter_map(|(_, (r, p))| r.map(|e| (e, p)))
+        .map(|(e, p)| match e.samples {
+            0 if p.normal != glam::Vec3::ZERO => before_skip,
+            n => u64::from(n),
+        })
+        .sum();
     let report = UpdateReport {
         from: src.path.display().to_string(),
         patches_reused: reused,

@@ -302,8 +302,8 @@ pub struct UpdateReport {
     pub objects_changed: Vec<String>,
     /// Rays this update traced (as `rays_traced`).
     pub rays_traced: u64,
-    /// Rays the reused estimates took in the previous bake: what a full bake would trace on
-    /// top of `rays_traced`.
+    /// Rays a bake traces for the reused patches (a group of twins once, and a patch skipped as
+    /// open the batch before its skip): what a full bake would trace on top of `rays_traced`.
     pub rays_saved: u64,
     /// The scene's frame (bounds centre or extent) changed, so every patch's rays changed.
     pub frame_changed: bool,
