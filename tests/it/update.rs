@@ -79,25 +79,20 @@ fn cube(name: &str, x: f64, z: f64, h: f64) -> Obj {
 
 /// An OBJ with global (1-based) vertex indices: deleting an object shifts every later index.
 fn obj_text(objs: &[Obj]) -> String {
-    let mut s = String::from("# update test scene\n");
-    let mut base = 1;
-    for o in objs {
-        writeln!(s, "o {}", o.name).unwrap();
-        for v in &o.verts {
-            writeln!(s, "v {:.6} {:.6} {:.6}", v[0], v[1], v[2]).unwrap();
-        }
-        for f in &o.faces {
-            writeln!(s, "f {} {} {}", f[0] + base, f[1] + base, f[2] + base).unwrap();
-        }
-        base += o.verts.len();
-    }
-    s
+    obj_text_with(objs, false)
 }
 
 /// [`obj_text`] with UV seams everywhere: corner k of every face takes UV k, so a vertex that
 /// is a different corner of two faces is split into two, whose patches are twins.
 fn seamed_text(objs: &[Obj]) -> String {
-    let mut s = String::from("# update test scene with UV seams\nvt 0 0\nvt 1 0\nvt 0 1\n");
+    obj_text_with(objs, true)
+}
+
+fn obj_text_with(objs: &[Obj], seams: bool) -> String {
+    let mut s = String::from("# update test scene\n");
+    if seams {
+        s.push_str("vt 0 0\nvt 1 0\nvt 0 1\n");
+    }
     let mut base = 1;
     for o in objs {
         writeln!(s, "o {}", o.name).unwrap();
@@ -106,7 +101,11 @@ fn seamed_text(objs: &[Obj]) -> String {
         }
         for f in &o.faces {
             let (a, b, c) = (f[0] + base, f[1] + base, f[2] + base);
-            writeln!(s, "f {a}/1 {b}/2 {c}/3").unwrap();
+            if seams {
+                writeln!(s, "f {a}/1 {b}/2 {c}/3").unwrap();
+            } else {
+                writeln!(s, "f {a} {b} {c}").unwrap();
+            }
         }
         base += o.verts.len();
     }
@@ -244,53 +243,37 @@ fn update_after_moving_one_object_matches_a_full_bake() {
     assert_eq!(u["objects_changed"], serde_json::json!(["b"]));
 }
 
+/// Object "b" moved in the scene written by `text`, baked with `opts`: the update's files and
+/// rays agree with a full bake's (`check_update`), whose `skipped[counter]` must be positive
+/// (the case under test is present).
+fn moved_b_counts(tag: &str, text: fn(&[Obj]) -> String, opts: &[&str], counter: &str) {
+    let dir = tempdir();
+    let mut after = scene();
+    after[2] = cube("b", 0.0, 1.0, 1.0);
+    let (u, full) = check_update(dir.path(), tag, &text(&scene()), &text(&after), "obj", opts);
+    local(&u, full, tag);
+    let skipped = &report(&dir.path().join(format!("{tag}-full")))["skipped"];
+    assert!(
+        skipped[counter].as_u64().unwrap() > 0,
+        "{tag}: the scene must have {counter} to count: {skipped}"
+    );
+}
+
 /// Above one batch of samples an open patch traces its first batch before the open-sky test
 /// skips the rest (and reports no samples): an update that reuses it saved those rays, so
 /// traced + saved is still the full bake's rays.
 #[test]
 fn update_above_one_batch_counts_the_first_batch_of_reused_open_patches() {
-    let dir = tempdir();
-    let mut after = scene();
-    after[2] = cube("b", 0.0, 1.0, 1.0);
     let mut opts = VERTEX;
     opts[1] = "128";
-    let (u, full) = check_update(
-        dir.path(),
-        "open128",
-        &obj_text(&scene()),
-        &obj_text(&after),
-        "obj",
-        &opts,
-    );
-    local(&u, full, "open128");
-    let skipped = &report(&dir.path().join("open128-full"))["skipped"];
-    assert!(
-        skipped["patches_open"].as_u64().unwrap() > 0,
-        "the scene must have open patches to count: {skipped}"
-    );
+    moved_b_counts("open128", obj_text, &opts, "patches_open");
 }
 
 /// With UV seams the split vertices are twins, traced once per group: an update counts the
 /// rays of each reused group once, as the full bake traced them.
 #[test]
 fn update_of_a_scene_with_uv_seams_counts_each_twin_group_once() {
-    let dir = tempdir();
-    let mut after = scene();
-    after[2] = cube("b", 0.0, 1.0, 1.0);
-    let (u, full) = check_update(
-        dir.path(),
-        "seams",
-        &seamed_text(&scene()),
-        &seamed_text(&after),
-        "obj",
-        &VERTEX,
-    );
-    local(&u, full, "seams");
-    let skipped = &report(&dir.path().join("seams-full"))["skipped"];
-    assert!(
-        skipped["patches_twin"].as_u64().unwrap() > 0,
-        "the scene must have twins to count: {skipped}"
-    );
+    moved_b_counts("seams", seamed_text, &VERTEX, "patches_twin");
 }
 
 #[test]
