@@ -262,8 +262,9 @@ pub fn trace_patch_ids(
             stats.rays_traced += u64::from(e.samples);
         }
     }
-    // An open patch traced its first batch before the exact test skipped the rest.
-    let first = u64::from(first_batch(params));
+    // An open patch traced its first batch before the exact test skipped the rest (the rule
+    // an update's `rays_saved` counts by, so the two cannot drift apart).
+    let first = u64::from(rays_before_open_skip(params));
     stats.rays_traced += stats.patches_skipped_open * first;
     stats.rays_skipped_open =
         stats.patches_skipped_open * (u64::from(params.samples).saturating_sub(first));
